@@ -1,0 +1,543 @@
+"""The thickness movie: h(x, y, t) on a regular grid, and its HDF5 file.
+
+Both producers (fringe analysis and simulation) write this container and the
+comparison stage reads only this. The file layout is the contract of
+``DESIGN.md``:
+
+=========================  ============================  =====  ==================================
+dataset                    type, shape                   units  notes
+=========================  ============================  =====  ==================================
+``thickness``              float32 ``[time, y, x]``      m      NaN where not measured
+``time``                   float64 ``[time]``            s      0 at release
+``x``, ``y``               float64                       m      plane coordinates, dimension scales
+``valid``                  uint8 ``[time, y, x]``        1      experiments: 1 where phase trusted
+``velocity_x``/``_y``      float32 ``[time, y, x]``      m/s    simulations
+=========================  ============================  =====  ==================================
+
+Extra per-frame fields (for instance the mass outline estimated inside
+shadows) may be added with their own units. Root attributes: ``kind``,
+``angle_deg``, ``software_version``, ``parameters`` (JSON), ``complete``, plus
+any figures a producer attaches (deposit length, ...).
+
+Files are written frame by frame under a temporary name, one frame per chunk,
+gzip + shuffle, along a resizable time axis; the temporary file is renamed to
+the requested name only when complete. The file opens with
+``xarray.open_dataset(path, engine="h5netcdf")``.
+
+This module imports nothing of the project, so that every other package can
+depend on it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import h5py
+import numpy as np
+
+__all__ = [
+    "InputError",
+    "ThicknessMovie",
+    "MovieWriter",
+    "FIELD_SPECS",
+    "read_movie",
+    "write_movie",
+    "movie_info",
+]
+
+SOFTWARE_VERSION = "0.1.0"
+
+#: gzip level for frames. Level 1 keeps most of the gain of higher levels on
+#: noisy float32 frames at a fraction of the cost (benchmarks/movie_io.py).
+DEFAULT_GZIP_LEVEL = 1
+
+
+class InputError(ValueError):
+    """Bad input from the user: a one-line reason, exit status 2 on the CLI.
+
+    Raised by every package for missing or corrupt files, wrong shapes and
+    impossible parameters. Lives here because this module is the one piece all
+    packages may import.
+    """
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    dtype: str
+    units: str
+    long_name: str
+
+
+#: The per-frame datasets the contract knows. Others may be added through
+#: ``MovieWriter(extra_fields=...)``.
+FIELD_SPECS: dict[str, FieldSpec] = {
+    "thickness": FieldSpec("float32", "m", "thickness normal to the plane"),
+    "valid": FieldSpec("uint8", "1", "1 where the measured phase was trusted"),
+    "velocity_x": FieldSpec("float32", "m/s", "depth-averaged velocity downslope"),
+    "velocity_y": FieldSpec("float32", "m/s", "depth-averaged velocity across the slope"),
+    "outline": FieldSpec("uint8", "1", "1 inside the mass outline estimated from intensity (shadows included)"),
+}
+
+_KINDS = ("experiment", "simulation")
+
+
+@dataclass
+class ThicknessMovie:
+    """A thickness movie held in memory.
+
+    Parameters
+    ----------
+    thickness : ndarray, float32, shape (nt, ny, nx)
+        Thickness normal to the plane in m; NaN where not measured.
+    time : ndarray, shape (nt,)
+        Time in s, 0 at release.
+    x, y : ndarray, shape (nx,), (ny,)
+        Plane coordinates of cell centres / pixels in m (x downslope).
+    kind : {"experiment", "simulation"}
+    angle_deg : float
+        Plane inclination in degrees.
+    parameters : dict
+        The calibration or the resolved scene; stored as JSON.
+    fields : dict of str -> ndarray (nt, ny, nx)
+        Optional per-frame fields: ``valid``, ``velocity_x``, ``velocity_y``,
+        ``outline``, or others registered in ``field_specs``.
+    attrs : dict
+        Extra root attributes (numbers or strings), e.g. deposit figures.
+    """
+
+    thickness: np.ndarray
+    time: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    kind: str
+    angle_deg: float
+    parameters: dict = field(default_factory=dict)
+    fields: dict = field(default_factory=dict)
+    attrs: dict = field(default_factory=dict)
+    field_specs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.thickness = np.asarray(self.thickness, dtype=np.float32)
+        self.time = np.asarray(self.time, dtype=np.float64)
+        self.x = np.asarray(self.x, dtype=np.float64)
+        self.y = np.asarray(self.y, dtype=np.float64)
+        if self.thickness.ndim != 3:
+            raise InputError(f"thickness must be [time, y, x], got shape {self.thickness.shape}")
+        nt, ny, nx = self.thickness.shape
+        if self.time.shape != (nt,) or self.y.shape != (ny,) or self.x.shape != (nx,):
+            raise InputError(
+                f"coordinates do not match thickness {self.thickness.shape}: "
+                f"time {self.time.shape}, y {self.y.shape}, x {self.x.shape}"
+            )
+        if self.kind not in _KINDS:
+            raise InputError(f"kind must be one of {_KINDS}, got {self.kind!r}")
+        for name, arr in self.fields.items():
+            if np.shape(arr) != self.thickness.shape:
+                raise InputError(f"field {name!r} has shape {np.shape(arr)}, expected {self.thickness.shape}")
+
+    # convenience -----------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.thickness.shape
+
+    @property
+    def dx(self) -> float:
+        """Grid spacing along x in m (assumes a regular grid)."""
+        return float(self.x[1] - self.x[0]) if self.x.size > 1 else float("nan")
+
+    @property
+    def dy(self) -> float:
+        return float(self.y[1] - self.y[0]) if self.y.size > 1 else float("nan")
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Boolean mask of trusted values (finite thickness and ``valid`` if present)."""
+        ok = np.isfinite(self.thickness)
+        if "valid" in self.fields:
+            ok &= np.asarray(self.fields["valid"]).astype(bool)
+        return ok
+
+    def frame(self, index: int) -> np.ndarray:
+        return self.thickness[index]
+
+    def save(self, path: str | os.PathLike, **writer_kw: Any) -> Path:
+        return write_movie(self, path, **writer_kw)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _attr_value(value: Any) -> Any:
+    if isinstance(value, (dict, list, tuple)):
+        return json.dumps(value, default=_json_default)
+    if value is None:
+        return "null"
+    if isinstance(value, (bool, np.bool_)):
+        return np.uint8(value)
+    return value
+
+
+class MovieWriter:
+    """Write a thickness movie frame by frame.
+
+    The file is created as ``<path>.partial`` and renamed to ``path`` by
+    :meth:`close` once complete, so an interrupted run never leaves a file
+    that looks finished. Used as a context manager: an exception inside the
+    block removes the partial file (or, with ``keep_on_error=True``, keeps the
+    frames written so far at ``path`` with root attribute ``complete = 0``).
+
+    Parameters
+    ----------
+    path : path-like
+        Final file name.
+    x, y : ndarray
+        Plane coordinates in m.
+    kind : {"experiment", "simulation"}
+    angle_deg : float
+    parameters : dict
+        Calibration or resolved scene, stored as a JSON string.
+    fields : sequence of str
+        Per-frame fields besides ``thickness`` (e.g. ``("valid",)`` or
+        ``("velocity_x", "velocity_y")``).
+    extra_specs : dict of str -> (dtype, units, long_name)
+        Specifications of fields not in :data:`FIELD_SPECS`.
+    gzip_level : int
+        gzip compression level (with shuffle); 0 disables compression.
+    background : bool
+        Compress and write frames in a background thread, so that the
+        producer's next frame overlaps this one's compression.
+    attrs : dict
+        Extra root attributes.
+    keep_on_error : bool
+        Keep a partial movie (marked incomplete) when the block raises.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        x: np.ndarray,
+        y: np.ndarray,
+        *,
+        kind: str,
+        angle_deg: float,
+        parameters: Mapping | None = None,
+        fields: tuple[str, ...] | list[str] = (),
+        extra_specs: Mapping[str, tuple[str, str, str]] | None = None,
+        gzip_level: int = DEFAULT_GZIP_LEVEL,
+        background: bool = False,
+        attrs: Mapping | None = None,
+        keep_on_error: bool = False,
+    ) -> None:
+        if kind not in _KINDS:
+            raise InputError(f"kind must be one of {_KINDS}, got {kind!r}")
+        self.path = Path(path)
+        self.tmp_path = self.path.with_name(self.path.name + ".partial")
+        self.keep_on_error = keep_on_error
+        self._specs = dict(FIELD_SPECS)
+        for name, spec in (extra_specs or {}).items():
+            self._specs[name] = FieldSpec(*spec)
+        self.field_names = ("thickness",) + tuple(f for f in fields if f != "thickness")
+        for name in self.field_names:
+            if name not in self._specs:
+                raise InputError(f"unknown movie field {name!r}: give its spec in extra_specs")
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        self.ny, self.nx = y.size, x.size
+        if self.path.parent and not self.path.parent.exists():
+            raise InputError(f"output folder does not exist: {self.path.parent}")
+        self.n_frames = 0
+        self._closed = False
+        self._error: BaseException | None = None
+        self._file = h5py.File(self.tmp_path, "w")
+        f = self._file
+        f.attrs["kind"] = kind
+        f.attrs["angle_deg"] = float(angle_deg)
+        f.attrs["software_version"] = SOFTWARE_VERSION
+        f.attrs["parameters"] = json.dumps(dict(parameters or {}), default=_json_default)
+        f.attrs["complete"] = np.uint8(0)
+        for key, value in (attrs or {}).items():
+            f.attrs[key] = _attr_value(value)
+        t = f.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+        t.attrs["units"] = "s"
+        t.attrs["long_name"] = "time since release"
+        t.make_scale("time")
+        for name, vals, long_name in (("y", y, "across-slope coordinate"), ("x", x, "downslope coordinate")):
+            d = f.create_dataset(name, data=vals)
+            d.attrs["units"] = "m"
+            d.attrs["long_name"] = long_name
+            d.make_scale(name)
+        comp = dict(compression="gzip", compression_opts=int(gzip_level), shuffle=True) if gzip_level > 0 else {}
+        for name in self.field_names:
+            spec = self._specs[name]
+            fill = np.float32(np.nan) if spec.dtype.startswith("float") else None
+            d = f.create_dataset(
+                name,
+                shape=(0, self.ny, self.nx),
+                maxshape=(None, self.ny, self.nx),
+                dtype=spec.dtype,
+                chunks=(1, self.ny, self.nx),
+                fillvalue=fill,
+                **comp,
+            )
+            d.attrs["units"] = spec.units
+            d.attrs["long_name"] = spec.long_name
+            d.dims[0].attach_scale(t)
+            d.dims[1].attach_scale(f["y"])
+            d.dims[2].attach_scale(f["x"])
+        self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._queue = queue.Queue(maxsize=2)
+            self._thread = threading.Thread(target=self._drain, name="movie-writer", daemon=True)
+            self._thread.start()
+
+    # writing ----------------------------------------------------------------------
+    def append(self, time: float, thickness: np.ndarray, **fields: np.ndarray) -> None:
+        """Append one frame at ``time`` (s). Every declared field must be given."""
+        if self._closed:
+            raise RuntimeError("writer is closed")
+        missing = set(self.field_names) - {"thickness"} - set(fields)
+        unknown = set(fields) - set(self.field_names)
+        if missing or unknown:
+            raise ValueError(f"frame fields mismatch: missing {sorted(missing)}, unknown {sorted(unknown)}")
+        frame = {"thickness": thickness, **fields}
+        for name, arr in frame.items():
+            if np.shape(arr) != (self.ny, self.nx):
+                raise InputError(f"frame field {name!r} has shape {np.shape(arr)}, expected {(self.ny, self.nx)}")
+        frame = {k: np.asarray(v, dtype=self._specs[k].dtype) for k, v in frame.items()}
+        if self._queue is not None:
+            if self._error is not None:
+                raise RuntimeError("background writer failed") from self._error
+            # copies: the producer may reuse its buffers
+            self._queue.put((float(time), {k: v.copy() for k, v in frame.items()}))
+        else:
+            self._write(float(time), frame)
+
+    def _write(self, time: float, frame: dict[str, np.ndarray]) -> None:
+        f = self._file
+        i = self.n_frames
+        f["time"].resize((i + 1,))
+        f["time"][i] = time
+        for name, arr in frame.items():
+            d = f[name]
+            d.resize((i + 1, self.ny, self.nx))
+            d[i] = arr
+        self.n_frames = i + 1
+
+    def _drain(self) -> None:
+        assert self._queue is not None
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is None:
+                try:
+                    self._write(*item)
+                except BaseException as exc:  # reported on the next append / close
+                    self._error = exc
+
+    def set_attrs(self, **attrs: Any) -> None:
+        """Set root attributes (e.g. deposit figures once known)."""
+        self._flush()
+        for key, value in attrs.items():
+            self._file.attrs[key] = _attr_value(value)
+
+    def _flush(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            assert self._queue is not None
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+            self._queue = None
+        if self._error is not None:
+            raise RuntimeError("background writer failed") from self._error
+
+    # finishing --------------------------------------------------------------------
+    def close(self) -> Path:
+        """Finish the file: mark it complete and rename it to its final name."""
+        if self._closed:
+            return self.path
+        self._flush()
+        self._file.attrs["complete"] = np.uint8(1)
+        self._file.close()
+        self._closed = True
+        os.replace(self.tmp_path, self.path)
+        return self.path
+
+    def abort(self, reason: str = "", keep: bool | None = None) -> Path | None:
+        """Stop writing after a failure.
+
+        With ``keep`` (default: the writer's ``keep_on_error``) the frames
+        written so far are kept at the final name, marked ``complete = 0``
+        with an ``error`` attribute; otherwise the partial file is removed.
+        """
+        if self._closed:
+            return None
+        keep = self.keep_on_error if keep is None else keep
+        try:
+            self._flush()
+        except RuntimeError:
+            pass
+        try:
+            if keep:
+                self._file.attrs["complete"] = np.uint8(0)
+                self._file.attrs["error"] = reason
+            self._file.close()
+        finally:
+            self._closed = True
+        if keep:
+            os.replace(self.tmp_path, self.path)
+            return self.path
+        self.tmp_path.unlink(missing_ok=True)
+        return None
+
+    def __enter__(self) -> "MovieWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort(f"{exc_type.__name__}: {exc}")
+
+
+def write_movie(movie: ThicknessMovie, path: str | os.PathLike, **writer_kw: Any) -> Path:
+    """Write a whole in-memory movie; see :class:`MovieWriter` for options."""
+    specs = {k: (v.dtype, v.units, v.long_name) for k, v in movie.field_specs.items()}
+    with MovieWriter(
+        path,
+        movie.x,
+        movie.y,
+        kind=movie.kind,
+        angle_deg=movie.angle_deg,
+        parameters=movie.parameters,
+        fields=tuple(movie.fields),
+        extra_specs=specs or None,
+        attrs=movie.attrs,
+        **writer_kw,
+    ) as w:
+        for i, t in enumerate(movie.time):
+            w.append(t, movie.thickness[i], **{k: v[i] for k, v in movie.fields.items()})
+    return Path(path)
+
+
+def _open(path: str | os.PathLike) -> h5py.File:
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"no such file: {p}")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise InputError(f"not an HDF5 file (or corrupt): {p}") from exc
+    if "thickness" not in f or "time" not in f or "x" not in f or "y" not in f:
+        f.close()
+        raise InputError(f"not a thickness movie (needs thickness, time, x, y): {p}")
+    return f
+
+
+def _decode_attr(value: Any) -> Any:
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, np.generic):
+        value = value.item()
+    return value
+
+
+def movie_info(path: str | os.PathLike) -> dict:
+    """Root attributes and shape of a movie file, without reading frames."""
+    with _open(path) as f:
+        info = {k: _decode_attr(v) for k, v in f.attrs.items()}
+        info["shape"] = tuple(f["thickness"].shape)
+        info["fields"] = [k for k in f if k not in ("time", "x", "y")]
+    if isinstance(info.get("parameters"), str):
+        try:
+            info["parameters"] = json.loads(info["parameters"])
+        except json.JSONDecodeError:
+            pass
+    return info
+
+
+def read_movie(
+    path: str | os.PathLike,
+    *,
+    frames: slice | list[int] | None = None,
+    allow_incomplete: bool = False,
+) -> ThicknessMovie:
+    """Read a thickness movie file.
+
+    Parameters
+    ----------
+    path : path-like
+    frames : slice or list of int, optional
+        Subset of frames to read (all by default).
+    allow_incomplete : bool
+        Accept a file marked ``complete = 0`` (a run that stopped early).
+
+    Raises
+    ------
+    InputError
+        Missing, corrupt, not a thickness movie, empty, or incomplete.
+    """
+    with _open(path) as f:
+        attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
+        if not allow_incomplete and int(attrs.get("complete", 1)) != 1:
+            raise InputError(f"movie is incomplete ({attrs.get('error', 'run did not finish')}): {path}")
+        kind = attrs.pop("kind", None)
+        if kind not in _KINDS:
+            raise InputError(f"not a thickness movie (root attribute kind={kind!r}): {path}")
+        try:
+            angle = float(attrs.pop("angle_deg"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"thickness movie without angle_deg: {path}") from exc
+        params = attrs.pop("parameters", "{}")
+        try:
+            params = json.loads(params) if isinstance(params, str) else {}
+        except json.JSONDecodeError:
+            params = {}
+        sel = slice(None) if frames is None else frames
+        try:
+            time = np.asarray(f["time"][sel], dtype=np.float64)
+            thickness = np.asarray(f["thickness"][sel], dtype=np.float32)
+            x = np.asarray(f["x"][()], dtype=np.float64)
+            y = np.asarray(f["y"][()], dtype=np.float64)
+            fields = {}
+            specs = {}
+            for name, d in f.items():
+                if name in ("time", "x", "y", "thickness") or not isinstance(d, h5py.Dataset) or d.ndim != 3:
+                    continue
+                fields[name] = np.asarray(d[sel])
+                if name not in FIELD_SPECS:
+                    specs[name] = FieldSpec(
+                        str(d.dtype), _decode_attr(d.attrs.get("units", "1")), _decode_attr(d.attrs.get("long_name", name))
+                    )
+        except (OSError, KeyError) as exc:
+            raise InputError(f"corrupt thickness movie: {path} ({exc})") from exc
+    if thickness.shape[0] == 0:
+        raise InputError(f"empty thickness movie (no frames): {path}")
+    return ThicknessMovie(
+        thickness=thickness, time=time, x=x, y=y, kind=kind, angle_deg=angle,
+        parameters=params, fields=fields, attrs=attrs, field_specs=specs,
+    )
+
+
+def iter_frames(path: str | os.PathLike) -> Iterator[tuple[float, np.ndarray]]:
+    """Yield ``(time, thickness)`` frame by frame without loading the movie."""
+    with _open(path) as f:
+        times = f["time"][()]
+        for i, t in enumerate(times):
+            yield float(t), np.asarray(f["thickness"][i], dtype=np.float32)

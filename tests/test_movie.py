@@ -1,0 +1,106 @@
+"""The thickness-movie container: round trip, contract layout, atomic writes."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from moire.movie import InputError, MovieWriter, ThicknessMovie, movie_info, read_movie
+
+
+def _movie(nt=4, ny=30, nx=50, kind="simulation"):
+    rng = np.random.default_rng(0)
+    h = (rng.random((nt, ny, nx)) * 3e-3).astype(np.float32)
+    h[:, :3, :] = np.nan
+    fields = {"velocity_x": rng.standard_normal((nt, ny, nx)).astype(np.float32),
+              "velocity_y": rng.standard_normal((nt, ny, nx)).astype(np.float32)}
+    return ThicknessMovie(h, np.arange(nt) * 0.25, np.arange(nx) * 1.5e-3 - 0.01,
+                          np.arange(ny) * 1.5e-3 - 0.02, kind=kind, angle_deg=23.0,
+                          parameters={"plane": {"angle_deg": 23.0}}, fields=fields,
+                          attrs={"runout_m": 0.41})
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_round_trip_is_exact(tmp_path, background):
+    m = _movie()
+    path = m.save(tmp_path / "m.h5", background=background)
+    r = read_movie(path)
+    np.testing.assert_array_equal(r.thickness, m.thickness)  # NaN where NaN
+    for k in ("velocity_x", "velocity_y"):
+        np.testing.assert_array_equal(r.fields[k], m.fields[k])
+    np.testing.assert_array_equal(r.time, m.time)
+    np.testing.assert_array_equal(r.x, m.x)
+    assert r.kind == "simulation" and r.angle_deg == 23.0
+    assert r.parameters == {"plane": {"angle_deg": 23.0}}
+    assert r.attrs["runout_m"] == pytest.approx(0.41)
+
+
+def test_layout_follows_the_contract(tmp_path):
+    path = _movie().save(tmp_path / "m.h5")
+    with h5py.File(path) as f:
+        d = f["thickness"]
+        assert d.dtype == np.float32 and d.chunks == (1, 30, 50)
+        assert d.compression == "gzip" and d.shuffle
+        assert d.maxshape[0] is None
+        assert [dim[0].name for dim in d.dims] == ["/time", "/y", "/x"]
+        for name in ("thickness", "time", "x", "y", "velocity_x"):
+            assert "units" in f[name].attrs and "long_name" in f[name].attrs
+        assert f.attrs["kind"] == "simulation"
+        json.loads(f.attrs["parameters"])
+        assert f.attrs["complete"] == 1
+
+
+def test_xarray_opens_it_with_coordinates_and_units(tmp_path):
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    m = _movie()
+    path = m.save(tmp_path / "m.h5")
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        assert ds.thickness.dims == ("time", "y", "x")
+        np.testing.assert_allclose(ds.x.values, m.x)
+        np.testing.assert_allclose(ds.y.values, m.y)
+        np.testing.assert_allclose(ds.time.values, m.time)
+        assert ds.thickness.attrs["units"] == "m"
+        assert ds.x.attrs["units"] == "m" and ds.time.attrs["units"] == "s"
+        assert ds.velocity_x.attrs["units"] == "m/s"
+        np.testing.assert_array_equal(ds.thickness.values, m.thickness)
+
+
+def test_interrupted_write_leaves_no_finished_looking_file(tmp_path):
+    out = tmp_path / "m.h5"
+    with pytest.raises(RuntimeError):
+        with MovieWriter(out, np.arange(5.0), np.arange(4.0), kind="experiment", angle_deg=0) as w:
+            w.append(0.0, np.zeros((4, 5)))
+            assert w.tmp_path.exists() and not out.exists()
+            raise RuntimeError("crash")
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_kept_partial_file_is_marked_incomplete(tmp_path):
+    out = tmp_path / "m.h5"
+    w = MovieWriter(out, np.arange(5.0), np.arange(4.0), kind="simulation", angle_deg=0, keep_on_error=True)
+    w.append(0.0, np.zeros((4, 5)))
+    w.abort("blow-up at t=1.0 s")
+    assert movie_info(out)["complete"] == 0
+    with pytest.raises(InputError, match="incomplete"):
+        read_movie(out)
+    assert read_movie(out, allow_incomplete=True).shape == (1, 4, 5)
+
+
+@pytest.mark.parametrize("content", [b"", b"not hdf5 at all"])
+def test_bad_files_are_input_errors(tmp_path, content):
+    p = tmp_path / "bad.h5"
+    p.write_bytes(content)
+    with pytest.raises(InputError):
+        read_movie(p)
+    with pytest.raises(InputError, match="no such file"):
+        read_movie(tmp_path / "missing.h5")
+
+
+def test_wrong_frame_shape_is_refused(tmp_path):
+    with MovieWriter(tmp_path / "m.h5", np.arange(5.0), np.arange(4.0), kind="experiment", angle_deg=0) as w:
+        with pytest.raises(InputError, match="shape"):
+            w.append(0.0, np.zeros((5, 4)))
+        w.append(0.0, np.zeros((4, 5)))
