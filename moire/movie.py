@@ -49,6 +49,8 @@ __all__ = [
     "read_movie",
     "write_movie",
     "movie_info",
+    "deposit_figures",
+    "DEFAULT_CONTOUR_M",
 ]
 
 SOFTWARE_VERSION = "0.1.0"
@@ -168,6 +170,77 @@ class ThicknessMovie:
 
     def save(self, path: str | os.PathLike, **writer_kw: Any) -> Path:
         return write_movie(self, path, **writer_kw)
+
+
+#: Contour that outlines a deposit (DESIGN.md, "Figures of a deposit"), m.
+DEFAULT_CONTOUR_M = 0.5e-3
+
+
+def deposit_figures(
+    thickness: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    contour_m: float = DEFAULT_CONTOUR_M,
+    time_to_rest_s: float | None = None,
+) -> dict:
+    """Figures of a thickness field, as the contract defines them.
+
+    The deposit is the largest connected region where ``h > contour_m``
+    (8-connectivity), so that isolated noisy pixels of a measurement do not
+    stretch it. Extents are measured between outer cell edges.
+
+    Parameters
+    ----------
+    thickness : ndarray (ny, nx)
+        Thickness in m; NaN where not measured (ignored).
+    x, y : ndarray
+        Cell-centre coordinates in m (regular grid).
+    contour_m : float
+        Thickness that outlines the deposit, m.
+    time_to_rest_s : float, optional
+        Passed through (NaN when not known).
+
+    Returns
+    -------
+    dict
+        ``deposit_length_m``, ``deposit_width_m`` (extent along x, y),
+        ``runout_m`` (furthest downslope edge), ``rear_m``, ``max_thickness_m``,
+        ``volume_m3`` (of the whole field), ``time_to_rest_s``. Extents are NaN
+        when no cell exceeds the contour.
+    """
+    from scipy import ndimage
+
+    h = np.asarray(thickness, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    dx = abs(float(x[1] - x[0])) if x.size > 1 else 0.0
+    dy = abs(float(y[1] - y[0])) if y.size > 1 else 0.0
+    finite = np.isfinite(h)
+    out = {
+        "max_thickness_m": float(np.max(h[finite])) if finite.any() else float("nan"),
+        "volume_m3": float(np.sum(h[finite]) * dx * dy),
+        "time_to_rest_s": float("nan") if time_to_rest_s is None else float(time_to_rest_s),
+    }
+    above = finite & (np.where(finite, h, 0.0) > contour_m)
+    labels, n = ndimage.label(above, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        out.update(deposit_length_m=float("nan"), deposit_width_m=float("nan"),
+                   runout_m=float("nan"), rear_m=float("nan"))
+        return out
+    sizes = np.bincount(labels.ravel())[1:]
+    region = labels == (1 + int(np.argmax(sizes)))
+    cols = np.flatnonzero(region.any(axis=0))
+    rows = np.flatnonzero(region.any(axis=1))
+    x_lo, x_hi = sorted((x[cols[0]], x[cols[-1]]))
+    y_lo, y_hi = sorted((y[rows[0]], y[rows[-1]]))
+    out.update(
+        deposit_length_m=float(x_hi - x_lo + dx),
+        deposit_width_m=float(y_hi - y_lo + dy),
+        runout_m=float(x_hi + dx / 2),
+        rear_m=float(x_lo - dx / 2),
+    )
+    return out
 
 
 def _json_default(obj: Any) -> Any:

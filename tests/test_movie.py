@@ -104,3 +104,25 @@ def test_wrong_frame_shape_is_refused(tmp_path):
         with pytest.raises(InputError, match="shape"):
             w.append(0.0, np.zeros((5, 4)))
         w.append(0.0, np.zeros((4, 5)))
+
+
+def test_deposit_figures_of_an_ellipse():
+    from moire.movie import deposit_figures
+
+    dx = 1e-3
+    x = np.arange(-0.1, 0.3, dx) + dx / 2
+    y = np.arange(-0.1, 0.1, dx) + dx / 2
+    X, Y = np.meshgrid(x, y)
+    a, b, h0 = 0.12, 0.05, 3e-3  # semi-axes, m; centre at x=0.1
+    r2 = ((X - 0.1) / a) ** 2 + (Y / b) ** 2
+    h = np.where(r2 < 1, h0 * (1 - r2), 0.0)
+    h[0, 0] = 5e-3  # an isolated pixel is not the deposit (but counts in max and volume)
+    level = 0.5e-3
+    fig = deposit_figures(h, x, y, contour_m=level)
+    s = np.sqrt(1 - level / h0)  # the contour is an ellipse scaled by s
+    assert abs(fig["deposit_length_m"] - 2 * a * s) <= dx
+    assert abs(fig["deposit_width_m"] - 2 * b * s) <= dx
+    assert abs(fig["runout_m"] - (0.1 + a * s)) <= dx
+    assert fig["max_thickness_m"] == pytest.approx(5e-3)
+    vol = np.pi * a * b * h0 / 2 + 5e-3 * dx * dx  # paraboloid volume + the pixel
+    assert fig["volume_m3"] == pytest.approx(vol, rel=2e-3)
