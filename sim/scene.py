@@ -1,0 +1,626 @@
+"""Scenes: the TOML scene file of DESIGN.md as frozen dataclasses, validated.
+
+A scene fixes everything a run needs: the plane and its domain, the basal
+friction (:class:`sim.friction.Material`), the model coefficients alpha and K
+of eq. 3.2, the release (a spherical cap, a box behind a gate, a thickness
+array or movie frame, or none), a uniform layer, and the numerics.
+
+Bad input raises :class:`moire.movie.InputError` with a one-line reason.
+
+Plane coordinates (m) have their origin at the release's reference point: the
+centre of a cap's footprint, or the downslope edge (the gate) of a box.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from moire.movie import InputError
+from sim.friction import FRICTION_KINDS, G, Material, h_stop
+
+__all__ = [
+    "CAP_PRESETS",
+    "Plane",
+    "Material",
+    "Model",
+    "Release",
+    "Layer",
+    "Numerics",
+    "Scene",
+    "load_scene",
+    "scene_from_dict",
+    "parse_overrides",
+    "grid",
+    "initial_thickness",
+    "release_thickness_at",
+    "release_bbox",
+    "layer_thickness",
+    "cap_volume",
+    "MIN_CELLS_ACROSS_RELEASE",
+]
+
+#: The paper's caps (sec. 2.1): cap height, sphere radius (m), mass of beads (kg).
+CAP_PRESETS: dict[str, dict[str, float]] = {
+    "small": {"height_m": 0.021, "sphere_radius_m": 0.037, "mass_kg": 0.062},
+    "medium": {"height_m": 0.031, "sphere_radius_m": 0.060, "mass_kg": 0.231},
+    "large": {"height_m": 0.040, "sphere_radius_m": 0.080, "mass_kg": 0.524},
+}
+
+#: A release narrower than this many cells is refused (not resolved).
+MIN_CELLS_ACROSS_RELEASE = 10
+
+RELEASE_SHAPES = ("cap", "box", "file", "none")
+SCHEMES = ("auto", "godunov", "lagrange")
+BOUNDARIES = ("open", "periodic")
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Inclined plane and simulated domain (m, relative to the release's reference point)."""
+
+    angle_deg: float = 23.0
+    x_min_m: float = -0.12
+    x_max_m: float = 0.72
+    y_min_m: float = -0.21
+    y_max_m: float = 0.21
+
+    @property
+    def angle_rad(self) -> float:
+        return math.radians(self.angle_deg)
+
+
+@dataclass(frozen=True)
+class Model:
+    """Coefficients of eq. 3.2: alpha (velocity profile; 1 plug, 4/3 linear) and K (pressure)."""
+
+    alpha: float = 1.0
+    K: float = 1.0
+
+
+@dataclass(frozen=True)
+class Release:
+    """The released mass.
+
+    ``shape = "cap"``: a spherical cap of height ``height_m`` cut from a sphere
+    of radius ``sphere_radius_m``, its footprint centred on the origin (from a
+    ``preset``: small, medium, large); ``mass_kg`` and ``bulk_density``
+    (kg/m3; derived from each other through the cap volume) are informative.
+    ``shape = "box"``: thickness ``thickness_m`` over ``-length_m <= x <= 0``
+    (the gate at x = 0) and ``|y| <= width_m / 2`` (default: the whole domain
+    width). ``shape = "file"``: ``path`` to an .npy array [ny, nx] on the
+    scene's grid (m), or a thickness movie (.h5) whose frame ``frame`` is
+    resampled onto the grid. ``shape = "none"``: nothing released.
+    """
+
+    shape: str = "cap"
+    preset: str | None = "medium"
+    height_m: float | None = None
+    sphere_radius_m: float | None = None
+    mass_kg: float | None = None
+    bulk_density: float | None = None
+    length_m: float | None = None
+    thickness_m: float | None = None
+    width_m: float | None = None
+    path: str | None = None
+    frame: int | None = None
+
+
+@dataclass(frozen=True)
+class Layer:
+    """Uniform layer on the plane: "none", "hstop" (h_stop(angle) of the friction law) or m."""
+
+    thickness: Any = "none"
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """Numerical options.
+
+    ``dt_s = None`` selects the adaptive step ``dt = cfl dx / max(s_x + s_y)``
+    (s the largest HLL wave speed of a cell in each direction); a fixed
+    ``dt_s`` is refused when it breaks that condition. ``n_elements`` and
+    ``lagrange_dt_s`` are the Lagrangian scheme's (35 x 35 elements and
+    5e-4 s in appendix A). ``order`` is 1 (first-order Godunov, the paper's).
+    """
+
+    scheme: str = "auto"
+    dx_m: float = 1.5e-3
+    cfl: float = 0.45
+    dt_s: float | None = None
+    t_end_s: float = 20.0
+    stop_at_rest: bool = True
+    output_every_s: float = 0.1
+    boundary_x: str = "open"
+    boundary_y: str = "open"
+    n_elements: int = 35
+    lagrange_dt_s: float = 5e-4
+    order: int = 1
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete, validated scene (build with :func:`load_scene` or :func:`scene_from_dict`)."""
+
+    plane: Plane = field(default_factory=Plane)
+    material: Material = field(default_factory=Material)
+    model: Model = field(default_factory=Model)
+    release: Release = field(default_factory=Release)
+    layer: Layer = field(default_factory=Layer)
+    numerics: Numerics = field(default_factory=Numerics)
+    base_dir: str | None = None
+
+    @property
+    def nx(self) -> int:
+        return int(round((self.plane.x_max_m - self.plane.x_min_m) / self.numerics.dx_m))
+
+    @property
+    def ny(self) -> int:
+        return int(round((self.plane.y_max_m - self.plane.y_min_m) / self.numerics.dx_m))
+
+    def to_dict(self) -> dict:
+        """The resolved scene as a JSON-able dict (presets and the layer resolved).
+
+        ``scene_from_dict(scene.to_dict())`` rebuilds an equal scene.
+        """
+        out = {name: asdict(getattr(self, name)) for name in _SECTIONS}
+        out["layer"]["thickness_m"] = layer_thickness(self)
+        if self.base_dir is not None:
+            out["base_dir"] = self.base_dir
+        return out
+
+
+_SECTIONS: dict[str, type] = {
+    "plane": Plane,
+    "material": Material,
+    "model": Model,
+    "release": Release,
+    "layer": Layer,
+    "numerics": Numerics,
+}
+# Keys written by to_dict for information, accepted (and ignored) on reading.
+_DERIVED_KEYS = {"layer": {"thickness_m"}}
+
+
+def _suggest(word: str, options) -> str:
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _as_float(section: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{section}.{key} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{section}.{key} must be finite, got {value!r}")
+    return v
+
+
+def _coerce(section: str, cls: type, raw: Mapping[str, Any]) -> Any:
+    """Check keys and types of one section and build its dataclass."""
+    known = {f.name: f for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key in _DERIVED_KEYS.get(section, ()):
+            continue
+        if key not in known:
+            raise InputError(f"unknown key {section}.{key}{_suggest(key, known)}")
+        default = known[key].default
+        if value is None:
+            kwargs[key] = None
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise InputError(f"{section}.{key} must be true or false, got {value!r}")
+            kwargs[key] = value
+        elif isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+                raise InputError(f"{section}.{key} must be an integer, got {value!r}")
+            kwargs[key] = int(value)
+        elif isinstance(default, float) or (default is None and key.endswith(("_m", "_s", "_kg")))\
+                or key in ("bulk_density",):
+            kwargs[key] = _as_float(section, key, value)
+        elif key == "thickness" and section == "layer":
+            kwargs[key] = value if isinstance(value, str) else _as_float(section, key, value)
+        elif key == "frame":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise InputError(f"{section}.{key} must be an integer, got {value!r}")
+            kwargs[key] = value
+        else:
+            if not isinstance(value, str):
+                raise InputError(f"{section}.{key} must be a string, got {value!r}")
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _cells(lo: float, hi: float, dx: float, axis: str) -> int:
+    n = (hi - lo) / dx
+    k = round(n)
+    if k < 1 or abs(n - k) > 1e-6 * max(1.0, abs(n)):
+        lo_k, hi_k = max(1, math.floor(n)), max(1, math.ceil(n))
+        a = lo + lo_k * dx
+        b = lo + hi_k * dx
+        raise InputError(
+            f"the domain {axis}_min_m..{axis}_max_m = {lo:g}..{hi:g} m is not a whole number of cells of "
+            f"dx_m = {dx:g} ({n:.4f}): use {axis}_max_m = {a:.6g} or {b:.6g}")
+    return int(k)
+
+
+def cap_volume(height_m: float, sphere_radius_m: float) -> float:
+    """Volume of a spherical cap, m^3: pi H^2 (3R - H) / 3."""
+    H, R = height_m, sphere_radius_m
+    return math.pi * H * H * (3.0 * R - H) / 3.0
+
+
+def _resolve_release(rel: Release, plane: Plane) -> Release:
+    if rel.shape not in RELEASE_SHAPES:
+        raise InputError(f"release.shape must be one of {RELEASE_SHAPES}, got {rel.shape!r}"
+                         f"{_suggest(str(rel.shape), RELEASE_SHAPES)}")
+    if rel.shape == "cap":
+        vals = {}
+        if rel.preset is not None:
+            if rel.preset not in CAP_PRESETS:
+                raise InputError(f"release.preset must be one of {tuple(CAP_PRESETS)}, got {rel.preset!r}"
+                                 f"{_suggest(str(rel.preset), CAP_PRESETS)}")
+            vals = dict(CAP_PRESETS[rel.preset])
+        for key in ("height_m", "sphere_radius_m"):
+            if getattr(rel, key) is not None:
+                vals[key] = getattr(rel, key)
+            if key not in vals:
+                raise InputError(f"release.shape = 'cap' needs release.preset or release.{key}")
+            if vals[key] <= 0:
+                raise InputError(f"release.{key} must be > 0, got {vals[key]:g}")
+        H, R = vals["height_m"], vals["sphere_radius_m"]
+        if H > R:
+            raise InputError(f"release.height_m = {H:g} exceeds sphere_radius_m = {R:g}: not a cap")
+        vol = cap_volume(H, R)
+        if rel.mass_kg is not None:
+            mass = rel.mass_kg
+        elif rel.bulk_density is not None:
+            mass = rel.bulk_density * vol
+        else:
+            mass = vals.get("mass_kg")
+        if mass is not None and mass <= 0:
+            raise InputError(f"release.mass_kg must be > 0, got {mass:g}")
+        rho = mass / vol if mass is not None else rel.bulk_density
+        if rho is not None and rho <= 0:
+            raise InputError(f"release.bulk_density must be > 0, got {rho:g}")
+        return replace(rel, height_m=H, sphere_radius_m=R, mass_kg=mass, bulk_density=rho)
+    if rel.shape == "box":
+        for key in ("length_m", "thickness_m"):
+            v = getattr(rel, key)
+            if v is None:
+                raise InputError(f"release.shape = 'box' needs release.{key}")
+            if v <= 0:
+                raise InputError(f"release.{key} must be > 0, got {v:g}")
+        width = rel.width_m if rel.width_m is not None else plane.y_max_m - plane.y_min_m
+        if width <= 0:
+            raise InputError(f"release.width_m must be > 0, got {width:g}")
+        return replace(rel, preset=None, width_m=width)
+    if rel.shape == "file":
+        if not rel.path:
+            raise InputError("release.shape = 'file' needs release.path (.npy array or thickness movie .h5)")
+        return replace(rel, preset=None)
+    return replace(rel, preset=None)
+
+
+def _validate(scene: Scene) -> Scene:
+    p, m, mo, num = scene.plane, scene.material, scene.model, scene.numerics
+    if not (0.0 <= p.angle_deg < 90.0):
+        raise InputError(f"plane.angle_deg must be in [0, 90), got {p.angle_deg:g}")
+    if p.x_max_m <= p.x_min_m or p.y_max_m <= p.y_min_m:
+        raise InputError("the domain must have x_max_m > x_min_m and y_max_m > y_min_m")
+    if m.friction not in FRICTION_KINDS:
+        raise InputError(f"material.friction must be one of {FRICTION_KINDS}, got {m.friction!r}"
+                         f"{_suggest(str(m.friction), FRICTION_KINDS)}")
+    for key in ("L_m", "beta", "gamma"):
+        if getattr(m, key) <= 0:
+            raise InputError(f"material.{key} must be > 0, got {getattr(m, key):g}")
+    for key in ("delta1_deg", "delta2_deg", "delta3_deg", "coulomb_deg"):
+        if not (0.0 <= getattr(m, key) < 90.0):
+            raise InputError(f"material.{key} must be in [0, 90), got {getattr(m, key):g}")
+    if m.friction == "pouliquen":
+        if not m.delta1_deg < m.delta2_deg:
+            raise InputError("material.delta1_deg must be smaller than delta2_deg")
+        if m.delta3_deg < m.delta1_deg:
+            raise InputError("material.delta3_deg must be >= delta1_deg (mu_start >= mu_stop)")
+    if mo.alpha < 1.0:
+        raise InputError(f"model.alpha must be >= 1 (1 plug flow, 4/3 linear profile), got {mo.alpha:g}")
+    if mo.K <= 0:
+        raise InputError(f"model.K must be > 0, got {mo.K:g}")
+    if num.scheme not in SCHEMES:
+        raise InputError(f"numerics.scheme must be one of {SCHEMES}, got {num.scheme!r}"
+                         f"{_suggest(str(num.scheme), SCHEMES)}")
+    for key in ("boundary_x", "boundary_y"):
+        if getattr(num, key) not in BOUNDARIES:
+            raise InputError(f"numerics.{key} must be one of {BOUNDARIES}, got {getattr(num, key)!r}")
+    for key in ("dx_m", "t_end_s", "output_every_s", "lagrange_dt_s"):
+        if getattr(num, key) <= 0:
+            raise InputError(f"numerics.{key} must be > 0, got {getattr(num, key):g}")
+    if not (0.0 < num.cfl <= 1.0):
+        raise InputError(f"numerics.cfl must be in (0, 1], got {num.cfl:g}")
+    if num.dt_s is not None and num.dt_s <= 0:
+        raise InputError(f"numerics.dt_s must be > 0, got {num.dt_s:g}")
+    if num.n_elements < 2:
+        raise InputError(f"numerics.n_elements must be >= 2, got {num.n_elements}")
+    if num.order not in (1,):
+        raise InputError(f"numerics.order must be 1 (first-order Godunov), got {num.order}")
+    nx = _cells(p.x_min_m, p.x_max_m, num.dx_m, "x")
+    ny = _cells(p.y_min_m, p.y_max_m, num.dx_m, "y")
+    if nx * ny > 50_000_000:
+        raise InputError(f"the grid has {nx} x {ny} cells: too many (dx_m = {num.dx_m:g} is too fine)")
+
+    rel = _resolve_release(scene.release, p)
+    scene = replace(scene, release=rel)
+    if rel.shape in ("cap", "box"):
+        x0, x1, y0, y1 = release_bbox(scene)
+        tol = 1e-9
+        if x0 < p.x_min_m - tol or x1 > p.x_max_m + tol or y0 < p.y_min_m - tol or y1 > p.y_max_m + tol:
+            raise InputError(
+                f"the release ({x0:g}..{x1:g} m along x, {y0:g}..{y1:g} m along y) is outside the domain "
+                f"({p.x_min_m:g}..{p.x_max_m:g}, {p.y_min_m:g}..{p.y_max_m:g})")
+        # an extent spanning the whole domain (a box across a strip) is not a size to resolve
+        spans = [x1 - x0]
+        if (y1 - y0) < (p.y_max_m - p.y_min_m) - 1e-9:
+            spans.append(y1 - y0)
+        across = min(spans) / num.dx_m
+        if across < MIN_CELLS_ACROSS_RELEASE - 1e-9:
+            raise InputError(
+                f"dx_m = {num.dx_m:g} is too coarse for the release: {across:.1f} cells across it, "
+                f"at least {MIN_CELLS_ACROSS_RELEASE} needed")
+    elif rel.shape == "file":
+        h = _file_release(scene)  # reads and checks shape
+        if not np.any(h > 0):
+            raise InputError(f"release file {rel.path} holds no positive thickness")
+
+    lay = scene.layer.thickness
+    if isinstance(lay, str):
+        if lay not in ("none", "hstop"):
+            raise InputError(f"layer.thickness must be 'none', 'hstop' or a thickness in m, got {lay!r}"
+                             f"{_suggest(lay, ('none', 'hstop'))}")
+        if lay == "hstop":
+            hs = float(h_stop(p.angle_rad, m))
+            if not math.isfinite(hs) or hs <= 0:
+                raise InputError(f"layer.thickness = 'hstop': h_stop({p.angle_deg:g} deg) is {hs:g} "
+                                 f"(no static layer at this angle with this material)")
+    elif lay <= 0:
+        raise InputError(f"layer.thickness must be > 0 (or 'none'), got {lay:g}")
+
+    if num.dt_s is not None:
+        # CFL at the initial state (velocities zero): dt (s_x + s_y) / dx <= 1, s = sqrt(K g cos h).
+        h0max = float(np.max(initial_thickness(scene)))
+        c = math.sqrt(mo.K * G * math.cos(p.angle_rad) * max(h0max, 0.0))
+        limit = num.dx_m / (2.0 * c) if c > 0 else math.inf
+        if num.dt_s > limit:
+            raise InputError(
+                f"numerics.dt_s = {num.dt_s:g} breaks the CFL condition: at most {limit:.3g} s at dx_m = "
+                f"{num.dx_m:g} for the initial thickness {h0max:.3g} m (use a smaller dt_s or drop it)")
+    return scene
+
+
+def scene_from_dict(d: Mapping[str, Any], base_dir: str | Path | None = None) -> Scene:
+    """Build and validate a scene from a nested dict (the TOML layout).
+
+    Parameters
+    ----------
+    d : mapping
+        ``{"plane": {...}, "material": {...}, ...}``; missing sections and keys
+        take the defaults (the paper's glass beads and medium cap at 23 deg).
+    base_dir : path, optional
+        Folder against which a relative ``release.path`` is resolved.
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    InputError
+        Unknown sections or keys (with the near miss suggested), wrong types,
+        sizes <= 0, an angle outside [0, 90), a domain that is not a whole
+        number of cells, a release outside the domain or under-resolved, a
+        fixed dt breaking the CFL condition.
+    """
+    if not isinstance(d, Mapping):
+        raise InputError("a scene must be a table of sections")
+    d = dict(d)
+    if base_dir is None and isinstance(d.get("base_dir"), str):
+        base_dir = d["base_dir"]
+    d.pop("base_dir", None)
+    parts = {}
+    for section, raw in d.items():
+        if section not in _SECTIONS:
+            raise InputError(f"unknown section [{section}]{_suggest(section, _SECTIONS)}")
+        if not isinstance(raw, Mapping):
+            raise InputError(f"[{section}] must be a table")
+        parts[section] = _coerce(section, _SECTIONS[section], raw)
+    scene = Scene(**parts, base_dir=str(base_dir) if base_dir is not None else None)
+    return _validate(scene)
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word: a string (e.g. release.preset=small)
+
+
+def parse_overrides(overrides: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``["section.key=value", ...]`` -> ``{section: {key: value}}`` (values read as TOML)."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in overrides:
+        if "=" not in item:
+            raise InputError(f"--set expects section.key=value, got {item!r}")
+        name, text = item.split("=", 1)
+        if "." not in name:
+            raise InputError(f"--set expects section.key=value, got {item!r}")
+        section, key = name.strip().split(".", 1)
+        out.setdefault(section, {})[key.strip()] = _parse_value(text.strip())
+    return out
+
+
+def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
+    """Read a TOML scene file, apply ``section.key=value`` overrides, validate.
+
+    Parameters
+    ----------
+    path : path-like
+        The scene file.
+    overrides : sequence of str
+        ``"section.key=value"`` items (values parsed as TOML; bare words are strings).
+
+    Returns
+    -------
+    Scene
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"no such scene file: {p}")
+    try:
+        d = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not a valid TOML file: {str(exc).splitlines()[0]}") from None
+    for section, kv in parse_overrides(overrides).items():
+        if section not in _SECTIONS:
+            raise InputError(f"unknown section [{section}] in --set{_suggest(section, _SECTIONS)}")
+        d.setdefault(section, {})
+        if section == "release" and "preset" in kv and "preset" in d[section]:
+            # a new preset replaces the cap of the file, not only its name
+            for k in ("height_m", "sphere_radius_m", "mass_kg", "bulk_density"):
+                d[section].pop(k, None)
+        d[section].update(kv)
+    return scene_from_dict(d, base_dir=p.parent)
+
+
+# ----------------------------------------------------------------------------------
+# geometry
+def grid(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Cell centres ``(x, y)`` in m: ``x_min_m + (i + 1/2) dx_m``."""
+    # written about the domain's centre so that a symmetric domain has exactly
+    # antisymmetric centres (y -> -y symmetry of a run holds to round-off)
+    dx = scene.numerics.dx_m
+    p = scene.plane
+    x = 0.5 * (p.x_min_m + p.x_max_m) + (np.arange(scene.nx) - 0.5 * (scene.nx - 1)) * dx
+    y = 0.5 * (p.y_min_m + p.y_max_m) + (np.arange(scene.ny) - 0.5 * (scene.ny - 1)) * dx
+    return x, y
+
+
+def _cap_radius(rel: Release) -> float:
+    H, R = rel.height_m, rel.sphere_radius_m
+    return math.sqrt(2.0 * R * H - H * H)
+
+
+def release_bbox(scene: Scene) -> tuple[float, float, float, float]:
+    """Bounding box ``(x0, x1, y0, y1)`` of the release, m (the domain for a file, empty for none)."""
+    rel = scene.release
+    if rel.shape == "cap":
+        a = _cap_radius(rel)
+        return (-a, a, -a, a)
+    if rel.shape == "box":
+        return (-rel.length_m, 0.0, -rel.width_m / 2.0, rel.width_m / 2.0)
+    p = scene.plane
+    if rel.shape == "file":
+        h = _file_release(scene)
+        x, y = grid(scene)
+        dx = scene.numerics.dx_m
+        cols = np.flatnonzero((h > 0).any(axis=0))
+        rows = np.flatnonzero((h > 0).any(axis=1))
+        return (x[cols[0]] - dx / 2, x[cols[-1]] + dx / 2, y[rows[0]] - dx / 2, y[rows[-1]] + dx / 2)
+    return (0.0, 0.0, 0.0, 0.0)
+
+
+def _file_release(scene: Scene) -> np.ndarray:
+    """The release of ``shape = "file"`` on the scene's grid, m."""
+    rel = scene.release
+    path = Path(rel.path)
+    if not path.is_absolute() and scene.base_dir is not None:
+        path = Path(scene.base_dir) / path
+    if not path.is_file():
+        raise InputError(f"release file not found: {path}")
+    ny, nx = scene.ny, scene.nx
+    if path.suffix == ".npy":
+        try:
+            h = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise InputError(f"release file {path}: not a readable .npy array ({exc})") from None
+        if h.shape != (ny, nx):
+            raise InputError(f"release file {path} has shape {h.shape}, the scene's grid is {(ny, nx)} [ny, nx]")
+    else:
+        from moire.movie import read_movie
+
+        mv = read_movie(path)
+        n = mv.thickness.shape[0]
+        k = 0 if rel.frame is None else rel.frame
+        if not (-n <= k < n):
+            raise InputError(f"release.frame = {k} but {path} has {n} frames")
+        from scipy.interpolate import RegularGridInterpolator
+
+        src = np.nan_to_num(np.asarray(mv.thickness[k], dtype=np.float64), nan=0.0)
+        interp = RegularGridInterpolator((mv.y, mv.x), src, bounds_error=False, fill_value=0.0)
+        x, y = grid(scene)
+        Y, X = np.meshgrid(y, x, indexing="ij")
+        h = interp(np.stack([Y.ravel(), X.ravel()], axis=1)).reshape(ny, nx)
+    h = np.asarray(h, dtype=np.float64)
+    if not np.all(np.isfinite(h)) or np.any(h < 0):
+        raise InputError(f"release file {path} holds negative or non-finite thickness")
+    return h
+
+
+def release_thickness_at(scene: Scene, X, Y) -> np.ndarray:
+    """Thickness of the release alone at arbitrary points, m.
+
+    Parameters
+    ----------
+    scene : Scene
+    X, Y : array_like
+        Plane coordinates in m (broadcast together).
+
+    Returns
+    -------
+    ndarray
+        Analytic for a cap (``sqrt(R^2 - r^2) - (R - H)`` inside the footprint)
+        and a box; bilinear interpolation of the grid for a file; 0 for none.
+    """
+    X, Y = np.broadcast_arrays(np.asarray(X, dtype=np.float64), np.asarray(Y, dtype=np.float64))
+    rel = scene.release
+    if rel.shape == "cap":
+        R, H = rel.sphere_radius_m, rel.height_m
+        r2 = X * X + Y * Y
+        h = np.sqrt(np.maximum(R * R - r2, 0.0)) - (R - H)
+        return np.maximum(h, 0.0)
+    if rel.shape == "box":
+        inside = (X >= -rel.length_m) & (X <= 0.0) & (np.abs(Y) <= rel.width_m / 2.0)
+        return np.where(inside, rel.thickness_m, 0.0)
+    if rel.shape == "file":
+        from scipy.interpolate import RegularGridInterpolator
+
+        x, y = grid(scene)
+        interp = RegularGridInterpolator((y, x), _file_release(scene), bounds_error=False, fill_value=None)
+        h = interp(np.stack([Y.ravel(), X.ravel()], axis=1)).reshape(X.shape)
+        return np.maximum(h, 0.0)
+    return np.zeros(X.shape)
+
+
+def layer_thickness(scene: Scene) -> float:
+    """Thickness of the uniform layer, m (0 for none; h_stop(angle) for "hstop")."""
+    lay = scene.layer.thickness
+    if isinstance(lay, str):
+        if lay == "hstop":
+            return float(h_stop(scene.plane.angle_rad, scene.material))
+        return 0.0
+    return float(lay)
+
+
+def initial_thickness(scene: Scene) -> np.ndarray:
+    """Initial thickness on the grid, [ny, nx] in m: release (cell-centre values) plus layer."""
+    if scene.release.shape == "file":
+        h = _file_release(scene).copy()
+    else:
+        x, y = grid(scene)
+        h = release_thickness_at(scene, x[None, :], y[:, None])
+    return h + layer_thickness(scene)

@@ -1,0 +1,158 @@
+"""Scene files: loading, overrides, presets, geometry and one-line validation."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from moire.movie import InputError, MovieWriter
+from sim.scene import (
+    CAP_PRESETS, cap_volume, grid, initial_thickness, layer_thickness, load_scene, release_bbox,
+    release_thickness_at, scene_from_dict,
+)
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def small(**sections):
+    """A small valid scene (medium-size domain at a coarse dx) with sections overridden."""
+    d = {"plane": {"x_min_m": -0.06, "x_max_m": 0.06, "y_min_m": -0.06, "y_max_m": 0.06},
+         "numerics": {"dx_m": 4e-3}}
+    for k, v in sections.items():
+        d.setdefault(k, {}).update(v)
+    return d
+
+
+@pytest.mark.parametrize("name", ["medium_cap_23deg", "small_cap_on_layer_23deg", "mangeney_dam_break"])
+def test_example_scenes_load_and_round_trip(name):
+    s = load_scene(SCENES / f"{name}.toml")
+    d = s.to_dict()
+    json.dumps(d)
+    assert scene_from_dict(json.loads(json.dumps(d))) == s
+
+
+@pytest.mark.parametrize("preset", list(CAP_PRESETS))
+def test_cap_presets_density_and_volume(preset):
+    s = scene_from_dict(small(release={"preset": preset}, plane={"x_min_m": -0.09, "x_max_m": 0.09,
+                                                                 "y_min_m": -0.09, "y_max_m": 0.09},
+                              numerics={"dx_m": 1e-3}))
+    r = s.release
+    assert 1400 < r.bulk_density < 1600
+    assert r.bulk_density == pytest.approx(r.mass_kg / cap_volume(r.height_m, r.sphere_radius_m))
+    h0 = initial_thickness(s)
+    vol = h0.sum() * 1e-6
+    assert vol == pytest.approx(cap_volume(r.height_m, r.sphere_radius_m), rel=2e-3)
+    assert h0.max() == pytest.approx(r.height_m, abs=2e-4)
+    # footprint centred on the origin: symmetric in x and y
+    assert np.array_equal(h0, h0[::-1, :]) and np.array_equal(h0, h0[:, ::-1])
+    x, y = grid(s)
+    assert np.array_equal(y, -y[::-1])
+    a = math.sqrt(2 * r.sphere_radius_m * r.height_m - r.height_m ** 2)
+    assert release_bbox(s) == pytest.approx((-a, a, -a, a))
+    assert release_thickness_at(s, 0.0, 0.0) == pytest.approx(r.height_m)
+    assert release_thickness_at(s, a * 1.001, 0.0) == 0.0
+
+
+def test_grid_cell_centres():
+    s = scene_from_dict(small())
+    x, y = grid(s)
+    assert x.size == 30 and y.size == 30
+    assert x[0] == pytest.approx(-0.06 + 2e-3) and x[-1] == pytest.approx(0.06 - 2e-3)
+
+
+def test_box_release_gate_at_zero():
+    s = scene_from_dict(small(release={"shape": "box", "length_m": 0.04, "thickness_m": 0.01},
+                              numerics={"dx_m": 2e-3}))
+    x, y = grid(s)
+    h0 = initial_thickness(s)
+    assert release_bbox(s) == pytest.approx((-0.04, 0.0, -0.06, 0.06))  # whole width by default
+    inside = (x >= -0.04) & (x <= 0.0)
+    assert np.all(h0[:, inside] == 0.01) and np.all(h0[:, ~inside] == 0.0)
+    assert h0.sum() * 4e-6 == pytest.approx(0.04 * 0.12 * 0.01)
+
+
+def test_layer_hstop_and_thickness():
+    s = scene_from_dict(small(layer={"thickness": "hstop"}))
+    assert layer_thickness(s) == pytest.approx(2.7095e-3, rel=1e-3)
+    s2 = scene_from_dict(small(layer={"thickness": 0.002}, release={"shape": "none"}))
+    assert np.all(initial_thickness(s2) == 0.002)
+
+
+def test_overrides(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[plane]\nangle_deg = 25.0\n[numerics]\ndx_m = 1.5e-3\n')
+    s = load_scene(f, ["plane.angle_deg=24", "release.preset=small", "numerics.stop_at_rest=false",
+                       "model.K=1.29"])
+    assert s.plane.angle_deg == 24.0 and s.release.preset == "small" and s.release.height_m == 0.021
+    assert s.numerics.stop_at_rest is False and s.model.K == 1.29
+
+
+def test_file_release_npy_and_movie(tmp_path):
+    base = scene_from_dict(small(release={"shape": "none"}))
+    x, y = grid(base)
+    h = np.where((np.abs(x[None, :]) < 0.03) & (np.abs(y[:, None]) < 0.03), 0.01, 0.0)
+    np.save(tmp_path / "h0.npy", h)
+    s = scene_from_dict(small(release={"shape": "file", "path": "h0.npy"}), base_dir=tmp_path)
+    assert np.array_equal(initial_thickness(s), h)
+    assert release_thickness_at(s, 0.0, 0.0) == pytest.approx(0.01)
+    with MovieWriter(tmp_path / "m.h5", x, y, kind="simulation", angle_deg=23.0) as w:
+        w.append(0.0, np.zeros_like(h))
+        w.append(0.1, h)
+    s2 = scene_from_dict(small(release={"shape": "file", "path": str(tmp_path / "m.h5"), "frame": 1}))
+    assert np.allclose(initial_thickness(s2), h, atol=1e-7)
+
+
+@pytest.mark.parametrize("d, words", [
+    (small(plane={"angel_deg": 23.0}), ["plane.angel_deg", "angle_deg"]),
+    (small(numerics={"dx": 1e-3}), ["numerics.dx", "dx_m"]),
+    ({"planes": {}}, ["planes", "plane"]),
+    (small(numerics={"dx_m": -1e-3}), ["dx_m", "> 0"]),
+    (small(numerics={"dx_m": 0.0}), ["dx_m"]),
+    (small(plane={"angle_deg": 90.0}), ["angle_deg", "[0, 90)"]),
+    (small(plane={"angle_deg": -1.0}), ["angle_deg"]),
+    (small(release={"preset": "medum"}), ["preset", "medium"]),
+    (small(plane={"x_max_m": 0.032}), ["outside the domain"]),
+    (small(numerics={"dx_m": 12e-3}), ["too coarse", "cells across"]),
+    (small(plane={"x_max_m": 0.061}), ["whole number of cells", "x_max_m = 0.06"]),
+    (small(numerics={"dt_s": 0.05}), ["dt_s", "CFL"]),
+    (small(release={"shape": "box", "length_m": 0.04}), ["thickness_m"]),
+    (small(release={"height_m": -0.01}), ["height_m", "> 0"]),
+    (small(layer={"thickness": -1e-3}), ["layer.thickness"]),
+    (small(layer={"thickness": "hstp"}), ["hstop"]),
+    (small(material={"friction": "coulom"}), ["coulomb"]),
+    (small(numerics={"boundary_x": "wall"}), ["boundary_x"]),
+    (small(plane={"angle_deg": "steep"}), ["angle_deg", "number"]),
+])
+def test_bad_input_one_line(d, words):
+    with pytest.raises(InputError) as e:
+        scene_from_dict(d)
+    msg = str(e.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_fixed_dt_within_cfl_accepted():
+    s = scene_from_dict(small(numerics={"dt_s": 5e-4}))
+    assert s.numerics.dt_s == 5e-4
+
+
+def test_missing_and_bad_files(tmp_path):
+    with pytest.raises(InputError):
+        load_scene(tmp_path / "nope.toml")
+    f = tmp_path / "bad.toml"
+    f.write_text("[plane\nangle = ")
+    with pytest.raises(InputError) as e:
+        load_scene(f)
+    assert "\n" not in str(e.value)
+    with pytest.raises(InputError):
+        load_scene(SCENES / "medium_cap_23deg.toml", ["plane.angle_deg"])
+    with pytest.raises(InputError, match="planee"):
+        load_scene(SCENES / "medium_cap_23deg.toml", ["planee.angle_deg=3"])
+    with pytest.raises(InputError, match="not found"):
+        scene_from_dict(small(release={"shape": "file", "path": "x.npy"}), base_dir=tmp_path)
+    np.save(tmp_path / "wrong.npy", np.zeros((3, 3)))
+    with pytest.raises(InputError, match="shape"):
+        scene_from_dict(small(release={"shape": "file", "path": "wrong.npy"}), base_dir=tmp_path)
