@@ -1,0 +1,624 @@
+"""Camera frames from video files, image folders, image lists and multi-page TIFF stacks.
+
+Every source is read *sequentially* and *streamed*: iterating a
+:class:`FrameSource` decodes one frame at a time, so memory does not grow with
+the length of the movie. Frames come out as 2-D ``float32`` arrays of raw code
+values (colour is converted to luminance, ITU-R BT.601 weights), indexed
+``[y, x]`` like every image of the project.
+
+Sources (``open_frames(sources)``):
+
+* a video file (anything OpenCV's FFmpeg backend decodes). OpenCV's seeking
+  and frame counts are unreliable for many containers, so a video is only ever
+  read from its start, frame after frame; :attr:`FrameSource.n_frames` is
+  ``None`` for a video until it has been read to its end once;
+* a folder of images (PNG, TIFF, JPEG, BMP), or a list of image files; both
+  are sorted *numerically* by the numbers in their names (``img_2.tif`` before
+  ``img_10.tif``), not lexically, because shell globs sort lexically;
+* multi-page TIFF stacks (tifffile), alone or in a list: their pages are
+  frames, in order.
+
+Bit depth and full scale: 8-bit data has full scale 255, 16-bit data 65535.
+Many scientific cameras write 12-bit samples into 16-bit containers; when the
+first frame of a 16-bit source has no code above 4095, the source is taken as
+12-bit (full scale 4095). That guess is wrong only for a 16-bit camera whose
+first frame is very dim; pass ``bit_depth=16`` (or 12) to :func:`open_frames`
+to state it. The full scale is what saturation detection
+(:mod:`moire.defects`) compares against.
+
+Bad input raises :class:`moire.movie.InputError` with a one-line reason:
+missing files, an empty folder, an unreadable or truncated video, frames of
+another size, a reference-frame index beyond the movie, an ROI outside the
+frame.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+
+from moire.movie import InputError
+
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "FrameSource",
+    "Roi",
+    "open_frames",
+    "read_image",
+    "numeric_sort",
+    "parse_frame_range",
+    "reference_from_frames",
+    "to_gray",
+]
+
+#: File name endings read as still images (case-insensitive).
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
+_TIFF_SUFFIXES = (".tif", ".tiff")
+
+# ITU-R BT.601 luma weights, the ones OpenCV's BGR2GRAY uses.
+_LUMA_RGB = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+_DIGITS = re.compile(r"(\d+)")
+
+
+def numeric_sort(paths: Iterable[str | os.PathLike]) -> list[str]:
+    """Sort file names by their numbers, not lexically (``img_2`` before ``img_10``).
+
+    The key splits each base name into text and digit runs and compares digit
+    runs as integers, so names that differ only in their numeric suffix come
+    out in frame order whatever their zero padding.
+
+    Parameters
+    ----------
+    paths : iterable of path-like
+        File names.
+
+    Returns
+    -------
+    list of str
+        The same names, sorted.
+    """
+
+    def key(p: str) -> tuple:
+        name = os.path.basename(p)
+        parts = _DIGITS.split(name)
+        # (text, number) pairs; the number compares as an integer. The full
+        # path breaks ties so that the order is total and reproducible.
+        k = tuple((parts[i].lower(), int(parts[i + 1]) if i + 1 < len(parts) else -1)
+                  for i in range(0, len(parts), 2))
+        return (k, p)
+
+    return sorted((os.fspath(p) for p in paths), key=key)
+
+
+def to_gray(img: np.ndarray, channel_order: str = "rgb") -> np.ndarray:
+    """Convert an image to a 2-D float32 array of code values.
+
+    Parameters
+    ----------
+    img : ndarray
+        ``[y, x]`` grayscale or ``[y, x, c]`` colour (c = 3 or 4; alpha is
+        dropped), any integer or float dtype.
+    channel_order : {"rgb", "bgr"}
+        Order of the colour channels (OpenCV decodes to BGR).
+
+    Returns
+    -------
+    ndarray of float32, shape [y, x]
+        Luminance (BT.601 weights) in the input's code units.
+    """
+    a = np.asarray(img)
+    if a.ndim == 2:
+        return a.astype(np.float32, copy=False)
+    if a.ndim == 3 and a.shape[2] in (1, 3, 4):
+        if a.shape[2] == 1:
+            return a[:, :, 0].astype(np.float32)
+        w = _LUMA_RGB if channel_order == "rgb" else _LUMA_RGB[::-1]
+        return np.tensordot(a[:, :, :3].astype(np.float32), w, axes=([2], [0])).astype(np.float32)
+    raise InputError(f"cannot use an image of shape {a.shape} as a grayscale frame")
+
+
+def _read_raw(path: str) -> np.ndarray:
+    """Decode one still image to its native array (TIFF: first page)."""
+    if not os.path.isfile(path):
+        raise InputError(f"no such image file: {path}")
+    low = path.lower()
+    try:
+        if low.endswith(_TIFF_SUFFIXES):
+            import tifffile
+
+            with tifffile.TiffFile(path) as tf:
+                if not tf.pages:
+                    raise InputError(f"TIFF file has no pages: {path}")
+                page = tf.pages[0]
+                arr = page.asarray()
+                if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
+                    arr = np.moveaxis(arr, 0, -1)  # planar RGB
+                return arr
+        import cv2
+
+        arr = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+        if arr is None:
+            raise InputError(f"cannot decode image: {path}")
+        if arr.ndim == 3:
+            arr = arr[:, :, 2::-1] if arr.shape[2] >= 3 else arr  # BGR(A) -> RGB
+        return arr
+    except InputError:
+        raise
+    except Exception as exc:  # tifffile / OpenCV raise many types on corrupt files
+        raise InputError(f"cannot read image {path}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read one still image (PNG, TIFF, JPEG, BMP) as a 2-D float32 array.
+
+    Parameters
+    ----------
+    path : path-like
+        Image file. For a multi-page TIFF only the first page is read.
+
+    Returns
+    -------
+    ndarray of float32, shape [y, x]
+        Raw code values (luminance for colour images).
+
+    Raises
+    ------
+    InputError
+        Missing or undecodable file.
+    """
+    return to_gray(_read_raw(os.fspath(path)))
+
+
+def _depth_of(dtype: np.dtype, first: np.ndarray | None, bit_depth: int | None) -> tuple[int | None, float]:
+    """Bits per sample and full-scale code of a source (see the module docstring)."""
+    if bit_depth is not None:
+        if bit_depth not in (8, 10, 12, 14, 16):
+            raise InputError(f"bit depth must be 8, 10, 12, 14 or 16, got {bit_depth}")
+        return bit_depth, float(2**bit_depth - 1)
+    if dtype == np.uint8 or dtype == np.int8:
+        return 8, 255.0
+    if dtype == np.uint16 or dtype == np.int16:
+        if first is not None and first.size and int(first.max()) <= 4095:
+            return 12, 4095.0
+        return 16, 65535.0
+    if np.issubdtype(dtype, np.floating):
+        # Float images carry no code range; 1.0 is the usual normalised full scale,
+        # otherwise the first frame's maximum is the best guess available.
+        top = float(np.nanmax(first)) if first is not None and first.size else 1.0
+        return None, 1.0 if top <= 1.0 else top
+    if np.issubdtype(dtype, np.integer):
+        bits = np.iinfo(dtype).bits
+        return bits, float(np.iinfo(dtype).max)
+    raise InputError(f"unsupported sample type {dtype}")
+
+
+@dataclass(frozen=True)
+class _Item:
+    """One entry of an image sequence: a file and a page in it."""
+
+    path: str
+    page: int
+
+
+class FrameSource:
+    """A sequential, streaming source of 2-D float32 grayscale frames.
+
+    Build it with :func:`open_frames`. Iterating yields the frames in order,
+    one at a time; every iteration starts again from the first frame.
+
+    Attributes
+    ----------
+    kind : {"video", "images"}
+        How the frames are stored ("images" covers folders, lists and
+        multi-page TIFF stacks).
+    shape : tuple of int
+        ``(ny, nx)`` of every frame.
+    dtype : numpy.dtype
+        Sample type as stored (frames are always returned as float32).
+    bit_depth : int or None
+        Bits per sample (12 for 12-bit data in 16-bit containers); None for
+        float data.
+    full_scale : float
+        Largest code value the sensor can produce (saturation level).
+    fps : float or None
+        Frame rate from the video container; None for images or when the
+        container gives none.
+    n_frames : int or None
+        Number of frames; None for a video until it has been read to its end.
+    name : str
+        The source as given, for messages.
+    """
+
+    def __init__(self, kind: str, name: str, *, items: Sequence[_Item] = (), video: str | None = None,
+                 bit_depth: int | None = None, strict: bool = True) -> None:
+        self.kind = kind
+        self.name = name
+        self._items = tuple(items)
+        self._video = video
+        self._strict = strict
+        self.fps: float | None = None
+        self._claimed: int | None = None
+        first = self._first_raw()
+        self.dtype = np.dtype(first.dtype)
+        self.bit_depth, self.full_scale = _depth_of(self.dtype, first, bit_depth)
+        g = to_gray(first)
+        self.shape: tuple[int, int] = (int(g.shape[0]), int(g.shape[1]))
+        self.n_frames: int | None = len(self._items) if kind == "images" else None
+
+    # -- opening -----------------------------------------------------------------
+    def _first_raw(self) -> np.ndarray:
+        if self.kind == "images":
+            return self._page_raw(self._items[0])
+        import cv2
+
+        cap = _open_capture(self._video)
+        try:
+            if not cap.isOpened():
+                raise InputError(f"cannot open video (unreadable or not a video): {self._video}")
+            fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+            self.fps = fps if np.isfinite(fps) and 0.0 < fps < 1e6 else None
+            claimed = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+            self._claimed = claimed if claimed > 0 else None
+            ok, frame = cap.read()
+            if not ok or frame is None:
+                raise InputError(f"video has no readable frame (truncated or corrupt): {self._video}")
+            return frame[:, :, ::-1] if frame.ndim == 3 else frame
+        finally:
+            cap.release()
+
+    def _page_raw(self, item: _Item) -> np.ndarray:
+        if item.page == 0:
+            return _read_raw(item.path)
+        import tifffile
+
+        try:
+            with tifffile.TiffFile(item.path) as tf:
+                arr = tf.pages[item.page].asarray()
+        except Exception as exc:
+            raise InputError(f"cannot read page {item.page} of {item.path}: {exc}".splitlines()[0]) from None
+        if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
+            arr = np.moveaxis(arr, 0, -1)
+        return arr
+
+    # -- reading -----------------------------------------------------------------
+    def _check(self, g: np.ndarray, where: str) -> np.ndarray:
+        if g.shape != self.shape:
+            raise InputError(
+                f"frame {where} is {g.shape[1]}x{g.shape[0]} px, the first frame is "
+                f"{self.shape[1]}x{self.shape[0]} px"
+            )
+        return g
+
+    def _iter_images(self) -> Iterator[np.ndarray]:
+        # Pages of one TIFF are read through one open file handle, in order.
+        import tifffile
+
+        i = 0
+        items = self._items
+        while i < len(items):
+            it = items[i]
+            j = i
+            while j + 1 < len(items) and items[j + 1].path == it.path:
+                j += 1
+            if j == i:
+                yield self._check(to_gray(self._page_raw(it)), f"{os.path.basename(it.path)}")
+            else:
+                try:
+                    tf = tifffile.TiffFile(it.path)
+                except Exception as exc:
+                    raise InputError(f"cannot read TIFF stack {it.path}: {exc}".splitlines()[0]) from None
+                with tf:
+                    for k in range(i, j + 1):
+                        try:
+                            arr = tf.pages[items[k].page].asarray()
+                        except Exception as exc:
+                            raise InputError(
+                                f"cannot read page {items[k].page} of {it.path} (truncated?): {exc}".splitlines()[0]
+                            ) from None
+                        if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
+                            arr = np.moveaxis(arr, 0, -1)
+                        yield self._check(to_gray(arr), f"{items[k].page} of {os.path.basename(it.path)}")
+            i = j + 1
+
+    def _iter_video(self) -> Iterator[np.ndarray]:
+        cap = _open_capture(self._video)
+        if not cap.isOpened():
+            raise InputError(f"cannot open video: {self._video}")
+        n = 0
+        try:
+            while True:
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    break
+                yield self._check(to_gray(frame, "bgr"), f"{n} of {os.path.basename(self._video)}")
+                n += 1
+        finally:
+            cap.release()
+        # Frame counts in containers are estimates (from duration x fps for
+        # many formats), so only a large shortfall is called a truncation.
+        if self._strict and self._claimed is not None and n < self._claimed - max(2, int(0.05 * self._claimed)):
+            raise InputError(
+                f"video ended after {n} of the {self._claimed} frames its header announces "
+                f"(truncated or corrupt): {self._video}"
+            )
+        self.n_frames = n
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        """Yield every frame in order as a 2-D float32 array (streamed)."""
+        return self._iter_images() if self.kind == "images" else self._iter_video()
+
+    def __len__(self) -> int:
+        if self.n_frames is None:
+            raise TypeError("the number of frames of a video is known only after reading it once")
+        return self.n_frames
+
+    def frames(self, selection: slice | range | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, frame)`` for the frames a slice selects, in order.
+
+        Parameters
+        ----------
+        selection : slice or range, optional
+            Non-negative start/stop/step (step > 0); None selects every frame.
+            A video is decoded from its start up to the last selected frame
+            (sequential reading is the only reliable kind).
+
+        Yields
+        ------
+        index : int
+        frame : ndarray of float32, shape [y, x]
+        """
+        if selection is None:
+            selection = slice(None)
+        start = selection.start or 0
+        stop = selection.stop
+        step = selection.step or 1
+        if start < 0 or step <= 0 or (stop is not None and stop < 0):
+            raise InputError(f"frame selection must be non-negative and increasing, got {selection}")
+        if self.kind == "images":
+            n = len(self._items)
+            stop = n if stop is None else min(stop, n)
+            for k in range(start, stop, step):
+                it = self._items[k]
+                yield k, self._check(to_gray(self._page_raw(it)), os.path.basename(it.path))
+            return
+        for k, f in enumerate(self):
+            if stop is not None and k >= stop:
+                break
+            if k >= start and (k - start) % step == 0:
+                yield k, f
+
+    def read(self, index: int) -> np.ndarray:
+        """Return frame ``index`` (a video is decoded from its start up to it)."""
+        for _, f in self.frames(slice(index, index + 1)):
+            return f
+        raise InputError(f"frame {index} is beyond the end of {self.name} ({self._count_text()})")
+
+    def _count_text(self) -> str:
+        return f"{self.n_frames} frames" if self.n_frames is not None else "fewer frames"
+
+    def __repr__(self) -> str:
+        return (f"FrameSource(kind={self.kind!r}, name={self.name!r}, shape={self.shape}, "
+                f"bit_depth={self.bit_depth}, fps={self.fps}, n_frames={self.n_frames})")
+
+
+def _open_capture(path: str):
+    """cv2.VideoCapture with FFmpeg's own log quiet.
+
+    Decoding errors are reported by this module as one-line InputErrors; left
+    alone, FFmpeg also prints its own lines on stderr for every damaged
+    packet. The variable is read when a capture opens; a value the user set is
+    kept.
+    """
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    import cv2
+
+    return cv2.VideoCapture(path)
+
+
+def _tiff_pages(path: str) -> int:
+    import tifffile
+
+    try:
+        with tifffile.TiffFile(path) as tf:
+            return len(tf.pages)
+    except Exception as exc:
+        raise InputError(f"cannot read TIFF file {path}: {exc}".splitlines()[0]) from None
+
+
+def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit_depth: int | None = None,
+                strict: bool = True) -> FrameSource:
+    """Open camera frames for sequential, streamed reading.
+
+    Parameters
+    ----------
+    sources : path-like or sequence of path-like
+        One video file; or one folder of images; or image files and/or
+        multi-page TIFF stacks (sorted numerically by the numbers in their
+        names, pages kept in order).
+    bit_depth : int, optional
+        Bits per sample, overriding the detection (see the module docstring).
+    strict : bool
+        For videos: raise InputError when reading stops far short of the frame
+        count the container announces (a truncated file).
+
+    Returns
+    -------
+    FrameSource
+
+    Raises
+    ------
+    InputError
+        No sources, missing paths, an empty folder, a video mixed with other
+        sources, an unreadable video or image.
+    """
+    if isinstance(sources, (str, os.PathLike)):
+        sources = [sources]
+    paths = [os.fspath(s) for s in sources]
+    if not paths:
+        raise InputError("no frames given")
+    for p in paths:
+        if not os.path.exists(p):
+            raise InputError(f"no such file or folder: {p}")
+    name = paths[0] if len(paths) == 1 else f"{paths[0]} ... ({len(paths)} files)"
+
+    files: list[str] = []
+    for p in paths:
+        if os.path.isdir(p):
+            found = [str(q) for q in Path(p).iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES
+                     and not q.name.startswith(".")]
+            if not found:
+                raise InputError(f"folder holds no images ({', '.join(IMAGE_SUFFIXES)}): {p}")
+            files.extend(numeric_sort(found))
+        else:
+            files.append(p)
+
+    videos = [f for f in files if not f.lower().endswith(IMAGE_SUFFIXES)]
+    if videos:
+        if len(files) != 1:
+            raise InputError(f"a video must be given alone, got {videos[0]} among {len(files)} sources")
+        return FrameSource("video", name, video=videos[0], bit_depth=bit_depth, strict=strict)
+
+    if not any(os.path.isdir(p) for p in paths):
+        files = numeric_sort(files)
+    items: list[_Item] = []
+    for f in files:
+        n = _tiff_pages(f) if f.lower().endswith(_TIFF_SUFFIXES) else 1
+        if n == 0:
+            raise InputError(f"TIFF file has no pages: {f}")
+        items.extend(_Item(f, k) for k in range(n))
+    return FrameSource("images", name, items=items, bit_depth=bit_depth, strict=strict)
+
+
+def parse_frame_range(text: str) -> range:
+    """Parse ``"N"`` or ``"A:B"`` (B exclusive, like Python slices) into a range of frame indices.
+
+    Raises
+    ------
+    InputError
+        Not an integer or ``A:B`` with 0 <= A < B.
+    """
+    s = str(text).strip()
+    try:
+        if ":" in s:
+            a, b = s.split(":", 1)
+            r = range(int(a) if a.strip() else 0, int(b))
+        else:
+            n = int(s)
+            r = range(n, n + 1)
+    except ValueError:
+        raise InputError(f"expected a frame index N or a range A:B, got {text!r}") from None
+    if r.start < 0 or len(r) == 0:
+        raise InputError(f"frame range must satisfy 0 <= A < B, got {text!r}")
+    return r
+
+
+def reference_from_frames(source: FrameSource, indices: int | Sequence[int] | range | slice) -> np.ndarray:
+    """Average flat frames of the movie itself into a reference image.
+
+    Averaging N frames of a flat plane lowers the reference's sensor noise by
+    sqrt(N), and with it the noise the reference adds to every measured phase
+    difference (--reference-frame N, --reference-frames A:B).
+
+    Parameters
+    ----------
+    source : FrameSource
+        The movie.
+    indices : int, sequence of int, range or slice
+        Frames to average (each must exist).
+
+    Returns
+    -------
+    ndarray of float32, shape [y, x]
+        Mean of the selected frames, in code values.
+
+    Raises
+    ------
+    InputError
+        An index beyond the end of the movie, or a negative one.
+    """
+    if isinstance(indices, slice):
+        if indices.stop is None:
+            raise InputError("a reference-frame range needs an end")
+        indices = range(indices.start or 0, indices.stop, indices.step or 1)
+    if isinstance(indices, (int, np.integer)):
+        indices = [int(indices)]
+    wanted = sorted(set(int(i) for i in indices))
+    if not wanted:
+        raise InputError("no reference frames selected")
+    if wanted[0] < 0:
+        raise InputError(f"reference frame index must be >= 0, got {wanted[0]}")
+    if source.n_frames is not None and wanted[-1] >= source.n_frames:
+        raise InputError(
+            f"reference frame {wanted[-1]} is beyond the movie ({source.n_frames} frames, indices 0..{source.n_frames - 1})"
+        )
+    acc = np.zeros(source.shape, dtype=np.float64)
+    got = 0
+    want = set(wanted)
+    last = -1
+    for k, f in source.frames(slice(wanted[0], wanted[-1] + 1)):
+        last = k
+        if k in want:
+            acc += f
+            got += 1
+    if got != len(wanted):
+        raise InputError(f"reference frame {wanted[-1]} is beyond the movie (it has {last + 1} frames)")
+    return (acc / got).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Roi:
+    """A rectangular region of interest in pixels: columns x0..x1-1, rows y0..y1-1.
+
+    The corners follow Python's half-open slices, so ``--roi 0,0,NX,NY`` is the
+    whole frame.
+    """
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    @classmethod
+    def parse(cls, text: str | Sequence[int]) -> "Roi":
+        """Build from ``"X0,Y0,X1,Y1"`` or a 4-sequence (InputError if malformed)."""
+        if isinstance(text, str):
+            try:
+                vals = [int(v) for v in text.split(",")]
+            except ValueError:
+                raise InputError(f"expected an ROI X0,Y0,X1,Y1 in pixels, got {text!r}") from None
+        else:
+            vals = [int(v) for v in text]
+        if len(vals) != 4:
+            raise InputError(f"expected an ROI X0,Y0,X1,Y1 in pixels, got {text!r}")
+        return cls(*vals)
+
+    def check(self, shape: tuple[int, ...]) -> "Roi":
+        """Raise InputError unless the ROI is non-empty and inside a frame of ``shape`` = (ny, nx)."""
+        ny, nx = int(shape[-2]), int(shape[-1])
+        if not (0 <= self.x0 < self.x1 <= nx and 0 <= self.y0 < self.y1 <= ny):
+            raise InputError(
+                f"ROI {self.x0},{self.y0},{self.x1},{self.y1} is empty or outside the {nx}x{ny} px frame "
+                f"(need 0 <= X0 < X1 <= {nx}, 0 <= Y0 < Y1 <= {ny})"
+            )
+        return self
+
+    @property
+    def slices(self) -> tuple[slice, slice]:
+        """``(rows, columns)`` slices: ``frame[roi.slices]`` is the cropped frame."""
+        return slice(self.y0, self.y1), slice(self.x0, self.x1)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(ny, nx) of the cropped region."""
+        return self.y1 - self.y0, self.x1 - self.x0
+
+    def crop(self, frame: np.ndarray) -> np.ndarray:
+        """Crop the last two axes of ``frame`` (checked against its shape); returns a view."""
+        self.check(frame.shape)
+        return frame[..., self.y0:self.y1, self.x0:self.x1]
