@@ -106,14 +106,37 @@ def _run_demo(args: argparse.Namespace) -> int:
 # --- sweep ------------------------------------------------------------------------
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="parameter sweep of simulations on Dask")
-    p.add_argument("sweep", help="sweep file (TOML)")
-    p.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://HOST:8786)")
+    p.add_argument("sweep", help="sweep file (TOML): base scene + [vary] / [[cases]]")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scene value in every case")
+    p.add_argument("--threads-per-case", type=int, default=1, help="Numba threads per case (default 1)")
+    from moire.sweep import add_engine_arguments  # light: the module imports Dask only when it runs
+
+    add_engine_arguments(p)
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.set_defaults(run=_run_sweep)
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
-    raise InputError("moire sweep is not available yet")
+    from moire import sweep as sw
+
+    if args.threads_per_case < 1:
+        raise InputError(f"--threads-per-case must be at least 1, got {args.threads_per_case}")
+    plan = sw.load_sweep(args.sweep, overrides=args.set)  # every case checked before any runs
+    with sw.engine_from_args(args) as engine:
+        print(f"moire sweep: {len(plan.cases)} case(s) on {engine.description}", file=sys.stderr)
+        rows = sw.run_sweep(plan, args.output, engine, threads_per_case=args.threads_per_case,
+                            progress=not args.no_progress)
+    failed = [r for r in rows if r.get("status") != "ok"]
+    summary = {"cases": len(rows), "ok": len(rows) - len(failed), "failed": len(failed),
+               "cached": sum(bool(r.get("cached")) for r in rows),
+               "results_csv": str(sw.Path(args.output) / "results.csv")}
+    _print_json(summary)
+    if failed:
+        print(f"moire: error: {len(failed)} of {len(rows)} case(s) failed, first {failed[0]['name']}: "
+              f"{failed[0].get('error')} (see {summary['results_csv']})", file=sys.stderr)
+        return EXIT_INTERNAL
+    return EXIT_OK
 
 
 # --- bench ------------------------------------------------------------------------
