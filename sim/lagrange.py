@@ -1,0 +1,1083 @@
+"""The Lagrangian element scheme for a release on an empty plane (paper, appendix A).
+
+After Wieland, Gray & Hutter (1999) as the paper's appendix A describes it: the mass is cut
+into quadrilateral elements (35 x 35 by default) that move and deform with the flow, so dry
+ground costs nothing and the front needs no wet/dry treatment.
+
+Discretisation
+--------------
+* Nodes carry positions ``x_a`` and velocities ``u_a``; elements carry a constant volume
+  ``V_e`` and their thickness is ``h_e = V_e / A_e`` with ``A_e`` the area of the
+  straight-edged quadrilateral through the four current corner positions (appendix A, step
+  ii). The total volume is the sum of the ``V_e`` and never changes: mass is conserved
+  exactly, by construction.
+* The pressure term ``-K g cos(theta) h grad h = -grad(K g cos(theta) h^2 / 2) / 1`` of eq.
+  (3.2) is the Galerkin (bilinear finite-element) projection onto the nodal basis with a
+  lumped mass matrix: with ``p_e = K g cos(theta) h_e^2 / 2`` constant on each element, the
+  nodal force is ``F_a = sum_e p_e * integral_e grad N_a dA = sum_e p_e dA_e/dx_a`` (for a
+  straight-edged quadrilateral the integral of grad N_a is exactly the derivative of the
+  element's area with respect to the corner's position), and the lumped nodal mass is
+  ``m_a = sum_e V_e / 4`` (constant). The node's thickness gradient is then
+  ``grad h_a = -F_a / (K g cos(theta) m_a)``, the lumped projection of ``h grad h`` divided
+  by the lumped projection of ``h``. This force is exactly minus the gradient of the
+  discrete potential energy ``sum_e K g cos(theta) V_e^2 / (2 A_e)``, so the scheme
+  conserves momentum under the pressure forces and has no odd-even decoupling of the
+  element thicknesses (a point-wise gradient of a nodal reconstruction does).
+* The nodal thickness used by the friction law is the lumped (row-sum) projection of the
+  element thickness: ``h_a = sum_e V_e / sum_e A_e`` over the (up to four) elements around
+  the node, the mean thickness of the node's dual cell.
+* Free edge: outside the mesh the thickness is zero. Integrating the Galerkin pressure term
+  by parts, the boundary integral vanishes because ``h = 0`` there, and what is left is the
+  outward push ``p_e * (outward normal) * (edge length) / 2`` that an edge element exerts on
+  each of the two nodes of its free side: the pressure gradient at an edge node is the
+  drop of ``p`` from its elements' value to zero across the free edge, i.e. the thickness
+  falls from ``h_e`` to zero over the edge elements. No ghost values, no extrapolation.
+  For the output the bilinear reconstruction takes ``h = 0`` at the free-edge nodes.
+* Mesh sides that lie on the domain boundary (a box release spanning the whole width) are
+  lines of symmetry: the normal velocity is zero and the normal pressure force is taken by
+  the mirror element, which is what the finite-volume solver's zero-gradient open boundary
+  does with a state uniform along that side.
+* Time stepping: appendix A's steps i)-iii) with the force of step iii) evaluated on the
+  geometry of step i), i.e. the semi-implicit (symplectic) Euler scheme. It is written
+  here velocity-first: all forces and the friction regime come from the state at the start
+  of the step (``x^n, u^n``), then ``u^{n+1} = u^n + dt F^n`` and
+  ``x^{n+1} = x^n + dt u^{n+1}``. ``alpha = 1`` (the material derivative has no
+  profile coefficient). Fixed step, 5e-4 s by default, checked against the stability bound
+  ``dt <= min_e A_e / (d_e sqrt(K g cos(theta) h_e))`` (``d_e`` the longer diagonal), the
+  limit of the symplectic scheme for the element's gravity waves, at the start (bad input)
+  and at every step (blow-up).
+* Friction (section 3.2, ``sim.friction``): the regime is decided from the state at the start
+  of the step. A node at rest (``u^n = 0`` exactly) stays exactly at rest while the driving
+  acceleration ``|g cos(theta) (tan(theta) e_x - K grad h)|`` does not exceed
+  ``mu_start(h) g cos(theta)`` (eq. 3.7); above it, it starts with ``mu_start``. A moving node
+  gets ``mu(h, Fr)`` with ``Fr = |u^n| / sqrt(g h)`` (the paper's definition, no cos(theta)).
+  Friction shrinks the provisional velocity along its own direction and stops the node if it
+  would reverse it: it never reverses a velocity.
+* Element inversion (an element whose area turns non-positive, whose quadrilateral twists
+  into a bow-tie, or which collapses below 1e-3 of its initial area) stops the run with the
+  time and the element named (``LagrangeBlowUp``, ``one_line = True``).
+* Output: each element is cut into k x k sub-quadrilaterals along its (straight)
+  iso-parametric lines; the element's volume is shared among them in proportion to the
+  bilinear nodal thickness (zero at free-edge nodes) times their area, and each
+  sub-quadrilateral's volume is spread over the finite-volume grid cells by its exact
+  polygon-cell overlap (Sutherland-Hodgman clipping). Volume inside the domain is kept to
+  round-off; velocities are rasterised as momentum / volume.
+
+Kernels take plain arrays and numbers and know nothing of scenes, files or progress bars.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from moire.movie import InputError
+from sim.friction import G, mu_dynamic_nb, mu_start_nb
+
+__all__ = [
+    "G",
+    "LagrangeBlowUp",
+    "LagrangeMesh",
+    "mesh_rectangle",
+    "mesh_disc",
+    "element_areas",
+    "element_volumes",
+    "stability_dt",
+    "advance",
+    "rasterise",
+    "run_mesh",
+    "build_mesh",
+    "simulate_lagrange",
+]
+
+
+# Status codes returned by the stepping kernel.
+_RUNNING, _AT_REST, _INVERTED, _UNSTABLE, _NONFINITE = 0, 1, 2, 3, 4
+
+#: An element whose area falls below this fraction of its initial area has collapsed
+#: (its thickness has grown 1000-fold): reported as an inversion.
+COLLAPSE_FRACTION = 1e-3
+
+
+class LagrangeBlowUp(RuntimeError):
+    """Numerical failure of the Lagrangian scheme: element inversion or broken stability.
+
+    Attributes
+    ----------
+    one_line : bool
+        Always True: the CLI prints the message on one line and exits with status 1.
+    time_s : float
+        Simulated time at which the failure was detected, s.
+    element : tuple of int
+        (row, column) of the element in the mesh (row along y, column along x).
+    reason : str
+        ``"inverted"``, ``"collapsed"``, ``"unstable"`` or ``"non-finite"``.
+    """
+
+    one_line = True
+
+    def __init__(self, message: str, time_s: float, element: tuple[int, int], reason: str):
+        super().__init__(message)
+        self.time_s = float(time_s)
+        self.element = (int(element[0]), int(element[1]))
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class LagrangeMesh:
+    """A quadrilateral element mesh laid over a release.
+
+    Parameters
+    ----------
+    x, y : ndarray (nny, nnx)
+        Initial node positions, m (row index along y, column index along x).
+    volume : ndarray (nny - 1, nnx - 1)
+        Element volumes, m^3 (constant during the flow).
+    symmetric : tuple of 4 bool
+        Whether the mesh side lies on a line of symmetry (domain boundary) instead of being a
+        free edge, in the order (x_lo side = column 0, x_hi = last column, y_lo = row 0,
+        y_hi = last row).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    volume: np.ndarray
+    symmetric: tuple = (False, False, False, False)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) of elements."""
+        return self.volume.shape
+
+
+# ----------------------------------------------------------------------------- meshes
+def mesh_rectangle(x0: float, x1: float, y0: float, y1: float, nx: int, ny: int):
+    """Nodes of a regular nx x ny element mesh over a rectangle.
+
+    Parameters
+    ----------
+    x0, x1, y0, y1 : float
+        Rectangle bounds, m.
+    nx, ny : int
+        Elements along x and y.
+
+    Returns
+    -------
+    xn, yn : ndarray (ny + 1, nx + 1)
+        Node positions, m.
+    """
+    xs = np.linspace(x0, x1, nx + 1)
+    ys = np.linspace(y0, y1, ny + 1)
+    xn, yn = np.meshgrid(xs, ys)
+    return xn.copy(), yn.copy()
+
+
+def mesh_disc(cx: float, cy: float, radius, n: int):
+    """Nodes of an n x n element mesh over a disc (or a star-shaped footprint).
+
+    The square [-1, 1]^2 is mapped onto the unit disc by the elliptical grid map
+    ``X = u sqrt(1 - v^2/2), Y = v sqrt(1 - u^2/2)``: smooth inside (mesh lines bend gently,
+    no kinks along the diagonals, no singular centre), the four mesh corners land on the
+    circle at +-45 deg. The disc is then scaled by ``radius`` (a function of the polar
+    angle for a star-shaped footprint).
+
+    Parameters
+    ----------
+    cx, cy : float
+        Centre, m.
+    radius : float or callable
+        Disc radius in m, or ``radius(phi) -> r`` (vectorised, phi in rad) for a
+        star-shaped footprint.
+    n : int
+        Elements along each mesh direction.
+
+    Returns
+    -------
+    xn, yn : ndarray (n + 1, n + 1)
+        Node positions, m.
+    """
+    s = np.linspace(-1.0, 1.0, n + 1)
+    u, v = np.meshgrid(s, s)
+    X = u * np.sqrt(1.0 - 0.5 * v * v)
+    Y = v * np.sqrt(1.0 - 0.5 * u * u)
+    if callable(radius):
+        r = radius(np.arctan2(Y, X))
+    else:
+        r = float(radius)
+    return cx + r * X, cy + r * Y
+
+
+@njit(cache=True)
+def _quad_area(x0, y0, x1, y1, x2, y2, x3, y3):
+    # Shoelace for a quadrilateral with corners 0-1-2-3 counter-clockwise: half the cross
+    # product of the diagonals.
+    return 0.5 * ((x2 - x0) * (y3 - y1) - (x3 - x1) * (y2 - y0))
+
+
+@njit(cache=True)
+def element_areas(xn, yn):
+    """Signed areas of the straight-edged quadrilateral elements.
+
+    Parameters
+    ----------
+    xn, yn : ndarray (nny, nnx)
+        Node positions, m.
+
+    Returns
+    -------
+    ndarray (nny - 1, nnx - 1)
+        Areas, m^2 (positive for counter-clockwise corners (j,i), (j,i+1), (j+1,i+1), (j+1,i)).
+    """
+    ny, nx = xn.shape[0] - 1, xn.shape[1] - 1
+    a = np.empty((ny, nx))
+    for j in range(ny):
+        for i in range(nx):
+            a[j, i] = _quad_area(xn[j, i], yn[j, i], xn[j, i + 1], yn[j, i + 1],
+                                 xn[j + 1, i + 1], yn[j + 1, i + 1], xn[j + 1, i], yn[j + 1, i])
+    return a
+
+
+def _gauss(order: int):
+    g, w = np.polynomial.legendre.leggauss(order)
+    return g, w
+
+
+def element_volumes(xn: np.ndarray, yn: np.ndarray, thickness_at, order: int = 6) -> np.ndarray:
+    """Volumes of the elements under a thickness field, by Gauss quadrature.
+
+    The element is the bilinear image of the reference square; the integral of ``h0`` over it
+    uses ``order x order`` Gauss-Legendre points with the bilinear Jacobian.
+
+    Parameters
+    ----------
+    xn, yn : ndarray (nny, nnx)
+        Node positions, m.
+    thickness_at : callable
+        ``thickness_at(X, Y) -> h`` in m at arbitrary points (vectorised).
+    order : int
+        Gauss points per direction.
+
+    Returns
+    -------
+    ndarray (nny - 1, nnx - 1)
+        Element volumes, m^3.
+    """
+    g, w = _gauss(order)
+    # corners: 0 (j,i), 1 (j,i+1), 2 (j+1,i+1), 3 (j+1,i)
+    cx = np.stack([xn[:-1, :-1], xn[:-1, 1:], xn[1:, 1:], xn[1:, :-1]], axis=-1)
+    cy = np.stack([yn[:-1, :-1], yn[:-1, 1:], yn[1:, 1:], yn[1:, :-1]], axis=-1)
+    vol = np.zeros((xn.shape[0] - 1, xn.shape[1] - 1))
+    xis = np.array([-1.0, 1.0, 1.0, -1.0])
+    etas = np.array([-1.0, -1.0, 1.0, 1.0])
+    for a, wa in zip(g, w):
+        for b, wb in zip(g, w):
+            N = 0.25 * (1 + xis * a) * (1 + etas * b)
+            dNdxi = 0.25 * xis * (1 + etas * b)
+            dNdeta = 0.25 * etas * (1 + xis * a)
+            X = cx @ N
+            Y = cy @ N
+            J = (cx @ dNdxi) * (cy @ dNdeta) - (cx @ dNdeta) * (cy @ dNdxi)
+            vol += wa * wb * np.asarray(thickness_at(X, Y), dtype=np.float64) * J
+    return vol
+
+
+@njit(cache=True)
+def _stability_dt(xn, yn, vol, c2):
+    # dt_max = min_e A_e / (d_e sqrt(c2 h_e)), c2 = K g cos(theta); d_e the longer diagonal.
+    ny, nx = vol.shape
+    best = np.inf
+    bj, bi = -1, -1
+    for j in range(ny):
+        for i in range(nx):
+            x0, y0 = xn[j, i], yn[j, i]
+            x1, y1 = xn[j, i + 1], yn[j, i + 1]
+            x2, y2 = xn[j + 1, i + 1], yn[j + 1, i + 1]
+            x3, y3 = xn[j + 1, i], yn[j + 1, i]
+            a = _quad_area(x0, y0, x1, y1, x2, y2, x3, y3)
+            if a <= 0.0 or vol[j, i] <= 0.0:
+                continue
+            d = max(math.hypot(x2 - x0, y2 - y0), math.hypot(x3 - x1, y3 - y1))
+            c = math.sqrt(c2 * vol[j, i] / a)
+            dt = a / (d * c)
+            if dt < best:
+                best = dt
+                bj, bi = j, i
+    return best, bj, bi
+
+
+def stability_dt(xn, yn, volume, angle_rad: float, K: float = 1.0, g: float = G):
+    """The largest stable time step of the current mesh.
+
+    ``dt <= min_e A_e / (d_e sqrt(K g cos(theta) h_e))``: the symplectic Euler limit
+    ``omega dt <= 2`` for the fastest gravity wave an element carries (``d_e`` its longer
+    diagonal, ``h_e = V_e / A_e``).
+
+    Parameters
+    ----------
+    xn, yn : ndarray (nny, nnx)
+        Node positions, m.
+    volume : ndarray (nny - 1, nnx - 1)
+        Element volumes, m^3.
+    angle_rad : float
+        Plane inclination, rad.
+    K : float
+        Earth-pressure coefficient.
+    g : float
+        Gravity, m/s^2.
+
+    Returns
+    -------
+    dt_max : float
+        s.
+    element : tuple of int
+        (row, column) of the element that sets it.
+    """
+    dt, j, i = _stability_dt(np.ascontiguousarray(xn, dtype=np.float64),
+                             np.ascontiguousarray(yn, dtype=np.float64),
+                             np.ascontiguousarray(volume, dtype=np.float64),
+                             K * g * math.cos(angle_rad))
+    return float(dt), (int(j), int(i))
+
+
+# ----------------------------------------------------------------------------- stepping
+@njit(cache=True)
+def _corner_test(xa, ya, xb, yb, xc, yc):
+    # cross product (b - a) x (c - a) at corner a between its neighbours b (next) and c (prev)
+    return (xb - xa) * (yc - ya) - (yb - ya) * (xc - xa)
+
+
+@njit(cache=True)
+def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_steps, stop_at_rest):
+    """Advance the element mesh by up to ``n_steps`` explicit steps, in place.
+
+    Parameters
+    ----------
+    xn, yn : ndarray (nny, nnx)
+        Node positions, m (updated in place).
+    un, vn : ndarray (nny, nnx)
+        Node velocities along x (downslope) and y, m/s (updated in place).
+    vol : ndarray (nny - 1, nnx - 1)
+        Element volumes, m^3 (constant).
+    area0 : ndarray (nny - 1, nnx - 1)
+        Initial element areas, m^2 (collapse test).
+    mass : ndarray (nny, nnx)
+        Lumped nodal volumes ``sum_e V_e / 4``, m^3.
+    sym : ndarray of 4 int
+        1 where a mesh side is a line of symmetry: (column 0, last column, row 0, last row).
+    fric : ndarray
+        Friction parameters of ``sim.friction.friction_params``.
+    angle_rad, K, g, dt : float
+        Inclination (rad), pressure coefficient, gravity (m/s^2), time step (s).
+    n_steps : int
+        Steps to take.
+    stop_at_rest : bool
+        Return as soon as every node is at rest after a step.
+
+    Returns
+    -------
+    status : int
+        0 ran all steps, 1 every node at rest, 2 element inverted or collapsed,
+        3 stability bound broken, 4 non-finite velocity.
+    steps : int
+        Steps completed (the failure, if any, was detected at the start of step ``steps``).
+    ej, ei : int
+        Element (row, column) of a failure, -1 otherwise.
+    """
+    nny, nnx = xn.shape
+    ney, nex = nny - 1, nnx - 1
+    gc = g * math.cos(angle_rad)
+    gs = g * math.sin(angle_rad)
+    c2 = K * gc
+    fx = np.empty((nny, nnx))
+    fy = np.empty((nny, nnx))
+    anode = np.empty((nny, nnx))
+    for step in range(n_steps):
+        fx[:, :] = 0.0
+        fy[:, :] = 0.0
+        anode[:, :] = 0.0
+        # --- element pass: areas, thickness, validity, stability, pressure forces --------
+        for j in range(ney):
+            for i in range(nex):
+                x0 = xn[j, i]
+                y0 = yn[j, i]
+                x1 = xn[j, i + 1]
+                y1 = yn[j, i + 1]
+                x2 = xn[j + 1, i + 1]
+                y2 = yn[j + 1, i + 1]
+                x3 = xn[j + 1, i]
+                y3 = yn[j + 1, i]
+                a = 0.5 * ((x2 - x0) * (y3 - y1) - (x3 - x1) * (y2 - y0))
+                if not (a > COLLAPSE_FRACTION * area0[j, i]):
+                    return _INVERTED, step, j, i
+                # a bow-tie has two re-entrant corners; one (a dart) keeps a valid area
+                neg = 0
+                if _corner_test(x0, y0, x1, y1, x3, y3) <= 0.0:
+                    neg += 1
+                if _corner_test(x1, y1, x2, y2, x0, y0) <= 0.0:
+                    neg += 1
+                if _corner_test(x2, y2, x3, y3, x1, y1) <= 0.0:
+                    neg += 1
+                if _corner_test(x3, y3, x0, y0, x2, y2) <= 0.0:
+                    neg += 1
+                if neg >= 2:
+                    return _INVERTED, step, j, i
+                h = vol[j, i] / a
+                d = max(math.hypot(x2 - x0, y2 - y0), math.hypot(x3 - x1, y3 - y1))
+                if dt * d * math.sqrt(c2 * h) > a:
+                    return _UNSTABLE, step, j, i
+                # nodal force p_e dA_e/dx_a (Galerkin pressure term), p = K g cos h^2 / 2
+                p = 0.5 * c2 * h * h
+                fx[j, i] += p * 0.5 * (y1 - y3)
+                fy[j, i] += p * 0.5 * (x3 - x1)
+                fx[j, i + 1] += p * 0.5 * (y2 - y0)
+                fy[j, i + 1] += p * 0.5 * (x0 - x2)
+                fx[j + 1, i + 1] += p * 0.5 * (y3 - y1)
+                fy[j + 1, i + 1] += p * 0.5 * (x1 - x3)
+                fx[j + 1, i] += p * 0.5 * (y0 - y2)
+                fy[j + 1, i] += p * 0.5 * (x2 - x0)
+                q = 0.25 * a
+                anode[j, i] += q
+                anode[j, i + 1] += q
+                anode[j + 1, i + 1] += q
+                anode[j + 1, i] += q
+        # --- node pass: gravity + pressure, friction (regime from the start of the step) ---
+        moving = 0
+        for j in range(nny):
+            for i in range(nnx):
+                m = mass[j, i]
+                hn = m / anode[j, i]  # lumped nodal thickness
+                ax = gs + fx[j, i] / m
+                ay = fy[j, i] / m
+                symx = (i == 0 and sym[0] != 0) or (i == nex and sym[1] != 0)
+                symy = (j == 0 and sym[2] != 0) or (j == ney and sym[3] != 0)
+                if symx:
+                    ax = 0.0
+                if symy:
+                    ay = 0.0
+                u0 = un[j, i]
+                v0 = vn[j, i]
+                if u0 == 0.0 and v0 == 0.0:
+                    # Fr = 0 (eq. 3.7): friction balances the driving force up to mu_start
+                    drive = math.hypot(ax, ay)
+                    fmax = mu_start_nb(hn, fric) * gc
+                    if drive <= fmax:
+                        continue
+                    s = dt * (drive - fmax) / drive
+                    un[j, i] = ax * s
+                    vn[j, i] = ay * s
+                else:
+                    speed0 = math.hypot(u0, v0)
+                    fr = speed0 / math.sqrt(g * hn)  # the paper's Fr, no cos(theta)
+                    f = mu_dynamic_nb(hn, fr, fric) * gc
+                    us = u0 + dt * ax
+                    vs = v0 + dt * ay
+                    sp = math.hypot(us, vs)
+                    if sp <= dt * f:
+                        un[j, i] = 0.0  # friction stops the node, never reverses it
+                        vn[j, i] = 0.0
+                        continue
+                    s = 1.0 - dt * f / sp
+                    un[j, i] = us * s
+                    vn[j, i] = vs * s
+                if symx:
+                    un[j, i] = 0.0
+                if symy:
+                    vn[j, i] = 0.0
+                if not (math.isfinite(un[j, i]) and math.isfinite(vn[j, i])):
+                    jj = min(j, ney - 1)
+                    ii = min(i, nex - 1)
+                    return _NONFINITE, step, jj, ii
+                if un[j, i] != 0.0 or vn[j, i] != 0.0:
+                    moving += 1
+        # --- move the nodes with the new velocities (symplectic Euler) ---------------------
+        for j in range(nny):
+            for i in range(nnx):
+                xn[j, i] += dt * un[j, i]
+                yn[j, i] += dt * vn[j, i]
+        if stop_at_rest and moving == 0:
+            return _AT_REST, step + 1, -1, -1
+    return _RUNNING, n_steps, -1, -1
+
+
+def nodal_mass(volume: np.ndarray) -> np.ndarray:
+    """Lumped nodal volumes ``m_a = sum_e V_e / 4`` over the elements around each node, m^3."""
+    ny, nx = volume.shape
+    m = np.zeros((ny + 1, nx + 1))
+    q = 0.25 * volume
+    m[:-1, :-1] += q
+    m[:-1, 1:] += q
+    m[1:, 1:] += q
+    m[1:, :-1] += q
+    return m
+
+
+# ----------------------------------------------------------------------------- output
+@njit(cache=True)
+def _clip_area(px, py, n, xlo, xhi, ylo, yhi, bx, by, cx, cy):
+    # Area of polygon (px, py)[:n] clipped to the rectangle [xlo, xhi] x [ylo, yhi]
+    # (Sutherland-Hodgman against four half-planes; the rectangle is convex, so the area of
+    # the clipped polygon is exact even where the clip leaves degenerate edges).
+    # bx, by, cx, cy: scratch buffers of length >= 16.
+    m = n
+    for k in range(m):
+        bx[k] = px[k]
+        by[k] = py[k]
+    for side in range(4):
+        if m == 0:
+            return 0.0
+        cnt = 0
+        for k in range(m):
+            ax_, ay_ = bx[k], by[k]
+            qx, qy = bx[(k + 1) % m], by[(k + 1) % m]
+            if side == 0:
+                da, dq = ax_ - xlo, qx - xlo
+            elif side == 1:
+                da, dq = xhi - ax_, xhi - qx
+            elif side == 2:
+                da, dq = ay_ - ylo, qy - ylo
+            else:
+                da, dq = yhi - ay_, yhi - qy
+            ina = da >= 0.0
+            inq = dq >= 0.0
+            if ina:
+                cx[cnt] = ax_
+                cy[cnt] = ay_
+                cnt += 1
+            if ina != inq:
+                t = da / (da - dq)
+                cx[cnt] = ax_ + t * (qx - ax_)
+                cy[cnt] = ay_ + t * (qy - ay_)
+                cnt += 1
+        m = cnt
+        for k in range(m):
+            bx[k] = cx[k]
+            by[k] = cy[k]
+    area = 0.0
+    for k in range(m):
+        k1 = (k + 1) % m
+        area += bx[k] * by[k1] - bx[k1] * by[k]
+    return 0.5 * area
+
+
+@njit(cache=True)
+def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
+    h = np.zeros((ny, nx))
+    mx = np.zeros((ny, nx))
+    my = np.zeros((ny, nx))
+    ney, nex = vol.shape
+    px = np.empty(4)
+    py = np.empty(4)
+    bx = np.empty(16)
+    by = np.empty(16)
+    cx = np.empty(16)
+    cy = np.empty(16)
+    for j in range(ney):
+        for i in range(nex):
+            X = (xn[j, i], xn[j, i + 1], xn[j + 1, i + 1], xn[j + 1, i])
+            Y = (yn[j, i], yn[j, i + 1], yn[j + 1, i + 1], yn[j + 1, i])
+            H = (hnode[j, i], hnode[j, i + 1], hnode[j + 1, i + 1], hnode[j + 1, i])
+            U = (un[j, i], un[j, i + 1], un[j + 1, i + 1], un[j + 1, i])
+            V = (vn[j, i], vn[j, i + 1], vn[j + 1, i + 1], vn[j + 1, i])
+            side = 0.0
+            for k in range(4):
+                k1 = (k + 1) % 4
+                side = max(side, math.hypot(X[k1] - X[k], Y[k1] - Y[k]))
+            ns = min(max_sub, max(1, int(math.ceil(side / dx))))
+            # pass 1: weights of the sub-quads (bilinear nodal thickness at the centre x area)
+            wsum = 0.0
+            asum = 0.0
+            for b in range(ns):
+                for a in range(ns):
+                    s0 = a / ns
+                    s1 = (a + 1) / ns
+                    t0 = b / ns
+                    t1 = (b + 1) / ns
+                    _subquad(X, Y, s0, s1, t0, t1, px, py)
+                    ar = 0.5 * ((px[2] - px[0]) * (py[3] - py[1]) - (px[3] - px[1]) * (py[2] - py[0]))
+                    sc = 0.5 * (s0 + s1)
+                    tc = 0.5 * (t0 + t1)
+                    hc = ((1 - sc) * (1 - tc) * H[0] + sc * (1 - tc) * H[1] + sc * tc * H[2]
+                          + (1 - sc) * tc * H[3])
+                    wsum += hc * ar
+                    asum += ar
+            # pass 2: share the element's volume and spread each share by exact overlap
+            for b in range(ns):
+                for a in range(ns):
+                    s0 = a / ns
+                    s1 = (a + 1) / ns
+                    t0 = b / ns
+                    t1 = (b + 1) / ns
+                    _subquad(X, Y, s0, s1, t0, t1, px, py)
+                    ar = 0.5 * ((px[2] - px[0]) * (py[3] - py[1]) - (px[3] - px[1]) * (py[2] - py[0]))
+                    if ar <= 0.0:
+                        continue
+                    sc = 0.5 * (s0 + s1)
+                    tc = 0.5 * (t0 + t1)
+                    w00 = (1 - sc) * (1 - tc)
+                    w10 = sc * (1 - tc)
+                    w11 = sc * tc
+                    w01 = (1 - sc) * tc
+                    if wsum > 0.0:
+                        hc = w00 * H[0] + w10 * H[1] + w11 * H[2] + w01 * H[3]
+                        vsub = vol[j, i] * hc * ar / wsum
+                    else:
+                        vsub = vol[j, i] * ar / asum
+                    if vsub == 0.0:
+                        continue
+                    uc = w00 * U[0] + w10 * U[1] + w11 * U[2] + w01 * U[3]
+                    vc = w00 * V[0] + w10 * V[1] + w11 * V[2] + w01 * V[3]
+                    xmin = min(min(px[0], px[1]), min(px[2], px[3]))
+                    xmax = max(max(px[0], px[1]), max(px[2], px[3]))
+                    ymin = min(min(py[0], py[1]), min(py[2], py[3]))
+                    ymax = max(max(py[0], py[1]), max(py[2], py[3]))
+                    i0 = int(math.floor((xmin - xe0) / dx))
+                    i1 = int(math.floor((xmax - xe0) / dx))
+                    j0 = int(math.floor((ymin - ye0) / dx))
+                    j1 = int(math.floor((ymax - ye0) / dx))
+                    if i0 == i1 and j0 == j1:
+                        if 0 <= i0 < nx and 0 <= j0 < ny:
+                            h[j0, i0] += vsub
+                            mx[j0, i0] += vsub * uc
+                            my[j0, i0] += vsub * vc
+                        continue
+                    for jj in range(max(j0, 0), min(j1, ny - 1) + 1):
+                        ylo = ye0 + jj * dx
+                        for ii in range(max(i0, 0), min(i1, nx - 1) + 1):
+                            xlo = xe0 + ii * dx
+                            ov = _clip_area(px, py, 4, xlo, xlo + dx, ylo, ylo + dx, bx, by, cx, cy)
+                            if ov > 0.0:
+                                dv = vsub * ov / ar
+                                h[jj, ii] += dv
+                                mx[jj, ii] += dv * uc
+                                my[jj, ii] += dv * vc
+    cell = dx * dx
+    for jj in range(ny):
+        for ii in range(nx):
+            if h[jj, ii] > 0.0:
+                mx[jj, ii] /= h[jj, ii]
+                my[jj, ii] /= h[jj, ii]
+            h[jj, ii] /= cell
+    return h, mx, my
+
+
+@njit(cache=True)
+def _subquad(X, Y, s0, s1, t0, t1, px, py):
+    # corners of the sub-quadrilateral [s0, s1] x [t0, t1] of the bilinear map (its edges lie
+    # on iso-parametric lines, which are straight for a bilinear map: the sub-quads tile the
+    # element exactly)
+    ss = (s0, s1, s1, s0)
+    tt = (t0, t0, t1, t1)
+    for k in range(4):
+        s = ss[k]
+        t = tt[k]
+        px[k] = (1 - s) * (1 - t) * X[0] + s * (1 - t) * X[1] + s * t * X[2] + (1 - s) * t * X[3]
+        py[k] = (1 - s) * (1 - t) * Y[0] + s * (1 - t) * Y[1] + s * t * Y[2] + (1 - s) * t * Y[3]
+
+
+def reconstruction_thickness(xn, yn, volume, symmetric=(False, False, False, False)) -> np.ndarray:
+    """Nodal thickness of the output's bilinear reconstruction, m.
+
+    The lumped projection ``sum_e V_e / sum_e A_e`` at interior nodes and on lines of
+    symmetry; zero at the nodes of a free edge (the mass ends there).
+
+    Parameters
+    ----------
+    xn, yn : ndarray (nny, nnx)
+        Node positions, m.
+    volume : ndarray (nny - 1, nnx - 1)
+        Element volumes, m^3.
+    symmetric : tuple of 4 bool
+        As in :class:`LagrangeMesh`.
+
+    Returns
+    -------
+    ndarray (nny, nnx)
+    """
+    a = element_areas(np.ascontiguousarray(xn), np.ascontiguousarray(yn))
+    hn = nodal_mass(volume) / nodal_mass(a)
+    free = np.zeros(hn.shape, dtype=bool)
+    if not symmetric[0]:
+        free[:, 0] = True
+    if not symmetric[1]:
+        free[:, -1] = True
+    if not symmetric[2]:
+        free[0, :] = True
+    if not symmetric[3]:
+        free[-1, :] = True
+    # a corner node between a free side and a line of symmetry is on the free edge
+    hn[free] = 0.0
+    return hn
+
+
+def rasterise(xn, yn, un, vn, volume, x, y, symmetric=(False, False, False, False), max_sub: int = 64):
+    """Element field -> thickness and velocity on a regular grid, conserving volume.
+
+    Parameters
+    ----------
+    xn, yn : ndarray (nny, nnx)
+        Node positions, m.
+    un, vn : ndarray (nny, nnx)
+        Node velocities, m/s.
+    volume : ndarray (nny - 1, nnx - 1)
+        Element volumes, m^3.
+    x, y : ndarray
+        Cell-centre coordinates of the grid, m (square cells).
+    symmetric : tuple of 4 bool
+        Mesh sides on lines of symmetry (see :class:`LagrangeMesh`).
+    max_sub : int
+        Cap on the sub-quadrilaterals per element side.
+
+    Returns
+    -------
+    h : ndarray (ny, nx)
+        Thickness, m; ``h.sum() * dx**2`` equals the volume of the elements inside the grid
+        to round-off.
+    u, v : ndarray (ny, nx)
+        Velocities, m/s (volume-weighted means; 0 where dry).
+    """
+    dx = float(x[1] - x[0])
+    hn = reconstruction_thickness(xn, yn, volume, symmetric)
+    return _rasterise(np.ascontiguousarray(xn, dtype=np.float64), np.ascontiguousarray(yn, dtype=np.float64),
+                      np.ascontiguousarray(un, dtype=np.float64), np.ascontiguousarray(vn, dtype=np.float64),
+                      np.ascontiguousarray(volume, dtype=np.float64), hn,
+                      float(x[0]) - 0.5 * dx, float(y[0]) - 0.5 * dx, dx, len(x), len(y), int(max_sub))
+
+
+# ----------------------------------------------------------------------------- driver
+_FAIL_WORDS = {_INVERTED: "inverted", _UNSTABLE: "unstable", _NONFINITE: "non-finite"}
+
+
+def _failure(status, t, ej, ei, xn, yn, vol, area0, dt, angle_rad, K):
+    """The exception of a failed step, naming the time, the element and where it is."""
+    xc = 0.25 * (xn[ej, ei] + xn[ej, ei + 1] + xn[ej + 1, ei + 1] + xn[ej + 1, ei])
+    yc = 0.25 * (yn[ej, ei] + yn[ej, ei + 1] + yn[ej + 1, ei + 1] + yn[ej + 1, ei])
+    a = float(element_areas(np.ascontiguousarray(xn[ej:ej + 2, ei:ei + 2]),
+                            np.ascontiguousarray(yn[ej:ej + 2, ei:ei + 2]))[0, 0])
+    where = f"element (row {ej}, column {ei}) at x = {xc:.4g} m, y = {yc:.4g} m"
+    if status == _INVERTED:
+        reason = "collapsed" if a > 0 else "inverted"
+        msg = (f"Lagrangian scheme: element {reason} at t = {t:.4f} s: {where}, area {a:.3g} m^2 "
+               f"(initially {area0[ej, ei]:.3g} m^2); the mesh cannot follow this flow")
+    elif status == _UNSTABLE:
+        reason = "unstable"
+        bound, _ = stability_dt(xn, yn, vol, angle_rad, K)
+        msg = (f"Lagrangian scheme: time step {dt:g} s broke the stability bound at t = {t:.4f} s "
+               f"({bound:.3g} s for {where}); use a smaller numerics.lagrange_dt_s")
+    else:
+        reason = "non-finite"
+        msg = f"Lagrangian scheme: non-finite velocity at t = {t:.4f} s near {where}"
+    return LagrangeBlowUp(msg, t, (ej, ei), reason)
+
+
+def _call_progress(progress, t, t_end):
+    if progress is None:
+        return
+    if hasattr(progress, "update") and hasattr(progress, "n"):
+        # a tqdm bar counting simulated seconds
+        progress.update(max(0.0, min(t, t_end) - progress.n))
+    else:
+        progress(t)
+
+
+def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray, dt: float,
+             t_end: float, x: np.ndarray | None = None, y: np.ndarray | None = None,
+             output_every: float | None = None, stop_at_rest: bool = True, writer=None,
+             progress=None, g: float = G) -> dict:
+    """Run the element scheme from rest until ``t_end`` or rest.
+
+    Parameters
+    ----------
+    mesh : LagrangeMesh
+        Initial mesh (nodes at rest).
+    angle_rad : float
+        Plane inclination, rad.
+    K : float
+        Pressure coefficient.
+    fric : ndarray
+        ``sim.friction.friction_params(material)``.
+    dt : float
+        Time step, s.
+    t_end : float
+        End time, s.
+    x, y : ndarray, optional
+        Cell centres of the output grid, m. Without them no frames are made.
+    output_every : float, optional
+        Interval between frames, s.
+    stop_at_rest : bool
+        End when every node is at rest.
+    writer : object, optional
+        ``writer.append(t, h, velocity_x=u, velocity_y=v)`` receives the frames; without
+        one the frames are returned.
+    progress : callable or tqdm, optional
+        Told the simulated time.
+    g : float
+        Gravity, m/s^2.
+
+    Returns
+    -------
+    dict
+        ``xn, yn, un, vn`` (final nodes), ``t`` (final time, s), ``time_to_rest_s``
+        (None if not at rest), ``steps``, ``frames`` (list of (t, h, u, v) when no writer),
+        ``compile_s`` (time of the first call, including Numba compilation, s).
+
+    Raises
+    ------
+    LagrangeBlowUp
+        Element inversion or collapse, broken stability bound, non-finite velocity.
+    """
+    xn = np.array(mesh.x, dtype=np.float64, order="C")
+    yn = np.array(mesh.y, dtype=np.float64, order="C")
+    un = np.zeros_like(xn)
+    vn = np.zeros_like(xn)
+    vol = np.ascontiguousarray(mesh.volume, dtype=np.float64)
+    area0 = element_areas(xn, yn)
+    mass = nodal_mass(vol)
+    sym = np.array([1 if s else 0 for s in mesh.symmetric], dtype=np.int64)
+    fric = np.ascontiguousarray(fric, dtype=np.float64)
+    n_total = int(math.floor(t_end / dt + 1e-9))
+    frames = []
+    make_frames = x is not None and y is not None
+    every = None
+    if make_frames:
+        every = max(1, int(round((output_every if output_every else t_end) / dt)))
+
+    def emit(t):
+        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
+        if writer is not None:
+            writer.append(t, h, velocity_x=u, velocity_y=v)
+        else:
+            frames.append((t, h, u, v))
+        return h, u, v
+
+    last = None
+    if make_frames:
+        last = emit(0.0)
+    step = 0
+    rest_t = None
+    compile_s = 0.0
+    chunk = every if make_frames else max(1, min(n_total, 2000))
+    first = True
+    while step < n_total:
+        n = min(chunk - (step % chunk), n_total - step)
+        t0 = _time.perf_counter()
+        status, done, ej, ei = advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt,
+                                       n, stop_at_rest)
+        if first:
+            compile_s = _time.perf_counter() - t0
+            first = False
+        if status in _FAIL_WORDS:
+            raise _failure(status, (step + done) * dt, ej, ei, xn, yn, vol, area0, dt, angle_rad, K)
+        step += done
+        t = step * dt
+        _call_progress(progress, t, t_end)
+        if status == _AT_REST:
+            rest_t = t
+            break
+        if make_frames and step % every == 0:
+            last = emit(t)
+    t = step * dt
+    if make_frames and (step % every != 0 or rest_t is not None):
+        last = emit(t)
+    out = dict(xn=xn, yn=yn, un=un, vn=vn, t=t, time_to_rest_s=rest_t, steps=step, frames=frames,
+               compile_s=compile_s, volume=vol, symmetric=mesh.symmetric)
+    if last is not None:
+        out["h"], out["u"], out["v"] = last
+    return out
+
+
+# ----------------------------------------------------------------------------- scenes
+def _n_elements(scene) -> tuple[int, int]:
+    n = scene.numerics.n_elements
+    if isinstance(n, (tuple, list)):
+        return int(n[0]), int(n[1])
+    return int(n), int(n)
+
+
+def check_lagrange_scene(scene) -> None:
+    """Refuse, with a one-line reason, a scene the Lagrangian scheme cannot run.
+
+    Raises
+    ------
+    InputError
+        No release, a layer on the plane, alpha != 1, periodic boundaries that the mass
+        would wrap through, a file release that reaches the domain boundary.
+    """
+    from sim.scene import layer_thickness, release_bbox
+
+    rel, p, num = scene.release, scene.plane, scene.numerics
+    if rel.shape == "none":
+        raise InputError("the Lagrangian scheme meshes a released mass and release.shape = 'none' has none "
+                         "(use numerics.scheme = 'godunov')")
+    if layer_thickness(scene) > 0:
+        raise InputError(f"the Lagrangian scheme cannot carry a layer on the plane (layer.thickness = "
+                         f"{scene.layer.thickness!r}): use numerics.scheme = 'godunov' or 'auto'")
+    if scene.model.alpha != 1.0:
+        raise InputError(f"the Lagrangian scheme implies alpha = 1 (model.alpha = {scene.model.alpha:g}): "
+                         f"use numerics.scheme = 'godunov' for other velocity profiles")
+    x0, x1, y0, y1 = release_bbox(scene)
+    tol = 1e-9 * max(p.x_max_m - p.x_min_m, p.y_max_m - p.y_min_m)
+    full_width = y0 <= p.y_min_m + tol and y1 >= p.y_max_m - tol
+    if rel.shape == "file":
+        touches = (x0 <= p.x_min_m + tol or x1 >= p.x_max_m - tol or y0 <= p.y_min_m + tol
+                   or y1 >= p.y_max_m - tol)
+        if touches:
+            raise InputError(
+                f"the file release reaches the domain boundary ({x0:.4g}..{x1:.4g} m along x, {y0:.4g}..{y1:.4g} m "
+                f"along y): the Lagrangian scheme needs a mass with a free edge all round (use numerics.scheme = "
+                f"'godunov')")
+    if num.boundary_x == "periodic":
+        raise InputError("numerics.boundary_x = 'periodic' would wrap the mass downslope, which the Lagrangian "
+                         "mesh cannot do: use numerics.scheme = 'godunov'")
+    if num.boundary_y == "periodic" and not (rel.shape == "box" and full_width):
+        raise InputError("numerics.boundary_y = 'periodic' with a release that does not span the width: the "
+                         "Lagrangian mesh cannot wrap across; use numerics.scheme = 'godunov'")
+
+
+def _star_radius(scene, cx: float, cy: float, n_rays: int):
+    """Radius of a star-shaped file footprint about (cx, cy) as a function of angle."""
+    from sim.scene import release_thickness_at
+
+    p = scene.plane
+    dx = scene.numerics.dx_m
+    rmax = math.hypot(p.x_max_m - p.x_min_m, p.y_max_m - p.y_min_m)
+    r = np.arange(1, int(rmax / (0.25 * dx)) + 1) * (0.25 * dx)
+    phi = np.linspace(0.0, 2 * np.pi, n_rays, endpoint=False)
+    X = cx + np.cos(phi)[:, None] * r[None, :]
+    Y = cy + np.sin(phi)[:, None] * r[None, :]
+    inside = (X >= p.x_min_m) & (X <= p.x_max_m) & (Y >= p.y_min_m) & (Y <= p.y_max_m)
+    h = np.where(inside, release_thickness_at(scene, X, Y), 0.0) > 0
+    radius = np.empty(n_rays)
+    for k in range(n_rays):
+        pos = np.flatnonzero(h[k])
+        if pos.size == 0:
+            raise InputError(f"the file release has no thickness along a ray from its centroid "
+                             f"({cx:.4g}, {cy:.4g}) m: it is not star-shaped, the Lagrangian scheme cannot mesh it")
+        last = pos[-1]
+        if not h[k, :last + 1].all():
+            raise InputError(f"the file release is not star-shaped about its centroid ({cx:.4g}, {cy:.4g}) m "
+                             f"(a gap along the ray at {np.degrees(phi[k]):.0f} deg): the Lagrangian scheme "
+                             f"cannot mesh it (use numerics.scheme = 'godunov')")
+        radius[k] = r[last]
+
+    def radius_fn(ph):
+        return np.interp(np.mod(ph, 2 * np.pi), np.append(phi, 2 * np.pi), np.append(radius, radius[0]))
+
+    return radius_fn
+
+
+def build_mesh(scene) -> LagrangeMesh:
+    """The element mesh of a scene's release (``numerics.n_elements`` per side).
+
+    A cap gets the concentric disc mesh of :func:`mesh_disc` over its footprint, a box a
+    regular mesh, a file release a disc mesh stretched to its (star-shaped) footprint about
+    the volume centroid. Element volumes are the release thickness integrated over each
+    element (6 x 6 Gauss points; exact for a box). Box sides on the domain boundary are lines
+    of symmetry.
+
+    Raises
+    ------
+    InputError
+        As :func:`check_lagrange_scene`; also an element holding no volume.
+    """
+    from sim.scene import grid, release_bbox, release_thickness_at
+
+    check_lagrange_scene(scene)
+    rel, p = scene.release, scene.plane
+    nx_e, ny_e = _n_elements(scene)
+    x0, x1, y0, y1 = release_bbox(scene)
+    sym = (False, False, False, False)
+    if rel.shape == "cap":
+        xn, yn = mesh_disc(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (x1 - x0), nx_e)
+        vol = element_volumes(xn, yn, lambda X, Y: release_thickness_at(scene, X, Y))
+    elif rel.shape == "box":
+        xn, yn = mesh_rectangle(x0, x1, y0, y1, nx_e, ny_e)
+        vol = rel.thickness_m * element_areas(xn, yn)
+        tol = 1e-9 * max(p.x_max_m - p.x_min_m, p.y_max_m - p.y_min_m)
+        sym = (x0 <= p.x_min_m + tol, x1 >= p.x_max_m - tol, y0 <= p.y_min_m + tol, y1 >= p.y_max_m - tol)
+    else:  # file
+        from sim.scene import initial_thickness
+
+        h0 = initial_thickness(scene)
+        x, y = grid(scene)
+        w = h0.sum()
+        cx = float((h0.sum(axis=0) * x).sum() / w)
+        cy = float((h0.sum(axis=1) * y).sum() / w)
+        radius = _star_radius(scene, cx, cy, 16 * nx_e)
+        xn, yn = mesh_disc(cx, cy, radius, nx_e)
+        vol = element_volumes(xn, yn, lambda X, Y: release_thickness_at(scene, X, Y))
+    if not np.all(vol > 0):
+        j, i = np.unravel_index(int(np.argmin(vol)), vol.shape)
+        raise InputError(f"the release leaves element (row {j}, column {i}) of the Lagrangian mesh empty: "
+                         f"the scheme cannot mesh this footprint (use numerics.scheme = 'godunov')")
+    return LagrangeMesh(x=xn, y=yn, volume=vol, symmetric=tuple(bool(s) for s in sym))
+
+
+def simulate_lagrange(scene, writer=None, progress=None):
+    """Run a scene with the Lagrangian element scheme.
+
+    Parameters
+    ----------
+    scene : sim.scene.Scene
+        A release on an empty plane (see :func:`check_lagrange_scene`).
+    writer : object, optional
+        ``writer.append(t, h, velocity_x=u, velocity_y=v)`` receives the frames (every
+        ``numerics.output_every_s`` and the last state); without one the movie is returned.
+    progress : callable or tqdm, optional
+        Told the simulated time, s.
+
+    Returns
+    -------
+    sim.run.SimulationResult
+        ``movie`` (None when a writer was given), ``figures`` (``deposit_figures`` of the last
+        frame with ``time_to_rest_s``), ``scheme = "lagrange"``, ``final_h/u/v``, ``x``, ``y``.
+
+    Raises
+    ------
+    InputError
+        A scene the scheme cannot mesh or a time step above the stability bound.
+    LagrangeBlowUp
+        Element inversion or a broken stability bound during the run (``one_line = True``).
+    """
+    from moire.movie import ThicknessMovie, deposit_figures
+    from sim.friction import friction_params
+    from sim.scene import grid
+
+    mesh = build_mesh(scene)
+    num = scene.numerics
+    angle = scene.plane.angle_rad
+    K = scene.model.K
+    dt = num.lagrange_dt_s
+    bound, (bj, bi) = stability_dt(mesh.x, mesh.y, mesh.volume, angle, K)
+    if dt > bound:
+        raise InputError(f"numerics.lagrange_dt_s = {dt:g} breaks the stability bound of the initial mesh: at most "
+                         f"{bound:.3g} s (element row {bj}, column {bi}; {num.n_elements} elements per side)")
+    x, y = grid(scene)
+    res = run_mesh(mesh, angle_rad=angle, K=K, fric=friction_params(scene.material), dt=dt,
+                   t_end=num.t_end_s, x=x, y=y, output_every=num.output_every_s,
+                   stop_at_rest=num.stop_at_rest, writer=writer, progress=progress)
+    h, u, v = res["h"], res["u"], res["v"]
+    figures = deposit_figures(h, x, y, time_to_rest_s=res["time_to_rest_s"])
+    movie = None
+    if writer is None:
+        fr = res["frames"]
+        movie = ThicknessMovie(
+            thickness=np.stack([f[1] for f in fr]).astype(np.float32),
+            time=np.array([f[0] for f in fr]), x=x, y=y, kind="simulation",
+            angle_deg=scene.plane.angle_deg, parameters=scene.to_dict(),
+            fields={"velocity_x": np.stack([f[2] for f in fr]).astype(np.float32),
+                    "velocity_y": np.stack([f[3] for f in fr]).astype(np.float32)},
+            attrs={k: v_ for k, v_ in figures.items()})
+    reason = _SCHEME_REASON
+    try:
+        from sim.run import SimulationResult
+    except ImportError:  # sim.run not written yet: a plain namespace with the same fields
+        from types import SimpleNamespace as SimulationResult
+    return SimulationResult(movie=movie, figures=figures, scheme="lagrange", scheme_reason=reason,
+                            final_h=h, final_u=u, final_v=v, x=x, y=y)
+
+
+_SCHEME_REASON = "Lagrangian element scheme (appendix A)"
