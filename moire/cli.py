@@ -85,11 +85,26 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("experiment", help="measured thickness movie")
     p.add_argument("model", help="simulated thickness movie")
     p.add_argument("-o", "--output", required=True, help="report folder")
+    p.add_argument("--rotation", action="store_true", help="also fit a small rotation about the release point")
+    p.add_argument("--align-on", choices=("release", "deposit", "none"), default="release",
+                   help="frame the spatial alignment is measured on (default: the release)")
+    p.add_argument("--time-offset-search-s", type=float, default=None, metavar="S",
+                   help="search a time offset within +-S seconds (default: none, match by release time)")
+    p.add_argument("--grid", choices=("experiment", "model"), default="experiment",
+                   help="common grid (default: the measurement's)")
     p.set_defaults(run=_run_compare)
 
 
 def _run_compare(args: argparse.Namespace) -> int:
-    raise InputError("moire compare is not available yet")
+    from pathlib import Path
+
+    from compare.report import summary, write_report
+
+    scores = write_report(args.experiment, args.model, args.output, rotation=args.rotation,
+                          align_on=args.align_on, time_offset_search_s=args.time_offset_search_s, grid=args.grid)
+    print(f"report: {Path(args.output) / 'index.html'}", file=sys.stderr)
+    _print_json(dict(summary(scores), report=str(Path(args.output) / "index.html")))
+    return EXIT_OK
 
 
 # --- demo -------------------------------------------------------------------------

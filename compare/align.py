@@ -1,0 +1,620 @@
+"""Bring an experiment and a model thickness movie onto one grid, in space and time.
+
+Both producers give plane coordinates with the origin at the release's
+reference point (DESIGN.md, "Units and axes"), so before any alignment the two
+movies already sit on top of each other up to the error of locating the
+release point in the camera image. The alignment here corrects that error:
+
+* space: the model is resampled onto the measurement grid (by default) and
+  translated, optionally also rotated by a small angle about the release
+  point, so that the overlap of the two thickness fields,
+  ``sum h_exp(X) h_model(T^-1 X)``, is largest. The translation comes from
+  scikit-image's cross-correlation (``normalization=None``, so that its peak
+  *is* the overlap integral) with sub-pixel upsampling; the search is seeded
+  at the release point, i.e. both fields are windowed around the origin and
+  the shift is measured from zero.
+* time: both movies count time from the release, so frames are matched at
+  equal times; an optional search over a time offset picks the offset that
+  minimises the thickness misfit over the matched frames.
+
+By default the spatial transform is measured on the first matched frame (the
+release), not on the deposit: aligning deposits would absorb a runout error of
+the model into the "registration" and hide exactly what the comparison is
+meant to show. ``align_on="deposit"`` is there for movies that do not show the
+release.
+
+The transform is applied to the model and reported (:class:`Alignment`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import ndimage, optimize
+
+from moire.movie import InputError, ThicknessMovie
+
+__all__ = [
+    "Alignment",
+    "AlignOptions",
+    "AlignedPair",
+    "check_compatible",
+    "resample_field",
+    "transform_field",
+    "estimate_translation",
+    "estimate_transform",
+    "match_times",
+    "search_time_offset",
+    "align_movies",
+]
+
+#: Largest difference of plane angles accepted between the two movies, degrees.
+ANGLE_TOLERANCE_DEG = 0.05
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """The transform applied to the model, experiment = R(rotation) model + shift.
+
+    Attributes
+    ----------
+    shift_x_m, shift_y_m : float
+        Translation of the model in m (plane coordinates).
+    rotation_rad : float
+        Rotation of the model about the release point (the origin), rad,
+        counter-clockwise from x towards y.
+    time_offset_s : float
+        Added to the model's times: model time t is compared with experiment
+        time t + time_offset_s.
+    frame_time_s : float
+        Experiment time of the frame the spatial transform was measured on, s.
+    """
+
+    shift_x_m: float = 0.0
+    shift_y_m: float = 0.0
+    rotation_rad: float = 0.0
+    time_offset_s: float = 0.0
+    frame_time_s: float = float("nan")
+
+    def to_dict(self) -> dict:
+        return {k: float(v) for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class AlignOptions:
+    """Options of :func:`align_movies`.
+
+    Attributes
+    ----------
+    grid : {"experiment", "model"}
+        The common grid (the model is resampled onto the measurement grid by
+        default).
+    align_on : {"release", "deposit", "none"}
+        Frame the spatial transform is measured on: the first matched frame,
+        the last frames of both movies, or no spatial alignment.
+    rotation : bool
+        Also search a small rotation about the release point.
+    max_rotation_deg : float
+        Bound of the rotation search, degrees.
+    upsample : int
+        Sub-pixel upsampling factor of the cross-correlation (1/upsample cell).
+    window_margin_m : float
+        Margin around the union of both masses kept in the correlation window, m.
+    time_offset_search_s : float or None
+        Search a time offset within +- this many s (None: no search, offset 0).
+    time_tolerance_s : float or None
+        Largest time difference for two frames to be matched, s (None: half
+        the larger of the two frame intervals).
+    """
+
+    grid: str = "experiment"
+    align_on: str = "release"
+    rotation: bool = False
+    max_rotation_deg: float = 3.0
+    upsample: int = 20
+    window_margin_m: float = 0.02
+    time_offset_search_s: float | None = None
+    time_tolerance_s: float | None = None
+
+
+@dataclass
+class AlignedPair:
+    """Both movies on the common grid, the model transformed.
+
+    Attributes
+    ----------
+    x, y : ndarray
+        Common grid, cell centres in m.
+    exp, model : ndarray (n, ny, nx)
+        Thickness of matched frames, m; NaN where not known. ``exp`` has its
+        invalid pixels set to NaN.
+    valid : ndarray bool (n, ny, nx)
+        Pixels known on both sides.
+    time_s : ndarray (n,)
+        Experiment times of the matched frames, s.
+    model_time_s : ndarray (n,)
+        Model times (before the offset) of the matched frames, s.
+    exp_deposit, model_deposit, deposit_valid : ndarray (ny, nx)
+        Last frame of each movie on the common grid (model transformed).
+    alignment : Alignment
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    exp: np.ndarray
+    model: np.ndarray
+    valid: np.ndarray
+    time_s: np.ndarray
+    model_time_s: np.ndarray
+    exp_deposit: np.ndarray
+    model_deposit: np.ndarray
+    deposit_valid: np.ndarray
+    alignment: Alignment
+
+
+# --- checks -----------------------------------------------------------------------
+def _extent(v: np.ndarray) -> tuple[float, float]:
+    d = abs(float(v[1] - v[0])) / 2 if v.size > 1 else 0.0
+    return float(v.min()) - d, float(v.max()) + d
+
+
+def _check_regular(name: str, v: np.ndarray) -> None:
+    if v.size < 2:
+        raise InputError(f"{name} needs at least 2 cells along each axis, got {v.size}")
+    d = np.diff(v)
+    if not (np.all(d > 0) and np.allclose(d, d[0], rtol=1e-6, atol=0)):
+        raise InputError(f"{name} is not on a regular increasing grid")
+
+
+def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
+    """Refuse movies that cannot be compared (InputError with a one-line reason).
+
+    Raises
+    ------
+    InputError
+        An empty movie, a movie with no known thickness, irregular grids,
+        plane angles that differ by more than :data:`ANGLE_TOLERANCE_DEG`,
+        grids that do not overlap, or time ranges that do not overlap.
+    """
+    for name, m in (("experiment", exp), ("model", model)):
+        if m.thickness.shape[0] == 0:
+            raise InputError(f"{name} movie is empty (no frames)")
+        if not np.isfinite(m.thickness).any() or not m.valid.any():
+            raise InputError(f"{name} movie has no valid thickness values")
+        _check_regular(f"{name} x", m.x)
+        _check_regular(f"{name} y", m.y)
+    if abs(float(exp.angle_deg) - float(model.angle_deg)) > ANGLE_TOLERANCE_DEG:
+        raise InputError(
+            f"plane angles differ: experiment {exp.angle_deg:g} deg, model {model.angle_deg:g} deg"
+        )
+    ex0, ex1 = _extent(exp.x)
+    mx0, mx1 = _extent(model.x)
+    ey0, ey1 = _extent(exp.y)
+    my0, my1 = _extent(model.y)
+    if min(ex1, mx1) <= max(ex0, mx0) or min(ey1, my1) <= max(ey0, my0):
+        raise InputError(
+            "movies do not overlap in space: experiment x [{:.3g}, {:.3g}] y [{:.3g}, {:.3g}] m, "
+            "model x [{:.3g}, {:.3g}] y [{:.3g}, {:.3g}] m".format(ex0, ex1, ey0, ey1, mx0, mx1, my0, my1)
+        )
+
+
+# --- resampling -------------------------------------------------------------------
+def resample_field(
+    h: np.ndarray,
+    x_src: np.ndarray,
+    y_src: np.ndarray,
+    X: np.ndarray,
+    Y: np.ndarray,
+) -> np.ndarray:
+    """Bilinear interpolation of a field on a regular grid at arbitrary points.
+
+    Parameters
+    ----------
+    h : ndarray (ny, nx)
+        Field on the grid ``y_src`` x ``x_src`` (m); NaN where unknown.
+    x_src, y_src : ndarray
+        Regular increasing cell-centre coordinates, m.
+    X, Y : ndarray
+        Points to sample, m (any shape, the same for both).
+
+    Returns
+    -------
+    ndarray
+        Interpolated values, float64, shape of ``X``; NaN outside the source
+        grid's cell centres and wherever an unknown value takes part.
+    """
+    h = np.asarray(h, dtype=np.float64)
+    dx = float(x_src[1] - x_src[0])
+    dy = float(y_src[1] - y_src[0])
+    cols = (np.asarray(X, dtype=np.float64) - x_src[0]) / dx
+    rows = (np.asarray(Y, dtype=np.float64) - y_src[0]) / dy
+    finite = np.isfinite(h)
+    coords = np.array([rows.ravel(), cols.ravel()])
+    vals = ndimage.map_coordinates(np.where(finite, h, 0.0), coords, order=1, mode="constant", cval=np.nan)
+    # a sample is unknown if any of its four neighbours is unknown
+    bad = ndimage.map_coordinates((~finite).astype(np.float64), coords, order=1, mode="constant", cval=1.0)
+    # round-off of map_coordinates at exact cell centres: tolerate 1e-9
+    vals[bad > 1e-9] = np.nan
+    return vals.reshape(np.shape(X))
+
+
+def transform_field(
+    h: np.ndarray,
+    x_src: np.ndarray,
+    y_src: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    shift_x_m: float = 0.0,
+    shift_y_m: float = 0.0,
+    rotation_rad: float = 0.0,
+) -> np.ndarray:
+    """Move a field by ``X = R(rotation) p + shift`` and sample it on grid (x, y).
+
+    Parameters
+    ----------
+    h : ndarray (ny_src, nx_src)
+        Source field (m), on ``y_src`` x ``x_src`` (m).
+    x, y : ndarray
+        Target grid cell centres, m.
+    shift_x_m, shift_y_m : float
+        Translation, m.
+    rotation_rad : float
+        Rotation about the origin (the release point), rad.
+
+    Returns
+    -------
+    ndarray (ny, nx)
+        ``h(R(-rotation) (X - shift))`` on the target grid; NaN outside the source.
+    """
+    X, Y = np.meshgrid(np.asarray(x, dtype=np.float64) - shift_x_m, np.asarray(y, dtype=np.float64) - shift_y_m)
+    c, s = np.cos(rotation_rad), np.sin(rotation_rad)
+    # inverse rotation of the target points into the source frame
+    Xs = c * X + s * Y
+    Ys = -s * X + c * Y
+    return resample_field(h, x_src, y_src, Xs, Ys)
+
+
+# --- spatial alignment ------------------------------------------------------------
+def _window(a: np.ndarray, b: np.ndarray, x: np.ndarray, y: np.ndarray, margin_m: float) -> tuple[slice, slice]:
+    """Rows/cols of a window around the release point holding both masses."""
+    mass = (a > 0) | (b > 0)
+    if not mass.any():
+        return slice(None), slice(None)
+    dx = abs(float(x[1] - x[0]))
+    dy = abs(float(y[1] - y[0]))
+    rows = np.flatnonzero(mass.any(axis=1))
+    cols = np.flatnonzero(mass.any(axis=0))
+    # include the release point (origin) so the window is seeded there
+    i0 = int(np.clip(np.searchsorted(y, 0.0), 0, y.size - 1))
+    j0 = int(np.clip(np.searchsorted(x, 0.0), 0, x.size - 1))
+    mr = int(np.ceil(margin_m / dy))
+    mc = int(np.ceil(margin_m / dx))
+    r0 = max(0, min(rows[0], i0) - mr)
+    r1 = min(y.size, max(rows[-1], i0) + mr + 1)
+    c0 = max(0, min(cols[0], j0) - mc)
+    c1 = min(x.size, max(cols[-1], j0) + mc + 1)
+    return slice(r0, r1), slice(c0, c1)
+
+
+def estimate_translation(
+    reference: np.ndarray,
+    moving: np.ndarray,
+    dx: float,
+    dy: float,
+    *,
+    upsample: int = 20,
+) -> tuple[float, float]:
+    """Translation (m) that moves ``moving`` onto ``reference`` (largest overlap).
+
+    Both fields are on the same grid; unknown values (NaN) count as zero. The
+    fields are zero-padded to twice their size so the circular correlation
+    does not wrap.
+
+    Parameters
+    ----------
+    reference, moving : ndarray (ny, nx)
+        Thickness fields, m.
+    dx, dy : float
+        Grid spacing, m.
+    upsample : int
+        Sub-pixel upsampling factor.
+
+    Returns
+    -------
+    (shift_x_m, shift_y_m) : tuple of float
+        ``moving(X - shift)`` overlaps ``reference(X)`` best.
+    """
+    from skimage.registration import phase_cross_correlation
+
+    a = np.nan_to_num(np.asarray(reference, dtype=np.float64), nan=0.0)
+    b = np.nan_to_num(np.asarray(moving, dtype=np.float64), nan=0.0)
+    if not (a.any() and b.any()):
+        return 0.0, 0.0
+    ny, nx = a.shape
+    pad = ((0, ny), (0, nx))
+    a = np.pad(a, pad)
+    b = np.pad(b, pad)
+    # normalization=None: the correlation peak is the overlap integral itself
+    shift, _, _ = phase_cross_correlation(a, b, upsample_factor=int(upsample), normalization=None)
+    return float(shift[1]) * dx, float(shift[0]) * dy
+
+
+def _overlap_score(a: np.ndarray, b: np.ndarray) -> float:
+    """Normalised overlap sum(a b) / sqrt(sum a^2 sum b^2) of two fields (NaN -> 0)."""
+    a = np.nan_to_num(a, nan=0.0)
+    b = np.nan_to_num(b, nan=0.0)
+    den = np.sqrt(np.sum(a * a) * np.sum(b * b))
+    return float(np.sum(a * b) / den) if den > 0 else 0.0
+
+
+def estimate_transform(
+    h_exp: np.ndarray,
+    valid_exp: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    h_model: np.ndarray,
+    x_model: np.ndarray,
+    y_model: np.ndarray,
+    *,
+    rotation: bool = False,
+    max_rotation_deg: float = 3.0,
+    upsample: int = 20,
+    window_margin_m: float = 0.02,
+) -> tuple[float, float, float]:
+    """Translation (and optional rotation) of the model that maximises the overlap.
+
+    Parameters
+    ----------
+    h_exp : ndarray (ny, nx)
+        Experiment thickness on grid (x, y), m.
+    valid_exp : ndarray bool (ny, nx)
+        Trusted experiment pixels; others take no part.
+    h_model : ndarray
+        Model thickness on its own grid (x_model, y_model), m.
+    rotation : bool
+        Also search a rotation in +- ``max_rotation_deg`` about the origin.
+
+    Returns
+    -------
+    (shift_x_m, shift_y_m, rotation_rad) : tuple of float
+    """
+    dx = float(x[1] - x[0])
+    dy = float(y[1] - y[0])
+    mask = np.asarray(valid_exp, bool) & np.isfinite(h_exp)
+    a = np.where(mask, h_exp, 0.0)
+    b0 = transform_field(h_model, x_model, y_model, x, y)
+    rs, cs = _window(a, np.nan_to_num(b0, nan=0.0), x, y, window_margin_m)
+    a_w = a[rs, cs]
+    xw, yw = x[cs], y[rs]
+    m_w = mask[rs, cs]
+
+    def model_on_window(sx: float, sy: float, rot: float) -> np.ndarray:
+        b = transform_field(h_model, x_model, y_model, xw, yw, sx, sy, rot)
+        return np.where(m_w, np.nan_to_num(b, nan=0.0), 0.0)
+
+    def best_shift(rot: float) -> tuple[float, float, float]:
+        b = model_on_window(0.0, 0.0, rot)
+        sx, sy = estimate_translation(a_w, b, dx, dy, upsample=upsample)
+        return sx, sy, _overlap_score(a_w, model_on_window(sx, sy, rot))
+
+    if not rotation:
+        sx, sy, _ = best_shift(0.0)
+        # the mask moves with the model: refine once with the shifted model
+        b = model_on_window(sx, sy, 0.0)
+        dsx, dsy = estimate_translation(a_w, b, dx, dy, upsample=upsample)
+        return sx + dsx, sy + dsy, 0.0
+    lim = np.deg2rad(max_rotation_deg)
+    res = optimize.minimize_scalar(
+        lambda r: -best_shift(r)[2], bounds=(-lim, lim), method="bounded",
+        options={"xatol": 1e-6},
+    )
+    rot = float(res.x)
+    sx, sy, _ = best_shift(rot)
+    return sx, sy, rot
+
+
+# --- time -------------------------------------------------------------------------
+def _default_tolerance(t_exp: np.ndarray, t_model: np.ndarray) -> float:
+    steps = [float(np.median(np.diff(t))) for t in (t_exp, t_model) if t.size > 1]
+    return 0.5 * max(steps) * (1 + 1e-9) if steps else 1e-9
+
+
+def match_times(
+    t_exp: np.ndarray,
+    t_model: np.ndarray,
+    offset_s: float = 0.0,
+    tolerance_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pair each experiment frame with the nearest model frame in time.
+
+    Parameters
+    ----------
+    t_exp, t_model : ndarray
+        Frame times, s (0 at release).
+    offset_s : float
+        Added to the model's times.
+    tolerance_s : float, optional
+        Largest accepted time difference, s (default: half the larger frame
+        interval).
+
+    Returns
+    -------
+    (i_exp, i_model) : ndarray of int
+        Indices of matched frames (each experiment frame at most once).
+    """
+    t_exp = np.asarray(t_exp, dtype=np.float64)
+    tm = np.asarray(t_model, dtype=np.float64) + offset_s
+    tol = _default_tolerance(t_exp, tm) if tolerance_s is None else float(tolerance_s)
+    order = np.argsort(tm)
+    tms = tm[order]
+    j = np.clip(np.searchsorted(tms, t_exp), 1, max(tms.size - 1, 1))
+    if tms.size == 1:
+        near = np.zeros(t_exp.size, dtype=int)
+    else:
+        left = tms[j - 1]
+        right = tms[j]
+        near = np.where(np.abs(t_exp - left) <= np.abs(right - t_exp), j - 1, j)
+    ok = np.abs(tms[near] - t_exp) <= tol
+    return np.flatnonzero(ok), order[near[ok]]
+
+
+def search_time_offset(
+    exp: np.ndarray,
+    exp_valid: np.ndarray,
+    t_exp: np.ndarray,
+    model: np.ndarray,
+    t_model: np.ndarray,
+    max_offset_s: float,
+    tolerance_s: float | None = None,
+) -> float:
+    """Time offset (s, added to the model) minimising the mean squared misfit.
+
+    Parameters
+    ----------
+    exp : ndarray (nt_e, ny, nx)
+        Experiment thickness, m.
+    exp_valid : ndarray bool, same shape
+    model : ndarray (nt_m, ny, nx)
+        Model thickness on the same grid, already moved in space, m.
+    max_offset_s : float
+        Offsets in [-max, +max] are tried on a grid of step the finer frame
+        interval (matching is to the nearest frame, so finer steps gain nothing).
+
+    Returns
+    -------
+    float
+        The best offset, s (0 wins ties, so a search never moves a movie for nothing).
+    """
+    e = np.where(np.asarray(exp_valid, bool), exp, np.nan)
+    return _offset_search(e, np.asarray(t_exp, float), model, np.asarray(t_model, float), max_offset_s, tolerance_s)
+
+
+# --- the whole alignment -----------------------------------------------------------
+class _FrameCache:
+    """Frames of a movie on the common grid, moved, computed once when first asked for.
+
+    Keeps memory to the frames actually compared (a camera-grid movie of a
+    long simulation would not fit otherwise).
+    """
+
+    def __init__(self, m: ThicknessMovie, x: np.ndarray, y: np.ndarray, sx=0.0, sy=0.0, rot=0.0, same_grid=False):
+        self.m, self.x, self.y = m, x, y
+        self.args = (sx, sy, rot)
+        self.same_grid = same_grid and sx == 0.0 and sy == 0.0 and rot == 0.0
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        i = int(i)
+        if i not in self._cache:
+            m = self.m
+            h = np.where(m.valid[i], m.thickness[i], np.nan)
+            if not self.same_grid:
+                h = transform_field(h, m.x, m.y, self.x, self.y, *self.args)
+            self._cache[i] = np.asarray(h, dtype=np.float32)
+        return self._cache[i]
+
+    def stack(self, idx) -> np.ndarray:
+        if len(idx) == 0:
+            return np.zeros((0, self.y.size, self.x.size), dtype=np.float32)
+        return np.stack([self[i] for i in idx])
+
+
+def _offset_search(exp_f, t_exp, model_f, t_model, max_offset_s, tol) -> float:
+    """See :func:`search_time_offset`; frames come one at a time from arrays or caches."""
+    steps = [float(np.median(np.diff(t))) for t in (t_exp, t_model) if np.size(t) > 1]
+    step = min(steps) if steps else max_offset_s
+    n = int(np.floor(max_offset_s / step + 1e-9)) if step > 0 else 0
+    offsets = np.arange(-n, n + 1) * step
+    offsets = offsets[np.argsort(np.abs(offsets), kind="stable")]
+    best, best_cost = 0.0, np.inf
+    for off in offsets:
+        ie, im = match_times(t_exp, t_model, off, tol)
+        sq, cnt = 0.0, 0
+        for a, b in zip(ie, im):
+            d = exp_f[a].astype(np.float64) - model_f[b]
+            ok = np.isfinite(d)
+            sq += float(np.sum(d[ok] ** 2))
+            cnt += int(ok.sum())
+        if cnt == 0:
+            continue
+        cost = sq / cnt
+        if cost < best_cost * (1 - 1e-12):
+            best, best_cost = float(off), cost
+    return best
+
+
+def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptions | None = None) -> AlignedPair:
+    """Bring both movies onto one grid, move the model onto the experiment, match times.
+
+    Parameters
+    ----------
+    exp, model : ThicknessMovie
+        The measurement and the simulation.
+    options : AlignOptions, optional
+
+    Returns
+    -------
+    AlignedPair
+
+    Raises
+    ------
+    InputError
+        Incompatible movies (see :func:`check_compatible`), or no frames
+        matched in time.
+    """
+    opt = options or AlignOptions()
+    if opt.grid not in ("experiment", "model"):
+        raise InputError(f"grid must be 'experiment' or 'model', got {opt.grid!r}")
+    if opt.align_on not in ("release", "deposit", "none"):
+        raise InputError(f"align_on must be 'release', 'deposit' or 'none', got {opt.align_on!r}")
+    check_compatible(exp, model)
+    ie, im = match_times(exp.time, model.time, 0.0, opt.time_tolerance_s)
+    if ie.size == 0 and opt.time_offset_search_s is None:
+        raise InputError(
+            f"movies do not overlap in time: experiment {exp.time.min():g}..{exp.time.max():g} s, "
+            f"model {model.time.min():g}..{model.time.max():g} s"
+        )
+    on_exp = opt.grid == "experiment"
+    x, y = (exp.x, exp.y) if on_exp else (model.x, model.y)
+    exp_f = _FrameCache(exp, x, y, same_grid=on_exp)
+    # spatial transform, measured on the release (first matched frame) or the deposits
+    if opt.align_on == "none":
+        sx = sy = rot = 0.0
+        ref_index = 0 if ie.size == 0 else int(ie[0])
+    else:
+        if opt.align_on == "release" and ie.size:
+            ref_index, model_index = int(ie[0]), int(im[0])
+        else:
+            ref_index, model_index = exp.time.size - 1, model.time.size - 1
+        h_model = np.where(model.valid[model_index], model.thickness[model_index], np.nan)
+        ref = exp_f[ref_index]
+        sx, sy, rot = estimate_transform(
+            ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
+            rotation=opt.rotation, max_rotation_deg=opt.max_rotation_deg,
+            upsample=opt.upsample, window_margin_m=opt.window_margin_m,
+        )
+    model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
+    offset = 0.0
+    if opt.time_offset_search_s is not None:
+        offset = _offset_search(exp_f, exp.time, model_f, model.time,
+                                float(opt.time_offset_search_s), opt.time_tolerance_s)
+        ie, im = match_times(exp.time, model.time, offset, opt.time_tolerance_s)
+        if ie.size == 0:
+            raise InputError("movies do not overlap in time for any offset searched")
+    exp_dep = exp_f[exp.time.size - 1]
+    model_dep = model_f[model.time.size - 1]
+    dep_valid = np.isfinite(exp_dep) & np.isfinite(model_dep)
+    if not dep_valid.any():
+        raise InputError("movies do not overlap in space (no pixel known on both sides)")
+    e = exp_f.stack(ie)
+    m = model_f.stack(im)
+    valid = np.isfinite(e) & np.isfinite(m)
+    alignment = Alignment(float(sx), float(sy), float(rot), float(offset), float(exp.time[ref_index]))
+    return AlignedPair(
+        x=np.asarray(x, dtype=np.float64), y=np.asarray(y, dtype=np.float64),
+        exp=e, model=m, valid=valid,
+        time_s=exp.time[ie].copy(), model_time_s=model.time[im].copy(),
+        exp_deposit=exp_dep, model_deposit=model_dep, deposit_valid=dep_valid,
+        alignment=alignment,
+    )

@@ -1,0 +1,263 @@
+"""Scores of a model thickness field against a measured one, on a common grid.
+
+All functions take two fields on the same grid (experiment first) and a mask
+of the pixels known on both sides; pixels the experiment marks invalid are
+left out of every score. Lengths in m.
+
+* :func:`jaccard` -- the Jaccard index |A & B| / |A | B| of the regions above a
+  thickness level (the paper draws contours every 0.5 mm, figs. 5, 6).
+* :func:`contour_distances` -- mean and maximum (Hausdorff) distance between
+  the contour lines at a level, from ``skimage.measure.find_contours`` (sub-cell
+  lines) and nearest-neighbour queries of a k-d tree on the densified lines.
+* :func:`centreline_profile` / :func:`profile_errors` -- the thickness along
+  y = 0 (the paper's third row of fig. 5) and its RMSE and largest error.
+* :func:`deposit_comparison` -- the contract's deposit figures
+  (:func:`moire.movie.deposit_figures`) of both sides and relative errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from moire.movie import DEFAULT_CONTOUR_M, deposit_figures
+
+__all__ = [
+    "DEFAULT_LEVEL_STEP_M",
+    "contour_levels",
+    "jaccard",
+    "contour_lines",
+    "contour_distances",
+    "level_scores",
+    "centreline_profile",
+    "profile_errors",
+    "relative_errors",
+    "deposit_comparison",
+    "frame_scores",
+]
+
+#: Spacing of contour levels, m (the paper's figures: every 0.5 mm).
+DEFAULT_LEVEL_STEP_M = 0.5e-3
+
+#: Largest spacing of points along a densified contour line, in cells. Distances
+#: between lines are then exact to within half of this.
+_DENSIFY_CELLS = 0.05
+
+
+def contour_levels(h_a: np.ndarray, h_b: np.ndarray, step_m: float = DEFAULT_LEVEL_STEP_M) -> np.ndarray:
+    """Levels step, 2 step, ... below the larger maximum of the two fields, m."""
+    top = max(np.nanmax(h_a) if np.isfinite(h_a).any() else 0.0,
+              np.nanmax(h_b) if np.isfinite(h_b).any() else 0.0)
+    n = int(np.floor(top / step_m - 1e-9)) if step_m > 0 else 0
+    return step_m * np.arange(1, max(n, 0) + 1)
+
+
+def _mask(valid, shape) -> np.ndarray:
+    return np.ones(shape, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+
+
+def jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.ndarray | None = None) -> float:
+    """Jaccard index of the regions where each field exceeds ``level_m``.
+
+    Parameters
+    ----------
+    h_a, h_b : ndarray (ny, nx)
+        Thickness fields, m.
+    level_m : float
+        Thickness level, m.
+    valid : ndarray bool, optional
+        Pixels taking part (default: where both are finite).
+
+    Returns
+    -------
+    float
+        |A & B| / |A | B| in [0, 1]; NaN when both regions are empty.
+    """
+    ok = _mask(valid, h_a.shape) & np.isfinite(h_a) & np.isfinite(h_b)
+    a = ok & (np.nan_to_num(h_a, nan=0.0) > level_m)
+    b = ok & (np.nan_to_num(h_b, nan=0.0) > level_m)
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / union) if union else float("nan")
+
+
+def contour_lines(h: np.ndarray, x: np.ndarray, y: np.ndarray, level_m: float,
+                  valid: np.ndarray | None = None) -> list[np.ndarray]:
+    """Contour lines of ``h`` at ``level_m`` in plane coordinates.
+
+    Returns
+    -------
+    list of ndarray (n, 2)
+        Each line as (x, y) points in m (sub-cell, linear interpolation).
+    """
+    from skimage.measure import find_contours
+
+    ok = _mask(valid, h.shape) & np.isfinite(h)
+    field = np.where(ok, h, 0.0).astype(np.float64)
+    # pad with zeros so regions touching the border still give closed lines
+    field = np.pad(field, 1)
+    mask = np.pad(ok, 1, constant_values=True)
+    dx = float(x[1] - x[0])
+    dy = float(y[1] - y[0])
+    lines = []
+    for c in find_contours(field, level_m, mask=mask):
+        c = c[np.all(np.isfinite(c), axis=1)]
+        if c.shape[0] == 0:
+            continue
+        rows, cols = c[:, 0] - 1, c[:, 1] - 1
+        lines.append(np.column_stack([x[0] + cols * dx, y[0] + rows * dy]))
+    return lines
+
+
+def _densify(lines: list[np.ndarray], spacing: float) -> np.ndarray:
+    pts = []
+    for ln in lines:
+        if ln.shape[0] == 1:
+            pts.append(ln)
+            continue
+        seg = np.diff(ln, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        n = np.maximum(1, np.ceil(length / spacing).astype(int))
+        for p0, d, k in zip(ln[:-1], seg, n):
+            t = np.arange(k)[:, None] / k
+            pts.append(p0 + t * d)
+        pts.append(ln[-1:])
+    return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def contour_distances(h_a: np.ndarray, h_b: np.ndarray, x: np.ndarray, y: np.ndarray, level_m: float,
+                      valid: np.ndarray | None = None) -> tuple[float, float]:
+    """Mean and Hausdorff distance between the contour lines of two fields at a level.
+
+    The mean is over points spread evenly along both lines of the distance to
+    the other line (symmetric); the Hausdorff distance is the larger of the
+    two directed maxima.
+
+    Returns
+    -------
+    (mean_distance_m, hausdorff_m) : tuple of float
+        NaN when either field has no line at this level.
+    """
+    la = contour_lines(h_a, x, y, level_m, valid)
+    lb = contour_lines(h_b, x, y, level_m, valid)
+    spacing = _DENSIFY_CELLS * min(abs(float(x[1] - x[0])), abs(float(y[1] - y[0])))
+    pa = _densify(la, spacing)
+    pb = _densify(lb, spacing)
+    if pa.shape[0] == 0 or pb.shape[0] == 0:
+        return float("nan"), float("nan")
+    d_ab, _ = cKDTree(pb).query(pa)
+    d_ba, _ = cKDTree(pa).query(pb)
+    mean = float((d_ab.sum() + d_ba.sum()) / (d_ab.size + d_ba.size))
+    return mean, float(max(d_ab.max(), d_ba.max()))
+
+
+def level_scores(h_a: np.ndarray, h_b: np.ndarray, x: np.ndarray, y: np.ndarray,
+                 levels: np.ndarray, valid: np.ndarray | None = None) -> list[dict]:
+    """Jaccard index and contour distances at each level (the contract's ``contours``)."""
+    out = []
+    for lev in levels:
+        mean, haus = contour_distances(h_a, h_b, x, y, float(lev), valid)
+        out.append({"level_m": float(lev), "jaccard": jaccard(h_a, h_b, float(lev), valid),
+                    "mean_distance_m": mean, "hausdorff_m": haus})
+    return out
+
+
+def centreline_profile(h: np.ndarray, y: np.ndarray, y0_m: float = 0.0) -> np.ndarray:
+    """Thickness along the line y = y0 (m), linear between the two nearest rows.
+
+    Returns
+    -------
+    ndarray (nx,)
+        NaN where either row is unknown, or everywhere if y0 is off the grid.
+    """
+    y = np.asarray(y, dtype=np.float64)
+    if not (y[0] <= y0_m <= y[-1]):
+        return np.full(h.shape[1], np.nan)
+    j = int(np.clip(np.searchsorted(y, y0_m) - 1, 0, y.size - 2))
+    w = (y0_m - y[j]) / (y[j + 1] - y[j])
+    if w <= 1e-12:
+        return np.asarray(h[j], dtype=np.float64)
+    if w >= 1 - 1e-12:
+        return np.asarray(h[j + 1], dtype=np.float64)
+    return (1 - w) * np.asarray(h[j], dtype=np.float64) + w * np.asarray(h[j + 1], dtype=np.float64)
+
+
+def profile_errors(p_a: np.ndarray, p_b: np.ndarray, floor_m: float = DEFAULT_CONTOUR_M) -> dict:
+    """RMSE and largest error between two centre-line profiles.
+
+    Taken over the span of x where either profile exceeds ``floor_m`` (the
+    mass), so that the bare plane around it does not dilute the RMSE; points
+    unknown on either side are left out.
+
+    Returns
+    -------
+    dict
+        ``rmse_m``, ``max_error_m`` (NaN when nothing to compare).
+    """
+    ok = np.isfinite(p_a) & np.isfinite(p_b)
+    mass = ok & ((np.nan_to_num(p_a) > floor_m) | (np.nan_to_num(p_b) > floor_m))
+    if not mass.any():
+        return {"rmse_m": float("nan"), "max_error_m": float("nan")}
+    idx = np.flatnonzero(mass)
+    span = np.zeros_like(ok)
+    span[idx[0]: idx[-1] + 1] = True
+    d = (p_b - p_a)[span & ok]
+    return {"rmse_m": float(np.sqrt(np.mean(d ** 2))), "max_error_m": float(np.max(np.abs(d)))}
+
+
+def relative_errors(fig_exp: dict, fig_model: dict) -> dict:
+    """(model - experiment) / |experiment| for every numeric figure both have."""
+    out = {}
+    for k, ve in fig_exp.items():
+        vm = fig_model.get(k)
+        try:
+            ve_f, vm_f = float(ve), float(vm)
+        except (TypeError, ValueError):
+            continue
+        out[k] = (vm_f - ve_f) / abs(ve_f) if np.isfinite(ve_f) and np.isfinite(vm_f) and ve_f != 0 else float("nan")
+    return out
+
+
+def _masked(h: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    return np.where(_mask(valid, h.shape) & np.isfinite(h), h, np.nan)
+
+
+def deposit_comparison(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.ndarray,
+                       valid: np.ndarray | None = None, *, contour_m: float = DEFAULT_CONTOUR_M,
+                       time_to_rest_s: tuple[float | None, float | None] = (None, None)) -> dict:
+    """The contract's ``deposit`` entry: figures of both deposits and relative errors.
+
+    Both fields are masked alike (pixels unknown on either side left out), so
+    a shadow in the measurement removes the same area from the model.
+    """
+    fe = deposit_figures(_masked(h_exp, valid), x, y, contour_m=contour_m, time_to_rest_s=time_to_rest_s[0])
+    fm = deposit_figures(_masked(h_model, valid), x, y, contour_m=contour_m, time_to_rest_s=time_to_rest_s[1])
+    return {"experiment": fe, "model": fm, "relative_error": relative_errors(fe, fm)}
+
+
+def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.ndarray,
+                 valid: np.ndarray | None = None, *, contour_m: float = DEFAULT_CONTOUR_M,
+                 level_step_m: float = DEFAULT_LEVEL_STEP_M) -> dict:
+    """Scores of one matched frame (an entry of the contract's ``times``, without time_s).
+
+    Returns
+    -------
+    dict
+        ``jaccard`` (at ``contour_m``), ``profile_rmse_m``, ``profile_max_error_m``,
+        ``front_x_m``, ``max_thickness_m``, ``length_m``, ``width_m`` (each a dict
+        ``experiment``/``model``), and ``contours`` (scores at every level).
+    """
+    he = _masked(h_exp, valid)
+    hm = _masked(h_model, valid)
+    fe = deposit_figures(he, x, y, contour_m=contour_m)
+    fm = deposit_figures(hm, x, y, contour_m=contour_m)
+    prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
+    return {
+        "jaccard": jaccard(he, hm, contour_m),
+        "profile_rmse_m": prof["rmse_m"],
+        "profile_max_error_m": prof["max_error_m"],
+        "front_x_m": {"experiment": fe["runout_m"], "model": fm["runout_m"]},
+        "max_thickness_m": {"experiment": fe["max_thickness_m"], "model": fm["max_thickness_m"]},
+        "length_m": {"experiment": fe["deposit_length_m"], "model": fm["deposit_length_m"]},
+        "width_m": {"experiment": fe["deposit_width_m"], "model": fm["deposit_width_m"]},
+        "contours": level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m)),
+    }

@@ -1,0 +1,379 @@
+"""Compare an experiment and a model thickness movie: scores.json, figures, index.html.
+
+:func:`compare_movies` returns the contract's scores (DESIGN.md, ``compare``)::
+
+    {"alignment": {"shift_x_m", "shift_y_m", "time_offset_s", ...},  # applied to the model
+     "deposit": {"experiment": {...}, "model": {...}, "relative_error": {...}},
+     "contours": [{"level_m", "jaccard", "mean_distance_m", "hausdorff_m"}, ...],  # deposit
+     "profile": {"rmse_m", "max_error_m"},                           # y = 0, deposit
+     "times": [{"time_s", "jaccard", "profile_rmse_m", "front_x_m": {...}, ...}, ...]}
+
+Values that cannot be computed (an empty region, a missing line) are ``None``
+(JSON null), so the dict is exactly what ``scores.json`` holds.
+
+:func:`write_report` writes ``scores.json``, ``figures/`` (PNG and PDF) and a
+self-contained ``index.html`` (PNG figures embedded, PDFs linked relatively),
+into a temporary folder renamed to the requested one only when complete.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import fields as dc_fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, read_movie
+
+from compare.align import AlignedPair, AlignOptions, align_movies
+from compare.metrics import (
+    DEFAULT_LEVEL_STEP_M,
+    centreline_profile,
+    contour_levels,
+    deposit_comparison,
+    frame_scores,
+    level_scores,
+    profile_errors,
+)
+
+__all__ = ["compare_movies", "compare_aligned", "write_report", "summary", "N_SNAPSHOTS"]
+
+#: Columns of the fig. 5 layout.
+N_SNAPSHOTS = 5
+
+_ALIGN_KEYS = {f.name for f in dc_fields(AlignOptions)}
+
+
+def _clean(obj: Any) -> Any:
+    """NaN/inf -> None, NumPy scalars -> Python, recursively (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    return obj
+
+
+def _split_options(opts: dict) -> tuple[AlignOptions, dict]:
+    unknown = set(opts) - _ALIGN_KEYS - {"contour_m", "level_step_m"}
+    if unknown:
+        raise InputError(f"unknown compare option(s): {', '.join(sorted(unknown))}")
+    align = AlignOptions(**{k: v for k, v in opts.items() if k in _ALIGN_KEYS})
+    return align, {"contour_m": float(opts.get("contour_m", DEFAULT_CONTOUR_M)),
+                   "level_step_m": float(opts.get("level_step_m", DEFAULT_LEVEL_STEP_M))}
+
+
+def _rest_time(m: ThicknessMovie) -> float | None:
+    v = m.attrs.get("time_to_rest_s")
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
+                    level_step_m: float = DEFAULT_LEVEL_STEP_M,
+                    time_to_rest_s: tuple[float | None, float | None] = (None, None),
+                    options: AlignOptions | None = None) -> dict:
+    """Scores of an already aligned pair (see :func:`compare_movies`)."""
+    x, y = pair.x, pair.y
+    dep = deposit_comparison(pair.exp_deposit, pair.model_deposit, x, y, pair.deposit_valid,
+                             contour_m=contour_m, time_to_rest_s=time_to_rest_s)
+    he = np.where(pair.deposit_valid, pair.exp_deposit, np.nan)
+    hm = np.where(pair.deposit_valid, pair.model_deposit, np.nan)
+    contours = level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m))
+    prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
+    times = []
+    for k, t in enumerate(pair.time_s):
+        s = frame_scores(pair.exp[k], pair.model[k], x, y, pair.valid[k], contour_m=contour_m,
+                         level_step_m=level_step_m)
+        times.append({"time_s": float(t), "model_time_s": float(pair.model_time_s[k]), **s})
+    alignment = pair.alignment.to_dict()
+    if options is not None:
+        alignment.update(grid=options.grid, align_on=options.align_on)
+    return _clean({
+        "alignment": alignment,
+        "deposit": dep,
+        "contours": contours,
+        "profile": prof,
+        "times": times,
+        "settings": {"contour_m": contour_m, "level_step_m": level_step_m},
+    })
+
+
+def compare_movies(exp: ThicknessMovie, model: ThicknessMovie, **opts: Any) -> dict:
+    """Align the model onto the experiment and score it.
+
+    Parameters
+    ----------
+    exp, model : ThicknessMovie
+        Measured and simulated movies (times from the release, plane
+        coordinates from the release point).
+    **opts
+        ``contour_m`` (outline of the deposit, m, default 0.5 mm),
+        ``level_step_m`` (contour spacing, m, default 0.5 mm), and any field of
+        :class:`compare.align.AlignOptions` (``grid``, ``align_on``,
+        ``rotation``, ``max_rotation_deg``, ``upsample``,
+        ``time_offset_search_s``, ...).
+
+    Returns
+    -------
+    dict
+        The contract's scores (JSON-ready; None where undefined).
+
+    Raises
+    ------
+    InputError
+        Movies that cannot be compared (different angles, no overlap, empty).
+    """
+    align, score_opts = _split_options(opts)
+    pair = align_movies(exp, model, align)
+    return compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
+
+
+def summary(scores: dict) -> dict:
+    """The few headline figures of a comparison (what ``moire compare`` prints)."""
+    dep = scores["deposit"]
+    first = next((c for c in scores["contours"]), None)
+    return {
+        "shift_x_m": scores["alignment"]["shift_x_m"],
+        "shift_y_m": scores["alignment"]["shift_y_m"],
+        "time_offset_s": scores["alignment"]["time_offset_s"],
+        "deposit_jaccard": None if first is None else first["jaccard"],
+        "profile_rmse_m": scores["profile"]["rmse_m"],
+        "relative_error": {k: dep["relative_error"].get(k) for k in
+                           ("deposit_length_m", "deposit_width_m", "max_thickness_m", "runout_m")},
+        "matched_times": len(scores["times"]),
+    }
+
+
+# --- report --------------------------------------------------------------------------
+def _release_radius(params: dict) -> float | None:
+    """Footprint radius of a cap release from the resolved scene (m), if it says so."""
+    rel = params.get("release") if isinstance(params, dict) else None
+    if not isinstance(rel, dict) or rel.get("shape") != "cap":
+        return None
+    try:
+        hc = float(rel["height_m"])
+        R = float(rel["sphere_radius_m"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    r2 = 2 * R * hc - hc * hc
+    return math.sqrt(r2) if r2 > 0 else None
+
+
+def _snapshot_indices(n: int, k: int = N_SNAPSHOTS) -> list[int]:
+    if n <= k:
+        return list(range(n))
+    return sorted({int(round(v)) for v in np.linspace(0, n - 1, k)})
+
+
+def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: ThicknessMovie, folder: Path,
+             level_step_m: float) -> list[tuple[str, str, list[Path]]]:
+    from compare import figures as F
+
+    out = []
+    idx = _snapshot_indices(pair.time_s.size)
+    prof = lambda h: centreline_profile(h, pair.y)  # noqa: E731
+    fig = F.figure_time_evolution([float(pair.time_s[i]) for i in idx], [pair.exp[i] for i in idx],
+                                  [np.where(pair.valid[i], pair.model[i], np.nan) for i in idx], pair.x, pair.y,
+                                  step_m=level_step_m, release_radius_m=_release_radius(model.parameters),
+                                  profile=prof)
+    out.append(("time_evolution", "Time evolution: experiment contours (top), model contours (middle), "
+                "thickness along y = 0 (bottom; solid experiment, dotted model), contours every "
+                f"{level_step_m * 1e3:g} mm (paper fig. 5 layout).", F.save_figure(fig, folder, "time_evolution")))
+    he = np.where(pair.deposit_valid, pair.exp_deposit, np.nan)
+    hm = np.where(pair.deposit_valid, pair.model_deposit, np.nan)
+    fig = F.figure_deposits([(f"{exp.angle_deg:g} deg", (he, pair.x, pair.y), (hm, pair.x, pair.y))],
+                            step_m=level_step_m)
+    out.append(("deposit", "Deposits, experiment (top) and model (bottom), contours every "
+                f"{level_step_m * 1e3:g} mm (paper fig. 6 layout).", F.save_figure(fig, folder, "deposit")))
+    if scores["times"]:
+        fig = F.figure_scores_vs_time(scores["times"])
+        out.append(("scores_vs_time", "Front position of both sides and Jaccard index of the outline "
+                    f"(h > {scores['settings']['contour_m'] * 1e3:g} mm) through time.",
+                    F.save_figure(fig, folder, "scores_vs_time")))
+    mat = model.parameters.get("material") if isinstance(model.parameters, dict) else None
+    if isinstance(mat, dict) and mat.get("friction", "pouliquen") == "pouliquen":
+        try:
+            law = F.friction_law_from_material(mat)
+        except ImportError:
+            law = None
+        if law is not None:
+            fig = F.figure_friction_law(*law)
+            out.append(("friction_law", "The model's friction law: starting and stopping angles against h "
+                        "(paper fig. 3) and mu(h, Fr) for several h, stars at Fr = 0 (fig. 4).",
+                        F.save_figure(fig, folder, "friction_law")))
+    return out
+
+
+def _fmt(v: Any, scale: float = 1.0, unit: str = "", digits: int = 4) -> str:
+    if v is None:
+        return "&ndash;"
+    if isinstance(v, (int, float)):
+        return f"{v * scale:.{digits}g}{(' ' + unit) if unit else ''}"
+    return html.escape(str(v))
+
+
+def _table(headers: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _html(scores: dict, figs, exp_path: Path, model_path: Path, exp: ThicknessMovie, model: ThicknessMovie,
+          folder: Path) -> str:
+    a = scores["alignment"]
+    dep = scores["deposit"]
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<title>moire compare report</title><style>",
+        "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#111}",
+        "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #bbb;padding:2px 8px;"
+        "text-align:right}th{background:#eee}figure{margin:1.5em 0}img{max-width:100%}",
+        "pre{background:#f6f6f6;padding:0.5em;overflow:auto;max-height:24em;font-size:85%}",
+        "</style></head><body>",
+        "<h1>Experiment versus model</h1>",
+        f"<p>Experiment: <code>{html.escape(str(exp_path))}</code> ({exp.kind}, {exp.shape[0]} frames, "
+        f"{exp.shape[2]}&times;{exp.shape[1]} cells)<br>Model: <code>{html.escape(str(model_path))}</code> "
+        f"({model.kind}, {model.shape[0]} frames, {model.shape[2]}&times;{model.shape[1]} cells)<br>"
+        f"Plane angle {exp.angle_deg:g} deg. Scores: <a href='scores.json'>scores.json</a>.</p>",
+        "<h2>Alignment (applied to the model)</h2>",
+        _table(["shift x", "shift y", "rotation", "time offset", "measured on t", "grid"],
+               [[_fmt(a["shift_x_m"], 1e3, "mm"), _fmt(a["shift_y_m"], 1e3, "mm"),
+                 _fmt(None if a["rotation_rad"] is None else math.degrees(a["rotation_rad"]), 1, "deg"),
+                 _fmt(a["time_offset_s"], 1, "s"), _fmt(a["frame_time_s"], 1, "s"), _fmt(a.get("grid"))]]),
+        "<h2>Deposit</h2>",
+    ]
+    units = {"deposit_length_m": (1e2, "cm"), "deposit_width_m": (1e2, "cm"), "runout_m": (1e2, "cm"),
+             "rear_m": (1e2, "cm"), "max_thickness_m": (1e3, "mm"), "volume_m3": (1e6, "cm3"),
+             "time_to_rest_s": (1, "s")}
+    rows = []
+    for k in dep["experiment"]:
+        sc, un = units.get(k, (1, ""))
+        re = dep["relative_error"].get(k)
+        rows.append([html.escape(k), _fmt(dep["experiment"][k], sc, un), _fmt(dep["model"].get(k), sc, un),
+                     _fmt(None if re is None else 100 * re, 1, "%", 3)])
+    parts.append(_table(["figure", "experiment", "model", "relative error"], rows))
+    p = scores["profile"]
+    parts.append(f"<p>Centre line y = 0: RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "
+                 f"{_fmt(p['max_error_m'], 1e3, 'mm')}.</p>")
+    parts.append("<h3>Contours of the deposit</h3>")
+    parts.append(_table(["level", "Jaccard", "mean distance", "Hausdorff"],
+                        [[_fmt(c["level_m"], 1e3, "mm"), _fmt(c["jaccard"], 1, "", 3),
+                          _fmt(c["mean_distance_m"], 1e3, "mm", 3), _fmt(c["hausdorff_m"], 1e3, "mm", 3)]
+                         for c in scores["contours"]]))
+    parts.append("<h2>Through time</h2>")
+    parts.append(_table(["t", "Jaccard (outline)", "profile RMSE", "front x exp.", "front x model",
+                         "h max exp.", "h max model"],
+                        [[_fmt(t["time_s"], 1, "s"), _fmt(t["jaccard"], 1, "", 3), _fmt(t["profile_rmse_m"], 1e3, "mm", 3),
+                          _fmt(t["front_x_m"]["experiment"], 1e2, "cm"), _fmt(t["front_x_m"]["model"], 1e2, "cm"),
+                          _fmt(t["max_thickness_m"]["experiment"], 1e3, "mm"), _fmt(t["max_thickness_m"]["model"], 1e3, "mm")]
+                         for t in scores["times"]]))
+    parts.append("<h2>Figures</h2>")
+    for name, caption, paths in figs:
+        png = next((q for q in paths if q.suffix == ".png"), None)
+        links = " ".join(f"<a href='figures/{html.escape(q.name)}'>{html.escape(q.name)}</a>" for q in paths)
+        img = ""
+        if png is not None:
+            data = base64.b64encode(png.read_bytes()).decode("ascii")
+            img = f"<img alt='{html.escape(name)}' src='data:image/png;base64,{data}'>"
+        parts.append(f"<figure id='{html.escape(name)}'>{img}<figcaption><b>{html.escape(name)}</b>: "
+                     f"{html.escape(caption)} Files: {links}</figcaption></figure>")
+    parts.append("<h2>Parameters</h2><h3>Experiment</h3><pre>"
+                 + html.escape(json.dumps(exp.parameters, indent=1, sort_keys=True, default=str)) + "</pre>")
+    parts.append("<h3>Model</h3><pre>"
+                 + html.escape(json.dumps(model.parameters, indent=1, sort_keys=True, default=str)) + "</pre>")
+    parts.append("</body></html>\n")
+    return "\n".join(parts)
+
+
+def _prepare_target(out_dir: Path) -> None:
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise InputError(f"report folder is a file: {out_dir}")
+        if any(out_dir.iterdir()) and not (out_dir / "scores.json").is_file():
+            raise InputError(f"report folder exists and is not a previous report (no scores.json): {out_dir}")
+    parent = out_dir.parent if str(out_dir.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"parent folder of the report does not exist: {parent}")
+
+
+def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out_dir: str | os.PathLike,
+                 **opts: Any) -> dict:
+    """Compare two movie files and write the report folder.
+
+    Writes ``out_dir/scores.json`` (the scores), ``out_dir/figures/`` (PNG
+    and PDF) and ``out_dir/index.html``. Everything is written into a
+    temporary sibling folder that replaces ``out_dir`` only when complete; on
+    any error nothing is left behind. An existing ``out_dir`` is replaced only
+    if it is empty or a previous report (holds ``scores.json``).
+
+    Parameters
+    ----------
+    exp_path, model_path : path-like
+        Thickness movies: the measurement and the simulation.
+    out_dir : path-like
+        Report folder.
+    **opts
+        As :func:`compare_movies`.
+
+    Returns
+    -------
+    dict
+        The scores.
+
+    Raises
+    ------
+    InputError
+        Not a thickness movie, empty movie, movies that cannot be compared,
+        or an unusable report folder.
+    """
+    exp_path, model_path, out_dir = Path(exp_path), Path(model_path), Path(out_dir)
+    _prepare_target(out_dir)
+    exp = read_movie(exp_path)
+    model = read_movie(model_path)
+    align, score_opts = _split_options(opts)
+    pair = align_movies(exp, model, align)
+    scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
+    scores["inputs"] = _clean({
+        side: {"path": str(p), "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
+               "ny": m.shape[1], "nx": m.shape[2]}
+        for side, p, m in (("experiment", exp_path, exp), ("model", model_path, model))
+    })
+    parent = out_dir.parent if str(out_dir.parent) else Path(".")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
+    try:
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a report is meant to be shared
+        figs = _figures(pair, scores, exp, model, tmp / "figures", score_opts["level_step_m"])
+        # figure paths as they will be after the rename
+        scores["figures"] = [f"figures/{q.name}" for _, _, paths in figs for q in paths]
+        with open(tmp / "scores.json", "w") as f:
+            json.dump(scores, f, indent=1, allow_nan=False)
+        (tmp / "index.html").write_text(_html(scores, figs, exp_path, model_path, exp, model, tmp))
+        old = None
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
+            os.rmdir(old)
+            os.replace(out_dir, old)
+        os.replace(tmp, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return scores
