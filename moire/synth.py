@@ -147,7 +147,7 @@ class CameraModel:
     plane_reflectance: float = 1.0
     grain_reflectance: float = 0.8
     plane_texture: float = 0.05
-    grain_texture: float = 0.08
+    grain_texture: float = 0.05
     grain_threshold_m: float = 0.2e-3
     gamma: float = 0.9
     blur_px: float = 0.7

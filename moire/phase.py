@@ -1,0 +1,284 @@
+"""Phase unwrapping (spatial and temporal) and the quality mask.
+
+* :func:`unwrap_spatial` - masked, quality-guided spatial unwrapping of one
+  wrapped phase map (scikit-image's reliability-sorted unwrapper, Herraez et
+  al. 2002, fed a *masked array*: it hangs on NaN input). Each connected
+  region is unwrapped on its own; its 2 pi offset is fixed so that its
+  lowest part sits at the plane's level, and regions without any pixel at the
+  plane's level are reported as unreliable (their offset is a guess).
+* :func:`unwrap_temporal` - for movies: accumulate the wrapped frame-to-frame
+  differences, ``phi_t = phi_{t-1} + wrap(w_t - w_{t-1})``, exact while the
+  phase changes by less than pi between frames. Where that fails - tears
+  (neighbours more than pi apart), steps close to pi, pixels with no history
+  (new in the mask) - it falls back to spatial unwrapping of the frame,
+  aligned to the temporal result on the pixels that agree, and reports the
+  frame and the number of pixels that needed it.
+* :func:`quality_mask` - trusted pixels: the fringe modulation ratio
+  ``|A| / |A_ref|`` above a threshold (shadows, glints, blur) and the local
+  fringe frequency inside the band-pass (steep slopes shift the local
+  frequency out of the band; then even the neighbouring phase is corrupt),
+  with a margin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = [
+    "wrap",
+    "unwrap_spatial",
+    "unwrap_temporal",
+    "TemporalReport",
+    "quality_mask",
+    "tears",
+]
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap(phase: np.ndarray) -> np.ndarray:
+    """Wrap a phase (rad) into [-pi, pi)."""
+    return (np.asarray(phase) + np.pi) % TWO_PI - np.pi
+
+
+def tears(phase: np.ndarray, mask: np.ndarray, limit: float = np.pi) -> np.ndarray:
+    """Pixels with a 4-neighbour (both in ``mask``) more than ``limit`` rad away.
+
+    A correctly unwrapped, adequately sampled phase has none.
+    """
+    bad = np.zeros(phase.shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for axis in (0, 1):
+            d = np.abs(np.diff(phase, axis=axis)) > limit
+            both = np.logical_and(np.take(mask, range(0, mask.shape[axis] - 1), axis=axis),
+                                  np.take(mask, range(1, mask.shape[axis]), axis=axis))
+            d &= both
+            if axis == 0:
+                bad[:-1] |= d
+                bad[1:] |= d
+            else:
+                bad[:, :-1] |= d
+                bad[:, 1:] |= d
+    return bad
+
+
+def unwrap_spatial(wrapped: np.ndarray, mask: np.ndarray | None = None, *, plane_level_rad: float = 0.5,
+                   min_region: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Masked, quality-guided spatial unwrapping of one wrapped phase map.
+
+    Parameters
+    ----------
+    wrapped : ndarray (ny, nx)
+        Wrapped phase, rad.
+    mask : ndarray bool (ny, nx), optional
+        Pixels to unwrap (default: all finite ones).
+    plane_level_rad : float
+        A region counts as anchored when some of its pixels lie within this
+        many rad of 0 (the flat plane) after its offset is fixed.
+    min_region : int
+        Regions smaller than this (pixels) are left out (NaN).
+
+    Returns
+    -------
+    unwrapped : ndarray float32 (ny, nx)
+        NaN outside the mask.
+    reliable : ndarray bool (ny, nx)
+        Pixels of anchored regions (their absolute phase is known).
+    """
+    from skimage.restoration import unwrap_phase
+
+    w = np.asarray(wrapped, dtype=np.float64)
+    m = np.isfinite(w) if mask is None else (np.asarray(mask, dtype=bool) & np.isfinite(w))
+    out = np.full(w.shape, np.nan, dtype=np.float32)
+    reliable = np.zeros(w.shape, dtype=bool)
+    if m.sum() < min_region:
+        return out, reliable
+    labels, n = ndimage.label(m)
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    keep = m & (sizes[labels] >= min_region)
+    if not keep.any():
+        return out, reliable
+    # scikit-image hangs on NaN: give it a masked array with finite data everywhere
+    data = np.where(keep, w, 0.0)
+    u = np.asarray(unwrap_phase(np.ma.masked_array(data, mask=~keep)).filled(np.nan), dtype=np.float64)
+    objs = ndimage.find_objects(labels)
+    for lab, sl in enumerate(objs, start=1):
+        if sl is None or sizes[lab] < min_region:
+            continue
+        reg = labels[sl] == lab
+        vals = u[sl][reg]
+        # the lowest part of a region is taken at the plane's level (thickness >= 0)
+        low = np.percentile(vals, 2.0)
+        n2pi = np.round(low / TWO_PI)
+        vals = vals - n2pi * TWO_PI
+        sub = out[sl]
+        sub[reg] = vals
+        if np.any(np.abs(vals) < plane_level_rad):
+            reliable[sl][reg] = True
+    return out, reliable
+
+
+@dataclass
+class TemporalReport:
+    """What temporal unwrapping of one frame needed.
+
+    Attributes
+    ----------
+    fallback : bool
+        Spatial unwrapping was used for part of the frame.
+    n_fallback : int
+        Pixels whose value comes from the spatial fallback (disagreed with
+        the temporal estimate, or had no history).
+    n_unreliable : int
+        Pixels left untrusted (in regions with neither history nor plane).
+    reason : str
+    """
+
+    fallback: bool = False
+    n_fallback: int = 0
+    n_unreliable: int = 0
+    reason: str = ""
+    max_step_rad: float = 0.0
+
+
+def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrapped: np.ndarray, mask: np.ndarray,
+                    *, step_limit_rad: float = 0.6 * np.pi, plane_level_rad: float = 0.5) -> tuple[np.ndarray, np.ndarray, TemporalReport]:
+    """Unwrap a frame from the previous one, falling back to spatial unwrapping.
+
+    Parameters
+    ----------
+    prev_unwrapped : ndarray (ny, nx)
+        Unwrapped phase of the previous frame, rad (NaN where unknown).
+    prev_wrapped : ndarray (ny, nx)
+        Wrapped phase of the previous frame, rad.
+    wrapped : ndarray (ny, nx)
+        Wrapped phase of this frame, rad.
+    mask : ndarray bool
+        Pixels measured in this frame.
+    step_limit_rad : float
+        Frame-to-frame steps larger than this are not trusted (a true step
+        beyond pi aliases to a smaller one; near pi the two cannot be told).
+    plane_level_rad : float
+        Pixels within this of 0 are at the plane's level (anchor a region).
+
+    Returns
+    -------
+    unwrapped : ndarray float32
+        NaN outside ``mask`` and where no reliable value exists.
+    ok : ndarray bool
+        Pixels with a trusted unwrapped value.
+    report : TemporalReport
+    """
+    mask = np.asarray(mask, dtype=bool)
+    inc = wrap(np.asarray(wrapped, dtype=np.float64) - np.asarray(prev_wrapped, dtype=np.float64))
+    hist = mask & np.isfinite(prev_unwrapped) & np.isfinite(inc)
+    cand = np.where(hist, np.asarray(prev_unwrapped, dtype=np.float64) + inc, np.nan)
+    big = hist & (np.abs(inc) > step_limit_rad)
+    torn = tears(cand, hist)
+    new = mask & ~hist
+    rep = TemporalReport(max_step_rad=float(np.max(np.abs(inc[hist]))) if hist.any() else 0.0)
+    good = hist & ~big & ~torn
+    # Pixels that just lost their phase (shadow, steep slope) cut the frame into pieces whose
+    # frame-to-frame steps can no longer be checked against their neighbours: a piece that is
+    # cut off that way and holds no pixel at the plane's level may have jumped by whole cycles
+    # unseen (a thick mass appearing between two frames). Such pieces are not trusted.
+    lost = np.isfinite(prev_unwrapped) & ~mask
+    isolated = np.zeros(mask.shape, dtype=bool)
+    if lost.any():
+        near_lost = ndimage.binary_dilation(lost, iterations=2)
+        labels, n = ndimage.label(mask)
+        if n:
+            idx = np.arange(1, n + 1)
+            touches = ndimage.maximum(near_lost, labels, idx) > 0
+            plane = ndimage.maximum(hist & (np.abs(cand) < plane_level_rad), labels, idx) > 0
+            cut = np.concatenate([[False], touches & ~plane])
+            isolated = cut[labels]
+    if not (big.any() or torn.any() or new.any() or isolated.any()):
+        return cand.astype(np.float32), hist, rep
+    good &= ~isolated
+    # fallback: unwrap the frame spatially, align each region to the temporal estimate where it is good
+    spatial, reliable = unwrap_spatial(wrapped, mask)
+    labels, n = ndimage.label(mask & np.isfinite(spatial))
+    out = np.full(mask.shape, np.nan)
+    ok = np.zeros(mask.shape, dtype=bool)
+    for lab, sl in enumerate(ndimage.find_objects(labels), start=1):
+        if sl is None:
+            continue
+        reg = labels[sl] == lab
+        s = spatial[sl]
+        g = good[sl] & reg
+        c = cand[sl]
+        if g.sum() >= max(4, 0.2 * reg.sum()):
+            k = np.round((c[g] - s[g]) / TWO_PI)
+            shift = float(np.median(k)) * TWO_PI
+            aligned = s + shift
+            agree = g & (np.abs(c - aligned) < 0.5)
+            # a temporal value that disagrees with the aligned spatial one is an aliased step
+            val = np.where(agree, c, aligned)
+            out[sl][reg] = val[reg]
+            ok[sl][reg] = True
+            rep.n_fallback += int((reg & ~agree).sum())
+        elif reliable[sl][reg].any():
+            out[sl][reg] = s[reg]
+            ok[sl][reg] = True
+            rep.n_fallback += int(reg.sum())
+        else:
+            rep.n_unreliable += int(reg.sum())
+    if isolated.any():
+        why_isolated = int(isolated.sum())
+    else:
+        why_isolated = 0
+    rep.fallback = rep.n_fallback > 0 or rep.n_unreliable > 0
+    why = []
+    if big.any():
+        why.append(f"{int(big.sum())} px stepped > {step_limit_rad:.2f} rad")
+    if torn.any():
+        why.append(f"{int(torn.sum())} px torn")
+    if new.any():
+        why.append(f"{int(new.sum())} px without history")
+    if why_isolated:
+        why.append(f"{why_isolated} px cut off by lost pixels")
+    rep.reason = ", ".join(why)
+    return out.astype(np.float32), ok, rep
+
+
+def quality_mask(mod_ratio: np.ndarray, unwrapped: np.ndarray | None, *, carrier_rad_per_sample: float,
+                 min_modulation: float = 0.5, max_frequency_shift: float = 0.3, margin: int = 1) -> np.ndarray:
+    """Trusted samples: enough modulation and the local frequency inside the band.
+
+    Parameters
+    ----------
+    mod_ratio : ndarray
+        ``|A| / |A_ref|``.
+    unwrapped : ndarray or None
+        Unwrapped phase difference, rad (its gradient is the local shift of the
+        fringe frequency); None to test modulation only.
+    carrier_rad_per_sample : float
+        ``2 pi |k0|`` times the sample spacing (rad per sample).
+    min_modulation : float
+        Below this ratio a pixel is a shadow or unusable.
+    max_frequency_shift : float
+        Largest trusted ``|grad dphi| / (2 pi |k0|)``; the band-pass radius
+        is 0.5, its flat top 0.25.
+    margin : int
+        Samples removed around untrusted ones (the band-pass spreads a bad
+        sample's error over about one fringe period).
+
+    Returns
+    -------
+    ndarray bool
+    """
+    ok = np.asarray(mod_ratio) >= min_modulation
+    if unwrapped is not None:
+        u = np.where(ok, unwrapped, np.nan)
+        with np.errstate(invalid="ignore"):
+            gy, gx = np.gradient(u)
+            shift = np.hypot(gx, gy) / carrier_rad_per_sample
+        ok &= np.isfinite(u) & ~(shift > max_frequency_shift)
+        ok &= np.isfinite(shift)
+    if margin > 0:
+        ok = ~ndimage.binary_dilation(~ok, iterations=margin, border_value=0)
+    return ok

@@ -1,0 +1,469 @@
+"""Camera frames -> thickness movie (the paper's section 2.2, for every frame).
+
+Per frame (:func:`process`):
+
+1. one real FFT of the frame; the band-passed +1 order is cropped around the
+   carrier and inverse-transformed on a coarse grid (:class:`moire.fringe.Demodulator`);
+   the zero order, cropped the same way, gives the local mean intensity;
+2. wrapped phase shift ``angle(A conj(A_ref))`` and modulation ratio
+   ``|A| / |A_ref|``;
+3. temporal unwrapping from the previous frame (the reference is the frame
+   before the first: phase 0), with spatial fallback where the step is too
+   large, reported per frame (:func:`moire.phase.unwrap_temporal`);
+4. quality mask (modulation, local frequency inside the band, a margin):
+   thickness NaN and ``valid`` 0 elsewhere;
+5. thickness from the calibration (``calibration.thickness(dphi, carrier)``);
+6. the mass outline: measured thickness above the contour where trusted,
+   and, where not (shadows, steep parts), a change of the local mean
+   intensity against the reference (reflectance of the grains, missing
+   light) - stored apart as ``outline``;
+7. resampling to the output grid (the camera's pixels, or every
+   ``decimate``-th) and orientation (``downslope``), written through
+   :class:`moire.movie.MovieWriter` in a background thread.
+
+Release time ``t = 0`` is the first frame whose thickness differs from the
+first frame's by more than ``release_threshold_m`` over ``release_min_px``
+pixels, counting pixels whose outline appears where the phase is not
+trusted (or ``release_frame``); the origin of plane coordinates is the
+centroid of the mass's outline (footprint) in the first frame with mass (or
+``origin_px``). Frames before the release are held (at most
+``max_pre_release`` of them; earlier ones are dropped and counted) until
+``t = 0`` and the origin are known, so memory does not grow with the movie.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+from dataclasses import dataclass, field, asdict
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from moire.fringe import Carrier, Demodulator, detect_carrier
+from moire.movie import InputError, MovieWriter, ThicknessMovie
+from moire.phase import quality_mask, unwrap_temporal
+
+__all__ = ["ProcessOptions", "ProcessResult", "process", "DOWNSLOPE_CHOICES"]
+
+DOWNSLOPE_CHOICES = ("+x", "-x", "+y", "-y")
+
+
+@dataclass(frozen=True)
+class ProcessOptions:
+    """Parameters of :func:`process`.
+
+    Parameters
+    ----------
+    pixel_size_m : float
+        Size of one camera pixel on the plane, m.
+    fps : float, optional
+        Frame rate (s^-1); required for more than one frame unless the source has one.
+    angle_deg : float
+        Plane inclination, degrees (stored).
+    downslope : {"+x", "-x", "+y", "-y"}
+        Image direction that points downslope ("+x": columns increase downslope).
+    origin_px : (x, y), optional
+        Release point in image pixels; default: detected.
+    release_frame : int, optional
+        Index of the frame at t = 0; default: detected.
+    decimate : int
+        Output grid: every ``decimate``-th pixel (1: the camera's grid).
+    min_modulation : float
+        ``|A| / |A_ref|`` below this: not measured (shadow, unusable).
+    max_frequency_shift : float
+        Largest trusted local fringe-frequency shift, fraction of the carrier's.
+    release_threshold_m, release_min_px : float, int
+        A "significant thickness change" for the release detection.
+    contour_m : float
+        Thickness that outlines the mass.
+    outline_change : float
+        Relative change of the local mean intensity that marks mass where the
+        phase is not trusted.
+    step_limit_rad : float
+        Largest trusted frame-to-frame phase step of temporal unwrapping.
+    oversample : float
+        Coarse-grid oversampling of the demodulator.
+    workers : int
+        scipy.fft threads (-1: all).
+    max_pre_release : int
+        Frames held before the release is found.
+    background_write : bool
+        Compress and write frames in a background thread.
+    """
+
+    pixel_size_m: float
+    fps: float | None = None
+    angle_deg: float = 0.0
+    downslope: str = "+x"
+    origin_px: tuple[float, float] | None = None
+    release_frame: int | None = None
+    decimate: int = 1
+    min_modulation: float = 0.5
+    max_frequency_shift: float = 0.3
+    release_threshold_m: float = 0.5e-3
+    release_min_px: int = 50
+    contour_m: float = 0.5e-3
+    outline_change: float = 0.12
+    step_limit_rad: float = 0.6 * np.pi
+    oversample: float = 2.0
+    workers: int = -1
+    max_pre_release: int = 200
+    background_write: bool = True
+
+    def check(self) -> None:
+        if self.pixel_size_m is None or not self.pixel_size_m > 0:
+            raise InputError("no pixel size: give --pixel-size-mm > 0")
+        if self.downslope not in DOWNSLOPE_CHOICES:
+            raise InputError(f"--downslope must be one of {', '.join(DOWNSLOPE_CHOICES)}, got {self.downslope!r}")
+        if int(self.decimate) < 1:
+            raise InputError(f"--decimate must be >= 1, got {self.decimate}")
+        if self.fps is not None and not self.fps > 0:
+            raise InputError(f"--fps must be > 0, got {self.fps}")
+
+
+@dataclass
+class ProcessResult:
+    """What :func:`process` made.
+
+    Attributes
+    ----------
+    movie : ThicknessMovie or None
+        In-memory movie when no output path was given.
+    path : Path or None
+    report : dict
+        Carrier, release frame and origin, temporal-unwrapping fallbacks,
+        kept fractions (also stored as root attributes of the file).
+    """
+
+    movie: ThicknessMovie | None
+    path: Path | None
+    report: dict
+
+
+class _Collector:
+    """In-memory stand-in for MovieWriter (process without an output file)."""
+
+    def __init__(self, x, y, **kw):
+        self.x, self.y, self.kw = x, y, kw
+        self.t, self.h, self.f = [], [], {}
+        self.attrs = dict(kw.get("attrs") or {})
+
+    def append(self, t, h, **fields):
+        self.t.append(t)
+        self.h.append(np.asarray(h, dtype=np.float32))
+        for k, v in fields.items():
+            self.f.setdefault(k, []).append(np.asarray(v))
+
+    def set_attrs(self, **a):
+        self.attrs.update(a)
+
+    def movie(self) -> ThicknessMovie:
+        nt = len(self.t)
+        shape = (nt, self.y.size, self.x.size)
+        return ThicknessMovie(
+            thickness=np.stack(self.h) if nt else np.zeros(shape, np.float32),
+            time=np.asarray(self.t), x=self.x, y=self.y, kind="experiment",
+            angle_deg=self.kw["angle_deg"], parameters=self.kw["parameters"],
+            fields={k: np.stack(v) for k, v in self.f.items()}, attrs=self.attrs,
+        )
+
+
+def _orient(a: np.ndarray, downslope: str) -> np.ndarray:
+    """Rotate an image-grid array so that axis 1 points downslope (a proper rotation, no mirror)."""
+    k = {"+x": 0, "+y": 1, "-x": 2, "-y": 3}[downslope]
+    return np.rot90(a, k) if k else a
+
+
+def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tuple[float, float], pix: float):
+    """Plane coordinates (x, y) in m of the oriented output grid."""
+    ox, oy = origin
+    if downslope == "+x":
+        return (cols_px - ox) * pix, (rows_px - oy) * pix
+    if downslope == "-x":
+        return (ox - cols_px[::-1]) * pix, (oy - rows_px[::-1]) * pix
+    if downslope == "+y":  # rot90 k=1: new rows = reversed columns, new cols = rows
+        return (rows_px - oy) * pix, (ox - cols_px[::-1]) * pix
+    return (oy - rows_px[::-1]) * pix, (cols_px - ox) * pix  # "-y"
+
+
+class _Resampler:
+    """Coarse demodulator grid -> output pixel grid (linear interpolation, cv2.remap)."""
+
+    def __init__(self, demod: Demodulator, decimate: int):
+        import cv2
+
+        self.cv2 = cv2
+        ny, nx = demod.shape
+        d = int(decimate)
+        self.rows = np.arange(ny // d) * d + (d - 1) / 2.0
+        self.cols = np.arange(nx // d) * d + (d - 1) / 2.0
+        sy, sx = demod.step
+        my, mx = demod.coarse_shape
+        mapx = np.broadcast_to((self.cols / sx).astype(np.float32)[None, :], (self.rows.size, self.cols.size))
+        mapy = np.broadcast_to((self.rows / sy).astype(np.float32)[:, None], (self.rows.size, self.cols.size))
+        self.mapx = np.ascontiguousarray(np.clip(mapx, 0, mx - 1))
+        self.mapy = np.ascontiguousarray(np.clip(mapy, 0, my - 1))
+
+    def __call__(self, a: np.ndarray) -> np.ndarray:
+        return self.cv2.remap(np.ascontiguousarray(a, dtype=np.float32), self.mapx, self.mapy,
+                              self.cv2.INTER_LINEAR, borderMode=self.cv2.BORDER_REPLICATE)
+
+
+def _lowpass_plan(demod: Demodulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, cols and window of the zero order, cropped like the +1 order (same coarse grid)."""
+    from moire.fringe import band_radius
+
+    ny, nx = demod.shape
+    my, mx = demod.coarse_shape
+    r = band_radius(demod.carrier, demod.radius_fraction)
+    qy = np.fft.fftfreq(my, 1.0 / my).astype(int)
+    qx = np.fft.fftfreq(mx, 1.0 / mx).astype(int)
+    rho = np.hypot(qx[None, :] / nx, qy[:, None] / ny) / r
+    w = np.where(rho < 1.0, 0.5 * (1 + np.cos(np.pi * rho)), 0.0) * (my * mx) / (ny * nx)
+    if demod.carrier.real_axis == 1:
+        rows, cols = np.mod(qy, ny), np.abs(qx)  # negative kx from conjugate symmetry below
+    else:
+        rows, cols = np.abs(qy), np.mod(qx, nx)
+    return rows, cols, w.astype(np.float32)
+
+
+def _lowpass(spec: np.ndarray, demod: Demodulator, plan) -> np.ndarray:
+    rows, cols, w = plan
+    import scipy.fft as sfft
+
+    if demod.carrier.real_axis == 1:
+        my, mx = w.shape
+        qx = np.fft.fftfreq(mx, 1.0 / mx).astype(int)
+        box = spec[np.ix_(rows, cols)]
+        neg = qx < 0
+        # X(-ky, -kx) = conj X(ky, kx): rows for negative kx come from the mirrored rows
+        if neg.any():
+            box[:, neg] = np.conj(spec[np.ix_(np.mod(-(rows.astype(int) - 0), spec.shape[0]), cols[neg])])
+    else:
+        my, mx = w.shape
+        qy = np.fft.fftfreq(my, 1.0 / my).astype(int)
+        box = spec[np.ix_(rows, cols)]
+        neg = qy < 0
+        if neg.any():
+            box[neg, :] = np.conj(spec[np.ix_(rows[neg], np.mod(-cols.astype(int), spec.shape[1]))])
+    return sfft.ifft2(box * w, workers=demod.workers).real.astype(np.float32)
+
+
+def process(
+    frames: Iterable[np.ndarray],
+    reference: np.ndarray,
+    calibration: Any,
+    options: ProcessOptions,
+    *,
+    output: str | Path | None = None,
+    carrier: Carrier | None = None,
+    progress: bool = True,
+    n_frames: int | None = None,
+    defects: Any = None,
+    parameters: dict | None = None,
+) -> ProcessResult:
+    """Turn camera frames into a thickness movie.
+
+    Parameters
+    ----------
+    frames : iterable of ndarray (ny, nx)
+        The movie, streamed (e.g. a ``moire.frames.FrameSource``); read once.
+    reference : ndarray (ny, nx)
+        The flat plane with the projected grid.
+    calibration : object
+        ``thickness(dphi, carrier) -> h`` (m) and ``to_dict()``; e.g.
+        :class:`moire.calibrate.PlateCalibration`. If it has ``to_plane``
+        (geometric calibration) the lateral displacement is corrected.
+    options : ProcessOptions
+    output : path, optional
+        Thickness-movie file to write; None returns the movie in memory.
+    carrier : Carrier, optional
+        Override of the detected carrier.
+    progress : bool
+        tqdm progress bar on stderr.
+    n_frames : int, optional
+        Total for the progress bar.
+    defects : callable frame -> bool mask, optional
+        Pixels to mark invalid per frame (saturated, dead), e.g. from moire.defects.
+    parameters : dict, optional
+        Extra entries for the stored ``parameters``.
+
+    Returns
+    -------
+    ProcessResult
+    """
+    from tqdm import tqdm
+
+    options.check()
+    ref = np.asarray(reference, dtype=np.float32)
+    if ref.ndim != 2:
+        raise InputError(f"reference must be a 2-D grayscale image, got shape {ref.shape}")
+    carrier = carrier or detect_carrier(ref)
+    demod = Demodulator.plan(ref.shape, carrier, oversample=options.oversample, workers=options.workers)
+    lp_plan = _lowpass_plan(demod)
+    spec_ref = demod.spectrum(ref)
+    b_ref = demod.from_spectrum(spec_ref.copy())
+    mean_ref = _lowpass(spec_ref, demod, lp_plan)
+    amp_ref = np.abs(b_ref)
+    if not np.median(amp_ref) > 0:
+        raise InputError("no fringes found in the reference image")
+    resample = _Resampler(demod, options.decimate)
+    sy, sx = demod.step
+    step_px = float(np.sqrt(sy * sx))
+    rad_per_sample = 2 * np.pi * carrier.frequency * step_px
+    margin = max(1, int(np.ceil(carrier.period_px / step_px)))
+    to_plane = getattr(calibration, "to_plane", None)
+
+    prev_u = np.zeros(demod.coarse_shape, dtype=np.float32)
+    prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
+    fallbacks: list[dict] = []
+    pending: deque = deque()
+    dropped = 0
+    first_h = None
+    release = options.release_frame
+    origin = options.origin_px
+    writer = None
+    x = y = None
+    n_written = 0
+    kept_num = kept_den = 0
+    fps = options.fps or getattr(frames, "fps", None)
+    cal_dict = calibration.to_dict() if hasattr(calibration, "to_dict") else {}
+    params = {
+        "calibration": cal_dict,
+        "carrier": carrier.to_dict(),
+        "pixel_size_m": options.pixel_size_m,
+        "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()},
+        **(parameters or {}),
+    }
+
+    def start_writer():
+        nonlocal writer, x, y
+        oy, ox = resample.rows, resample.cols
+        x, y = _axes(options.downslope, oy, ox, origin, options.pixel_size_m)
+        kw = dict(kind="experiment", angle_deg=options.angle_deg, parameters=params, fields=("valid", "outline"))
+        if output is None:
+            writer = _Collector(x, y, **kw)
+        else:
+            writer = MovieWriter(output, x, y, background=options.background_write, **kw)
+
+    def emit(i, h, valid, outline):
+        nonlocal n_written
+        if fps is None:
+            t = 0.0
+        else:
+            t = (i - (release or 0)) / fps
+        writer.append(t, _orient(h, options.downslope), valid=_orient(valid, options.downslope).astype(np.uint8),
+                      outline=_orient(outline, options.downslope).astype(np.uint8))
+        n_written += 1
+
+    bar = tqdm(total=n_frames, desc="moire process", unit="frame", file=sys.stderr, disable=not progress,
+               leave=False, dynamic_ncols=True)
+    try:
+        i = -1
+        for i, frame in enumerate(frames):
+            if i == 1 and fps is None:
+                raise InputError("no frame rate: give --fps (the source has none)")
+            spec = demod.spectrum(frame)
+            b = demod.from_spectrum(spec.copy())
+            mean = _lowpass(spec, demod, lp_plan)
+            w = np.angle(b * np.conj(b_ref)).astype(np.float32)
+            mod = np.abs(b) / np.maximum(amp_ref, 1e-12)
+            lit = mod >= options.min_modulation
+            if defects is not None:
+                bad = defects(frame)
+                if bad is not None and np.any(bad):
+                    import cv2
+
+                    badc = cv2.resize(bad.astype(np.float32), demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
+                    lit &= ~badc
+            u, ok, rep = unwrap_temporal(prev_u, prev_w, w, lit, step_limit_rad=options.step_limit_rad)
+            if rep.fallback:
+                fallbacks.append({"frame": i, "n_fallback_px": rep.n_fallback * int(round(sy * sx)),
+                                  "n_unreliable_px": rep.n_unreliable * int(round(sy * sx)), "reason": rep.reason})
+                if progress:
+                    tqdm.write(f"moire: frame {i}: temporal unwrapping fell back to spatial ({rep.reason})",
+                               file=sys.stderr)
+            prev_u, prev_w = u, w
+            q = quality_mask(mod, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
+                             min_modulation=options.min_modulation, max_frequency_shift=options.max_frequency_shift,
+                             margin=margin) & ok
+            hc = calibration.thickness(np.where(q, u, 0.0).astype(np.float32), carrier)
+            hc = np.where(q, hc, 0.0).astype(np.float32)
+            ratio = mean / np.maximum(mean_ref, 1e-12)
+            outline_c = np.where(q, hc >= options.contour_m, np.abs(ratio - 1.0) > options.outline_change)
+            h = resample(hc)
+            valid = resample(q.astype(np.float32)) > 0.999
+            outline = resample(outline_c.astype(np.float32)) > 0.5
+            if to_plane is not None:
+                h, valid, outline = to_plane(np.where(valid, h, np.nan), valid, outline)
+                valid = np.asarray(valid, bool) & np.isfinite(h)
+            h = np.where(valid, h, np.nan).astype(np.float32)
+            kept_num += int(valid.sum())
+            kept_den += int(valid.size)
+            # release and origin
+            if first_h is None:
+                first_h = np.where(valid, h, 0.0)
+                first_outline = outline
+            if release is None:
+                # measured change, or a change of intensity where the phase is not trusted (a thick cap)
+                changed = valid & (np.abs(np.where(valid, h, 0.0) - first_h) > options.release_threshold_m)
+                changed |= outline & ~first_outline
+                if changed.sum() >= options.release_min_px:
+                    release = i
+            if origin is None and outline.sum() >= options.release_min_px:
+                # centre of the mass's footprint in the first frame with mass (a cap's centre)
+                rr, cc = np.nonzero(outline)
+                origin = (float(resample.cols[cc].mean()), float(resample.rows[rr].mean()))
+            if writer is None and release is not None and origin is not None:
+                start_writer()
+                while pending:
+                    emit(*pending.popleft())
+            if writer is None:
+                pending.append((i, h, valid, outline))
+                if len(pending) > options.max_pre_release:
+                    pending.popleft()
+                    dropped += 1
+            else:
+                emit(i, h, valid, outline)
+            bar.update(1)
+        if i < 0:
+            raise InputError("no frames to process")
+        notes = []
+        if release is None:
+            release = 0
+            notes.append("no release detected: t = 0 at the first frame")
+        if origin is None:
+            origin = ((demod.shape[1] - 1) / 2.0, (demod.shape[0] - 1) / 2.0)
+            notes.append("no mass detected: origin at the image centre")
+        if writer is None:
+            start_writer()
+        while pending:
+            emit(*pending.popleft())
+        report = {
+            "carrier": carrier.to_dict(),
+            "n_frames_read": i + 1,
+            "n_frames_written": n_written,
+            "release_frame": int(release),
+            "origin_px": [float(origin[0]), float(origin[1])],
+            "downslope": options.downslope,
+            "temporal_fallback_frames": fallbacks,
+            "kept_fraction": kept_num / max(kept_den, 1),
+            "pre_release_frames_dropped": dropped,
+            "notes": notes,
+            "fps": fps,
+        }
+        writer.set_attrs(release_frame=int(release), origin_px=[float(origin[0]), float(origin[1])],
+                         temporal_fallback_frames=fallbacks, kept_fraction=report["kept_fraction"],
+                         pre_release_frames_dropped=dropped, notes="; ".join(notes), downslope=options.downslope)
+        if output is None:
+            return ProcessResult(movie=writer.movie(), path=None, report=report)
+        path = writer.close()
+        return ProcessResult(movie=None, path=Path(path), report=report)
+    except BaseException as exc:
+        if isinstance(writer, MovieWriter):
+            writer.abort(f"{type(exc).__name__}: {exc}", keep=False)
+        raise
+    finally:
+        bar.close()
