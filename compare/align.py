@@ -232,10 +232,11 @@ def resample_field(
     finite = np.isfinite(h)
     coords = np.array([rows.ravel(), cols.ravel()])
     vals = ndimage.map_coordinates(np.where(finite, h, 0.0), coords, order=1, mode="constant", cval=np.nan)
-    # a sample is unknown if any of its four neighbours is unknown
-    bad = ndimage.map_coordinates((~finite).astype(np.float64), coords, order=1, mode="constant", cval=1.0)
-    # round-off of map_coordinates at exact cell centres: tolerate 1e-9
-    vals[bad > 1e-9] = np.nan
+    if not finite.all():
+        # a sample is unknown if any of its four neighbours is unknown
+        bad = ndimage.map_coordinates((~finite).astype(np.float64), coords, order=1, mode="constant", cval=1.0)
+        # round-off of map_coordinates at exact cell centres: tolerate 1e-9
+        vals[bad > 1e-9] = np.nan
     return vals.reshape(np.shape(X))
 
 

@@ -39,9 +39,10 @@ __all__ = [
 #: Spacing of contour levels, m (the paper's figures: every 0.5 mm).
 DEFAULT_LEVEL_STEP_M = 0.5e-3
 
-#: Largest spacing of points along a densified contour line, in cells. Distances
-#: between lines are then exact to within half of this.
-_DENSIFY_CELLS = 0.05
+#: Largest spacing of points along a densified contour line, in cells. A distance
+#: between lines is then exact to within half of this (much better away from
+#: crossings: the error falls as spacing^2 / (8 distance)).
+_DENSIFY_CELLS = 0.1
 
 
 def contour_levels(h_a: np.ndarray, h_b: np.ndarray, step_m: float = DEFAULT_LEVEL_STEP_M) -> np.ndarray:
@@ -92,6 +93,18 @@ def contour_lines(h: np.ndarray, x: np.ndarray, y: np.ndarray, level_m: float,
     from skimage.measure import find_contours
 
     ok = _mask(valid, h.shape) & np.isfinite(h)
+    above = ok & (np.where(ok, h, 0.0) > level_m)
+    if not above.any():
+        return []
+    # only the box around the region above the level can hold its lines
+    rows = np.flatnonzero(above.any(axis=1))
+    cols = np.flatnonzero(above.any(axis=0))
+    r0, r1 = max(rows[0] - 2, 0), min(rows[-1] + 3, h.shape[0])
+    c0, c1 = max(cols[0] - 2, 0), min(cols[-1] + 3, h.shape[1])
+    ok = ok[r0:r1, c0:c1]
+    h = h[r0:r1, c0:c1]
+    x = x[c0:c1]
+    y = y[r0:r1]
     field = np.where(ok, h, 0.0).astype(np.float64)
     # pad with zeros so regions touching the border still give closed lines
     field = np.pad(field, 1)
@@ -109,17 +122,17 @@ def contour_lines(h: np.ndarray, x: np.ndarray, y: np.ndarray, level_m: float,
 
 
 def _densify(lines: list[np.ndarray], spacing: float) -> np.ndarray:
+    """Points along the polylines, no two consecutive ones farther apart than ``spacing``."""
     pts = []
     for ln in lines:
-        if ln.shape[0] == 1:
-            pts.append(ln)
-            continue
-        seg = np.diff(ln, axis=0)
-        length = np.hypot(seg[:, 0], seg[:, 1])
-        n = np.maximum(1, np.ceil(length / spacing).astype(int))
-        for p0, d, k in zip(ln[:-1], seg, n):
-            t = np.arange(k)[:, None] / k
-            pts.append(p0 + t * d)
+        if ln.shape[0] > 1:
+            seg = np.diff(ln, axis=0)
+            n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / spacing).astype(int))
+            which = np.repeat(np.arange(seg.shape[0]), n)
+            # fraction along each segment: 0, 1/n, ..., (n-1)/n
+            start = np.repeat(np.cumsum(n) - n, n)
+            frac = (np.arange(which.size) - start) / n[which]
+            pts.append(ln[:-1][which] + frac[:, None] * seg[which])
         pts.append(ln[-1:])
     return np.concatenate(pts) if pts else np.zeros((0, 2))
 
