@@ -266,7 +266,7 @@ def friction_params(mat: Material) -> np.ndarray:
     return p
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def mu_stop_nb(h, p):
     """Numba eq. 3.8; ``p`` from :func:`friction_params`; h in m."""
     if p[0] != 0.0:
@@ -274,7 +274,7 @@ def mu_stop_nb(h, p):
     return p[1] + (p[2] - p[1]) / (h / p[4] + 1.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def mu_start_nb(h, p):
     """Numba eq. 3.9; ``p`` from :func:`friction_params`; h in m."""
     if p[0] != 0.0:
@@ -282,7 +282,7 @@ def mu_start_nb(h, p):
     return p[3] + (p[2] - p[1]) / (h / p[4] + 1.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def mu_dynamic_nb(h, fr, p):
     """Numba eqs 3.5-3.6 (mu_start(h) at Fr = 0); h in m, Fr = |u|/sqrt(g h)."""
     if p[0] != 0.0:

@@ -1,0 +1,523 @@
+"""First-order Godunov / HLL finite-volume kernel for the depth-averaged equations.
+
+Appendix B of the paper. Conservative variables ``U = (h, h u, h v)`` on square
+cells of side ``dx``; fluxes
+
+    G^x = (h u,  alpha h u^2 + K g cos(theta) h^2 / 2,  alpha h u v)
+    G^y = (h v,  alpha h u v,  alpha h v^2 + K g cos(theta) h^2 / 2)
+
+(the pressure is counted once, in the flux; the appendix's extra ``-K dh/dx``
+source would count it twice). HLL fluxes with the Davis (1988) wave speeds
+``S_L = min(0, alpha u_L - c_L, alpha u_R - c_R)``,
+``S_R = max(0, alpha u_L + c_L, alpha u_R + c_R)``,
+``c = sqrt((alpha^2 - alpha) u^2 + K g cos(theta) h)`` (the eigenvalues of the
+flux Jacobian).
+
+Sources: gravity ``g h sin(theta)`` along x (explicit) and the basal friction
+``-mu g cos(theta) h u/|u|`` (sec. 3.2) applied as an impulse that can stop a
+cell within the step but never reverse it. The regime is decided from the
+state at the START of the step:
+
+* a cell at rest (``hu == hv == 0``) stays exactly at rest while the impulse of
+  the other forces over the step (gravity + the momentum flux through its
+  faces, i.e. the pressure gradient) is at most ``dt mu_start(h) g cos h``
+  (eq. 3.7); otherwise it starts with friction ``mu_start(h)``;
+* a moving cell feels ``mu(h, Fr)`` of eqs 3.5-3.6 with the paper's
+  ``Fr = |u| / sqrt(g h)`` taken at the start of the step.
+
+No mass crosses a face whose two cells are each dry or at rest-and-staying-
+at-rest: HLL's numerical diffusion ``-(c/2)(h_R - h_L)`` would otherwise move
+mass between motionless cells, and a deposit held by friction would keep
+spreading (DESIGN.md, "Known traps"). The momentum flux (the pressure) through
+such faces stays.
+
+Positivity: with the Davis bounds each HLL fan has a non-negative intermediate
+depth, so under ``dt (s_x + s_y) / dx <= 1/2`` the update keeps ``h >= 0``;
+round-off below ``-NEG_TOL`` is reported as a blow-up, above it clipped to 0.
+Cells thinner than ``H_DRY`` carry no momentum (no velocity blow-up in thin
+cells); dry cells stay exactly 0.0.
+
+The kernels work on an active box ``[j0, j1) x [i0, i1)`` of rows and columns
+and know nothing of files. :func:`step_numpy` is a plain NumPy-vectorised
+version of the same scheme on the whole grid (benchmark baseline and a check
+of the Numba kernel).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from sim.friction import G, mu_dynamic_nb, mu_start_nb
+
+__all__ = [
+    "H_DRY",
+    "NEG_TOL",
+    "STATUS_OK",
+    "STATUS_NONFINITE",
+    "STATUS_NEGATIVE",
+    "max_speed",
+    "static_pass",
+    "update",
+    "copy_box",
+    "step_numba",
+    "step_numpy",
+]
+
+#: Cells thinner than this (m) are dry: no momentum, no mass through faces to resting neighbours.
+H_DRY = 1e-9
+#: Negative thickness beyond this (m) is a blow-up; above it, round-off clipped to 0.
+NEG_TOL = 1e-12
+
+STATUS_OK, STATUS_NONFINITE, STATUS_NEGATIVE = 0, 1, 2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _nb(i, n, periodic):
+    """Neighbour index: wrap when periodic, else the cell itself (transmissive ghost)."""
+    if i < 0:
+        return n - 1 if periodic else 0
+    if i >= n:
+        return 0 if periodic else n - 1
+    return i
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _hll(hL, qnL, qtL, hR, qnR, qtR, alpha, k, no_mass):
+    """HLL flux through a face with normal n (q_n normal, q_t tangential momentum).
+
+    k = K g cos(theta). Returns (mass, normal momentum, tangential momentum) fluxes.
+    """
+    if hL > H_DRY:
+        unL = qnL / hL
+        utL = qtL / hL
+    else:
+        unL = 0.0
+        utL = 0.0
+    if hR > H_DRY:
+        unR = qnR / hR
+        utR = qtR / hR
+    else:
+        unR = 0.0
+        utR = 0.0
+    a2 = alpha * alpha - alpha
+    cL = math.sqrt(a2 * unL * unL + k * hL)
+    cR = math.sqrt(a2 * unR * unR + k * hR)
+    sl = min(0.0, min(alpha * unL - cL, alpha * unR - cR))
+    sr = max(0.0, max(alpha * unL + cL, alpha * unR + cR))
+    den = sr - sl
+    if den <= 0.0:
+        return 0.0, 0.0, 0.0
+    inv = 1.0 / den
+    pL = 0.5 * k * hL * hL
+    pR = 0.5 * k * hR * hR
+    fL1 = alpha * qnL * unL + pL
+    fR1 = alpha * qnR * unR + pR
+    fL2 = alpha * qnL * utL
+    fR2 = alpha * qnR * utR
+    ss = sl * sr
+    f1 = (sr * fL1 - sl * fR1 + ss * (qnR - qnL)) * inv
+    f2 = (sr * fL2 - sl * fR2 + ss * (qtR - qtL)) * inv
+    if no_mass:
+        f0 = 0.0
+    else:
+        f0 = (sr * qnL - sl * qnR + ss * (hR - hL)) * inv
+    return f0, f1, f2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _cell_speed(h, hu, hv, alpha, k):
+    """s_x + s_y of a cell: (alpha|u| + c_x) + (alpha|v| + c_y)."""
+    if h <= H_DRY:
+        return 0.0
+    u = hu / h
+    v = hv / h
+    a2 = alpha * alpha - alpha
+    return (alpha * abs(u) + math.sqrt(a2 * u * u + k * h)) + (alpha * abs(v) + math.sqrt(a2 * v * v + k * h))
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def max_speed(h, hu, hv, j0, j1, i0, i1, alpha, k):
+    """Largest s_x + s_y over the box, m/s (the CFL condition reads dt * this / dx <= cfl)."""
+    n = j1 - j0
+    row = np.zeros(max(n, 1))
+    for jj in prange(n):
+        j = j0 + jj
+        m = 0.0
+        for i in range(i0, i1):
+            s = _cell_speed(h[j, i], hu[j, i], hv[j, i], alpha, k)
+            if s > m:
+                m = s
+        row[jj] = m
+    return row.max()
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin):
+    """Momentum (q_x*, q_y*) after fluxes and gravity, before friction (mass fluxes not needed)."""
+    jn = _nb(j - 1, ny, py)
+    js = _nb(j + 1, ny, py)
+    iw = _nb(i - 1, nx, px)
+    ie = _nb(i + 1, nx, px)
+    hc, uc, vc = h[j, i], hu[j, i], hv[j, i]
+    _, fw1, fw2 = _hll(h[j, iw], hu[j, iw], hv[j, iw], hc, uc, vc, alpha, k, True)
+    _, fe1, fe2 = _hll(hc, uc, vc, h[j, ie], hu[j, ie], hv[j, ie], alpha, k, True)
+    _, gs1, gs2 = _hll(h[jn, i], hv[jn, i], hu[jn, i], hc, vc, uc, alpha, k, True)
+    _, gn1, gn2 = _hll(hc, vc, uc, h[js, i], hv[js, i], hu[js, i], alpha, k, True)
+    lam = dt / dx
+    qx = uc - lam * (fe1 - fw1) - lam * (gn2 - gs2) + dt * gsin * hc
+    qy = vc - lam * (fe2 - fw2) - lam * (gn1 - gs1)
+    return qx, qy
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp):
+    """Mark the cells that count as motionless for the faces during this step.
+
+    ``stay[j, i] = 1`` for dry cells and for cells at rest at the start of the
+    step that stay at rest (eq. 3.7: the impulse of the other forces over dt is
+    at most ``dt mu_start(h) g cos(theta) h``); 0 otherwise. Works on the box
+    grown by one cell so that the faces on its edges see their outer cell.
+    """
+    ny, nx = h.shape
+    ja = max(j0 - 1, 0)
+    jb = min(j1 + 1, ny)
+    ia = max(i0 - 1, 0)
+    ib = min(i1 + 1, nx)
+    for j in prange(ja, jb):
+        for i in range(ia, ib):
+            hc = h[j, i]
+            if hc <= H_DRY:
+                stay[j, i] = 1
+            elif hu[j, i] != 0.0 or hv[j, i] != 0.0:
+                stay[j, i] = 0
+            else:
+                qx, qy = _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin)
+                lim = dt * mu_start_nb(hc, fp) * gcos * hc
+                stay[j, i] = 1 if qx * qx + qy * qy <= lim * lim else 0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _hll_p(hL, qnL, qtL, unL, utL, cL, hR, qnR, qtR, unR, utR, cR, alpha, k, no_mass):
+    """:func:`_hll` on precomputed primitive values (u_n, u_t, c) of both sides."""
+    sl = min(0.0, min(alpha * unL - cL, alpha * unR - cR))
+    sr = max(0.0, max(alpha * unL + cL, alpha * unR + cR))
+    den = sr - sl
+    if den <= 0.0:
+        return 0.0, 0.0, 0.0
+    inv = 1.0 / den
+    fL1 = alpha * qnL * unL + 0.5 * k * hL * hL
+    fR1 = alpha * qnR * unR + 0.5 * k * hR * hR
+    ss = sl * sr
+    f1 = (sr * fL1 - sl * fR1 + ss * (qnR - qnL)) * inv
+    f2 = (sr * alpha * qnL * utL - sl * alpha * qnR * utR + ss * (qtR - qtL)) * inv
+    if no_mass:
+        f0 = 0.0
+    else:
+        f0 = (sr * qnL - sl * qnR + ss * (hR - hL)) * inv
+    return f0, f1, f2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, alpha, k, P):
+    """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[0:8, 0:m+2].
+
+    Rows of P: h, hu, hv, u, v, c_x, c_y, stay.
+    """
+    a2 = alpha * alpha - alpha
+    for q in range(m + 2):
+        i = _nb(i0 - 1 + q, nx, px)
+        hc = h[j, i]
+        a = hu[j, i]
+        b = hv[j, i]
+        P[0, q] = hc
+        P[1, q] = a
+        P[2, q] = b
+        if hc > H_DRY:
+            r = 1.0 / hc
+            u = a * r
+            v = b * r
+        else:
+            u = 0.0
+            v = 0.0
+        P[3, q] = u
+        P[4, q] = v
+        if a2 == 0.0:
+            c = math.sqrt(k * hc)
+            P[5, q] = c
+            P[6, q] = c
+        else:
+            P[5, q] = math.sqrt(a2 * u * u + k * hc)
+            P[6, q] = math.sqrt(a2 * v * v + k * hc)
+        P[7, q] = stay[j, i]
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp,
+           row_info):
+    """One first-order step on the box, from (h, hu, hv) into (hn, hun, hvn).
+
+    Rows are cut into one block per thread chunk; within a block each face
+    flux is computed once (the flux through the face between rows j and j+1
+    is kept for row j+1) from primitive values computed once per cell.
+    ``row_info[j - j0]`` receives per row: [max s_x + s_y of the new state,
+    first changed column, last changed column (-1 if none), status, column of
+    a bad cell]. A cell "changed" when it moves at the end of the step or its
+    thickness changed.
+    """
+    ny, nx = h.shape
+    lam = dt / dx
+    sqg = math.sqrt(G)
+    a2 = alpha * alpha - alpha
+    m = i1 - i0
+    nrows = j1 - j0
+    nblk = min(nrows, 64)
+    for b in prange(nblk):
+        ja = j0 + (nrows * b) // nblk
+        jb = j0 + (nrows * (b + 1)) // nblk
+        Pn = np.empty((8, m + 2))  # row j-1
+        Pc = np.empty((8, m + 2))  # row j
+        Ps = np.empty((8, m + 2))  # row j+1
+        gflux = np.empty((3, m))  # flux through the face j-1/2 (between rows j-1 and j)
+        _prim_row(h, hu, hv, stay, _nb(ja - 1, ny, py), i0, m, nx, px, alpha, k, Pn)
+        _prim_row(h, hu, hv, stay, ja, i0, m, nx, px, alpha, k, Pc)
+        for q in range(m):
+            c = q + 1
+            f0, f1, f2 = _hll_p(Pn[0, c], Pn[2, c], Pn[1, c], Pn[4, c], Pn[3, c], Pn[6, c],
+                                Pc[0, c], Pc[2, c], Pc[1, c], Pc[4, c], Pc[3, c], Pc[6, c], alpha, k,
+                                Pn[7, c] == 1 and Pc[7, c] == 1)
+            gflux[0, q] = f0
+            gflux[1, q] = f1
+            gflux[2, q] = f2
+        for j in range(ja, jb):
+            _prim_row(h, hu, hv, stay, _nb(j + 1, ny, py), i0, m, nx, px, alpha, k, Ps)
+            smax = 0.0
+            cmin = nx
+            cmax = -1
+            status = 0
+            bad = -1
+            fw0, fw1, fw2 = _hll_p(Pc[0, 0], Pc[1, 0], Pc[2, 0], Pc[3, 0], Pc[4, 0], Pc[5, 0],
+                                   Pc[0, 1], Pc[1, 1], Pc[2, 1], Pc[3, 1], Pc[4, 1], Pc[5, 1], alpha, k,
+                                   Pc[7, 0] == 1 and Pc[7, 1] == 1)
+            for q in range(m):
+                c = q + 1
+                i = i0 + q
+                hc = Pc[0, c]
+                uc = Pc[1, c]
+                vc = Pc[2, c]
+                st = Pc[7, c] == 1
+                fe0, fe1, fe2 = _hll_p(hc, uc, vc, Pc[3, c], Pc[4, c], Pc[5, c],
+                                       Pc[0, c + 1], Pc[1, c + 1], Pc[2, c + 1], Pc[3, c + 1], Pc[4, c + 1],
+                                       Pc[5, c + 1], alpha, k, st and Pc[7, c + 1] == 1)
+                gn0, gn1, gn2 = _hll_p(hc, vc, uc, Pc[4, c], Pc[3, c], Pc[6, c],
+                                       Ps[0, c], Ps[2, c], Ps[1, c], Ps[4, c], Ps[3, c], Ps[6, c], alpha, k,
+                                       st and Ps[7, c] == 1)
+                gs0 = gflux[0, q]
+                gs1 = gflux[1, q]
+                gs2 = gflux[2, q]
+                gflux[0, q] = gn0
+                gflux[1, q] = gn1
+                gflux[2, q] = gn2
+                hnew = hc - lam * (fe0 - fw0) - lam * (gn0 - gs0)
+                qx = 0.0
+                qy = 0.0
+                if hnew <= H_DRY:
+                    if hnew < -NEG_TOL or not math.isfinite(hnew):
+                        status = 1 if not math.isfinite(hnew) else 2
+                        bad = i
+                    if hnew < 0.0:
+                        hnew = 0.0
+                elif not (st and hc > H_DRY):
+                    # moving, or starting to move: fluxes + gravity, then friction (sec. 3.2)
+                    qx = uc - lam * (fe1 - fw1) - lam * (gn2 - gs2) + dt * gsin * hc
+                    qy = vc - lam * (fe2 - fw2) - lam * (gn1 - gs1)
+                    if hc > H_DRY:
+                        if uc == 0.0 and vc == 0.0:
+                            mu = mu_start_nb(hc, fp)  # eq. 3.7: leaving rest against mu_start
+                        else:
+                            # the paper's Froude number |u| / sqrt(g h), from the start of the step
+                            u0 = Pc[3, c]
+                            v0 = Pc[4, c]
+                            fr = math.sqrt(u0 * u0 + v0 * v0) / (sqg * math.sqrt(hc))
+                            mu = mu_dynamic_nb(hc, fr, fp)
+                        imp = dt * mu * gcos * hc
+                        qq = math.sqrt(qx * qx + qy * qy)
+                        if qq <= imp:
+                            qx = 0.0  # friction stops the cell, never reverses it
+                            qy = 0.0
+                        else:
+                            f = 1.0 - imp / qq
+                            qx *= f
+                            qy *= f
+                    if not (math.isfinite(qx) and math.isfinite(qy)):
+                        status = 1
+                        bad = i
+                hn[j, i] = hnew
+                hun[j, i] = qx
+                hvn[j, i] = qy
+                if qx != 0.0 or qy != 0.0 or hnew != hc:
+                    if i < cmin:
+                        cmin = i
+                    cmax = i
+                if hnew > H_DRY:
+                    r = 1.0 / hnew
+                    un = qx * r
+                    vn = qy * r
+                    if a2 == 0.0:
+                        s = alpha * (abs(un) + abs(vn)) + 2.0 * math.sqrt(k * hnew)
+                    else:
+                        s = (alpha * abs(un) + math.sqrt(a2 * un * un + k * hnew)) + \
+                            (alpha * abs(vn) + math.sqrt(a2 * vn * vn + k * hnew))
+                    if s > smax:
+                        smax = s
+                fw0 = fe0
+                fw1 = fe1
+                fw2 = fe2
+            r = j - j0
+            row_info[r, 0] = smax
+            row_info[r, 1] = cmin
+            row_info[r, 2] = cmax
+            row_info[r, 3] = status
+            row_info[r, 4] = bad
+            # roll the row buffers: j -> j-1, j+1 -> j
+            Pn, Pc, Ps = Pc, Ps, Pn
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def copy_box(src_h, src_hu, src_hv, dst_h, dst_hu, dst_hv, j0, j1, i0, i1):
+    """Copy the box of the new state into the other buffer (both then agree everywhere)."""
+    for j in prange(j0, j1):
+        for i in range(i0, i1):
+            dst_h[j, i] = src_h[j, i]
+            dst_hu[j, i] = src_hu[j, i]
+            dst_hv[j, i] = src_hv[j, i]
+
+
+def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), box=None,
+               stay=None):
+    """One step of the Numba scheme on whole arrays (convenience for tests), new arrays returned.
+
+    Parameters
+    ----------
+    h, hu, hv : ndarray [ny, nx]
+        Thickness (m) and momentum (m^2/s).
+    dt, dx : float
+        Time step (s) and cell size (m).
+    theta_rad : float
+        Inclination.
+    alpha, K : float
+        Model coefficients of eq. 3.2.
+    fp : ndarray
+        :func:`sim.friction.friction_params`.
+    periodic : (bool, bool)
+        Periodic along x, along y.
+    box : (j0, j1, i0, i1), optional
+        Active box (default: everything).
+
+    Returns
+    -------
+    (h, hu, hv, row_info)
+    """
+    ny, nx = h.shape
+    j0, j1, i0, i1 = box if box is not None else (0, ny, 0, nx)
+    k = K * G * math.cos(theta_rad)
+    gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
+    if stay is None:
+        stay = np.ones((ny, nx), dtype=np.uint8)
+    static_pass(h, hu, hv, stay, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k, gsin, gcos, fp)
+    hn, hun, hvn = h.copy(), hu.copy(), hv.copy()
+    info = np.zeros((max(j1 - j0, 1), 5))
+    update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k,
+           gsin, gcos, fp, info)
+    return hn, hun, hvn, info
+
+
+# ----------------------------------------------------------------------------------
+# plain NumPy version of the same scheme (whole grid), for the benchmark baseline and checks
+def _ghost(a, axis, periodic):
+    if periodic:
+        return np.concatenate([np.take(a, [-1], axis=axis), a, np.take(a, [0], axis=axis)], axis=axis)
+    return np.concatenate([np.take(a, [0], axis=axis), a, np.take(a, [-1], axis=axis)], axis=axis)
+
+
+def _hll_np(hL, qnL, qtL, hR, qnR, qtR, alpha, k, no_mass):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wl = hL > H_DRY
+        wr = hR > H_DRY
+        unL = np.where(wl, qnL / np.where(wl, hL, 1.0), 0.0)
+        utL = np.where(wl, qtL / np.where(wl, hL, 1.0), 0.0)
+        unR = np.where(wr, qnR / np.where(wr, hR, 1.0), 0.0)
+        utR = np.where(wr, qtR / np.where(wr, hR, 1.0), 0.0)
+        a2 = alpha * alpha - alpha
+        cL = np.sqrt(a2 * unL * unL + k * hL)
+        cR = np.sqrt(a2 * unR * unR + k * hR)
+        sl = np.minimum(0.0, np.minimum(alpha * unL - cL, alpha * unR - cR))
+        sr = np.maximum(0.0, np.maximum(alpha * unL + cL, alpha * unR + cR))
+        den = sr - sl
+        ok = den > 0
+        inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
+        ss = sl * sr
+        fL1 = alpha * qnL * unL + 0.5 * k * hL * hL
+        fR1 = alpha * qnR * unR + 0.5 * k * hR * hR
+        f0 = (sr * qnL - sl * qnR + ss * (hR - hL)) * inv
+        f1 = (sr * fL1 - sl * fR1 + ss * (qnR - qnL)) * inv
+        f2 = (sr * alpha * qnL * utL - sl * alpha * qnR * utR + ss * (qtR - qtL)) * inv
+    return np.where(no_mass, 0.0, f0), f1, f2
+
+
+def _mu_np(h, fr, fp):
+    t1, t2, t3, L, beta, gamma = fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
+    if fp[0] != 0.0:
+        return np.full(h.shape, fp[7]), np.full(h.shape, fp[7])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ms = t1 + (t2 - t1) / (h / L + 1.0)
+        mst = t3 + (t2 - t1) / (h / L + 1.0)
+        high = t1 + (t2 - t1) / (h * beta / (np.where(fr > 0, fr, 1.0) * L) + 1.0)
+        low = (fr / beta) ** gamma * (ms - mst) + mst
+    mu = np.where(fr >= beta, high, np.where(fr <= 0, mst, low))
+    return mu, mst
+
+
+def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False)):
+    """The scheme of :func:`update` written with whole-array NumPy operations.
+
+    Same arguments and arithmetic as :func:`step_numba` on the whole grid;
+    returns new ``(h, hu, hv)``.
+    """
+    k = K * G * math.cos(theta_rad)
+    gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
+    lam = dt / dx
+    px, py = periodic
+    Hx, Ux, Vx = (_ghost(a, 1, px) for a in (h, hu, hv))
+    Hy, Uy, Vy = (_ghost(a, 0, py) for a in (h, hu, hv))
+    # motionless-for-faces flags need the provisional momentum of resting cells
+    _, fx1, fx2 = _hll_np(Hx[:, :-1], Ux[:, :-1], Vx[:, :-1], Hx[:, 1:], Ux[:, 1:], Vx[:, 1:], alpha, k, True)
+    _, gy1, gy2 = _hll_np(Hy[:-1], Vy[:-1], Uy[:-1], Hy[1:], Vy[1:], Uy[1:], alpha, k, True)
+    qx = hu - lam * np.diff(fx1, axis=1) - lam * np.diff(gy2, axis=0) + dt * gsin * h
+    qy = hv - lam * np.diff(fx2, axis=1) - lam * np.diff(gy1, axis=0)
+    wet = h > H_DRY
+    rest = (hu == 0.0) & (hv == 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fr = np.where(wet, np.sqrt(hu * hu + hv * hv) / (np.where(wet, h, 1.0) * np.sqrt(G * np.where(wet, h, 1.0))), 0.0)
+    mu, mst = _mu_np(h, fr, fp)
+    lim = dt * mst * gcos * h
+    stay = ~wet | (rest & (qx * qx + qy * qy <= lim * lim))
+    Sx = _ghost(stay, 1, px)
+    Sy = _ghost(stay, 0, py)
+    fx0, _, _ = _hll_np(Hx[:, :-1], Ux[:, :-1], Vx[:, :-1], Hx[:, 1:], Ux[:, 1:], Vx[:, 1:], alpha, k,
+                        Sx[:, :-1] & Sx[:, 1:])
+    gy0, _, _ = _hll_np(Hy[:-1], Vy[:-1], Uy[:-1], Hy[1:], Vy[1:], Uy[1:], alpha, k, Sy[:-1] & Sy[1:])
+    hnew = h - lam * np.diff(fx0, axis=1) - lam * np.diff(gy0, axis=0)
+    mu = np.where(rest, mst, mu)
+    imp = dt * mu * gcos * h
+    qq = np.sqrt(qx * qx + qy * qy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(qq > imp, 1.0 - imp / np.where(qq > 0, qq, 1.0), 0.0)
+    f = np.where(wet, f, 1.0)
+    moving = (hnew > H_DRY) & ~(stay & wet)
+    qx = np.where(moving, qx * f, 0.0)
+    qy = np.where(moving, qy * f, 0.0)
+    hnew = np.where(hnew < 0.0, 0.0, hnew)
+    return hnew, qx, qy

@@ -1,0 +1,389 @@
+"""Run a scene: scheme choice, the finite-volume time loop, active region, outputs.
+
+``simulate(scene, writer=None, progress=None)`` runs the scene with the scheme
+:func:`choose_scheme` picks (or the scene names) and returns a
+:class:`SimulationResult`. Frames (every ``output_every_s``) go to ``writer``
+(``writer.append(t, h, velocity_x=u, velocity_y=v)``) or, without one, into an
+in-memory :class:`moire.movie.ThicknessMovie`. ``run_to_file`` streams them
+through a :class:`moire.movie.MovieWriter`, stores the resolved scene and the
+deposit figures, and on a numerical blow-up keeps the frames written so far
+in a file marked incomplete.
+
+The finite-volume loop (:mod:`sim.godunov`) updates only an active box: the
+bounding box of the cells that changed in the previous step (moved, or
+changed thickness) grown by ``ACTIVE_MARGIN`` cells. A cell farther away is at
+rest, its neighbours are unchanged, so it would stay exactly as it is; a small
+mass on a large plane then costs what the mass needs, and a static layer
+costs nothing until the avalanche reaches it. When no cell changes, the
+whole field is at rest for good: the run stops (``stop_at_rest``) or the
+frames left are the same state.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from moire.movie import InputError, MovieWriter, ThicknessMovie, deposit_figures
+from sim import godunov as gd
+from sim.friction import G, friction_params
+from sim.scene import Scene, grid, initial_thickness, layer_thickness, release_bbox
+
+__all__ = ["SimulationResult", "SimulationBlowUp", "choose_scheme", "simulate", "run_to_file",
+           "ACTIVE_MARGIN", "DT_MIN_S"]
+
+#: Cells added around the changed cells to form the next active box (3 suffices: see module doc).
+ACTIVE_MARGIN = 3
+#: A CFL step below this (s) is a time-step collapse: reported as a blow-up.
+DT_MIN_S = 1e-7
+
+
+class SimulationBlowUp(RuntimeError):
+    """Numerical failure (non-finite values, negative thickness, dt collapse), with time and place.
+
+    ``one_line = True``: the CLI prints the message alone and exits with status 1.
+    """
+
+    one_line = True
+
+    def __init__(self, message: str, time_s: float = float("nan"), cell: tuple | None = None):
+        super().__init__(message)
+        self.time_s = time_s
+        self.cell = cell
+
+
+@dataclass
+class SimulationResult:
+    """What a run returns (both schemes).
+
+    Attributes
+    ----------
+    movie : ThicknessMovie or None
+        The frames, when no writer was given.
+    figures : dict
+        :func:`moire.movie.deposit_figures` of the final field, with ``time_to_rest_s``
+        (NaN if the mass did not come to rest), plus ``t_end_s`` and ``n_steps``.
+    scheme, scheme_reason : str
+    final_h, final_u, final_v : ndarray [ny, nx]
+        Final thickness (m) and velocities (m/s).
+    x, y : ndarray
+        Cell centres (m).
+    """
+
+    movie: ThicknessMovie | None
+    figures: dict
+    scheme: str
+    scheme_reason: str
+    final_h: np.ndarray
+    final_u: np.ndarray
+    final_v: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+def _lagrange_available() -> bool:
+    try:
+        import sim.lagrange as lg
+    except ImportError:
+        return False
+    return hasattr(lg, "simulate_lagrange")
+
+
+def choose_scheme(scene: Scene) -> tuple[str, str]:
+    """The scheme for a scene and why.
+
+    ``numerics.scheme = "godunov" | "lagrange"`` is obeyed (a layer refuses the
+    Lagrangian scheme). ``"auto"``: Godunov where there is a layer, a box
+    release with periodic boundaries, a file release covering the domain (it
+    reaches both edges along an axis) or no release; the Lagrangian scheme of
+    the paper's appendix A for a release on an empty plane.
+
+    Returns
+    -------
+    (scheme, reason)
+    """
+    req = scene.numerics.scheme
+    lay = layer_thickness(scene)
+    if req == "godunov":
+        return "godunov", "numerics.scheme = 'godunov' in the scene"
+    if req == "lagrange":
+        if lay > 0:
+            raise InputError("numerics.scheme = 'lagrange' cannot carry a static layer: use 'godunov' or 'auto'")
+        if scene.release.shape == "none":
+            raise InputError("numerics.scheme = 'lagrange' needs a release to mesh")
+        return "lagrange", "numerics.scheme = 'lagrange' in the scene"
+    if lay > 0:
+        return "godunov", (f"auto: a layer of {lay * 1e3:.3g} mm covers the plane; the shock-capturing "
+                           "finite-volume scheme carries static material (the paper's appendix B)")
+    rel = scene.release
+    num = scene.numerics
+    if rel.shape == "none":
+        return "godunov", "auto: no release to mesh"
+    if rel.shape == "box" and (num.boundary_x == "periodic" or num.boundary_y == "periodic"):
+        return "godunov", "auto: a box release with periodic boundaries"
+    if rel.shape == "file":
+        p = scene.plane
+        x0, x1, y0, y1 = release_bbox(scene)
+        tol = 0.5 * num.dx_m
+        if (x0 <= p.x_min_m + tol and x1 >= p.x_max_m - tol) or (y0 <= p.y_min_m + tol and y1 >= p.y_max_m - tol):
+            return "godunov", "auto: the file release covers the domain from edge to edge"
+    return "lagrange", "auto: a release on an empty plane; the Lagrangian element scheme (the paper's appendix A)"
+
+
+def _call_progress(progress, t: float, t_end: float) -> None:
+    if progress is None:
+        return
+    if hasattr(progress, "update") and hasattr(progress, "n"):
+        progress.update(max(0.0, min(t, t_end) - progress.n))  # a tqdm bar of simulated seconds
+    else:
+        progress(t)
+
+
+def _velocities(h, hu, hv):
+    wet = h > gd.H_DRY
+    safe = np.where(wet, h, 1.0)
+    return np.where(wet, hu / safe, 0.0), np.where(wet, hv / safe, 0.0)
+
+
+class _Frames:
+    """Collects frames in memory when no writer is given."""
+
+    def __init__(self):
+        self.t, self.h, self.u, self.v = [], [], [], []
+
+    def append(self, t, h, velocity_x, velocity_y):
+        self.t.append(float(t))
+        self.h.append(np.asarray(h, dtype=np.float32))
+        self.u.append(np.asarray(velocity_x, dtype=np.float32))
+        self.v.append(np.asarray(velocity_y, dtype=np.float32))
+
+
+def _grow(lo, hi, n, margin, periodic):
+    if periodic:
+        return 0, n
+    return max(lo - margin, 0), min(hi + margin, n)
+
+
+def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | None = None) -> dict:
+    """The finite-volume time loop (module doc). Returns a dict of the final state and statistics.
+
+    Parameters
+    ----------
+    scene : Scene
+    writer : object with ``append(t, h, velocity_x=, velocity_y=)``, optional
+    progress : tqdm bar or callable(t), optional
+    h0 : ndarray [ny, nx], optional
+        Initial thickness instead of :func:`sim.scene.initial_thickness`.
+
+    Raises
+    ------
+    SimulationBlowUp
+        Non-finite values, negative thickness, a CFL step below ``DT_MIN_S``, or
+        a fixed ``dt_s`` that breaks the CFL condition during the run.
+    """
+    num = scene.numerics
+    x, y = grid(scene)
+    theta = scene.plane.angle_rad
+    alpha, K = scene.model.alpha, scene.model.K
+    dx = num.dx_m
+    gsin, gcos = G * math.sin(theta), G * math.cos(theta)
+    k = K * gcos
+    fp = friction_params(scene.material)
+    px = num.boundary_x == "periodic"
+    py = num.boundary_y == "periodic"
+
+    h = np.ascontiguousarray(initial_thickness(scene) if h0 is None else h0, dtype=np.float64)
+    ny, nx = h.shape
+    hu = np.zeros_like(h)
+    hv = np.zeros_like(h)
+    hb, hub, hvb = h.copy(), hu.copy(), hv.copy()
+    stay = np.ones((ny, nx), dtype=np.uint8)
+
+    wet_rows = np.flatnonzero((h > 0).any(axis=1))
+    wet_cols = np.flatnonzero((h > 0).any(axis=0))
+    t_end = num.t_end_s
+    out_every = num.output_every_s
+    t = 0.0
+    n_steps = 0
+    cell_updates = 0
+    time_to_rest = float("nan")
+    frames = 0
+
+    def emit(tt):
+        nonlocal frames
+        u, v = _velocities(h, hu, hv)
+        writer.append(tt, h, velocity_x=u, velocity_y=v)
+        frames += 1
+
+    emit(0.0)
+    n_out = 1
+    if wet_rows.size == 0:
+        box = None
+    else:
+        j0, j1 = _grow(wet_rows[0], wet_rows[-1] + 1, ny, ACTIVE_MARGIN, py)
+        i0, i1 = _grow(wet_cols[0], wet_cols[-1] + 1, nx, ACTIVE_MARGIN, px)
+        box = (j0, j1, i0, i1)
+    smax = gd.max_speed(h, hu, hv, *box, alpha, k) if box is not None else 0.0
+    info = np.zeros((ny, 5))
+    wall0 = _time.perf_counter()
+    at_rest = box is None
+    eps_t = 1e-12 * max(t_end, 1.0)
+    while t < t_end - eps_t and not at_rest:
+        t_out = n_out * out_every
+        if num.dt_s is not None:
+            dt = num.dt_s
+            if dt * smax / dx > 1.0:
+                raise SimulationBlowUp(
+                    f"fixed numerics.dt_s = {dt:g} s breaks the CFL condition at t = {t:.4f} s "
+                    f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.3g} s)", t)
+        else:
+            dt = num.cfl * dx / smax if smax > 0 else out_every
+            if dt < DT_MIN_S:
+                raise SimulationBlowUp(
+                    f"time step collapsed to {dt:.3g} s at t = {t:.5f} s (wave speed {smax:.3g} m/s)", t)
+        dt = min(dt, t_out - t, t_end - t)
+        if dt <= 0:
+            dt = min(num.dt_s or num.cfl * dx / max(smax, 1e-30), t_end - t)
+        j0, j1, i0, i1 = box
+        gd.static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
+        ri = info[: j1 - j0]
+        gd.update(h, hu, hv, stay, hb, hub, hvb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
+        n_steps += 1
+        cell_updates += (j1 - j0) * (i1 - i0)
+        st = ri[:, 3]
+        if np.any(st != 0):
+            r = int(np.flatnonzero(st != 0)[0])
+            jj, ii = j0 + r, int(ri[r, 4])
+            what = "non-finite thickness or velocity" if st[r] == gd.STATUS_NONFINITE else "negative thickness"
+            raise SimulationBlowUp(
+                f"numerical blow-up: {what} at t = {t + dt:.5f} s in cell (row {jj}, column {ii}) at "
+                f"x = {x[ii]:.4f} m, y = {y[jj]:.4f} m", t + dt, (jj, ii))
+        # the new state is in the b-buffers: swap, then make both agree on the box
+        h, hb = hb, h
+        hu, hub = hub, hu
+        hv, hvb = hvb, hv
+        gd.copy_box(h, hu, hv, hb, hub, hvb, j0, j1, i0, i1)
+        t += dt
+        changed = ri[:, 2] >= 0
+        if not changed.any():
+            at_rest = True
+            time_to_rest = t - dt
+            t -= dt  # nothing happened during this step
+            break
+        rows = np.flatnonzero(changed)
+        c0 = int(ri[rows, 1].min())
+        c1 = int(ri[rows, 2].max()) + 1
+        nb = _grow(j0 + rows[0], j0 + rows[-1] + 1, ny, ACTIVE_MARGIN, py) + \
+            _grow(c0, c1, nx, ACTIVE_MARGIN, px)
+        smax = float(ri[:, 0].max())
+        if nb[0] < j0 or nb[1] > j1 or nb[2] < i0 or nb[3] > i1:
+            smax = max(smax, gd.max_speed(h, hu, hv, *nb, alpha, k))
+        box = nb
+        if t >= t_out - eps_t:
+            emit(t)
+            n_out += 1
+        _call_progress(progress, t, t_end)
+    wall = _time.perf_counter() - wall0
+    if at_rest:
+        if box is None:
+            time_to_rest = 0.0
+        # the state no longer changes: the frames left are this state
+        if not num.stop_at_rest:
+            while n_out * out_every <= t_end + eps_t:
+                emit(n_out * out_every)
+                n_out += 1
+            t = t_end
+        elif frames == 0 or (n_out - 1) * out_every < t - eps_t:
+            emit(t)
+    elif (n_out - 1) * out_every < t - eps_t:
+        emit(t)  # the last, partial interval
+    _call_progress(progress, t_end if at_rest else t, t_end)
+    u, v = _velocities(h, hu, hv)
+    return dict(h=h, u=u, v=v, x=x, y=y, time_to_rest_s=time_to_rest, t_s=t, n_steps=n_steps,
+                cell_updates=cell_updates, wall_s=wall, frames=frames)
+
+
+def _figures(h, x, y, time_to_rest_s, extra):
+    fig = deposit_figures(h, x, y, time_to_rest_s=time_to_rest_s)
+    fig.update(extra)
+    return fig
+
+
+def simulate(scene: Scene, writer=None, progress=None) -> SimulationResult:
+    """Run a scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    writer : object with ``append(t, h, velocity_x=u, velocity_y=v)``, optional
+        Receives every frame; without one the frames are returned as ``result.movie``.
+    progress : tqdm bar (counting simulated seconds) or callable(t), optional
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    InputError
+        A scheme that cannot run the scene.
+    SimulationBlowUp
+        Numerical failure, with time and cell (``one_line = True``).
+    """
+    scheme, reason = choose_scheme(scene)
+    if scheme == "lagrange" and not _lagrange_available():
+        if scene.numerics.scheme == "lagrange":
+            raise InputError("numerics.scheme = 'lagrange': the Lagrangian scheme (sim/lagrange.py) is not "
+                             "available yet; use 'godunov'")
+        scheme, reason = "godunov", reason + " -- not available yet, so the finite-volume scheme runs instead"
+    if scheme == "lagrange":
+        import sim.lagrange as lg
+
+        return lg.simulate_lagrange(scene, writer=writer, progress=progress)
+    sink = writer if writer is not None else _Frames()
+    out = simulate_godunov(scene, writer=sink, progress=progress)
+    extra = {"t_end_s": out["t_s"], "n_steps": out["n_steps"]}
+    figures = _figures(out["h"], out["x"], out["y"], out["time_to_rest_s"], extra)
+    movie = None
+    if writer is None:
+        movie = ThicknessMovie(
+            thickness=np.stack(sink.h), time=np.array(sink.t), x=out["x"], y=out["y"], kind="simulation",
+            angle_deg=scene.plane.angle_deg, parameters=scene.to_dict(),
+            fields={"velocity_x": np.stack(sink.u), "velocity_y": np.stack(sink.v)},
+            attrs={**figures, "scheme": scheme, "scheme_reason": reason})
+    stats = {k: out[k] for k in ("n_steps", "cell_updates", "wall_s", "frames")}
+    return SimulationResult(movie=movie, figures=figures, scheme=scheme, scheme_reason=reason,
+                            final_h=out["h"], final_u=out["u"], final_v=out["v"], x=out["x"], y=out["y"],
+                            stats=stats)
+
+
+def run_to_file(scene: Scene, path, progress=None) -> SimulationResult:
+    """Run a scene and stream its frames into a thickness movie at ``path``.
+
+    The resolved scene is stored as ``parameters``, the figures (and the
+    scheme and its reason) as root attributes. On a blow-up the frames
+    written so far are kept at ``path``, marked ``complete = 0`` with an
+    ``error`` attribute, and the exception propagates. Bad input raises
+    before any file is created.
+    """
+    scheme, reason = choose_scheme(scene)  # bad input before any file exists
+    x, y = grid(scene)
+    writer = MovieWriter(path, x, y, kind="simulation", angle_deg=scene.plane.angle_deg,
+                         parameters=scene.to_dict(), fields=("velocity_x", "velocity_y"),
+                         background=True, keep_on_error=True)
+    try:
+        res = simulate(scene, writer=writer, progress=progress)
+    except InputError as exc:
+        writer.abort(str(exc), keep=False)
+        raise
+    except BaseException as exc:
+        writer.abort(f"{type(exc).__name__}: {exc}", keep=True)
+        raise
+    writer.set_attrs(**res.figures, scheme=res.scheme, scheme_reason=res.scheme_reason)
+    writer.close()
+    return res
