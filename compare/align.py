@@ -39,6 +39,7 @@ __all__ = [
     "Alignment",
     "AlignOptions",
     "AlignedPair",
+    "ascending",
     "check_compatible",
     "resample_field",
     "transform_field",
@@ -165,6 +166,24 @@ def _check_regular(name: str, v: np.ndarray) -> None:
     d = np.diff(v)
     if not (np.all(d > 0) and np.allclose(d, d[0], rtol=1e-6, atol=0)):
         raise InputError(f"{name} is not on a regular increasing grid")
+
+
+def ascending(m: ThicknessMovie) -> ThicknessMovie:
+    """The same movie with x and y increasing (image rows often run against y).
+
+    Returns ``m`` itself when both already increase; otherwise a movie whose
+    arrays are reversed views along the decreasing axes.
+    """
+    flip_x = m.x.size > 1 and m.x[1] < m.x[0]
+    flip_y = m.y.size > 1 and m.y[1] < m.y[0]
+    if not (flip_x or flip_y):
+        return m
+    sl = (slice(None), slice(None, None, -1) if flip_y else slice(None), slice(None, None, -1) if flip_x else slice(None))
+    return ThicknessMovie(
+        thickness=m.thickness[sl], time=m.time, x=m.x[::-1] if flip_x else m.x, y=m.y[::-1] if flip_y else m.y,
+        kind=m.kind, angle_deg=m.angle_deg, parameters=m.parameters,
+        fields={k: np.asarray(v)[sl] for k, v in m.fields.items()}, attrs=m.attrs, field_specs=m.field_specs,
+    )
 
 
 def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
@@ -569,6 +588,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         raise InputError(f"grid must be 'experiment' or 'model', got {opt.grid!r}")
     if opt.align_on not in ("release", "deposit", "none"):
         raise InputError(f"align_on must be 'release', 'deposit' or 'none', got {opt.align_on!r}")
+    exp, model = ascending(exp), ascending(model)
     check_compatible(exp, model)
     ie, im = match_times(exp.time, model.time, 0.0, opt.time_tolerance_s)
     if ie.size == 0 and opt.time_offset_search_s is None:

@@ -161,3 +161,16 @@ def test_refusals_are_one_line_input_errors():
         align_movies(e, movie(h, [5.0, 6.0], x, y, "simulation"))
     with pytest.raises(InputError, match="grid must be"):
         align_movies(e, movie(h, [0, 1], x, y, "simulation"), AlignOptions(grid="camera"))
+
+
+def test_movies_with_decreasing_image_rows_are_aligned_like_increasing_ones():
+    x, y = grid()
+    X, Y = np.meshgrid(x, y)
+    t = [0.0, 1.0]
+    exp = movie([moved(tear, x, y, 1.5e-3, 0.8e-3, 0.0)] * 2, t, x, y)
+    flipped = movie(exp.thickness[:, ::-1, :], t, x, y[::-1])  # rows running against y, as in an image
+    model = movie([tear(X, Y)] * 2, t, x, y, kind="simulation")
+    a = align_movies(exp, model).alignment
+    b = align_movies(flipped, model).alignment
+    assert abs(b.shift_x_m - 1.5e-3) < 0.1 * DX and abs(b.shift_y_m - 0.8e-3) < 0.1 * DX
+    assert (a.shift_x_m, a.shift_y_m) == pytest.approx((b.shift_x_m, b.shift_y_m), abs=1e-9)
