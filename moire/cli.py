@@ -48,22 +48,131 @@ def _pixel_box(text: str) -> tuple[int, int, int, int]:
 def _add_process(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("process", help="camera frames -> thickness movie (HDF5)")
     p.add_argument("frames", nargs="+", help="a video file, a folder of images, or a list of images")
-    p.add_argument("--reference", required=True, help="image of the flat plane with the projected grid")
+    p.add_argument("--reference", help="image of the flat plane with the projected grid")
+    p.add_argument("--reference-frame", type=int, help="take the reference from frame N of the movie (flat)")
+    p.add_argument("--reference-frames", help="A:B: average flat frames A..B-1 of the movie as the reference")
     cal = p.add_mutually_exclusive_group(required=True)
-    cal.add_argument("--plate", help="image of a plate of known thickness on the plane")
+    cal.add_argument("--plate", action="append", help="image of a plate of known thickness on the plane (repeat for several plates)")
     cal.add_argument("--geometry-mm", help="L,D: pupils-to-plane distance and camera-projector separation (mm)")
-    p.add_argument("--plate-thickness-mm", type=float, default=10.0)
-    p.add_argument("--plate-roi", type=_pixel_box, help="X0,Y0,X1,Y1 of the plate in pixels")
+    p.add_argument("--plate-thickness-mm", type=float, action="append",
+                   help="thickness of each --plate (mm, default 10; repeat in the same order)")
+    p.add_argument("--plate-roi", type=_pixel_box, action="append", help="X0,Y0,X1,Y1 of the plate in pixels (per --plate)")
     p.add_argument("--pixel-size-mm", type=float, required=True, help="size of one pixel on the plane (mm)")
     p.add_argument("--roi", type=_pixel_box, help="X0,Y0,X1,Y1: process only this region (pixels)")
     p.add_argument("--fps", type=float, help="frame rate (default: from the video container)")
     p.add_argument("--angle-deg", type=float, default=0.0, help="plane inclination (degrees)")
+    p.add_argument("--origin-px", help="X,Y: release point in pixels (default: centre of the first mass seen)")
+    p.add_argument("--downslope", default="+x", choices=("+x", "-x", "+y", "-y"),
+                   help="image direction pointing downslope (default +x: columns increase downslope)")
+    p.add_argument("--decimate", type=int, default=1, help="output every N-th pixel (default 1: the camera's grid)")
+    p.add_argument("--carrier", help="PERIOD_PX[,DIRECTION_DEG]: fringe carrier instead of detecting it")
+    p.add_argument("--release-frame", type=int, help="frame index at t = 0 (default: first frame with a thickness change)")
+    p.add_argument("--no-defects", action="store_true", help="do not mask saturated/dead pixels")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("-o", "--output", required=True, help="output thickness movie (.h5)")
     p.set_defaults(run=_run_process)
 
 
 def _run_process(args: argparse.Namespace) -> int:
-    raise InputError("moire process is not available yet")
+    import math
+    from pathlib import Path
+
+    import numpy as np
+
+    from moire.calibrate import calibrate_plate
+    from moire.frames import Roi, open_frames, parse_frame_range, read_image, reference_from_frames
+    from moire.fringe import Carrier, detect_carrier
+    from moire.pipeline import ProcessOptions, process
+
+    if args.pixel_size_mm is None or not args.pixel_size_mm > 0:
+        raise InputError("no pixel size: give --pixel-size-mm > 0")
+    out = Path(args.output)
+    if not out.parent.exists():
+        raise InputError(f"output folder does not exist: {out.parent}")
+    source = open_frames(args.frames)
+    shape = tuple(source.shape)
+    roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None
+    x0, y0 = (roi.x0, roi.y0) if roi else (0, 0)
+
+    def crop(img: np.ndarray) -> np.ndarray:
+        return img if roi is None else roi.crop(img)
+
+    given = [v is not None for v in (args.reference, args.reference_frame, args.reference_frames)]
+    if sum(given) != 1:
+        raise InputError("give exactly one of --reference, --reference-frame N, --reference-frames A:B")
+    if args.reference is not None:
+        ref = read_image(args.reference)
+    elif args.reference_frame is not None:
+        ref = reference_from_frames(source, parse_frame_range(str(args.reference_frame)))
+    else:
+        ref = reference_from_frames(source, parse_frame_range(args.reference_frames))
+    if tuple(ref.shape) != shape:
+        raise InputError(f"frames are {shape[1]}x{shape[0]} px but the reference is {ref.shape[1]}x{ref.shape[0]} px")
+    ref = crop(ref)
+    if args.carrier:
+        try:
+            vals = [float(v) for v in args.carrier.split(",")]
+        except ValueError:
+            raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}") from None
+        if len(vals) not in (1, 2):
+            raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}")
+        carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
+    else:
+        carrier = detect_carrier(ref)
+    if args.plate:
+        th = args.plate_thickness_mm or [10.0]
+        if len(th) == 1 and len(args.plate) > 1:
+            th = th * len(args.plate)
+        if len(th) != len(args.plate):
+            raise InputError("give one --plate-thickness-mm per --plate (or one for all)")
+        rois = args.plate_roi or [None] * len(args.plate)
+        if len(rois) != len(args.plate):
+            raise InputError("give one --plate-roi per --plate")
+        plates = []
+        for path, t_mm in zip(args.plate, th):
+            img = read_image(path)
+            if tuple(img.shape) != shape:
+                raise InputError(f"plate image {path} is {img.shape[1]}x{img.shape[0]} px, frames are {shape[1]}x{shape[0]} px")
+            plates.append((crop(img), t_mm * 1e-3))
+        rel = [None if r is None else (r[0] - x0, r[1] - y0, r[2] - x0, r[3] - y0) for r in rois]
+        calibration = calibrate_plate(ref, plates, carrier=carrier, rois=rel)
+    else:
+        from moire.geometry import geometry_from_mm
+
+        calibration = geometry_from_mm(args.geometry_mm, args.pixel_size_mm, shape)
+    origin = None
+    if args.origin_px:
+        try:
+            ox, oy = (float(v) for v in args.origin_px.split(","))
+        except ValueError:
+            raise InputError(f"--origin-px expects X,Y in pixels, got {args.origin_px!r}") from None
+        origin = (ox - x0, oy - y0)
+    defects = None
+    if not args.no_defects:
+        try:
+            from moire.defects import defect_mask
+        except ImportError:  # pragma: no cover - defects.py not present
+            defect_mask = None
+        if defect_mask is not None:
+            full_scale, period = float(source.full_scale), carrier.period_px
+
+            def defects(frame: np.ndarray) -> np.ndarray:
+                return defect_mask(frame, full_scale, period)
+
+    options = ProcessOptions(
+        pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps or source.fps, angle_deg=args.angle_deg,
+        downslope=args.downslope, origin_px=origin, release_frame=args.release_frame, decimate=args.decimate,
+        offset_px=(x0, y0),
+    )
+    frames = (crop(f) for f in source)
+    res = process(frames, ref, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
+                  n_frames=source.n_frames, defects=defects,
+                  parameters={"sources": [str(s) for s in args.frames], "roi_px": list(args.roi) if args.roi else None})
+    rep = res.report
+    print(f"moire: wrote {res.path} ({rep['n_frames_written']} frames, release at frame {rep['release_frame']}, "
+          f"{len(rep['temporal_fallback_frames'])} frames with spatial fallback, "
+          f"{100 * rep['kept_fraction']:.1f} % of samples trusted)", file=sys.stderr)
+    return EXIT_OK
 
 
 # --- simulate ---------------------------------------------------------------------
@@ -76,7 +185,29 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    raise InputError("moire simulate is not available yet")
+    import os
+
+    from tqdm import tqdm
+
+    from sim.run import choose_scheme, run_to_file
+    from sim.scene import load_scene
+
+    scene = load_scene(args.scene, args.set)
+    out = os.path.abspath(args.output)
+    if not os.path.isdir(os.path.dirname(out)):
+        raise InputError(f"output folder does not exist: {os.path.dirname(out)}")
+    scheme, reason = choose_scheme(scene)
+    print(f"moire simulate: scheme {scheme} ({reason})", file=sys.stderr)
+    bar = tqdm(total=scene.numerics.t_end_s, unit="s", desc="simulated time", file=sys.stderr,
+               bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
+    try:
+        res = run_to_file(scene, out, progress=bar)
+    finally:
+        bar.close()
+    if res.scheme != scheme:
+        print(f"moire simulate: ran {res.scheme} ({res.scheme_reason})", file=sys.stderr)
+    _print_json({**res.figures, "scheme": res.scheme, "output": out})
+    return EXIT_OK
 
 
 # --- compare ----------------------------------------------------------------------

@@ -91,6 +91,9 @@ class ProcessOptions:
         Frames held before the release is found.
     background_write : bool
         Compress and write frames in a background thread.
+    offset_px : (x0, y0)
+        Full-frame pixel of the frames' corner (an ROI's), for a geometric
+        calibration's lateral correction.
     """
 
     pixel_size_m: float
@@ -101,7 +104,7 @@ class ProcessOptions:
     release_frame: int | None = None
     decimate: int = 1
     min_modulation: float = 0.5
-    max_frequency_shift: float = 0.3
+    max_frequency_shift: float = 0.25
     release_threshold_m: float = 0.5e-3
     release_min_px: int = 50
     contour_m: float = 0.5e-3
@@ -111,6 +114,7 @@ class ProcessOptions:
     workers: int = -1
     max_pre_release: int = 200
     background_write: bool = True
+    offset_px: tuple[int, int] = (0, 0)
 
     def check(self) -> None:
         if self.pixel_size_m is None or not self.pixel_size_m > 0:
@@ -314,7 +318,9 @@ def process(
     step_px = float(np.sqrt(sy * sx))
     rad_per_sample = 2 * np.pi * carrier.frequency * step_px
     margin = max(1, int(np.ceil(carrier.period_px / step_px)))
-    to_plane = getattr(calibration, "to_plane", None)
+    # lateral correction of a geometric calibration works on the camera's pixel grid
+    to_plane = getattr(calibration, "to_plane", None) if int(options.decimate) == 1 else None
+    oriented = not hasattr(calibration, "oriented")
 
     prev_u = np.zeros(demod.coarse_shape, dtype=np.float32)
     prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
@@ -389,6 +395,11 @@ def process(
             q = quality_mask(mod, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
                              min_modulation=options.min_modulation, max_frequency_shift=options.max_frequency_shift,
                              margin=margin) & ok
+            if not oriented and np.count_nonzero(q & (np.abs(u) > 1.0)) >= 4:
+                # a geometric calibration learns the projector's side from the first frame with mass
+                calibration = calibration.oriented(np.where(q, u, np.nan), carrier)
+                oriented = True
+                params["calibration"] = calibration.to_dict()
             hc = calibration.thickness(np.where(q, u, 0.0).astype(np.float32), carrier)
             hc = np.where(q, hc, 0.0).astype(np.float32)
             ratio = mean / np.maximum(mean_ref, 1e-12)
@@ -397,7 +408,8 @@ def process(
             valid = resample(q.astype(np.float32)) > 0.999
             outline = resample(outline_c.astype(np.float32)) > 0.5
             if to_plane is not None:
-                h, valid, outline = to_plane(np.where(valid, h, np.nan), valid, outline)
+                h, valid, outline = to_plane(np.where(valid, h, np.nan), valid, outline,
+                                             offset_px=tuple(options.offset_px))
                 valid = np.asarray(valid, bool) & np.isfinite(h)
             h = np.where(valid, h, np.nan).astype(np.float32)
             kept_num += int(valid.sum())

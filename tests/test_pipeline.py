@@ -1,0 +1,220 @@
+"""moire.pipeline.process on synthetic movies: accuracy against the rendered truth.
+
+Each case renders a reference, a 10 mm plate and a movie with moire.synth,
+calibrates on the plate, processes the movie and compares thickness with the
+ground truth over the trusted pixels (valid == 1). The figures asserted are
+those of issue 2: RMS <= 0.03 mm with realistic noise, plate factor within
+0.5 %, >= 95 % of the lit pixels kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from moire import synth
+from moire.calibrate import calibrate_plate
+from moire.pipeline import ProcessOptions, process
+
+N = 256
+PLATE_BOX = (40, 60, 150, 170)
+
+
+def _axes(g, n=N, x0_px=80):
+    x = (np.arange(n) - x0_px) * g.pixel_size_m
+    y = (np.arange(n) - n / 2) * g.pixel_size_m
+    return x, y
+
+
+def run_case(hs, g=synth.FringeGeometry(), cam=synth.CameraModel(), *, seed=3, opts=None):
+    """Render, calibrate, process; return (result, truths, plate error)."""
+    ref = synth.render(None, g, cam, shape=(N, N), seed=seed)
+    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, cam, seed=seed, frame_seed=seed + 77)
+    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
+    truths = list(synth.render_movie(hs, g, cam, seed=seed))
+    options = opts or ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
+    res = process([t.image for t in truths], ref.image, cal, options, progress=False)
+    return res, truths, cal.phase_per_m / g.phase_per_m - 1.0
+
+
+def scores(res, truths, frames=None):
+    m = res.movie
+    err2, n, kept, lit = 0.0, 0, 0, 0
+    idx = range(len(truths)) if frames is None else frames
+    for i in idx:
+        t = truths[i]
+        v = m.fields["valid"][i].astype(bool)
+        e = (m.thickness[i] - t.thickness)[v]
+        err2 += float(np.sum(e.astype(np.float64) ** 2))
+        n += e.size
+        kept += int((v & ~t.shadow).sum())
+        lit += int((~t.shadow).sum())
+    return np.sqrt(err2 / max(n, 1)), kept / max(lit, 1)
+
+
+def release_series(g, n_move=10, n_rest=3, n_before=2):
+    x, y = _axes(g)
+    hs = [np.zeros((N, N))] * n_before
+    hs += [synth.spreading_release(x, y, tau) for tau in np.linspace(0.0, 1.0, n_move)]
+    hs += [synth.spreading_release(x, y, 1.0)] * n_rest
+    return hs
+
+
+def test_paper_like_release_accuracy():
+    g = synth.FringeGeometry()
+    hs = release_series(g)
+    res, truths, plate_err = run_case(hs, g)
+    rms, kept = scores(res, truths)
+    print(f"paper-like: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
+    assert abs(plate_err) < 0.005
+    assert rms <= 0.03e-3
+    assert kept >= 0.95
+    rep = res.report
+    assert rep["release_frame"] == 2
+    assert res.movie.time[2] == 0.0 and res.movie.time[0] == pytest.approx(-0.2)
+    # origin: the cap's centre is at column 80, row 128
+    assert abs(rep["origin_px"][0] - 80) < 4 and abs(rep["origin_px"][1] - 128) < 4
+    # plane coordinates: x = 0 at the release point
+    assert abs(res.movie.x[80]) < 4 * g.pixel_size_m
+    # the deposit's volume is conserved by the renderer; the measurement must find it
+    dep = np.nan_to_num(res.movie.thickness[-1])
+    vol = dep.sum() * g.pixel_size_m**2
+    assert vol == pytest.approx(30e-6, rel=0.03)
+    # the thick cap appearing in one frame needs the spatial fallback, and it is reported
+    assert any(f["frame"] == 2 for f in rep["temporal_fallback_frames"])
+
+
+def test_period_near_sampling_limit():
+    g = synth.FringeGeometry(period_px=3.2, pixel_size_m=0.8e-3, projector_angle_rad=float(np.arctan(0.3)))
+    cam = synth.CameraModel(blur_px=0.4)
+    x, y = _axes(g)
+    hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t) for t in (0.6, 0.8, 1.0)]
+    res, truths, plate_err = run_case(hs, g, cam)
+    rms, kept = scores(res, truths)
+    print(f"period 3.2 px: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
+    assert abs(plate_err) < 0.01
+    assert rms <= 0.05e-3
+    assert kept >= 0.9
+
+
+def test_strong_illumination_gradient():
+    g = synth.FringeGeometry()
+    cam = synth.CameraModel(illumination_gradient=0.45, vignetting=0.3)
+    x, y = _axes(g)
+    hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t) for t in (0.6, 0.8, 1.0)]
+    res, truths, plate_err = run_case(hs, g, cam)
+    rms, kept = scores(res, truths)
+    print(f"illumination: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
+    assert abs(plate_err) < 0.005 and rms <= 0.03e-3 and kept >= 0.95
+
+
+def test_heavy_noise_degrades_gracefully():
+    g = synth.FringeGeometry()
+    cam = synth.CameraModel(read_noise=0.04, shot_noise=0.03)
+    x, y = _axes(g)
+    hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t) for t in (0.6, 0.8, 1.0)]
+    res, truths, plate_err = run_case(hs, g, cam)
+    rms, kept = scores(res, truths)
+    print(f"heavy noise: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
+    # ~6x the sensor noise: still far inside the paper's +-0.3 mm, nothing unwrapped wrongly
+    assert rms <= 0.08e-3 and abs(plate_err) < 0.01 and kept >= 0.9
+    assert np.nanmax(np.abs(res.movie.thickness - np.stack([t.thickness for t in truths]))) < 1e-3
+
+
+def test_shadows_are_masked_and_outlined():
+    # steep projector and a true spherical cap (edge slope ~1.2): shadow behind it
+    g = synth.FringeGeometry(projector_angle_rad=float(np.arctan(1.0)))
+    x, y = _axes(g)
+    cap = synth.cap_profile(x, y, 0.021, 0.037)
+    hs = [np.zeros((N, N)), cap, cap]
+    res, truths, _ = run_case(hs, g)
+    sh = truths[1].shadow
+    assert sh.sum() > 100
+    v = res.movie.fields["valid"][1].astype(bool)
+    assert not np.any(v & sh), "a shadowed pixel was trusted"
+    assert np.all(np.isnan(res.movie.thickness[1][sh]))
+    # trusted pixels are right even next to the shadow
+    rms, kept = scores(res, truths, frames=[1, 2])
+    print(f"shadows: rms {rms * 1e3:.4f} mm, kept {kept:.3f}")
+    assert rms <= 0.03e-3
+    # the outline covers the mass inside the shadow (estimated from intensity)
+    out = res.movie.fields["outline"][1].astype(bool)
+    mass_in_shadow = sh & (truths[1].thickness > 0.5e-3)
+    assert out[mass_in_shadow].mean() > 0.9
+    mass = truths[1].thickness > 0.5e-3
+    jac = (out & mass).sum() / (out | mass).sum()
+    assert jac > 0.75
+
+
+def test_fast_motion_falls_back_to_spatial():
+    g = synth.FringeGeometry()
+    x, y = _axes(g)
+    # a mound (9 mm, 5 rad) that jumps 40 mm downslope between two frames: steps beyond pi
+    hs = [np.zeros((N, N)), synth.spreading_release(x, y, 0.5), synth.spreading_release(x - 0.04, y, 0.5)]
+    res, truths, _ = run_case(hs, g)
+    rep = res.report["temporal_fallback_frames"]
+    print(rep)
+    assert any(f["frame"] == 2 and f["n_fallback_px"] > 0 for f in rep)
+    rms, kept = scores(res, truths)
+    print(f"fast motion: rms {rms * 1e3:.4f} mm, kept {kept:.3f}")
+    assert rms <= 0.03e-3 and kept >= 0.95
+
+
+def test_frame_without_mass():
+    g = synth.FringeGeometry()
+    hs = [np.zeros((N, N))] * 3
+    res, truths, _ = run_case(hs, g)
+    h = res.movie.thickness
+    v = res.movie.fields["valid"].astype(bool)
+    assert v.mean() > 0.99
+    assert np.sqrt(np.nanmean(h[v] ** 2)) < 0.01e-3
+    assert res.movie.fields["outline"].sum() == 0
+    assert "no release detected: t = 0 at the first frame" in res.report["notes"]
+
+
+def test_16_bit_input():
+    g = synth.FringeGeometry()
+    cam = synth.CameraModel(bits=16)
+    x, y = _axes(g)
+    hs = [np.zeros((N, N)), synth.spreading_release(x, y, 0.8), synth.spreading_release(x, y, 1.0)]
+    res, truths, plate_err = run_case(hs, g, cam)
+    assert truths[1].image.dtype == np.uint16 and truths[1].image.max() > 255
+    rms, kept = scores(res, truths)
+    print(f"16 bit: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
+    assert abs(plate_err) < 0.005 and rms <= 0.03e-3 and kept >= 0.95
+
+
+def test_downslope_and_decimate_change_only_the_grid(tmp_path):
+    g = synth.FringeGeometry()
+    x, y = _axes(g)
+    hs = [synth.spreading_release(x, y, 1.0)]
+    ref = synth.render(None, g, shape=(N, N), seed=3)
+    fr = synth.render(hs[0], g, seed=3, frame_seed=5)
+    from moire.calibrate import PlateCalibration
+    from moire.fringe import detect_carrier
+
+    car = detect_carrier(ref.image)
+    cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(), carrier=car)
+    base = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=1.0, origin_px=(80.0, 128.0), release_frame=0)
+    a = process([fr.image], ref.image, cal, base, progress=False).movie
+    b = process([fr.image], ref.image, cal, replace(base, downslope="-x"), progress=False).movie
+    c = process([fr.image], ref.image, cal, replace(base, decimate=4), progress=False).movie
+    np.testing.assert_allclose(b.thickness[0], a.thickness[0][::-1, ::-1], equal_nan=True)
+    np.testing.assert_allclose(b.x, -a.x[::-1])
+    assert c.thickness.shape == (1, N // 4, N // 4)
+    assert c.x[1] - c.x[0] == pytest.approx(4 * g.pixel_size_m)
+    # decimated samples agree with the full grid at the same points (sample (j, i) at pixel 4j+1.5)
+    full = a.thickness[0]
+    sub = 0.5 * (full[1::4, 1::4] + full[2::4, 2::4])
+    ok = np.isfinite(sub) & np.isfinite(c.thickness[0])
+    assert np.abs(sub[ok] - c.thickness[0][ok]).max() < 0.05e-3
+    # written to a file: same numbers
+    p = tmp_path / "m.h5"
+    r = process([fr.image], ref.image, cal, base, output=p, progress=False)
+    from moire.movie import read_movie
+
+    m = read_movie(r.path)
+    np.testing.assert_allclose(m.thickness, a.thickness, equal_nan=True)
+    assert set(m.fields) >= {"valid", "outline"}
