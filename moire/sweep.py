@@ -82,6 +82,8 @@ _CASE_META = ("name", "experiment")
 #: Deposit figures of the contract, in the column order of results.csv.
 FIGURE_KEYS = ("deposit_length_m", "deposit_width_m", "runout_m", "rear_m",
                "max_thickness_m", "volume_m3", "time_to_rest_s")
+#: Run statistics the simulator stores beside the figures (sim.run), reused with them.
+_EXTRA_FIGURE_KEYS = ("t_end_s", "n_steps")
 #: Seconds between two rewrites of results.csv while a sweep runs.
 _RESULTS_EVERY_S = 2.0
 
@@ -487,8 +489,11 @@ def _nan_to_none(obj: Any) -> Any:
 
 def _figures_from_attrs(info: Mapping) -> dict:
     out = {}
-    for k in FIGURE_KEYS:
+    for k in FIGURE_KEYS + tuple(k for k in _EXTRA_FIGURE_KEYS if k in info):
         v = info.get(k)
+        if isinstance(v, int) and not isinstance(v, bool):  # a count (n_steps) stays a count
+            out[k] = v
+            continue
         try:
             out[k] = float(v) if v is not None and v != "null" else float("nan")
         except (TypeError, ValueError):
@@ -856,8 +861,10 @@ def _table_rows(sweep: Sweep, rows: Sequence[Mapping]) -> tuple[list[str], list[
         flat["movie"] = os.path.basename(str(row.get("movie", f"{case.name}.h5")))
         flat["experiment"] = case.experiment or ""
         flat_rows.append(flat)
+    # fixed order whatever order the rows come in (fresh, or reused from a sorted sidecar)
+    figure_cols = list(FIGURE_KEYS) + sorted(set(figure_cols) - set(FIGURE_KEYS))
     cols = (["case", "name", *sweep.columns, "status", "error", "wall_time_s", "cached", "scheme"]
-            + figure_cols + score_cols + ["movie", "experiment"])
+            + figure_cols + sorted(score_cols) + ["movie", "experiment"])
     return cols, flat_rows
 
 

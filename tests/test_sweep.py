@@ -11,8 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from moire.cli import main
@@ -22,10 +27,10 @@ from moire import sweep as sw
 TINY_BASE = """
 [plane]
 angle_deg = 23.0
-x_min_m = -0.066
-x_max_m = 0.294
-y_min_m = -0.066
-y_max_m = 0.066
+x_min_m = -0.102
+x_max_m = 0.354
+y_min_m = -0.156
+y_max_m = 0.156
 
 [release]
 shape = "cap"
@@ -186,3 +191,163 @@ def test_bad_engine_exits_2_before_any_case_runs(flags, reason, tmp_path, capsys
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and reason in err and "Traceback" not in err
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- running sweeps
+@pytest.fixture(scope="module")
+def scheduler():
+    """A 2-worker LocalCluster on loopback (processes, one thread each), shared by the tests."""
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=":0", env={"NUMBA_NUM_THREADS": "1"}, silence_logs=40)
+    yield cluster.scheduler_address
+    cluster.close()
+
+
+def run_cli(args, capsys):
+    rc = main(["sweep", *[str(a) for a in args], "--no-progress"])
+    out, err = capsys.readouterr()
+    summary = json.loads(out.strip().splitlines()[-1]) if out.strip() else None
+    return rc, summary, err
+
+
+STATIC_COLS = ("wall_time_s", "cached")  # what may differ between engines and reruns
+
+
+def table(path: Path) -> list[dict]:
+    return sw.read_results(path / "results.csv")
+
+
+def same_results(a: list[dict], b: list[dict]) -> None:
+    """Rows equal value for value (NaN equal to NaN), apart from timing and cache flags."""
+
+    def key(row):
+        return {k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in row.items() if k not in STATIC_COLS}
+
+    assert [r["name"] for r in a] == [r["name"] for r in b]
+    for ra, rb in zip(a, b):
+        assert key(ra) == key(rb)
+
+
+def test_sweep_on_a_cluster_equals_serial_and_conserves_each_case(tmp_path, scheduler, capsys):
+    path = write_sweep(tmp_path, VARY_2x2)
+    rc, summary, err = run_cli([path, "--scheduler", scheduler, "-o", tmp_path / "dask"], capsys)
+    assert rc == 0, err
+    assert summary == {"cases": 4, "ok": 4, "failed": 0, "cached": 0, "results_csv": str(tmp_path / "dask" / "results.csv")}
+    rc, _, err = run_cli([path, "--serial", "-o", tmp_path / "serial"], capsys)
+    assert rc == 0, err
+    dask_rows, serial_rows = table(tmp_path / "dask"), table(tmp_path / "serial")
+    same_results(dask_rows, serial_rows)  # bit for bit: the engine changes nothing
+
+    from moire.movie import movie_info, read_movie
+    from sim.scene import cap_volume, CAP_PRESETS
+
+    by = {(r["plane.angle_deg"], r["release.preset"]): r for r in dask_rows}
+    for (angle, preset), r in by.items():
+        assert r["status"] == "ok" and r["error"] is None and r["scheme"] == "godunov"
+        movie = tmp_path / "dask" / r["movie"]
+        info = movie_info(movie)
+        assert info["complete"] == 1 and info["angle_deg"] == angle
+        assert info["parameters"]["release"]["preset"] == preset
+        m = read_movie(movie)
+        v0 = float(np.nansum(m.thickness[0], dtype=np.float64)) * m.dx * m.dy
+        assert r["volume_m3"] == pytest.approx(v0, rel=1e-5)  # nothing left the domain
+    for angle in (22.0, 25.0):  # the medium cap holds 3.6 times the small one's volume
+        ratio = by[(angle, "medium")]["volume_m3"] / by[(angle, "small")]["volume_m3"]
+        exact = cap_volume(**{k: CAP_PRESETS["medium"][k] for k in ("height_m", "sphere_radius_m")}) / \
+            cap_volume(**{k: CAP_PRESETS["small"][k] for k in ("height_m", "sphere_radius_m")})
+        assert ratio == pytest.approx(exact, rel=0.1)
+    for preset in ("small", "medium"):  # steeper plane, further front at the same time
+        assert by[(25.0, preset)]["runout_m"] > by[(22.0, preset)]["runout_m"]
+    doc = json.loads((tmp_path / "dask" / "results.json").read_text())
+    assert doc["varied"] == ["plane.angle_deg", "release.preset"] and len(doc["rows"]) == 4
+    assert (tmp_path / "dask" / "L_W_vs_angle.png").stat().st_size > 0
+
+    # rerun: every case is found finished and skipped; nothing is rewritten
+    stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "dask").glob("*.h5")}
+    rc, summary, err = run_cli([path, "--scheduler", scheduler, "-o", tmp_path / "dask"], capsys)
+    assert rc == 0 and summary["cached"] == 4, err
+    assert stamps == {p.name: p.stat().st_mtime_ns for p in (tmp_path / "dask").glob("*.h5")}
+    again = table(tmp_path / "dask")
+    assert all(r["cached"] == 1 for r in again)
+    same_results(again, dask_rows)
+    assert [r["wall_time_s"] for r in again] == [r["wall_time_s"] for r in dask_rows]  # recorded, not re-timed
+
+
+def test_a_failing_case_is_recorded_while_the_others_finish(tmp_path, scheduler, capsys):
+    path = write_sweep(tmp_path, VARY_2x2)
+    out = tmp_path / "out"
+    out.mkdir()
+    blocker = out / "angle_deg=22__preset=medium.h5.partial"
+    blocker.mkdir()  # the movie's temporary file cannot be created: this case fails on its worker
+    rc, summary, err = run_cli([path, "--scheduler", scheduler, "-o", out], capsys)
+    assert rc == 1
+    assert summary["ok"] == 3 and summary["failed"] == 1
+    assert "1 of 4 case(s) failed, first angle_deg=22__preset=medium" in err and "Traceback" not in err
+    rows = {r["name"]: r for r in table(out)}
+    bad = rows["angle_deg=22__preset=medium"]
+    assert bad["status"] == "failed" and bad["error"] and math.isnan(bad["deposit_length_m"])
+    assert not (out / "angle_deg=22__preset=medium.h5").exists()
+    assert not (out / "angle_deg=22__preset=medium.json").exists()
+    assert all(r["status"] == "ok" for n, r in rows.items() if n != bad["name"])
+
+    blocker.rmdir()  # fixed: the rerun runs only the failed case
+    rc, summary, err = run_cli([path, "--scheduler", scheduler, "-o", out], capsys)
+    assert rc == 0 and summary == dict(summary, ok=4, failed=0, cached=3), err
+
+
+def test_a_changed_scene_is_run_again_not_reused(tmp_path, capsys):
+    path = write_sweep(tmp_path, '[vary]\n"plane.angle_deg" = [23.0]\n')
+    out = tmp_path / "out"
+    assert run_cli([path, "--serial", "-o", out], capsys)[0] == 0
+    rc, summary, err = run_cli([path, "--serial", "--set", "numerics.t_end_s=0.2", "-o", out], capsys)
+    assert rc == 0 and summary["cached"] == 0, err
+    (row,) = table(out)
+    assert row["t_end_s"] == pytest.approx(0.2)
+
+
+def test_default_local_cluster_is_one_single_threaded_process_per_worker():
+    engine = sw.open_engine(n_workers=2, local_kwargs={"host": "127.0.0.1"})
+    try:
+        info = engine.client.scheduler_info(n_workers=-1)["workers"]
+        assert len(info) == 2 and all(w["nthreads"] == 1 for w in info.values())
+        env = engine.client.run(lambda: (os.environ.get("NUMBA_NUM_THREADS"), os.getpid()))
+        assert {v[0] for v in env.values()} == {"1"}
+        assert len({v[1] for v in env.values()} | {os.getpid()}) == 3  # separate processes
+    finally:
+        engine.close()
+
+
+def test_interrupt_leaves_finished_cases_and_no_complete_looking_partial(tmp_path):
+    # slower cases (finer grid, longer flow) so that the interrupt lands between cases
+    base = TINY_BASE.replace("dx_m = 6e-3", "dx_m = 3e-3").replace("t_end_s = 0.3", "t_end_s = 1.5")
+    path = write_sweep(tmp_path, '[vary]\n"plane.angle_deg" = [22.0, 23.0, 24.0, 25.0, 26.0, 27.0]\n', base=base)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "moire.cli", "sweep", str(path), "--serial", "--no-progress",
+                             "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(out.glob("angle_deg=*.json")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the sweep finished before the interrupt landed")
+    assert proc.returncode == 130, err
+    from moire.movie import movie_info
+
+    rows = table(out)
+    done = {r["name"] for r in rows if r["status"] == "ok"}
+    assert done and {r["status"] for r in rows} <= {"ok", "interrupted"}
+    assert "interrupted" in {r["status"] for r in rows}
+    for movie in out.glob("*.h5"):  # a movie at its final name is complete only if its case finished
+        if movie.stem not in done:
+            assert movie_info(movie)["complete"] == 0
+    rc = subprocess.run([sys.executable, "-m", "moire.cli", "sweep", str(path), "--serial", "--no-progress",
+                         "-o", str(out)], env=env, capture_output=True, text=True)
+    assert rc.returncode == 0, rc.stderr
+    summary = json.loads(rc.stdout.strip().splitlines()[-1])
+    assert summary["ok"] == 6 and summary["cached"] == len(done)
