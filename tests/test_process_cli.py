@@ -1,0 +1,102 @@
+"""`moire process` end to end on PNG files, and its bad-input exits (2, one line, no output)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from moire import synth
+from moire.cli import main
+from moire.movie import read_movie
+
+N = 192
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    g = synth.FringeGeometry()
+    x = (np.arange(N) - 60) * g.pixel_size_m
+    y = (np.arange(N) - N / 2) * g.pixel_size_m
+    ref = synth.render(None, g, shape=(N, N), seed=4)
+    cv2.imwrite(str(d / "ref.png"), ref.image)
+    plate = synth.render(synth.plate_profile((N, N), (40, 50, 140, 150), 0.01), g, seed=4, frame_seed=50)
+    cv2.imwrite(str(d / "plate.png"), plate.image)
+    (d / "movie").mkdir()
+    truths = []
+    hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t, volume_m3=15e-6) for t in (0.7, 0.85, 1.0)]
+    for i, fr in enumerate(synth.render_movie(hs, g, seed=4)):
+        cv2.imwrite(str(d / "movie" / f"f{i}.png"), fr.image)
+        truths.append(fr)
+    flat = np.full((N, N), 120, np.uint8)
+    cv2.imwrite(str(d / "flat.png"), flat)
+    cv2.imwrite(str(d / "small.png"), ref.image[:100, :100])
+    (d / "empty").mkdir()
+    return d, g, truths
+
+
+def _args(d, out, **over):
+    a = {"frames": [str(d / "movie")], "--reference": str(d / "ref.png"), "--plate": str(d / "plate.png"),
+         "--pixel-size-mm": "0.8", "--fps": "25", "-o": str(out)}
+    a.update(over)
+    argv = ["process", "--quiet"]
+    for k, v in a.items():
+        if v is None:
+            continue
+        if k == "frames":
+            argv += v
+        else:
+            argv += [f"{k}={v}"]  # "=" form: values such as "-x" are not options
+    return argv
+
+
+def test_process_writes_a_thickness_movie(scene, tmp_path, capsys):
+    d, g, truths = scene
+    out = tmp_path / "exp.h5"
+    assert main(_args(d, out)) == 0
+    m = read_movie(out)
+    assert m.kind == "experiment" and m.thickness.shape == (4, N, N)
+    assert m.time[1] == 0.0 and m.time[2] == pytest.approx(0.04)
+    v = m.fields["valid"].astype(bool)
+    err = (m.thickness - np.stack([t.thickness for t in truths]))[v]
+    assert np.sqrt(np.mean(err**2)) < 0.03e-3
+    assert m.parameters["calibration"]["kind"] == "plate"
+    assert abs(m.parameters["calibration"]["phase_per_m"] / g.phase_per_m - 1) < 0.005
+    assert "wrote" in capsys.readouterr().err
+
+
+def test_plate_roi_and_overrides(scene, tmp_path):
+    d, g, truths = scene
+    out = tmp_path / "roi.h5"
+    assert main(_args(d, out, **{"--plate-roi": "40,50,140,150", "--carrier": "10,0", "--origin-px": "60,96",
+                                 "--release-frame": "1", "--decimate": "2", "--downslope": "-x"})) == 0
+    m = read_movie(out)
+    assert m.thickness.shape == (4, N // 2, N // 2)
+    assert np.all(np.diff(m.x) > 0)
+    assert m.x.min() < 0 < m.x.max()
+
+
+def _bad(argv, capsys, out):
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists() and not out.with_name(out.name + ".partial").exists()
+    return err
+
+
+def test_bad_inputs_exit_2_without_output(scene, tmp_path, capsys):
+    d, g, _ = scene
+    out = tmp_path / "bad.h5"
+    _bad(_args(d, out, frames=[str(d / "nope")]), capsys, out)
+    _bad(_args(d, out, **{"--reference": str(d / "missing.png")}), capsys, out)
+    _bad(_args(d, out, **{"--reference": str(d / "small.png")}), capsys, out)  # size mismatch
+    e = _bad(_args(d, out, **{"--reference": str(d / "flat.png"), "--plate": str(d / "flat.png")}), capsys, out)
+    assert "fringes" in e
+    e = _bad(_args(d, out, **{"--plate": str(d / "ref.png")}), capsys, out)  # no plate in the image
+    assert "plate" in e
+    _bad(_args(d, out, **{"--pixel-size-mm": None}), capsys, out)
+    _bad(_args(d, out, **{"--pixel-size-mm": "0"}), capsys, out)
+    _bad(_args(d, out, frames=[str(d / "empty")]), capsys, out)
+    _bad(_args(d, out, frames=[str(d / "small.png")], **{"--reference": str(d / "ref.png")}), capsys, out)
