@@ -4,8 +4,9 @@
   wrapped phase map (scikit-image's reliability-sorted unwrapper, Herraez et
   al. 2002, fed a *masked array*: it hangs on NaN input). Each connected
   region is unwrapped on its own; its 2 pi offset is fixed so that its
-  lowest part sits at the plane's level, and regions without any pixel at the
-  plane's level are reported as unreliable (their offset is a guess).
+  lowest part sits at the plane's level, and regions that do not reach the
+  image border with pixels at the plane's level (where the bare plane is) are
+  reported as unreliable (their offset is a guess).
 * :func:`unwrap_temporal` - for movies: accumulate the wrapped frame-to-frame
   differences, ``phi_t = phi_{t-1} + wrap(w_t - w_{t-1})``, exact while the
   phase changes by less than pi between frames. Where that fails - tears
@@ -76,8 +77,9 @@ def unwrap_spatial(wrapped: np.ndarray, mask: np.ndarray | None = None, *, plane
     mask : ndarray bool (ny, nx), optional
         Pixels to unwrap (default: all finite ones).
     plane_level_rad : float
-        A region counts as anchored when some of its pixels lie within this
-        many rad of 0 (the flat plane) after its offset is fixed.
+        A region counts as anchored when it reaches the image border and at
+        least 1 % of its pixels lie within this many rad of 0 (the flat
+        plane) after its offset is fixed.
     min_region : int
         Regions smaller than this (pixels) are left out (NaN).
 
@@ -116,7 +118,10 @@ def unwrap_spatial(wrapped: np.ndarray, mask: np.ndarray | None = None, *, plane
         vals = vals - n2pi * TWO_PI
         sub = out[sl]
         sub[reg] = vals
-        if np.any(np.abs(vals) < plane_level_rad):
+        # anchored: it reaches the image border (where the bare plane is) with pixels at the
+        # plane's level; an island inside the frame (cut off by a shadow) keeps a guessed offset
+        on_border = (sl[0].start == 0 or sl[1].start == 0 or sl[0].stop == w.shape[0] or sl[1].stop == w.shape[1])
+        if on_border and np.mean(np.abs(vals) < plane_level_rad) >= 0.01:
             reliable[sl][reg] = True
     return out, reliable
 
@@ -182,9 +187,9 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
     rep = TemporalReport(max_step_rad=float(np.max(np.abs(inc[hist]))) if hist.any() else 0.0)
     good = hist & ~big & ~torn
     # Pixels that just lost their phase (shadow, steep slope) cut the frame into pieces whose
-    # frame-to-frame steps can no longer be checked against their neighbours: a piece that is
-    # cut off that way and holds no pixel at the plane's level may have jumped by whole cycles
-    # unseen (a thick mass appearing between two frames). Such pieces are not trusted.
+    # frame-to-frame steps can no longer be checked against their neighbours: a piece cut off
+    # that way from the image border (where the bare plane is) may have jumped by whole cycles
+    # unseen - a thick mass appearing between two frames wraps to a small step. Not trusted.
     lost = np.isfinite(prev_unwrapped) & ~mask
     isolated = np.zeros(mask.shape, dtype=bool)
     if lost.any():
@@ -193,8 +198,9 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
         if n:
             idx = np.arange(1, n + 1)
             touches = ndimage.maximum(near_lost, labels, idx) > 0
-            plane = ndimage.maximum(hist & (np.abs(cand) < plane_level_rad), labels, idx) > 0
-            cut = np.concatenate([[False], touches & ~plane])
+            border = np.zeros(n + 1, dtype=bool)
+            border[np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])] = True
+            cut = np.concatenate([[False], touches & ~border[1:]])
             isolated = cut[labels]
     if not (big.any() or torn.any() or new.any() or isolated.any()):
         return cand.astype(np.float32), hist, rep
