@@ -206,7 +206,10 @@ def _run_simulate(args: argparse.Namespace) -> int:
         bar.close()
     if res.scheme != scheme:
         print(f"moire simulate: ran {res.scheme} ({res.scheme_reason})", file=sys.stderr)
-    _print_json({**res.figures, "scheme": res.scheme, "output": out})
+    import math
+
+    figures = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in res.figures.items()}
+    _print_json({**figures, "scheme": res.scheme, "output": out})  # NaN (e.g. not at rest) -> null
     return EXIT_OK
 
 

@@ -169,7 +169,8 @@ def _grow(lo, hi, n, margin, periodic):
     return max(lo - margin, 0), min(hi + margin, n)
 
 
-def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | None = None) -> dict:
+def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | None = None,
+                     active: bool = True) -> dict:
     """The finite-volume time loop (module doc). Returns a dict of the final state and statistics.
 
     Parameters
@@ -179,6 +180,9 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
     progress : tqdm bar or callable(t), optional
     h0 : ndarray [ny, nx], optional
         Initial thickness instead of :func:`sim.scene.initial_thickness`.
+    active : bool
+        Update only the active box (default); False updates the whole grid
+        every step (same result, for checks and benchmarks).
 
     Raises
     ------
@@ -222,7 +226,9 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
 
     emit(0.0)
     n_out = 1
-    if wet_rows.size == 0:
+    if not active:
+        box = (0, ny, 0, nx)
+    elif wet_rows.size == 0:
         box = None
     else:
         j0, j1 = _grow(wet_rows[0], wet_rows[-1] + 1, ny, ACTIVE_MARGIN, py)
@@ -280,6 +286,8 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
         c1 = int(ri[rows, 2].max()) + 1
         nb = _grow(j0 + rows[0], j0 + rows[-1] + 1, ny, ACTIVE_MARGIN, py) + \
             _grow(c0, c1, nx, ACTIVE_MARGIN, px)
+        if not active:
+            nb = (0, ny, 0, nx)
         smax = float(ri[:, 0].max())
         if nb[0] < j0 or nb[1] > j1 or nb[2] < i0 or nb[3] > i1:
             smax = max(smax, gd.max_speed(h, hu, hv, *nb, alpha, k))

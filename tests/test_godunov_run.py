@@ -1,0 +1,95 @@
+"""simulate / run_to_file / `moire simulate`: scheme choice, files, figures, exit codes."""
+
+import json
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from moire.cli import main
+from moire.movie import InputError, deposit_figures, read_movie
+from sim.run import SimulationBlowUp, choose_scheme, run_to_file, simulate
+from sim.scene import load_scene, scene_from_dict
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+SMALL_CAP = {"plane": {"angle_deg": 23.0, "x_min_m": -0.069, "x_max_m": 0.255, "y_min_m": -0.09, "y_max_m": 0.09},
+             "release": {"shape": "cap", "preset": "small"},
+             "numerics": {"scheme": "godunov", "dx_m": 3e-3, "t_end_s": 10.0, "output_every_s": 0.5}}
+
+
+def test_choose_scheme_rule():
+    med = load_scene(SCENES / "medium_cap_23deg.toml")
+    assert choose_scheme(med)[0] == "lagrange"
+    assert choose_scheme(load_scene(SCENES / "small_cap_on_layer_23deg.toml"))[0] == "godunov"
+    assert "layer" in choose_scheme(load_scene(SCENES / "small_cap_on_layer_23deg.toml"))[1]
+    dam = load_scene(SCENES / "mangeney_dam_break.toml", ["numerics.scheme=auto"])
+    assert choose_scheme(dam)[0] == "godunov" and "periodic" in choose_scheme(dam)[1]
+    assert choose_scheme(load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.scheme=godunov"]))[0] == "godunov"
+    with pytest.raises(InputError, match="layer"):
+        choose_scheme(load_scene(SCENES / "small_cap_on_layer_23deg.toml", ["numerics.scheme=lagrange"]))
+
+
+def test_simulate_movie_and_figures():
+    res = simulate(scene_from_dict(SMALL_CAP))
+    assert res.scheme == "godunov"
+    m = res.movie
+    assert m.thickness.shape[1:] == (60, 108) and m.time[0] == 0.0
+    assert np.all(np.diff(m.time) > 0)
+    assert set(m.fields) == {"velocity_x", "velocity_y"}
+    t_rest = res.figures["time_to_rest_s"]
+    assert 0.5 < t_rest < 10.0 and m.time[-1] == pytest.approx(t_rest)
+    ref = deposit_figures(res.final_h, res.x, res.y, time_to_rest_s=t_rest)
+    for key, val in ref.items():
+        assert res.figures[key] == pytest.approx(val, nan_ok=True)
+    # frames every output_every_s
+    assert np.allclose(m.time[1:-1], 0.5 * np.arange(1, m.time.size - 1))
+    assert res.figures["volume_m3"] == pytest.approx(float(m.thickness[0].astype(float).sum()) * 9e-6, rel=1e-6)
+
+
+def test_run_to_file_and_cli(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text("\n".join(
+        [f"[{sec}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in kv.items()) for sec, kv in SMALL_CAP.items()]))
+    out = tmp_path / "o.h5"
+    assert main(["simulate", str(f), "--set", "numerics.t_end_s=1.0", "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    fig = json.loads(cap.out.strip().splitlines()[-1])
+    assert "godunov" in cap.err and fig["scheme"] == "godunov"
+    mv = read_movie(out)
+    assert mv.kind == "simulation" and mv.time[-1] == pytest.approx(1.0)
+    assert mv.parameters["numerics"]["t_end_s"] == 1.0
+    with h5py.File(out) as h:
+        assert h.attrs["complete"] == 1
+        assert h.attrs["deposit_length_m"] == pytest.approx(fig["deposit_length_m"])
+    # bad input: exit 2, one line, no output file
+    bad = tmp_path / "bad.h5"
+    assert main(["simulate", str(f), "--set", "plane.angel_deg=3", "-o", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "angle_deg" in err and not bad.exists()
+    assert main(["simulate", str(f), "--set", "numerics.dt_s=1.0", "-o", str(bad)]) == 2
+    assert not bad.exists() and not Path(str(bad) + ".partial").exists()
+
+
+def test_blow_up_keeps_partial_file_marked_incomplete(tmp_path, capsys):
+    c0 = math.sqrt(9.81 * math.cos(math.radians(30.0)) * 0.02)
+    d = {"plane": {"angle_deg": 30.0, "x_min_m": -0.6, "x_max_m": 0.6, "y_min_m": -1e-3, "y_max_m": 1e-3},
+         "material": {"friction": "coulomb", "coulomb_deg": 21.0},
+         "release": {"shape": "box", "length_m": 0.5, "thickness_m": 0.02},
+         "numerics": {"scheme": "godunov", "dx_m": 2e-3, "t_end_s": 0.3, "output_every_s": 0.01,
+                      "stop_at_rest": False, "boundary_y": "periodic", "dt_s": 0.95 * 2e-3 / (2 * c0)}}
+    out = tmp_path / "b.h5"
+    with pytest.raises(SimulationBlowUp):
+        run_to_file(scene_from_dict(d), out)
+    with h5py.File(out) as h:
+        assert h.attrs["complete"] == 0 and "CFL" in h.attrs["error"]
+        assert h["time"].shape[0] >= 1
+    # through the CLI: exit 1, one line
+    f = tmp_path / "b.toml"
+    f.write_text("\n".join(
+        [f"[{sec}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in kv.items()) for sec, kv in d.items()]))
+    assert main(["simulate", str(f), "-o", str(tmp_path / "c.h5")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "t = " in err
