@@ -149,15 +149,10 @@ def _run_process(args: argparse.Namespace) -> int:
         origin = (ox - x0, oy - y0)
     defects = None
     if not args.no_defects:
-        try:
-            from moire.defects import defect_mask
-        except ImportError:  # pragma: no cover - defects.py not present
-            defect_mask = None
-        if defect_mask is not None:
-            full_scale, period = float(source.full_scale), carrier.period_px
+        from moire.defects import DefectDetector
 
-            def defects(frame: np.ndarray) -> np.ndarray:
-                return defect_mask(frame, full_scale, period)
+        # per-frame glints and stuck pixels, plus the reference's own
+        defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px)
 
     options = ProcessOptions(
         pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps or source.fps, angle_deg=args.angle_deg,
