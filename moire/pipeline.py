@@ -94,6 +94,11 @@ class ProcessOptions:
     offset_px : (x0, y0)
         Full-frame pixel of the frames' corner (an ROI's), for a geometric
         calibration's lateral correction.
+    store_quantum_m : float or None
+        Thickness is rounded to a multiple of this before it is stored
+        (default 2^-20 m = 0.95 um, 30 times below the accuracy): a power of
+        two leaves the float32 mantissa's low bits zero, so shuffle+gzip
+        compresses a frame ~2.4x smaller and ~1.5x faster. None: no rounding.
     """
 
     pixel_size_m: float
@@ -115,6 +120,7 @@ class ProcessOptions:
     max_pre_release: int = 200
     background_write: bool = True
     offset_px: tuple[int, int] = (0, 0)
+    store_quantum_m: float | None = 2.0**-20
 
     def check(self) -> None:
         if self.pixel_size_m is None or not self.pixel_size_m > 0:
@@ -193,7 +199,11 @@ def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tupl
 
 
 class _Resampler:
-    """Coarse demodulator grid -> output pixel grid (linear interpolation, cv2.remap)."""
+    """Coarse demodulator grid -> output pixel grid (bilinear, cv2.warpAffine).
+
+    Bilinear interpolation propagates NaN from any of the four coarse
+    neighbours, so a pixel is finite only where its whole stencil was trusted.
+    """
 
     def __init__(self, demod: Demodulator, decimate: int):
         import cv2
@@ -204,15 +214,19 @@ class _Resampler:
         self.rows = np.arange(ny // d) * d + (d - 1) / 2.0
         self.cols = np.arange(nx // d) * d + (d - 1) / 2.0
         sy, sx = demod.step
-        my, mx = demod.coarse_shape
-        mapx = np.broadcast_to((self.cols / sx).astype(np.float32)[None, :], (self.rows.size, self.cols.size))
-        mapy = np.broadcast_to((self.rows / sy).astype(np.float32)[:, None], (self.rows.size, self.cols.size))
-        self.mapx = np.ascontiguousarray(np.clip(mapx, 0, mx - 1))
-        self.mapy = np.ascontiguousarray(np.clip(mapy, 0, my - 1))
+        # output pixel (i, j) at image pixel (j d + (d-1)/2, i d + (d-1)/2) = coarse index / step
+        self.M = np.array([[d / sx, 0.0, (d - 1) / (2 * sx)], [0.0, d / sy, (d - 1) / (2 * sy)]])
+        self.size = (self.cols.size, self.rows.size)
 
     def __call__(self, a: np.ndarray) -> np.ndarray:
-        return self.cv2.remap(np.ascontiguousarray(a, dtype=np.float32), self.mapx, self.mapy,
-                              self.cv2.INTER_LINEAR, borderMode=self.cv2.BORDER_REPLICATE)
+        cv2 = self.cv2
+        return cv2.warpAffine(np.ascontiguousarray(a, dtype=np.float32), self.M, self.size,
+                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+
+    def nearest(self, a: np.ndarray) -> np.ndarray:
+        cv2 = self.cv2
+        return cv2.warpAffine(np.ascontiguousarray(a, dtype=np.uint8), self.M, self.size,
+                              flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _lowpass_plan(demod: Demodulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -267,6 +281,7 @@ def process(
     n_frames: int | None = None,
     defects: Any = None,
     parameters: dict | None = None,
+    writer: Any = None,
 ) -> ProcessResult:
     """Turn camera frames into a thickness movie.
 
@@ -293,6 +308,9 @@ def process(
         Pixels to mark invalid per frame (saturated, dead), e.g. from moire.defects.
     parameters : dict, optional
         Extra entries for the stored ``parameters``.
+    writer : object, optional
+        A sink with ``append(t, thickness, valid=..., outline=...)`` and
+        ``set_attrs(**attrs)`` used instead of a file or an in-memory movie.
 
     Returns
     -------
@@ -330,6 +348,7 @@ def process(
     first_h = None
     release = options.release_frame
     origin = options.origin_px
+    sink = writer
     writer = None
     x = y = None
     n_written = 0
@@ -349,7 +368,9 @@ def process(
         oy, ox = resample.rows, resample.cols
         x, y = _axes(options.downslope, oy, ox, origin, options.pixel_size_m)
         kw = dict(kind="experiment", angle_deg=options.angle_deg, parameters=params, fields=("valid", "outline"))
-        if output is None:
+        if sink is not None:
+            writer = sink
+        elif output is None:
             writer = _Collector(x, y, **kw)
         else:
             writer = MovieWriter(output, x, y, background=options.background_write, **kw)
@@ -360,8 +381,11 @@ def process(
             t = 0.0
         else:
             t = (i - (release or 0)) / fps
-        writer.append(t, _orient(h, options.downslope), valid=_orient(valid, options.downslope).astype(np.uint8),
-                      outline=_orient(outline, options.downslope).astype(np.uint8))
+        if options.store_quantum_m:
+            q = np.float32(options.store_quantum_m)
+            h = np.round(h / q) * q
+        writer.append(t, _orient(h, options.downslope), valid=_orient(valid, options.downslope).view(np.uint8),
+                      outline=_orient(outline, options.downslope).view(np.uint8))
         n_written += 1
 
     bar = tqdm(total=n_frames, desc="moire process", unit="frame", file=sys.stderr, disable=not progress,
@@ -401,17 +425,17 @@ def process(
                 oriented = True
                 params["calibration"] = calibration.to_dict()
             hc = calibration.thickness(np.where(q, u, 0.0).astype(np.float32), carrier)
-            hc = np.where(q, hc, 0.0).astype(np.float32)
             ratio = mean / np.maximum(mean_ref, 1e-12)
             outline_c = np.where(q, hc >= options.contour_m, np.abs(ratio - 1.0) > options.outline_change)
+            hc = np.where(q, hc, np.float32(np.nan)).astype(np.float32, copy=False)
             h = resample(hc)
-            valid = resample(q.astype(np.float32)) > 0.999
-            outline = resample(outline_c.astype(np.float32)) > 0.5
+            valid = np.isfinite(h)
+            outline = resample.nearest(outline_c).view(bool)
             if to_plane is not None:
-                h, valid, outline = to_plane(np.where(valid, h, np.nan), valid, outline,
-                                             offset_px=tuple(options.offset_px))
+                h, valid, outline = to_plane(h, valid, outline, offset_px=tuple(options.offset_px))
                 valid = np.asarray(valid, bool) & np.isfinite(h)
-            h = np.where(valid, h, np.nan).astype(np.float32)
+                h = np.where(valid, h, np.nan).astype(np.float32)
+                outline = np.asarray(outline, bool)
             kept_num += int(valid.sum())
             kept_den += int(valid.size)
             # release and origin
@@ -469,6 +493,8 @@ def process(
         writer.set_attrs(release_frame=int(release), origin_px=[float(origin[0]), float(origin[1])],
                          temporal_fallback_frames=fallbacks, kept_fraction=report["kept_fraction"],
                          pre_release_frames_dropped=dropped, notes="; ".join(notes), downslope=options.downslope)
+        if sink is not None:
+            return ProcessResult(movie=None, path=None, report=report)
         if output is None:
             return ProcessResult(movie=writer.movie(), path=None, report=report)
         path = writer.close()

@@ -1,0 +1,182 @@
+"""Speed and error of the fringe pipeline against a textbook FTP, and against one real FFT.
+
+Run from the repository root::
+
+    /work/venv/bin/python benchmarks/moire_speed.py [--sizes 1024 2048] [--frames 4] [--repeats 3]
+
+For each image size a synthetic paper-like release (moire.synth, the same
+physical field of view at every size, fringe period 10 px) is rendered once;
+then, in the same run:
+
+* ``textbook``: per frame a full-size complex FFT (complex128), the band-pass
+  window on the whole spectrum, a full-size inverse FFT, the phase
+  difference and scikit-image's spatial unwrapping of the whole frame, scaled
+  by the plate factor (the reference's analytic image is computed once);
+* ``moire`` (``moire.pipeline.process``, in memory, no file): one real FFT,
+  the cropped +1 order inverse-transformed on the coarse grid, temporal
+  unwrapping with fallback, quality mask, outline, resampling to pixels;
+* ``moire+file``: the same, writing the HDF5 movie (gzip in a background thread);
+* ``rfft2``: one real FFT of the frame (float32) - the floor.
+
+Times are medians over repeats of the time per frame; errors are RMS
+thickness errors over the pixels each method trusts (the textbook trusts all
+pixels but a 16-px border). Thread counts: scipy.fft workers; other NumPy /
+OpenCV / scikit-image work is single-threaded here. No Numba is used, so there
+is no compile time to report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import scipy.fft as sfft  # noqa: E402
+
+from moire import synth  # noqa: E402
+from moire.calibrate import PlateCalibration  # noqa: E402
+from moire.fringe import band_window, detect_carrier  # noqa: E402
+from moire.pipeline import ProcessOptions, process  # noqa: E402
+
+
+def render_case(n: int, n_frames: int):
+    # same field of view (205 mm) at every size: pixel size shrinks, period stays 10 px
+    pix = 0.8e-3 * 256 / n
+    g = synth.FringeGeometry(pixel_size_m=pix)
+    x = (np.arange(n) - 80 * n / 256) * pix
+    y = (np.arange(n) - n / 2) * pix
+    ref = synth.render(None, g, shape=(n, n), seed=1)
+    # a late stretch of the spreading, frame steps a movie at ~25 fps would see
+    taus = np.linspace(0.75, 1.0, n_frames)
+    frames = [synth.render(synth.spreading_release(x, y, t), g, seed=1, frame_seed=10 + i, shadows=False)
+              for i, t in enumerate(taus)]
+    return g, ref, frames
+
+
+class Textbook:
+    """Full complex FFTs and spatial unwrapping of every frame."""
+
+    def __init__(self, ref, carrier, factor):
+        from skimage.restoration import unwrap_phase
+
+        self.unwrap = unwrap_phase
+        ny, nx = ref.shape
+        fy = np.fft.fftfreq(ny)[:, None]
+        fx = np.fft.fftfreq(nx)[None, :]
+        self.win = band_window(fx, fy, carrier).astype(np.float64)
+        self.a_ref = self.analytic(ref)
+        self.factor = factor
+
+    def analytic(self, img):
+        return np.fft.ifft2(np.fft.fft2(img.astype(np.float64)) * self.win)
+
+    def __call__(self, img):
+        d = np.angle(self.analytic(img) * np.conj(self.a_ref))
+        u = self.unwrap(d)
+        u -= 2 * np.pi * np.round(np.median(u[:16, :16]) / (2 * np.pi))  # the plane's corner at 0
+        return u / self.factor
+
+
+class ErrorSink:
+    """Writer stand-in: keeps only the error statistics (no file, no movie in memory)."""
+
+    def __init__(self, truth):
+        self.truth, self.i, self.se, self.n, self.kept, self.total = truth, 0, 0.0, 0, 0, 0
+
+    def append(self, t, h, valid, outline):
+        v = valid.astype(bool)
+        e = (h - self.truth[self.i])[v].astype(np.float64)
+        self.se += float(np.sum(e * e))
+        self.n += e.size
+        self.kept += int(v.sum())
+        self.total += v.size
+        self.i += 1
+
+    def set_attrs(self, **kw):
+        pass
+
+
+def rms(errs):
+    e = np.concatenate([x.ravel() for x in errs])
+    return float(np.sqrt(np.mean(e.astype(np.float64) ** 2)))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 2048])
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    threads = os.cpu_count() or 1
+    rows = []
+    for n in args.sizes:
+        t0 = time.perf_counter()
+        g, ref, frames = render_case(n, args.frames)
+        print(f"# {n}x{n}: rendered {args.frames} frames in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        car = detect_carrier(ref.image)
+        cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(),
+                               carrier=car)
+        imgs = [f.image for f in frames]
+        truth = [f.thickness for f in frames]
+        # textbook
+        tb = Textbook(ref.image, car, g.phase_per_m)
+        t_tb, err_tb = [], []
+        for r in range(max(1, args.repeats - 1)):
+            ts = []
+            for img, h in zip(imgs, truth):
+                t1 = time.perf_counter()
+                out = tb(img)
+                ts.append(time.perf_counter() - t1)
+                if r == 0:
+                    err_tb.append((out - h)[16:-16, 16:-16])
+            t_tb.append(statistics.median(ts))
+        # moire pipeline, in memory and to a file, with all threads and with one
+        res = {}
+        for label, workers, to_file in (("moire", -1, False), ("moire 1 thread", 1, False), ("moire+file", -1, True)):
+            opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, workers=workers, origin_px=(0.0, 0.0),
+                                  release_frame=0)
+            times = []
+            for r in range(args.repeats):
+                with tempfile.TemporaryDirectory() as td:
+                    sink = None if to_file else ErrorSink(truth)
+                    out = Path(td) / "m.h5" if to_file else None
+                    t1 = time.perf_counter()
+                    pr = process(imgs, ref.image, cal, opts, output=out, carrier=car, progress=False, writer=sink)
+                    times.append((time.perf_counter() - t1) / len(imgs))
+                if r == 0:
+                    nfb = len(pr.report["temporal_fallback_frames"])
+                    err = np.sqrt(sink.se / max(sink.n, 1)) if sink else float("nan")
+                    kept = sink.kept / max(sink.total, 1) if sink else float("nan")
+            res[label] = (statistics.median(times), err, kept, threads if workers == -1 else 1, nfb)
+        # one real FFT of each frame (float32, as the pipeline takes it), many repeats
+        ts = []
+        for _ in range(max(5, args.repeats)):
+            for img in imgs:
+                f32 = img.astype(np.float32)
+                t1 = time.perf_counter()
+                sfft.rfft2(f32, workers=-1)
+                ts.append(time.perf_counter() - t1)
+        t_fft = statistics.median(ts)
+        tt = statistics.median(t_tb)
+        rows.append((n, "textbook FTP", tt, rms(err_tb), 1.0, tt / t_fft, threads, "all px but 16-px border"))
+        for label, (t, e, k, th, nfb) in res.items():
+            note = (f"kept {k:.3f}, " if np.isfinite(k) else "HDF5 gzip-1, background thread, ") + f"{nfb} fallback frames"
+            rows.append((n, label, t, e, tt / t, t / t_fft, th, note))
+        rows.append((n, "one rfft2 (floor)", t_fft, float("nan"), tt / t_fft, 1.0, threads, ""))
+    print("| size | method | ms/frame | fps | RMS error (mm) | speed-up vs textbook | time / one rfft2 | threads | note |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for n, label, t, e, sp, rf, th, note in rows:
+        es = "-" if not np.isfinite(e) else f"{e * 1e3:.4f}"
+        print(f"| {n}x{n} | {label} | {t * 1e3:.1f} | {1 / t:.1f} | {es} | {sp:.1f}x | {rf:.2f} | {th} | {note} |")
+
+
+if __name__ == "__main__":
+    main()
