@@ -283,6 +283,43 @@ def _run_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --- batch ------------------------------------------------------------------------
+def _add_batch(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("batch", help="moire process over many experiment folders, on Dask")
+    p.add_argument("roots", nargs="+", metavar="ROOT",
+                   help="an experiment folder (with experiment.toml) or a folder of them")
+    p.add_argument("--threads-per-task", type=int, default=1, help="Numba threads per movie (default 1)")
+    from moire.sweep import add_engine_arguments  # light: the module imports Dask only when it runs
+
+    add_engine_arguments(p)
+    p.add_argument("-o", "--output", required=True, help="output folder: one thickness movie per experiment")
+    p.set_defaults(run=_run_batch)
+
+
+def _run_batch(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from moire import batch, sweep as sw
+
+    if args.threads_per_task < 1:
+        raise InputError(f"--threads-per-task must be at least 1, got {args.threads_per_task}")
+    experiments = batch.find_experiments(args.roots)  # every folder checked before any runs
+    with sw.engine_from_args(args) as engine:
+        print(f"moire batch: {len(experiments)} experiment(s) on {engine.description}", file=sys.stderr)
+        rows = batch.run_batch(experiments, args.output, engine, threads_per_task=args.threads_per_task,
+                               progress=not args.no_progress)
+    failed = [r for r in rows if r.get("status") != "ok"]
+    summary = {"experiments": len(rows), "ok": len(rows) - len(failed), "failed": len(failed),
+               "cached": sum(bool(r.get("cached")) for r in rows),
+               "results_csv": str(Path(args.output) / "results.csv")}
+    _print_json(summary)
+    if failed:
+        print(f"moire: error: {len(failed)} of {len(rows)} experiment(s) failed, first {failed[0]['name']}: "
+              f"{failed[0].get('error')} (see {summary['results_csv']})", file=sys.stderr)
+        return EXIT_INTERNAL
+    return EXIT_OK
+
+
 # --- bench ------------------------------------------------------------------------
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="speed-versus-error benchmark suites")
@@ -302,6 +339,7 @@ _SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_compare,
     _add_demo,
     _add_sweep,
+    _add_batch,
     _add_bench,
 )
 

@@ -887,6 +887,20 @@ def _csv_cell(v: Any) -> Any:
     return v
 
 
+def write_csv(path: str | os.PathLike, columns: Sequence[str], rows: Iterable[Mapping]) -> Path:
+    """Write a table atomically (temporary name, then rename); floats with ``repr``, NaN as ``nan``."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: _csv_cell(r.get(c)) for c in columns})
+    p = Path(path)
+    tmp = p.with_name(p.name + ".partial")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, p)
+    return p
+
+
 def write_results(sweep: Sweep, rows: Sequence[Mapping], out_dir: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``results.csv`` and ``results.json`` atomically (a row per case).
 
@@ -899,15 +913,7 @@ def write_results(sweep: Sweep, rows: Sequence[Mapping], out_dir: str | os.PathL
     """
     out = Path(out_dir)
     cols, flat = _table_rows(sweep, rows)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in flat:
-        w.writerow({c: _csv_cell(r.get(c)) for c in cols})
-    csv_path = out / "results.csv"
-    tmp = csv_path.with_name("results.csv.partial")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, csv_path)
+    csv_path = write_csv(out / "results.csv", cols, flat)
     json_rows = []
     for case, row, fr in zip(sweep.cases, rows, flat):
         j = {c: fr.get(c) for c in cols if not c.startswith("score.")}
@@ -951,6 +957,57 @@ def _task(case: Case, out: Path, threads: int | None) -> dict:
     return {"index": case.index, "name": case.name, "values": [list(kv) for kv in case.values],
             "resolved": case.resolved, "experiment": case.experiment, "movie": str(out / f"{case.name}.h5"),
             "sidecar": str(out / f"{case.name}.json"), "threads": threads}
+
+
+def drive_tasks(
+    engine: "SerialEngine | DaskEngine",
+    fn: Callable[[Any], dict],
+    tasks: Sequence[Any],
+    rows: list[dict],
+    record: Callable[[int, Any], None],
+    checkpoint: Callable[[], Any],
+    *,
+    desc: str,
+    unit: str,
+    progress: bool,
+) -> None:
+    """Run ``fn`` over ``tasks`` on an engine, keeping ``rows`` and the tables on disk current.
+
+    ``record(i, result)`` stores task i's result (an exception when the
+    task died on its worker) in ``rows``; ``checkpoint()`` rewrites the
+    tables, at most every few seconds while tasks finish, at the start and
+    at the end. On an interrupt every row still ``pending`` becomes
+    ``interrupted``, the tables are written, and the interrupt propagates.
+    A tqdm bar on standard error counts the rows done (those not pending).
+    """
+    checkpoint()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(rows), initial=len(rows) - len(tasks), unit=unit, desc=desc,
+                   file=sys.stderr, dynamic_ncols=True)
+    last_write = time.monotonic()
+    try:
+        for i, result in engine.map_unordered(fn, tasks):
+            record(i, result)
+            if bar is not None:
+                bar.update(1)
+                failed = sum(r.get("status") == "failed" for r in rows)
+                if failed:
+                    bar.set_postfix(failed=failed)
+            if time.monotonic() - last_write > _RESULTS_EVERY_S:
+                checkpoint()
+                last_write = time.monotonic()
+    except BaseException:  # KeyboardInterrupt and friends: record what finished, then stop
+        for r in rows:
+            if r.get("status") == "pending":
+                r["status"] = "interrupted"
+        checkpoint()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def run_sweep(
@@ -1004,38 +1061,16 @@ def run_sweep(
                 partial.unlink()
         else:
             rows.append(cached)
-    write_results(sweep, rows, out)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(sweep.cases), initial=len(sweep.cases) - len(todo), unit="case",
-                   desc="sweep", file=sys.stderr, dynamic_ncols=True)
-    last_write = time.monotonic()
     tasks = [_task(c, out, threads_per_case) for c in todo]
-    try:
-        for i, result in engine.map_unordered(run_case, tasks):
-            case = todo[i]
-            if isinstance(result, BaseException):
-                result = _row_for_failure(case, out / f"{case.name}.h5", _one_line(result))
-            rows[case.index] = result
-            if bar is not None:
-                bar.update(1)
-                failed = sum(r.get("status") == "failed" for r in rows)
-                if failed:
-                    bar.set_postfix(failed=failed)
-            if time.monotonic() - last_write > _RESULTS_EVERY_S:
-                write_results(sweep, rows, out)
-                last_write = time.monotonic()
-    except BaseException:  # KeyboardInterrupt and friends: record what finished, then stop
-        for r in rows:
-            if r.get("status") == "pending":
-                r["status"] = "interrupted"
-        write_results(sweep, rows, out)
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
+
+    def record(i: int, result: Any) -> None:
+        case = todo[i]
+        if isinstance(result, BaseException):
+            result = _row_for_failure(case, out / f"{case.name}.h5", _one_line(result))
+        rows[case.index] = result
+
+    drive_tasks(engine, run_case, tasks, rows, record, lambda: write_results(sweep, rows, out),
+                desc="sweep", unit="case", progress=progress)
     write_results(sweep, rows, out)
     if plot and sweep.angle_key is not None:
         plot_sweep(sweep, rows, out / "L_W_vs_angle.png")
