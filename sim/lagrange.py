@@ -604,6 +604,20 @@ def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
                           + (1 - sc) * tc * H[3])
                     wsum += hc * ar
                     asum += ar
+            # the bilinear shape scaled to the element's volume, blended with the element's
+            # constant thickness so that it never exceeds the largest of the element's and its
+            # corners' thickness (a bounded reconstruction: a thin rim element next to a thick
+            # one would otherwise peak at twice the corner value); any blend keeps V_e
+            area = _quad_area(X[0], Y[0], X[1], Y[1], X[2], Y[2], X[3], Y[3])
+            phi = 0.0
+            scale = 0.0
+            if wsum > 0.0 and area > 0.0:
+                he = vol[j, i] / area
+                scale = vol[j, i] / wsum  # bilinear field x scale integrates (midpoint rule) to V_e
+                hmax = max(max(H[0], H[1]), max(H[2], H[3]))
+                top = scale * hmax
+                cap = max(he, hmax)
+                phi = 1.0 if top <= cap else (cap - he) / (top - he)
             # pass 2: share the element's volume and spread each share by exact overlap
             for b in range(ns):
                 for a in range(ns):
@@ -621,11 +635,9 @@ def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
                     w10 = sc * (1 - tc)
                     w11 = sc * tc
                     w01 = (1 - sc) * tc
-                    if wsum > 0.0:
-                        hc = w00 * H[0] + w10 * H[1] + w11 * H[2] + w01 * H[3]
-                        vsub = vol[j, i] * hc * ar / wsum
-                    else:
-                        vsub = vol[j, i] * ar / asum
+                    hc = w00 * H[0] + w10 * H[1] + w11 * H[2] + w01 * H[3]
+                    # share: (1 - phi) of the constant field + phi of the scaled bilinear one
+                    vsub = vol[j, i] * ((1.0 - phi) * ar / asum + (phi * hc * ar / wsum if phi > 0.0 else 0.0))
                     if vsub == 0.0:
                         continue
                     uc = w00 * U[0] + w10 * U[1] + w11 * U[2] + w01 * U[3]
@@ -861,29 +873,44 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     compile_s = 0.0
     chunk = every if make_frames else max(1, min(n_total, 2000))
     first = True
+    wall0 = _time.perf_counter()
     while step < n_total:
         n = min(chunk - (step % chunk), n_total - step)
         t0 = _time.perf_counter()
         status, done, ej, ei = advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt,
-                                       n, stop_at_rest)
+                                       n, True)
         if first:
             compile_s = _time.perf_counter() - t0
             first = False
         if status in _FAIL_WORDS:
             raise _failure(status, (step + done) * dt, ej, ei, xn, yn, vol, area0, dt, angle_rad, K)
         step += done
-        t = step * dt
-        _call_progress(progress, t, t_end)
         if status == _AT_REST:
-            rest_t = t
+            # the last step moved nothing (every new velocity is 0): the state has not changed
+            # since the start of that step, which is the time to rest (as in sim.run)
+            step -= 1
+            rest_t = step * dt
             break
+        _call_progress(progress, step * dt, t_end)
         if make_frames and step % every == 0:
-            last = emit(t)
+            last = emit(step * dt)
+    wall = _time.perf_counter() - wall0
     t = step * dt
-    if make_frames and (step % every != 0 or rest_t is not None):
-        last = emit(t)
+    if make_frames:
+        if rest_t is not None and not stop_at_rest:
+            # at rest for good: the remaining frames are this state
+            k = step // every + 1
+            while k * every <= n_total:
+                last = emit(k * every * dt)
+                k += 1
+            t = n_total * dt
+        elif step % every != 0:
+            last = emit(t)
+    if rest_t is not None:
+        _call_progress(progress, t_end, t_end)
     out = dict(xn=xn, yn=yn, un=un, vn=vn, t=t, time_to_rest_s=rest_t, steps=step, frames=frames,
-               compile_s=compile_s, volume=vol, symmetric=mesh.symmetric)
+               compile_s=compile_s, wall_s=wall, volume=vol, symmetric=mesh.symmetric,
+               n_frames=len(frames) if writer is None else None)
     if last is not None:
         out["h"], out["u"], out["v"] = last
     return out
@@ -1060,7 +1087,17 @@ def simulate_lagrange(scene, writer=None, progress=None):
                    t_end=num.t_end_s, x=x, y=y, output_every=num.output_every_s,
                    stop_at_rest=num.stop_at_rest, writer=writer, progress=progress)
     h, u, v = res["h"], res["u"], res["v"]
-    figures = deposit_figures(h, x, y, time_to_rest_s=res["time_to_rest_s"])
+    rest = res["time_to_rest_s"]
+    figures = deposit_figures(h, x, y, time_to_rest_s=rest)
+    figures.update(t_end_s=res["t"], n_steps=res["steps"])
+    from sim.run import SimulationResult, choose_scheme
+
+    try:
+        chosen, reason = choose_scheme(scene)
+    except InputError:
+        chosen, reason = "lagrange", ""
+    if chosen != "lagrange":
+        reason = "sim.lagrange.simulate_lagrange called directly"
     movie = None
     if writer is None:
         fr = res["frames"]
@@ -1070,14 +1107,8 @@ def simulate_lagrange(scene, writer=None, progress=None):
             angle_deg=scene.plane.angle_deg, parameters=scene.to_dict(),
             fields={"velocity_x": np.stack([f[2] for f in fr]).astype(np.float32),
                     "velocity_y": np.stack([f[3] for f in fr]).astype(np.float32)},
-            attrs={k: v_ for k, v_ in figures.items()})
-    reason = _SCHEME_REASON
-    try:
-        from sim.run import SimulationResult
-    except ImportError:  # sim.run not written yet: a plain namespace with the same fields
-        from types import SimpleNamespace as SimulationResult
+            attrs={**figures, "scheme": "lagrange", "scheme_reason": reason})
+    stats = {"n_steps": res["steps"], "wall_s": res["wall_s"], "first_call_s": res["compile_s"],
+             "n_elements": int(mesh.volume.size), "dt_s": dt, "stability_dt_s": bound}
     return SimulationResult(movie=movie, figures=figures, scheme="lagrange", scheme_reason=reason,
-                            final_h=h, final_u=u, final_v=v, x=x, y=y)
-
-
-_SCHEME_REASON = "Lagrangian element scheme (appendix A)"
+                            final_h=h, final_u=u, final_v=v, x=x, y=y, stats=stats)

@@ -1,0 +1,330 @@
+"""The Lagrangian element scheme (sim/lagrange.py): conservation, static rule, inversion,
+the dam-break of Mangeney et al. (2000), the paper's medium cap, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from moire.movie import InputError
+from sim import lagrange as lg
+from sim.friction import Material, friction_params
+from sim.scene import scene_from_dict
+
+G = 9.81
+
+
+def _box_mesh(x0, x1, y0, y1, nx, ny, h0, symmetric=(False, False, False, False)):
+    xn, yn = lg.mesh_rectangle(x0, x1, y0, y1, nx, ny)
+    return lg.LagrangeMesh(xn, yn, h0 * lg.element_areas(xn, yn), symmetric)
+
+
+def _coarse_cap(**numerics):
+    num = {"scheme": "lagrange", "n_elements": 16, "dx_m": 3e-3, "output_every_s": 0.25}
+    num.update(numerics)
+    return scene_from_dict({"plane": {"x_min_m": -0.12, "x_max_m": 0.6, "y_min_m": -0.15, "y_max_m": 0.15},
+                            "numerics": num})
+
+
+# --------------------------------------------------------------------------- mass
+def test_rasterisation_keeps_volume_to_round_off_on_a_distorted_mesh():
+    rng = np.random.default_rng(3)
+    xn, yn = lg.mesh_disc(0.01, -0.004, 0.05, 12)
+    h_at = lambda X, Y: np.maximum(0.02 - 5.0 * (X * X + Y * Y), 0.0) + 1e-4
+    vol = lg.element_volumes(xn, yn, h_at)
+    # a random (but not inverting) shear of the nodes, then a stretch
+    xd = 2.3 * xn + 0.3 * yn + rng.uniform(-2e-4, 2e-4, xn.shape)
+    yd = 1.1 * yn + rng.uniform(-2e-4, 2e-4, yn.shape)
+    assert np.all(lg.element_areas(xd, yd) > 0)
+    x = np.arange(-0.2, 0.2, 1e-3) + 5e-4
+    y = np.arange(-0.1, 0.1, 1e-3) + 5e-4
+    u = np.ones_like(xd) * 0.3
+    h, uu, vv = lg.rasterise(xd, yd, u, 0 * u, vol, x, y)
+    assert abs(h.sum() * 1e-6 - vol.sum()) <= 1e-13 * vol.sum()
+    assert h.min() >= 0.0
+    assert np.allclose(uu[h > 0], 0.3, rtol=0, atol=1e-14)  # a uniform velocity stays uniform
+
+
+def test_rasterisation_of_an_aligned_element_is_exact():
+    # one element covering 2 x 3 cells exactly, uniform reconstruction (all sides symmetric)
+    xn, yn = lg.mesh_rectangle(0.0, 0.002, 0.0, 0.003, 1, 1)
+    vol = np.array([[6e-6 * 2e-3]])  # 2 mm thick
+    x = np.arange(-2, 4) * 1e-3 + 5e-4
+    y = np.arange(-2, 5) * 1e-3 + 5e-4
+    h, _, _ = lg.rasterise(xn, yn, 0 * xn, 0 * xn, vol, x, y, symmetric=(True, True, True, True))
+    inside = (x[None, :] > 0) & (x[None, :] < 0.002) & (y[:, None] > 0) & (y[:, None] < 0.003)
+    assert np.allclose(h[inside], 2e-3, rtol=1e-12)
+    assert np.all(np.abs(h[~inside]) < 1e-15)
+
+
+def test_mass_conserved_exactly_through_a_run_and_its_frames():
+    scene = _coarse_cap(t_end_s=1.0)
+    mesh = lg.build_mesh(scene)
+    from sim.scene import grid, release_thickness_at
+
+    # the elements hold the cap's volume (quadrature of the analytic cap; the polygonal
+    # footprint misses thin slivers along the rim)
+    rel = scene.release
+    H, R = rel.height_m, rel.sphere_radius_m
+    cap = math.pi * H * H * (3 * R - H) / 3
+    assert abs(mesh.volume.sum() - cap) < 2e-3 * cap
+    frames = []
+
+    class W:
+        def append(self, t, h, velocity_x, velocity_y):
+            frames.append((t, np.array(h), np.array(velocity_x)))
+
+    x, y = grid(scene)
+    res = lg.run_mesh(mesh, angle_rad=scene.plane.angle_rad, K=1.0, fric=friction_params(scene.material),
+                      dt=5e-4, t_end=1.0, x=x, y=y, output_every=0.25, writer=W())
+    assert [f[0] for f in frames] == pytest.approx([0.0, 0.25, 0.5, 0.75, 1.0])
+    dx = x[1] - x[0]
+    for t, h, u in frames:
+        assert abs(h.sum() * dx * dx - mesh.volume.sum()) <= 1e-12 * mesh.volume.sum(), t
+    # thickness x current area of every element is still its initial volume
+    a = lg.element_areas(res["xn"], res["yn"])
+    assert np.all(a > 0)
+    h_e = mesh.volume / a
+    assert np.allclose(h_e * a, mesh.volume, rtol=1e-15, atol=0)
+    assert np.max(frames[-1][2]) > 0.02  # the mass did move
+    assert release_thickness_at(scene, 0.0, 0.0) == pytest.approx(H)
+
+
+# --------------------------------------------------------------------------- friction
+def test_node_at_rest_stays_exactly_at_rest_below_mu_start():
+    # a low flat cap (slopes < 0.1) at 21.5 deg: tan(21.5) + slope < mu_start(h) everywhere
+    scene = scene_from_dict({
+        "plane": {"angle_deg": 21.5, "x_min_m": -0.09, "x_max_m": 0.09, "y_min_m": -0.09, "y_max_m": 0.09},
+        "release": {"shape": "cap", "preset": None, "height_m": 2e-3, "sphere_radius_m": 0.6},
+        "numerics": {"scheme": "lagrange", "n_elements": 12, "dx_m": 3e-3, "t_end_s": 2.0,
+                     "stop_at_rest": False, "output_every_s": 1.0}})
+    mesh = lg.build_mesh(scene)
+    res = lg.run_mesh(mesh, angle_rad=scene.plane.angle_rad, K=1.0, fric=friction_params(scene.material),
+                      dt=5e-4, t_end=2.0, stop_at_rest=False)
+    assert res["time_to_rest_s"] == 0.0
+    assert np.all(res["un"] == 0.0) and np.all(res["vn"] == 0.0)
+    assert np.array_equal(res["xn"], mesh.x) and np.array_equal(res["yn"], mesh.y)
+    # the same pile 4 degrees steeper (above mu_start) flows
+    res2 = lg.run_mesh(mesh, angle_rad=math.radians(25.5), K=1.0, fric=friction_params(scene.material),
+                       dt=5e-4, t_end=0.2, stop_at_rest=False)
+    assert np.max(res2["un"]) > 0.02
+
+
+def test_sliding_layer_stops_at_the_coulomb_time_and_never_reverses():
+    # uniform thin layer, started at 1 m/s on a 10 deg slope with 21 deg Coulomb friction:
+    # du/dt = g (sin 10 - cos 10 tan 21), stops at t = u0 / |a| and stays stopped
+    th = math.radians(10.0)
+    a = G * (math.sin(th) - math.cos(th) * math.tan(math.radians(21.0)))
+    mesh = _box_mesh(0.0, 0.1, -0.05, 0.05, 4, 4, 1e-4, symmetric=(False, False, True, True))
+    fric = friction_params(Material(friction="coulomb", coulomb_deg=21.0))
+    xn, yn = mesh.x.copy(), mesh.y.copy()
+    un = np.ones_like(xn)
+    vn = np.zeros_like(xn)
+    area0 = lg.element_areas(xn, yn)
+    mass = lg.nodal_mass(mesh.volume)
+    sym = np.array([0, 0, 1, 1])
+    dt = 1e-3
+    u_hist = []
+    for _ in range(800):
+        st, done, _, _ = lg.advance(xn, yn, un, vn, mesh.volume, area0, mass, sym, fric, th, 1.0, G, dt, 1, False)
+        assert st in (0, 1)
+        u_hist.append(un[2, 2])
+    u_hist = np.array(u_hist)
+    assert u_hist.min() >= 0.0  # never reversed
+    t_stop = (np.flatnonzero(u_hist == 0.0)[0] + 1) * dt
+    assert t_stop == pytest.approx(1.0 / abs(a), abs=2 * dt)
+    assert np.all(u_hist[int(t_stop / dt):] == 0.0)  # and stays at rest (tan 10 < tan 21)
+    travel = xn[2, 2] - mesh.x[2, 2]
+    assert travel == pytest.approx(1.0 / (2 * abs(a)), rel=5e-3)
+
+
+# --------------------------------------------------------------------------- failures
+def test_element_inversion_is_detected_with_time_and_element():
+    mesh = _box_mesh(0.0, 0.1, 0.0, 0.1, 10, 10, 1e-3)
+    # drive one interior node through its downslope neighbour: a 10 m/s kick on a frictionless,
+    # level plane; the node crosses the next one (1 cm ahead) after about 1 ms
+    fric = friction_params(Material(friction="coulomb", coulomb_deg=0.0))
+    xn, yn = mesh.x.copy(), mesh.y.copy()
+    un = np.zeros_like(xn)
+    un[4, 4] = 10.0
+    vn = np.zeros_like(xn)
+    st, done, ej, ei = lg.advance(xn, yn, un, vn, mesh.volume, lg.element_areas(mesh.x, mesh.y),
+                                  lg.nodal_mass(mesh.volume), np.zeros(4, dtype=np.int64), fric, 0.0, 1.0, G,
+                                  1e-4, 100, True)
+    assert st == 2
+    assert (ej, ei) in {(3, 4), (4, 4)}  # the elements ahead of the node
+    assert 8 <= done <= 11  # detected at the step where it happened (~0.001 s)
+    err = lg._failure(st, done * 1e-4, ej, ei, xn, yn, mesh.volume, lg.element_areas(mesh.x, mesh.y), 1e-4,
+                      0.0, 1.0)
+    assert isinstance(err, lg.LagrangeBlowUp) and err.one_line is True
+    assert err.element == (ej, ei) and err.time_s == pytest.approx(done * 1e-4)
+    assert "\n" not in str(err) and f"row {ej}, column {ei}" in str(err) and "t = 0.00" in str(err)
+
+
+def test_inversion_in_a_run_raises_one_line_error():
+    # a mesh whose downslope column is folded back behind its neighbour: detected at t = 0
+    mesh = _box_mesh(-0.05, 0.0, -0.02, 0.02, 5, 4, 5e-3)
+    x = mesh.x.copy()
+    x[2, -1] = x[2, -2] - 2e-3
+    bad = lg.LagrangeMesh(x, mesh.y, mesh.volume, mesh.symmetric)
+    with pytest.raises(lg.LagrangeBlowUp) as exc:
+        lg.run_mesh(bad, angle_rad=math.radians(23), K=1.0, fric=friction_params(Material()), dt=5e-4, t_end=0.1)
+    assert exc.value.one_line and exc.value.element in {(1, 4), (2, 4)} and exc.value.time_s == 0.0
+
+
+def test_time_step_above_the_stability_bound_is_bad_input():
+    scene = _coarse_cap(lagrange_dt_s=0.05)
+    with pytest.raises(InputError, match="stability bound") as exc:
+        lg.simulate_lagrange(scene)
+    assert "\n" not in str(exc.value)
+
+
+def test_scheme_is_stable_just_below_its_stability_bound():
+    # a laterally uniform column of gravity waves (level, frictionless; every mode excited):
+    # at 0.97 of the bound the oscillation stays bounded over thousands of steps, and the
+    # kernel refuses a step above it (status 3) instead of going on silently
+    mesh = _box_mesh(0.0, 0.1, -0.01, 0.01, 20, 1, 0.01, symmetric=(True, True, True, True))
+    x = mesh.x.copy()
+    x[:, 1:-1] += 1e-5 * np.sin(2.1 * np.arange(1, 20))[None, :]
+    m = lg.LagrangeMesh(x, mesh.y, mesh.volume, mesh.symmetric)
+    bound, _ = lg.stability_dt(m.x, m.y, m.volume, 0.0)
+    c = math.sqrt(G * 0.01)
+    assert bound == pytest.approx(0.005 / c * 0.02 / math.hypot(0.005, 0.02), rel=0.05)
+    fric = friction_params(Material(friction="coulomb", coulomb_deg=0.0))
+    r = lg.run_mesh(m, angle_rad=0.0, K=1.0, fric=fric, dt=0.97 * bound, t_end=5000 * 0.97 * bound,
+                    stop_at_rest=False)
+    assert np.all(np.abs(r["xn"] - mesh.x) < 3e-5)
+    xn, yn = m.x.copy(), m.y.copy()
+    st, done, _, _ = lg.advance(xn, yn, 0 * xn, 0 * xn, m.volume, lg.element_areas(xn, yn), lg.nodal_mass(m.volume),
+                                np.ones(4, dtype=np.int64), fric, 0.0, 1.0, G, 1.05 * bound, 10, False)
+    assert st == 3 and done == 0
+
+
+# --------------------------------------------------------------------------- dam-break
+def _mangeney(x, t, h0, theta, delta):
+    gc = G * math.cos(theta)
+    c0 = math.sqrt(gc * h0)
+    m = G * math.sin(theta) - gc * math.tan(delta)
+    xa = -c0 * t + 0.5 * m * t * t
+    xf = 2 * c0 * t + 0.5 * m * t * t
+    h = np.where(x < xa, h0, np.where(x > xf, 0.0, (2 * c0 - x / t + 0.5 * m * t) ** 2 / (9 * gc)))
+    return h, xa, xf, c0, m
+
+
+def test_dam_break_on_30_deg_with_21_deg_coulomb_matches_mangeney():
+    theta, delta, h0, T = math.radians(30.0), math.radians(21.0), 0.02, 1.0
+    fric = friction_params(Material(friction="coulomb", coulomb_deg=21.0))
+    errs, lags = [], []
+    for nx in (50, 200):
+        # 1 m reservoir behind the gate at x = 0; laterally uniform (sides are symmetry lines);
+        # the rear's own rarefaction reaches the front region only after L / (2 c0) = 1.2 s
+        mesh = _box_mesh(-1.0, 0.0, -0.05, 0.05, nx, 2, h0, symmetric=(False, False, True, True))
+        r = lg.run_mesh(mesh, angle_rad=theta, K=1.0, fric=fric, dt=5e-4, t_end=T, stop_at_rest=False)
+        X = r["xn"]
+        he = (mesh.volume / lg.element_areas(X, r["yn"]))[0]
+        xc = 0.5 * (X[0, 1:] + X[0, :-1])
+        lens = X[0, 1:] - X[0, :-1]
+        hx, xa, xf, c0, m = _mangeney(xc, T, h0, theta, delta)
+        sel = xc >= xa
+        errs.append(np.sum(np.abs(he - hx)[sel] * lens[sel]) / np.sum(hx[sel] * lens[sel]))
+        lags.append((xf - X[:, -1].mean()) / xf)
+        # the 0.5 mm contour of the profile against the analytic one
+        xp, hp = np.append(xc, X[0, -1]), np.append(he, 0.0)
+        k = np.flatnonzero(hp > 5e-4)[-1]
+        x_c = xp[k] + (hp[k] - 5e-4) / (hp[k] - hp[k + 1]) * (xp[k + 1] - xp[k])
+        x_c_exact = T * (2 * c0 + 0.5 * m * T - 3 * math.sqrt(G * math.cos(theta) * 5e-4))
+        if nx == 200:
+            assert abs(x_c - x_c_exact) / x_c_exact < 0.02
+    # relative L1 error of h over the rarefaction (measured 0.014 and 0.004)
+    assert errs[1] < 0.008 and errs[0] < 0.025
+    assert errs[1] < 0.5 * errs[0]  # converges (about first order)
+    # the mesh edge (the material front, h -> 0) lags the analytic x_F = 2 c0 t + m t^2 / 2:
+    # the last element carries finite mass where the exact solution has almost none
+    assert 0 < lags[1] < lags[0] and lags[1] < 0.10
+
+
+# --------------------------------------------------------------------------- symmetry and the cap
+def test_centred_cap_keeps_y_symmetry():
+    scene = _coarse_cap()
+    mesh = lg.build_mesh(scene)
+    r = lg.run_mesh(mesh, angle_rad=scene.plane.angle_rad, K=1.0, fric=friction_params(scene.material),
+                    dt=5e-4, t_end=1.0)
+    xn, yn = r["xn"], r["yn"]
+    assert np.max(np.abs(xn - xn[::-1])) < 1e-12
+    assert np.max(np.abs(yn + yn[::-1])) < 1e-12
+    assert np.max(np.abs(r["vn"] + r["vn"][::-1])) < 1e-11
+
+
+def test_medium_cap_at_23_deg_deposit():
+    """The paper's medium cap at 23 deg against the finite-volume result at its finest
+    resolution (dx = 0.75 mm) and the paper's section 5.3 (gamma = 1e-3: L = 45 cm, 2.8 mm).
+
+    70 x 70 elements: at the default 35 x 35 the length, width and runout agree as well but the
+    maximum thickness (at the steep rear, resolved by one element) is 8 % above the
+    finite-volume one; benchmarks/lagrange_vs_godunov.py prints the table.
+    """
+    scene = scene_from_dict({"numerics": {"scheme": "lagrange", "n_elements": 70, "output_every_s": 1.0}})
+    res = lg.simulate_lagrange(scene)
+    f = res.figures
+    assert res.scheme == "lagrange"
+    # finite volume at 0.75 mm: 4.38 s
+    assert f["time_to_rest_s"] == pytest.approx(4.38, rel=0.05)
+    for key, ref in FV_MEDIUM_CAP_23.items():
+        assert f[key] == pytest.approx(ref, rel=0.05), key
+    assert f["deposit_length_m"] == pytest.approx(0.45, rel=0.05)  # the paper
+    assert f["max_thickness_m"] == pytest.approx(2.8e-3, rel=0.05)
+    m = res.movie
+    assert m.thickness.shape[1:] == (scene.ny, scene.nx) and set(m.fields) == {"velocity_x", "velocity_y"}
+    assert m.attrs["scheme"] == "lagrange" and m.time[-1] == pytest.approx(f["time_to_rest_s"])
+    assert np.all(m.fields["velocity_x"][-1] == 0.0)
+    v_frames = m.thickness.astype(np.float64).sum(axis=(1, 2)) * 1.5e-3 ** 2
+    assert np.allclose(v_frames, f["volume_m3"], rtol=1e-6)  # float32 frames
+
+
+#: Finite-volume figures of the medium cap at 23 deg (gamma = 1e-3, first-order Godunov,
+#: dx = 0.75 mm), measured with sim.run.simulate (benchmarks/lagrange_vs_godunov.py re-measures them).
+FV_MEDIUM_CAP_23 = {
+    "deposit_length_m": 0.444,
+    "deposit_width_m": 0.207,
+    "runout_m": 0.38475,
+    "max_thickness_m": 2.73e-3,
+}
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("patch, words", [
+    ({"release": {"shape": "none"}}, "none"),
+    ({"layer": {"thickness": "hstop"}}, "layer"),
+    ({"model": {"alpha": 4.0 / 3.0}}, "alpha"),
+    ({"numerics": {"boundary_x": "periodic"}}, "periodic"),
+])
+def test_bad_input_is_one_line_input_error(patch, words):
+    d = {"numerics": {"scheme": "lagrange", "dx_m": 3e-3}}
+    for k, v in patch.items():
+        d.setdefault(k, {}).update(v)
+    scene = scene_from_dict(d)
+    with pytest.raises(InputError, match=words) as exc:
+        lg.simulate_lagrange(scene)
+    assert "\n" not in str(exc.value)
+
+
+def test_file_release_covering_the_domain_is_refused(tmp_path):
+    base = {"plane": {"x_min_m": -0.03, "x_max_m": 0.03, "y_min_m": -0.03, "y_max_m": 0.03},
+            "numerics": {"scheme": "lagrange", "dx_m": 1e-3, "n_elements": 10}}
+    np.save(tmp_path / "full.npy", np.full((60, 60), 2e-3))
+    scene = scene_from_dict({**base, "release": {"shape": "file", "path": "full.npy", "preset": None}},
+                            base_dir=tmp_path)
+    with pytest.raises(InputError, match="domain boundary") as exc:
+        lg.simulate_lagrange(scene)
+    assert "\n" not in str(exc.value)
+    # a mound inside the domain is meshed (star-shaped about its centroid) and keeps its volume
+    x = (np.arange(60) - 29.5) * 1e-3
+    r2 = x[None, :] ** 2 + x[:, None] ** 2
+    np.save(tmp_path / "mound.npy", np.maximum(4e-3 - 8.0 * r2, 0.0))
+    scene = scene_from_dict({**base, "release": {"shape": "file", "path": "mound.npy", "preset": None}},
+                            base_dir=tmp_path)
+    mesh = lg.build_mesh(scene)
+    v_grid = np.maximum(4e-3 - 8.0 * r2, 0.0).sum() * 1e-6
+    assert mesh.volume.sum() == pytest.approx(v_grid, rel=0.03)
