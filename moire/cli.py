@@ -149,10 +149,12 @@ def _run_process(args: argparse.Namespace) -> int:
         origin = (ox - x0, oy - y0)
     defects = None
     if not args.no_defects:
-        from moire.defects import DefectDetector
+        from moire.defects import DefectDetector, DefectParams
 
-        # per-frame glints and stuck pixels, plus the reference's own
-        defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px)
+        # per-frame glints and stuck pixels, plus the reference's own; no margin here: the pipeline's
+        # quality mask already removes one fringe period around every untrusted sample
+        defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px,
+                                                DefectParams(margin_periods=0.0))
 
     options = ProcessOptions(
         pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps or source.fps, angle_deg=args.angle_deg,

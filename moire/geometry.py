@@ -261,12 +261,18 @@ class GeometryCalibration:
         d = d[np.isfinite(d)]
         if d.size == 0:
             raise InputError("geometry: no measured phase to orient the calibration by")
-        # The mass is where |dphi| is large; its sign there is the sign of
-        # -side (eq. 1). The top percentile is robust to noise and glints.
-        lo, hi = np.percentile(d, [1.0, 99.0])
-        if max(abs(lo), abs(hi)) == 0.0:
+        # The mass is where dphi stands out of the noise (6 robust standard
+        # deviations from the median); its sign there is the sign of -side
+        # (eq. 1). Summing the signed excess weighs the mass by its phase, so
+        # a few outliers of either sign do not decide.
+        med = float(np.median(d))
+        noise = 1.4826 * float(np.median(np.abs(d - med)))
+        ex = d - med
+        big = np.abs(ex) > max(6.0 * noise, 1e-6)
+        total = float(np.sum(ex[big]))
+        if not big.any() or total == 0.0:
             raise InputError("geometry: the frame shows no phase change to orient the calibration by")
-        side = 1 if abs(lo) > abs(hi) else -1
+        side = 1 if total < 0 else -1
         return replace(self, side=side)
 
     # -- lateral displacement ------------------------------------------------------------

@@ -419,7 +419,9 @@ def process(
             q = quality_mask(mod, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
                              min_modulation=options.min_modulation, max_frequency_shift=options.max_frequency_shift,
                              margin=margin) & ok
-            if not oriented and np.count_nonzero(q & (np.abs(u) > 1.0)) >= 4:
+            # 0.3 rad: 30x the phase noise, reached by a 2 mm layer already (moire-io: at 1 rad, frames
+            # of a thinner first layer were measured with the wrong sign before the orientation)
+            if not oriented and np.count_nonzero(q & (np.abs(u) > 0.3)) >= 16:
                 # a geometric calibration learns the projector's side from the first frame with mass
                 calibration = calibration.oriented(np.where(q, u, np.nan), carrier)
                 oriented = True
