@@ -197,6 +197,32 @@ def test_roi_and_reference_from_the_movie(recording, tmp_path):
     assert _rms(err) < 0.03e-3
 
 
+@pytest.mark.parametrize("direction", [0.0, 0.8 * math.pi])
+def test_vertical_and_oblique_lines_end_to_end(tmp_path, direction):
+    # 0.8 pi: the detector reports this carrier with the opposite sign; orientation from the data copes
+    cal = GeometryCalibration(L_m=L_M, D_m=D_M, pixel_size_m=PIX_M, axis_x_px=(NX - 1) / 2,
+                              axis_y_px=(NY - 1) / 2, side=-1)
+    car = Carrier(kx=math.cos(direction) / PERIOD, ky=math.sin(direction) / PERIOD, period_px=PERIOD,
+                  direction_rad=direction)
+    fg = FringeGeometry(period_px=PERIOD, direction_rad=direction, pixel_size_m=PIX_M,
+                        projector_angle_rad=math.atan(D_M / L_M), phase0_rad=0.4)
+    kw = dict(phase_of_height=cal.phase_model(car), lateral_shift=cal.lateral_shift)
+    d = tmp_path / "m"
+    d.mkdir()
+    truth = np.stack([_mound(0.0), _mound(5e-3)])
+    for k, hp in enumerate(truth):
+        tifffile.imwrite(d / f"f_{k}.tif", render(hp, fg, CAM, seed=3, frame_seed=100 + k, **kw).image)
+    tifffile.imwrite(tmp_path / "ref.tif", render(None, fg, CAM, shape=(NY, NX), seed=3, frame_seed=7, **kw).image)
+    out = tmp_path / "o.h5"
+    assert main(["process", "--quiet", str(d), "--reference", str(tmp_path / "ref.tif"), "--geometry-mm", "800,120",
+                 "--pixel-size-mm", "0.4", "--fps", "50", "-o", str(out)]) == 0
+    m = read_movie(out)
+    v = m.fields["valid"].astype(bool)
+    err = np.where(v, m.thickness - truth, np.nan)[INNER]
+    assert np.isfinite(err).mean() > 0.95
+    assert _rms(err) < 0.03e-3
+
+
 def test_noise_floor_falls_with_more_reference_frames(tmp_path):
     _, fg, kw = _truth_geometry()
     n_frames = 12
