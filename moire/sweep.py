@@ -574,10 +574,12 @@ def run_case(task: Mapping) -> dict:
             row["figures"].update({k: v for k, v in result.figures.items() if k not in row["figures"]})
             row["scheme"] = str(getattr(result, "scheme", ""))
         if task.get("experiment"):
-            from compare.report import compare_movies
+            from compare.report import compare_movies, summary
             from moire.movie import read_movie
 
-            row["scores"] = _jsonable(_nan_to_none(compare_movies(read_movie(task["experiment"]), read_movie(movie))))
+            scores = compare_movies(read_movie(task["experiment"]), read_movie(movie))
+            row["scores"] = _jsonable(_nan_to_none(scores))
+            row["score_summary"] = _jsonable(_nan_to_none(summary(scores)))
         row["status"] = "ok"
     except Exception as exc:  # recorded in the row; the other cases go on
         row["error"] = _one_line(exc)
@@ -810,30 +812,22 @@ def engine_from_args(args: Any) -> "SerialEngine | DaskEngine":
 # ----------------------------------------------------------------------------------
 # the sweep
 # ----------------------------------------------------------------------------------
-def _flatten_scores(scores: Mapping | None) -> dict:
-    """Scalar scores as ``score.<path>`` columns (the per-time list stays in results.json)."""
+def _flatten_scores(headline: Mapping | None) -> dict:
+    """The headline scores (``compare.report.summary``) as ``score.<key>`` columns.
+
+    The full scores (every contour level, every matched time) stay in results.json.
+    """
     out: dict[str, Any] = {}
-    if not scores:
-        return out
 
     def walk(prefix: str, node: Any) -> None:
         if isinstance(node, Mapping):
             for k, v in node.items():
                 walk(f"{prefix}.{k}", v)
-        elif isinstance(node, list):
-            if prefix.endswith(".contours"):
-                for item in node:
-                    if isinstance(item, Mapping) and "level_m" in item:
-                        tag = f"{prefix}[{_format_value(float(item['level_m']) * 1e3)}mm]"
-                        for k, v in item.items():
-                            if k != "level_m":
-                                walk(f"{tag}.{k}", v)
         elif node is None or isinstance(node, (int, float, str, bool)):
             out[prefix] = node
 
-    for k, v in scores.items():
-        if k != "times":
-            walk(f"score.{k}", v)
+    for k, v in (headline or {}).items():
+        walk(f"score.{k}", v)
     return out
 
 
@@ -854,7 +848,7 @@ def _table_rows(sweep: Sweep, rows: Sequence[Mapping]) -> tuple[list[str], list[
             flat[k] = v
             if k not in figure_cols:
                 figure_cols.append(k)
-        for k, v in _flatten_scores(row.get("scores")).items():
+        for k, v in _flatten_scores(row.get("score_summary")).items():
             flat[k] = v
             if k not in score_cols:
                 score_cols.append(k)
@@ -864,7 +858,7 @@ def _table_rows(sweep: Sweep, rows: Sequence[Mapping]) -> tuple[list[str], list[
     # fixed order whatever order the rows come in (fresh, or reused from a sorted sidecar)
     figure_cols = list(FIGURE_KEYS) + sorted(set(figure_cols) - set(FIGURE_KEYS))
     cols = (["case", "name", *sweep.columns, "status", "error", "wall_time_s", "cached", "scheme"]
-            + figure_cols + sorted(score_cols) + ["movie", "experiment"])
+            + figure_cols + score_cols + ["movie", "experiment"])
     return cols, flat_rows
 
 

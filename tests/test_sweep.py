@@ -351,3 +351,29 @@ def test_interrupt_leaves_finished_cases_and_no_complete_looking_partial(tmp_pat
     assert rc.returncode == 0, rc.stderr
     summary = json.loads(rc.stdout.strip().splitlines()[-1])
     assert summary["ok"] == 6 and summary["cached"] == len(done)
+
+
+def test_cases_are_scored_against_their_experiment(tmp_path, capsys):
+    from moire.movie import ThicknessMovie, read_movie
+
+    # an "experiment": the K = 1 run itself, stored as a measured movie
+    seed = write_sweep(tmp_path / "seed", '[vary]\n"model.K" = [1.0]\n')
+    assert run_cli([seed, "--serial", "-o", tmp_path / "seed" / "out"], capsys)[0] == 0
+    m = read_movie(tmp_path / "seed" / "out" / "K=1.h5")
+    ThicknessMovie(thickness=m.thickness, time=m.time, x=m.x, y=m.y, kind="experiment", angle_deg=m.angle_deg,
+                   fields={"valid": np.ones(m.thickness.shape, np.uint8)}).save(tmp_path / "exp_23.h5")
+
+    path = write_sweep(tmp_path, 'experiment = "exp_{plane.angle_deg}.h5"\n'
+                                 '[vary]\n"plane.angle_deg" = [23.0]\n"model.K" = [1.0, 0.5]\n')
+    out = tmp_path / "out"
+    rc, summary, err = run_cli([path, "--serial", "-o", out], capsys)
+    assert rc == 0 and summary["ok"] == 2, err
+    same, other = table(out)
+    assert same["experiment"].endswith("exp_23.h5")
+    assert same["score.deposit_jaccard"] == pytest.approx(1.0)
+    assert same["score.profile_rmse_m"] == pytest.approx(0.0, abs=1e-9)
+    assert same["score.relative_error.runout_m"] == pytest.approx(0.0, abs=1e-9)
+    # half the pressure: another deposit
+    assert other["score.deposit_jaccard"] < 1.0 and other["score.profile_rmse_m"] > 1e-5
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["rows"][1]["scores"]["deposit"]["experiment"]["runout_m"] == pytest.approx(same["runout_m"])
