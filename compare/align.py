@@ -297,8 +297,13 @@ def transform_field(
 
 # --- spatial alignment ------------------------------------------------------------
 def _window(a: np.ndarray, b: np.ndarray, x: np.ndarray, y: np.ndarray, margin_m: float) -> tuple[slice, slice]:
-    """Rows/cols of a window around the release point holding both masses."""
-    mass = (a > 0) | (b > 0)
+    """Rows/cols of a window around the release point holding both masses.
+
+    Mass: the model's h > 0, and the experiment's h above 0.5 mm or a tenth of
+    its maximum (so that measurement noise on the bare plane does not count).
+    """
+    a_top = float(np.max(a)) if a.size else 0.0
+    mass = (a > max(0.5e-3, 0.1 * a_top)) | (b > 0)
     if not mass.any():
         return slice(None), slice(None)
     dx = abs(float(x[1] - x[0]))
@@ -407,31 +412,49 @@ def estimate_transform(
     rs, cs = _window(a, np.nan_to_num(b0, nan=0.0), x, y, window_margin_m)
     a_w = a[rs, cs]
     xw, yw = x[cs], y[rs]
-    m_w = mask[rs, cs]
 
+    # Seed: the overlap sum_X h_exp(X) h_model(X - s) over trusted pixels, i.e. the
+    # plain cross-correlation of the masked experiment with the whole model.
     def model_on_window(sx: float, sy: float, rot: float) -> np.ndarray:
-        b = transform_field(h_model, x_model, y_model, xw, yw, sx, sy, rot)
-        return np.where(m_w, np.nan_to_num(b, nan=0.0), 0.0)
+        return np.nan_to_num(transform_field(h_model, x_model, y_model, xw, yw, sx, sy, rot), nan=0.0)
 
     def best_shift(rot: float) -> tuple[float, float, float]:
         b = model_on_window(0.0, 0.0, rot)
         sx, sy = estimate_translation(a_w, b, dx, dy, upsample=upsample)
         return sx, sy, _overlap_score(a_w, model_on_window(sx, sy, rot))
 
-    if not rotation:
-        sx, sy, _ = best_shift(0.0)
-        # the mask moves with the model: refine once with the shifted model
-        b = model_on_window(sx, sy, 0.0)
-        dsx, dsy = estimate_translation(a_w, b, dx, dy, upsample=upsample)
-        return sx + dsx, sy + dsy, 0.0
-    lim = np.deg2rad(max_rotation_deg)
-    res = optimize.minimize_scalar(
-        lambda r: -best_shift(r)[2], bounds=(-lim, lim), method="bounded",
-        options={"xatol": 1e-6},
-    )
-    rot = float(res.x)
+    if rotation:
+        lim = np.deg2rad(max_rotation_deg)
+        res = optimize.minimize_scalar(
+            lambda r: -best_shift(r)[2], bounds=(-lim, lim), method="bounded", options={"xatol": 1e-6},
+        )
+        rot = float(res.x)
+    else:
+        rot = 0.0
     sx, sy, _ = best_shift(rot)
-    return sx, sy, rot
+    m_w = mask[rs, cs]
+    if m_w.all() or not np.any(~m_w & (model_on_window(sx, sy, rot) > 0)):
+        return sx, sy, rot
+    # Holes in the measurement (shadows) under the model's mass bias the overlap:
+    # moving model mass out of a hole onto trusted pixels raises it. Where the
+    # model meets holes, finish on the misfit over trusted pixels only,
+    # sum (h_exp - h_model(X - s))^2, which the holes do not bias (it equals the
+    # overlap criterion when there are no holes), from the seed.
+    rot_unit = 0.01  # rad, so that all three unknowns move by about a cell per unit
+
+    def misfit(p: np.ndarray) -> float:
+        b = model_on_window(p[0] * dx, p[1] * dy, p[2] * rot_unit if rotation else 0.0)
+        d = (a_w - b)[m_w]
+        return float(np.dot(d, d))
+
+    p0 = np.array([sx / dx, sy / dy, rot / rot_unit])
+    n = 3 if rotation else 2
+    simplex = np.vstack([p0[:n]] + [p0[:n] + 0.5 * np.eye(n)[k] for k in range(n)])
+    res = optimize.minimize(lambda q: misfit(np.r_[q, p0[n:]] if n == 2 else q), p0[:n], method="Nelder-Mead",
+                            options={"initial_simplex": simplex, "xatol": 5e-3, "fatol": 1e-9 * misfit(p0),
+                                     "maxiter": 300})
+    q = res.x
+    return float(q[0] * dx), float(q[1] * dy), float(q[2] * rot_unit) if rotation else 0.0
 
 
 # --- time -------------------------------------------------------------------------

@@ -174,3 +174,15 @@ def test_movies_with_decreasing_image_rows_are_aligned_like_increasing_ones():
     b = align_movies(flipped, model).alignment
     assert abs(b.shift_x_m - 1.5e-3) < 0.1 * DX and abs(b.shift_y_m - 0.8e-3) < 0.1 * DX
     assert (a.shift_x_m, a.shift_y_m) == pytest.approx((b.shift_x_m, b.shift_y_m), abs=1e-9)
+
+
+def test_a_shadow_under_the_mass_does_not_bias_the_shift():
+    """A hole in the measurement on one flank: plain overlap would drag the model out of it."""
+    x, y = grid()
+    X, Y = np.meshgrid(x, y)
+    sx0, sy0 = 0.63 * DX, -0.37 * DX
+    exp = moved(tear, x, y, sx0, sy0, 0.0)
+    valid = ~((X > 0.012) & (X < 0.03) & (np.abs(Y) < 0.01))  # shadow behind the crest
+    assert np.count_nonzero(~valid & (exp > 0)) > 200
+    sx, sy, _ = estimate_transform(np.where(valid, exp, np.nan), valid, x, y, tear(X, Y), x, y)
+    assert abs(sx - sx0) < 0.1 * DX and abs(sy - sy0) < 0.1 * DX
