@@ -60,7 +60,7 @@ Discretisation
   iso-parametric lines; the element's volume is shared among them in proportion to the
   bilinear nodal thickness (zero at free-edge nodes) times their area, and each
   sub-quadrilateral's volume is spread over the finite-volume grid cells by its exact
-  polygon-cell overlap (Sutherland-Hodgman clipping). Volume inside the domain is kept to
+  polygon-cell overlap (Green's theorem on each cell). Volume inside the domain is kept to
   round-off; velocities are rasterised as momentum / volume.
 
 Kernels take plain arrays and numbers and know nothing of scenes, files or progress bars.
@@ -73,7 +73,7 @@ import time as _time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from moire.movie import InputError
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
@@ -517,155 +517,178 @@ def nodal_mass(volume: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- output
 @njit(cache=True)
-def _clip_area(px, py, n, xlo, xhi, ylo, yhi, bx, by, cx, cy):
-    # Area of polygon (px, py)[:n] clipped to the rectangle [xlo, xhi] x [ylo, yhi]
-    # (Sutherland-Hodgman against four half-planes; the rectangle is convex, so the area of
-    # the clipped polygon is exact even where the clip leaves degenerate edges).
-    # bx, by, cx, cy: scratch buffers of length >= 16.
-    m = n
-    for k in range(m):
-        bx[k] = px[k]
-        by[k] = py[k]
-    for side in range(4):
-        if m == 0:
-            return 0.0
-        cnt = 0
-        for k in range(m):
-            ax_, ay_ = bx[k], by[k]
-            qx, qy = bx[(k + 1) % m], by[(k + 1) % m]
-            if side == 0:
-                da, dq = ax_ - xlo, qx - xlo
-            elif side == 1:
-                da, dq = xhi - ax_, xhi - qx
-            elif side == 2:
-                da, dq = ay_ - ylo, qy - ylo
-            else:
-                da, dq = yhi - ay_, yhi - qy
-            ina = da >= 0.0
-            inq = dq >= 0.0
-            if ina:
-                cx[cnt] = ax_
-                cy[cnt] = ay_
-                cnt += 1
-            if ina != inq:
-                t = da / (da - dq)
-                cx[cnt] = ax_ + t * (qx - ax_)
-                cy[cnt] = ay_ + t * (qy - ay_)
-                cnt += 1
-        m = cnt
-        for k in range(m):
-            bx[k] = cx[k]
-            by[k] = cy[k]
-    area = 0.0
-    for k in range(m):
-        k1 = (k + 1) % m
-        area += bx[k] * by[k1] - bx[k1] * by[k]
-    return 0.5 * area
+def _clamped_integral(xa, xb, x0, y0, slope, ylo, hgt):
+    # integral over [xa, xb] of clamp(y(x) - ylo, 0, hgt) with y(x) = y0 + slope (x - x0)
+    if xb <= xa:
+        return 0.0
+    ga = y0 + slope * (xa - x0) - ylo
+    gb = y0 + slope * (xb - x0) - ylo
+    if slope == 0.0:
+        return (xb - xa) * min(max(ga, 0.0), hgt)
+    # breakpoints where g crosses 0 and hgt, kept inside [xa, xb]
+    t0 = xa + (0.0 - ga) / slope
+    t1 = xa + (hgt - ga) / slope
+    lo_b = min(t0, t1)
+    hi_b = max(t0, t1)
+    p0 = min(max(lo_b, xa), xb)
+    p1 = min(max(hi_b, xa), xb)
+    total = 0.0
+    # [xa, p0]: constant 0 or hgt (g is outside [0, hgt] there, on the side of ga)
+    total += (p0 - xa) * min(max(ga, 0.0), hgt)
+    # [p0, p1]: linear part inside [0, hgt]
+    if p1 > p0:
+        gp0 = ga + slope * (p0 - xa)
+        gp1 = ga + slope * (p1 - xa)
+        total += 0.5 * (min(max(gp0, 0.0), hgt) + min(max(gp1, 0.0), hgt)) * (p1 - p0)
+    # [p1, xb]: constant, the side of gb
+    total += (xb - p1) * min(max(gb, 0.0), hgt)
+    return total
 
 
 @njit(cache=True)
+def _cell_overlap(px, py, xlo, xhi, ylo, yhi):
+    # Exact area of the quadrilateral (px, py) (counter-clockwise, simple) inside the
+    # rectangle [xlo, xhi] x [ylo, yhi], by Green's theorem: the area is the boundary integral
+    # of -F(y) dx restricted to xlo < x < xhi, F(y) = clamp(y - ylo, 0, yhi - ylo).
+    hgt = yhi - ylo
+    area = 0.0
+    for k in range(4):
+        x0 = px[k]
+        y0 = py[k]
+        x1 = px[(k + 1) % 4]
+        y1 = py[(k + 1) % 4]
+        if x1 == x0:
+            continue
+        slope = (y1 - y0) / (x1 - x0)
+        xa = max(min(x0, x1), xlo)
+        xb = min(max(x0, x1), xhi)
+        val = _clamped_integral(xa, xb, x0, y0, slope, ylo, hgt)
+        if x1 > x0:
+            area -= val
+        else:
+            area += val
+    return area
+
+
+@njit(cache=True)
+def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py):
+    X = (xn[j, i], xn[j, i + 1], xn[j + 1, i + 1], xn[j + 1, i])
+    Y = (yn[j, i], yn[j, i + 1], yn[j + 1, i + 1], yn[j + 1, i])
+    H = (hnode[j, i], hnode[j, i + 1], hnode[j + 1, i + 1], hnode[j + 1, i])
+    U = (un[j, i], un[j, i + 1], un[j + 1, i + 1], un[j + 1, i])
+    V = (vn[j, i], vn[j, i + 1], vn[j + 1, i + 1], vn[j + 1, i])
+    # sub-quads about one cell long in each mesh direction (xi: corners 0-1 and 3-2, eta:
+    # corners 0-3 and 1-2)
+    len_a = max(math.hypot(X[1] - X[0], Y[1] - Y[0]), math.hypot(X[2] - X[3], Y[2] - Y[3]))
+    len_b = max(math.hypot(X[3] - X[0], Y[3] - Y[0]), math.hypot(X[2] - X[1], Y[2] - Y[1]))
+    na = min(max_sub, max(1, int(math.ceil(len_a / dx))))
+    nb = min(max_sub, max(1, int(math.ceil(len_b / dx))))
+    # pass 1: weights of the sub-quads (bilinear nodal thickness at the centre x area)
+    wsum = 0.0
+    asum = 0.0
+    for b in range(nb):
+        for a in range(na):
+            s0 = a / na
+            s1 = (a + 1) / na
+            t0 = b / nb
+            t1 = (b + 1) / nb
+            _subquad(X, Y, s0, s1, t0, t1, px, py)
+            ar = 0.5 * ((px[2] - px[0]) * (py[3] - py[1]) - (px[3] - px[1]) * (py[2] - py[0]))
+            sc = 0.5 * (s0 + s1)
+            tc = 0.5 * (t0 + t1)
+            hc = ((1 - sc) * (1 - tc) * H[0] + sc * (1 - tc) * H[1] + sc * tc * H[2]
+                  + (1 - sc) * tc * H[3])
+            wsum += hc * ar
+            asum += ar
+    # the bilinear shape scaled to the element's volume, blended with the element's constant
+    # thickness so that it never exceeds the largest of the element's and its corners'
+    # thickness (a bounded reconstruction: a thin rim element next to a thick one would
+    # otherwise peak at twice the corner value); any blend keeps V_e
+    area = _quad_area(X[0], Y[0], X[1], Y[1], X[2], Y[2], X[3], Y[3])
+    phi = 0.0
+    if wsum > 0.0 and area > 0.0:
+        he = vol[j, i] / area
+        scale = vol[j, i] / wsum
+        hmax = max(max(H[0], H[1]), max(H[2], H[3]))
+        top = scale * hmax
+        cap = max(he, hmax)
+        phi = 1.0 if top <= cap else (cap - he) / (top - he)
+    # pass 2: share the element's volume and spread each share by exact overlap
+    for b in range(nb):
+        for a in range(na):
+            s0 = a / na
+            s1 = (a + 1) / na
+            t0 = b / nb
+            t1 = (b + 1) / nb
+            _subquad(X, Y, s0, s1, t0, t1, px, py)
+            ar = 0.5 * ((px[2] - px[0]) * (py[3] - py[1]) - (px[3] - px[1]) * (py[2] - py[0]))
+            if ar <= 0.0:
+                continue
+            sc = 0.5 * (s0 + s1)
+            tc = 0.5 * (t0 + t1)
+            w00 = (1 - sc) * (1 - tc)
+            w10 = sc * (1 - tc)
+            w11 = sc * tc
+            w01 = (1 - sc) * tc
+            hc = w00 * H[0] + w10 * H[1] + w11 * H[2] + w01 * H[3]
+            # share: (1 - phi) of the constant field + phi of the scaled bilinear one
+            vsub = vol[j, i] * ((1.0 - phi) * ar / asum + (phi * hc * ar / wsum if phi > 0.0 else 0.0))
+            if vsub == 0.0:
+                continue
+            uc = w00 * U[0] + w10 * U[1] + w11 * U[2] + w01 * U[3]
+            vc = w00 * V[0] + w10 * V[1] + w11 * V[2] + w01 * V[3]
+            xmin = min(min(px[0], px[1]), min(px[2], px[3]))
+            xmax = max(max(px[0], px[1]), max(px[2], px[3]))
+            ymin = min(min(py[0], py[1]), min(py[2], py[3]))
+            ymax = max(max(py[0], py[1]), max(py[2], py[3]))
+            i0 = int(math.floor((xmin - xe0) / dx))
+            i1 = int(math.floor((xmax - xe0) / dx))
+            j0 = int(math.floor((ymin - ye0) / dx))
+            j1 = int(math.floor((ymax - ye0) / dx))
+            if i0 == i1 and j0 == j1:
+                if 0 <= i0 < nx and 0 <= j0 < ny:
+                    h[j0, i0] += vsub
+                    mx[j0, i0] += vsub * uc
+                    my[j0, i0] += vsub * vc
+                continue
+            for jj in range(max(j0, 0), min(j1, ny - 1) + 1):
+                ylo = ye0 + jj * dx
+                for ii in range(max(i0, 0), min(i1, nx - 1) + 1):
+                    xlo = xe0 + ii * dx
+                    ov = _cell_overlap(px, py, xlo, xlo + dx, ylo, ylo + dx)
+                    if ov > 0.0:
+                        dv = vsub * ov / ar
+                        h[jj, ii] += dv
+                        mx[jj, ii] += dv * uc
+                        my[jj, ii] += dv * vc
+
+
+#: The rasteriser splits the element rows into this many chunks, each with its own output
+#: buffers, summed in a fixed order: the frames do not depend on the thread count.
+_RASTER_CHUNKS = 4
+
+
+@njit(cache=True, parallel=True)
 def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
-    h = np.zeros((ny, nx))
-    mx = np.zeros((ny, nx))
-    my = np.zeros((ny, nx))
     ney, nex = vol.shape
-    px = np.empty(4)
-    py = np.empty(4)
-    bx = np.empty(16)
-    by = np.empty(16)
-    cx = np.empty(16)
-    cy = np.empty(16)
-    for j in range(ney):
-        for i in range(nex):
-            X = (xn[j, i], xn[j, i + 1], xn[j + 1, i + 1], xn[j + 1, i])
-            Y = (yn[j, i], yn[j, i + 1], yn[j + 1, i + 1], yn[j + 1, i])
-            H = (hnode[j, i], hnode[j, i + 1], hnode[j + 1, i + 1], hnode[j + 1, i])
-            U = (un[j, i], un[j, i + 1], un[j + 1, i + 1], un[j + 1, i])
-            V = (vn[j, i], vn[j, i + 1], vn[j + 1, i + 1], vn[j + 1, i])
-            side = 0.0
-            for k in range(4):
-                k1 = (k + 1) % 4
-                side = max(side, math.hypot(X[k1] - X[k], Y[k1] - Y[k]))
-            ns = min(max_sub, max(1, int(math.ceil(side / dx))))
-            # pass 1: weights of the sub-quads (bilinear nodal thickness at the centre x area)
-            wsum = 0.0
-            asum = 0.0
-            for b in range(ns):
-                for a in range(ns):
-                    s0 = a / ns
-                    s1 = (a + 1) / ns
-                    t0 = b / ns
-                    t1 = (b + 1) / ns
-                    _subquad(X, Y, s0, s1, t0, t1, px, py)
-                    ar = 0.5 * ((px[2] - px[0]) * (py[3] - py[1]) - (px[3] - px[1]) * (py[2] - py[0]))
-                    sc = 0.5 * (s0 + s1)
-                    tc = 0.5 * (t0 + t1)
-                    hc = ((1 - sc) * (1 - tc) * H[0] + sc * (1 - tc) * H[1] + sc * tc * H[2]
-                          + (1 - sc) * tc * H[3])
-                    wsum += hc * ar
-                    asum += ar
-            # the bilinear shape scaled to the element's volume, blended with the element's
-            # constant thickness so that it never exceeds the largest of the element's and its
-            # corners' thickness (a bounded reconstruction: a thin rim element next to a thick
-            # one would otherwise peak at twice the corner value); any blend keeps V_e
-            area = _quad_area(X[0], Y[0], X[1], Y[1], X[2], Y[2], X[3], Y[3])
-            phi = 0.0
-            scale = 0.0
-            if wsum > 0.0 and area > 0.0:
-                he = vol[j, i] / area
-                scale = vol[j, i] / wsum  # bilinear field x scale integrates (midpoint rule) to V_e
-                hmax = max(max(H[0], H[1]), max(H[2], H[3]))
-                top = scale * hmax
-                cap = max(he, hmax)
-                phi = 1.0 if top <= cap else (cap - he) / (top - he)
-            # pass 2: share the element's volume and spread each share by exact overlap
-            for b in range(ns):
-                for a in range(ns):
-                    s0 = a / ns
-                    s1 = (a + 1) / ns
-                    t0 = b / ns
-                    t1 = (b + 1) / ns
-                    _subquad(X, Y, s0, s1, t0, t1, px, py)
-                    ar = 0.5 * ((px[2] - px[0]) * (py[3] - py[1]) - (px[3] - px[1]) * (py[2] - py[0]))
-                    if ar <= 0.0:
-                        continue
-                    sc = 0.5 * (s0 + s1)
-                    tc = 0.5 * (t0 + t1)
-                    w00 = (1 - sc) * (1 - tc)
-                    w10 = sc * (1 - tc)
-                    w11 = sc * tc
-                    w01 = (1 - sc) * tc
-                    hc = w00 * H[0] + w10 * H[1] + w11 * H[2] + w01 * H[3]
-                    # share: (1 - phi) of the constant field + phi of the scaled bilinear one
-                    vsub = vol[j, i] * ((1.0 - phi) * ar / asum + (phi * hc * ar / wsum if phi > 0.0 else 0.0))
-                    if vsub == 0.0:
-                        continue
-                    uc = w00 * U[0] + w10 * U[1] + w11 * U[2] + w01 * U[3]
-                    vc = w00 * V[0] + w10 * V[1] + w11 * V[2] + w01 * V[3]
-                    xmin = min(min(px[0], px[1]), min(px[2], px[3]))
-                    xmax = max(max(px[0], px[1]), max(px[2], px[3]))
-                    ymin = min(min(py[0], py[1]), min(py[2], py[3]))
-                    ymax = max(max(py[0], py[1]), max(py[2], py[3]))
-                    i0 = int(math.floor((xmin - xe0) / dx))
-                    i1 = int(math.floor((xmax - xe0) / dx))
-                    j0 = int(math.floor((ymin - ye0) / dx))
-                    j1 = int(math.floor((ymax - ye0) / dx))
-                    if i0 == i1 and j0 == j1:
-                        if 0 <= i0 < nx and 0 <= j0 < ny:
-                            h[j0, i0] += vsub
-                            mx[j0, i0] += vsub * uc
-                            my[j0, i0] += vsub * vc
-                        continue
-                    for jj in range(max(j0, 0), min(j1, ny - 1) + 1):
-                        ylo = ye0 + jj * dx
-                        for ii in range(max(i0, 0), min(i1, nx - 1) + 1):
-                            xlo = xe0 + ii * dx
-                            ov = _clip_area(px, py, 4, xlo, xlo + dx, ylo, ylo + dx, bx, by, cx, cy)
-                            if ov > 0.0:
-                                dv = vsub * ov / ar
-                                h[jj, ii] += dv
-                                mx[jj, ii] += dv * uc
-                                my[jj, ii] += dv * vc
+    nc = min(_RASTER_CHUNKS, ney)
+    hb = np.zeros((nc, ny, nx))
+    mxb = np.zeros((nc, ny, nx))
+    myb = np.zeros((nc, ny, nx))
+    for c in prange(nc):
+        px = np.empty(4)
+        py = np.empty(4)
+        for j in range(c * ney // nc, (c + 1) * ney // nc):
+            for i in range(nex):
+                _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub,
+                                hb[c], mxb[c], myb[c], px, py)
+    h = hb[0].copy()
+    mx = mxb[0].copy()
+    my = myb[0].copy()
+    for c in range(1, nc):
+        h += hb[c]
+        mx += mxb[c]
+        my += myb[c]
     cell = dx * dx
     for jj in range(ny):
         for ii in range(nx):
