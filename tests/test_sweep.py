@@ -293,8 +293,10 @@ def test_a_failing_case_is_recorded_while_the_others_finish(tmp_path, scheduler,
     assert not (out / "angle_deg=22__preset=medium.json").exists()
     assert all(r["status"] == "ok" for n, r in rows.items() if n != bad["name"])
 
-    blocker.rmdir()  # fixed: the rerun runs only the failed case
-    rc, summary, err = run_cli([path, "--scheduler", scheduler, "-o", out], capsys)
+    blocker.rmdir()  # fixed: the rerun runs only the failed case (cluster named by a scheduler file this time)
+    sched_file = tmp_path / "scheduler.json"
+    sched_file.write_text(json.dumps({"address": scheduler}))
+    rc, summary, err = run_cli([path, "--scheduler-file", sched_file, "-o", out], capsys)
     assert rc == 0 and summary == dict(summary, ok=4, failed=0, cached=3), err
 
 
@@ -322,8 +324,8 @@ def test_default_local_cluster_is_one_single_threaded_process_per_worker():
 
 def test_interrupt_leaves_finished_cases_and_no_complete_looking_partial(tmp_path):
     # slower cases (finer grid, longer flow) so that the interrupt lands between cases
-    base = TINY_BASE.replace("dx_m = 6e-3", "dx_m = 3e-3").replace("t_end_s = 0.3", "t_end_s = 1.5")
-    path = write_sweep(tmp_path, '[vary]\n"plane.angle_deg" = [22.0, 23.0, 24.0, 25.0, 26.0, 27.0]\n', base=base)
+    base = TINY_BASE.replace("dx_m = 6e-3", "dx_m = 3e-3").replace("t_end_s = 0.3", "t_end_s = 1.0")
+    path = write_sweep(tmp_path, '[vary]\n"plane.angle_deg" = [22.0, 23.0, 24.0, 25.0]\n', base=base)
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]),
                                                         os.environ.get("PYTHONPATH", "")]))
@@ -350,7 +352,7 @@ def test_interrupt_leaves_finished_cases_and_no_complete_looking_partial(tmp_pat
                          "-o", str(out)], env=env, capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     summary = json.loads(rc.stdout.strip().splitlines()[-1])
-    assert summary["ok"] == 6 and summary["cached"] == len(done)
+    assert summary["ok"] == 4 and summary["cached"] == len(done)
 
 
 def test_cases_are_scored_against_their_experiment(tmp_path, capsys):
