@@ -85,23 +85,28 @@ class Textbook:
         return u / self.factor
 
 
-class ErrorSink:
-    """Writer stand-in: keeps only the error statistics (no file, no movie in memory)."""
+class ListSink:
+    """Writer stand-in: keeps references to the frames (no file); errors are computed after timing."""
 
-    def __init__(self, truth):
-        self.truth, self.i, self.se, self.n, self.kept, self.total = truth, 0, 0.0, 0, 0, 0
+    def __init__(self):
+        self.frames = []
 
     def append(self, t, h, valid, outline):
-        v = valid.astype(bool)
-        e = (h - self.truth[self.i])[v].astype(np.float64)
-        self.se += float(np.sum(e * e))
-        self.n += e.size
-        self.kept += int(v.sum())
-        self.total += v.size
-        self.i += 1
+        self.frames.append((h, valid))
 
     def set_attrs(self, **kw):
         pass
+
+    def error(self, truth):
+        se, n, kept, total = 0.0, 0, 0, 0
+        for (h, valid), tr in zip(self.frames, truth):
+            v = valid.astype(bool)
+            e = (h - tr)[v].astype(np.float64)
+            se += float(np.sum(e * e))
+            n += e.size
+            kept += int(v.sum())
+            total += v.size
+        return np.sqrt(se / max(n, 1)), kept / max(total, 1)
 
 
 def rms(errs):
@@ -146,15 +151,14 @@ def main(argv=None):
             times = []
             for r in range(args.repeats):
                 with tempfile.TemporaryDirectory() as td:
-                    sink = None if to_file else ErrorSink(truth)
+                    sink = None if to_file else ListSink()
                     out = Path(td) / "m.h5" if to_file else None
                     t1 = time.perf_counter()
                     pr = process(imgs, ref.image, cal, opts, output=out, carrier=car, progress=False, writer=sink)
                     times.append((time.perf_counter() - t1) / len(imgs))
                 if r == 0:
                     nfb = len(pr.report["temporal_fallback_frames"])
-                    err = np.sqrt(sink.se / max(sink.n, 1)) if sink else float("nan")
-                    kept = sink.kept / max(sink.total, 1) if sink else float("nan")
+                    err, kept = sink.error(truth) if sink else (float("nan"), float("nan"))
             res[label] = (statistics.median(times), err, kept, threads if workers == -1 else 1, nfb)
         # one real FFT of each frame (float32, as the pipeline takes it), many repeats
         ts = []

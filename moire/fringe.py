@@ -347,7 +347,8 @@ class Demodulator:
     def from_spectrum(self, spec: np.ndarray) -> np.ndarray:
         box = spec[np.ix_(self.rows, self.cols)]
         box *= self.window
-        return sfft.ifft2(box, workers=self.workers, overwrite_x=True).astype(np.complex64, copy=False)
+        # the box is small: threads would cost more than they save
+        return sfft.ifft2(box, workers=1, overwrite_x=True).astype(np.complex64, copy=False)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """Demodulated analytic image on the coarse grid, complex64 ``coarse_shape``."""

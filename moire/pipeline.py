@@ -27,13 +27,16 @@ pixels, counting pixels whose outline appears where the phase is not
 trusted (or ``release_frame``); the origin of plane coordinates is the
 centroid of the mass's outline (footprint) in the first frame with mass (or
 ``origin_px``). Frames before the release are held (at most
-``max_pre_release`` of them; earlier ones are dropped and counted) until
-``t = 0`` and the origin are known, so memory does not grow with the movie.
+``max_pre_release_in_memory`` of them in memory, the rest spilled to a
+temporary folder on disk) until ``t = 0`` and the origin are known, so memory
+does not grow with the movie.
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
 from collections import deque
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
@@ -87,18 +90,22 @@ class ProcessOptions:
         Coarse-grid oversampling of the demodulator.
     workers : int
         scipy.fft threads (-1: all).
-    max_pre_release : int
-        Frames held before the release is found.
+    max_pre_release_in_memory : int
+        Frames held in memory before the release and origin are known; older
+        ones wait in a temporary folder on disk.
     background_write : bool
         Compress and write frames in a background thread.
     offset_px : (x0, y0)
         Full-frame pixel of the frames' corner (an ROI's), for a geometric
         calibration's lateral correction.
-    store_quantum_m : float or None
-        Thickness is rounded to a multiple of this before it is stored
-        (default 2^-20 m = 0.95 um, 30 times below the accuracy): a power of
-        two leaves the float32 mantissa's low bits zero, so shuffle+gzip
-        compresses a frame ~2.4x smaller and ~1.5x faster. None: no rounding.
+    store_mantissa_bits : int or None
+        Thickness is stored with this many float32 mantissa bits (the low
+        ones cleared; 12 bits: relative error < 2.5e-4, i.e. < 6 um at 25 mm,
+        well below the measurement's noise). Zero low bits let shuffle+gzip
+        compress a noisy frame about 2x smaller and faster. None: all 23 bits.
+    prefetch : int
+        Frames decoded ahead in a background thread (reading and decoding
+        overlap the computation); 0 reads in the calling thread.
     """
 
     pixel_size_m: float
@@ -117,10 +124,11 @@ class ProcessOptions:
     step_limit_rad: float = 0.6 * np.pi
     oversample: float = 2.0
     workers: int = -1
-    max_pre_release: int = 200
+    max_pre_release_in_memory: int = 8
     background_write: bool = True
     offset_px: tuple[int, int] = (0, 0)
-    store_quantum_m: float | None = 2.0**-20
+    store_mantissa_bits: int | None = 12
+    prefetch: int = 2
 
     def check(self) -> None:
         if self.pixel_size_m is None or not self.pixel_size_m > 0:
@@ -266,7 +274,65 @@ def _lowpass(spec: np.ndarray, demod: Demodulator, plan) -> np.ndarray:
         neg = qy < 0
         if neg.any():
             box[neg, :] = np.conj(spec[np.ix_(rows[neg], np.mod(-cols.astype(int), spec.shape[1]))])
-    return sfft.ifft2(box * w, workers=demod.workers).real.astype(np.float32)
+    return sfft.ifft2(box * w, workers=1, overwrite_x=True).real.astype(np.float32)
+
+
+def _unspill(item):
+    if not isinstance(item, str):
+        return item
+    with np.load(item) as z:
+        return int(z["i"]), z["h"], z["valid"], z["outline"]
+
+
+def _prefetched(frames: Iterable[np.ndarray], depth: int):
+    """Iterate ``frames`` with up to ``depth`` frames read ahead in a background thread.
+
+    Decoding a video frame or a PNG costs as much as analysing it; reading the
+    next frame while this one is analysed overlaps the two. Exceptions of the
+    reader (a corrupt file) are raised here, in order.
+    """
+    if depth <= 0:
+        yield from frames
+        return
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def read():
+        try:
+            for f in frames:
+                while not stop.is_set():
+                    try:
+                        q.put((f, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((end, None))
+        except BaseException as exc:  # handed to the consumer
+            q.put((end, exc))
+
+    t = threading.Thread(target=read, name="moire-frames", daemon=True)
+    t.start()
+    try:
+        while True:
+            f, exc = q.get()
+            if f is end:
+                if exc is not None:
+                    raise exc
+                return
+            yield f
+    finally:
+        stop.set()
+        while t.is_alive():
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                t.join(0.05)
 
 
 def process(
@@ -344,7 +410,8 @@ def process(
     prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
     fallbacks: list[dict] = []
     pending: deque = deque()
-    dropped = 0
+    dropped = 0  # frames spilled to disk while waiting for the release
+    spill_dir = None
     first_h = None
     release = options.release_frame
     origin = options.origin_px
@@ -381,9 +448,11 @@ def process(
             t = 0.0
         else:
             t = (i - (release or 0)) / fps
-        if options.store_quantum_m:
-            q = np.float32(options.store_quantum_m)
-            h = np.round(h / q) * q
+        if options.store_mantissa_bits is not None and options.store_mantissa_bits < 23:
+            # clear the low mantissa bits in place (NaN stays NaN: its high mantissa bit is kept)
+            keep = np.uint32((0xFFFFFFFF << (23 - int(options.store_mantissa_bits))) & 0xFFFFFFFF)
+            hv = h.view(np.uint32)
+            np.bitwise_and(hv, keep, out=hv)
         writer.append(t, _orient(h, options.downslope), valid=_orient(valid, options.downslope).view(np.uint8),
                       outline=_orient(outline, options.downslope).view(np.uint8))
         n_written += 1
@@ -392,7 +461,7 @@ def process(
                leave=False, dynamic_ncols=True)
     try:
         i = -1
-        for i, frame in enumerate(frames):
+        for i, frame in enumerate(_prefetched(frames, options.prefetch)):
             if i == 1 and fps is None:
                 raise InputError("no frame rate: give --fps (the source has none)")
             spec = demod.spectrum(frame)
@@ -438,7 +507,7 @@ def process(
                 valid = np.asarray(valid, bool) & np.isfinite(h)
                 h = np.where(valid, h, np.nan).astype(np.float32)
                 outline = np.asarray(outline, bool)
-            kept_num += int(valid.sum())
+            kept_num += int(np.count_nonzero(valid))
             kept_den += int(valid.size)
             # release and origin
             if first_h is None:
@@ -457,11 +526,19 @@ def process(
             if writer is None and release is not None and origin is not None:
                 start_writer()
                 while pending:
-                    emit(*pending.popleft())
+                    emit(*_unspill(pending.popleft()))
             if writer is None:
                 pending.append((i, h, valid, outline))
-                if len(pending) > options.max_pre_release:
-                    pending.popleft()
+                if len(pending) > options.max_pre_release_in_memory:
+                    # spill the oldest held frame that is still in memory
+                    for k, item in enumerate(pending):
+                        if not isinstance(item, str):
+                            break
+                    if spill_dir is None:
+                        spill_dir = tempfile.TemporaryDirectory(prefix="moire-pending-")
+                    fn = os.path.join(spill_dir.name, f"{item[0]}.npz")
+                    np.savez(fn, i=item[0], h=item[1], valid=item[2], outline=item[3])
+                    pending[k] = fn
                     dropped += 1
             else:
                 emit(i, h, valid, outline)
@@ -469,6 +546,8 @@ def process(
         if i < 0:
             raise InputError("no frames to process")
         notes = []
+        if getattr(calibration, "to_plane", None) is not None and to_plane is None:
+            notes.append("lateral correction of the geometric calibration skipped (decimated grid)")
         if release is None:
             release = 0
             notes.append("no release detected: t = 0 at the first frame")
@@ -478,7 +557,7 @@ def process(
         if writer is None:
             start_writer()
         while pending:
-            emit(*pending.popleft())
+            emit(*_unspill(pending.popleft()))
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,
@@ -488,13 +567,13 @@ def process(
             "downslope": options.downslope,
             "temporal_fallback_frames": fallbacks,
             "kept_fraction": kept_num / max(kept_den, 1),
-            "pre_release_frames_dropped": dropped,
+            "pre_release_frames_spilled": dropped,
             "notes": notes,
             "fps": fps,
         }
         writer.set_attrs(release_frame=int(release), origin_px=[float(origin[0]), float(origin[1])],
                          temporal_fallback_frames=fallbacks, kept_fraction=report["kept_fraction"],
-                         pre_release_frames_dropped=dropped, notes="; ".join(notes), downslope=options.downslope)
+                         pre_release_frames_spilled=dropped, notes="; ".join(notes), downslope=options.downslope)
         if sink is not None:
             return ProcessResult(movie=None, path=None, report=report)
         if output is None:
@@ -507,3 +586,5 @@ def process(
         raise
     finally:
         bar.close()
+        if spill_dir is not None:
+            spill_dir.cleanup()

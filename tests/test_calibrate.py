@@ -19,7 +19,7 @@ def _images(g, th=0.01, cam=synth.CameraModel(), model=None, frame_seed=21, box=
     return ref, pl
 
 
-@pytest.mark.parametrize("tan_angle,direction", [(0.7, 0.0), (0.7, np.pi / 2), (1.2, 0.0), (0.9, 0.35)])
+@pytest.mark.parametrize("tan_angle,direction", [(0.7, 0.0), (0.7, np.pi / 2), (1.2, 0.0), (0.9, 0.35), (0.7, np.pi)])
 def test_plate_step_beyond_pi(tan_angle, direction):
     g = synth.FringeGeometry(projector_angle_rad=float(np.arctan(tan_angle)), direction_rad=direction)
     step = g.phase_per_m * 0.01
@@ -28,14 +28,16 @@ def test_plate_step_beyond_pi(tan_angle, direction):
     cal = calibrate_plate(ref.image, [(pl.image, 0.01)])
     p = cal.plates[0]
     assert p.cycles_from == "shadow"
-    assert cal.phase_per_m == pytest.approx(g.phase_per_m, rel=0.005)
+    # projector on the other side (direction pi): the detected carrier points the other way, k < 0
+    sign = 1.0 if np.cos(direction) > -0.5 else -1.0
+    assert cal.phase_per_m == pytest.approx(sign * g.phase_per_m, rel=0.005)
     # the stated uncertainty is meaningful: small, and the error within ~3 of it
     assert cal.relative_uncertainty < 0.005
-    assert abs(cal.phase_per_m / g.phase_per_m - 1) < 3 * cal.relative_uncertainty + 1e-3
+    assert abs(abs(cal.phase_per_m) / g.phase_per_m - 1) < 3 * cal.relative_uncertainty + 1e-3
     # nothing was unwrapped across the edge: the region used lies inside the plate
     x0, y0, x1, y1 = p.box
     assert x0 >= BOX[0] and y0 >= BOX[1] and x1 <= BOX[2] and y1 <= BOX[3]
-    assert cal.thickness(np.array([step]), cal.carrier)[0] == pytest.approx(0.01, rel=0.005)
+    assert cal.thickness(np.array([sign * step]), cal.carrier)[0] == pytest.approx(0.01, rel=0.005)
 
 
 def test_plate_roi_gives_the_same_factor():

@@ -218,3 +218,29 @@ def test_downslope_and_decimate_change_only_the_grid(tmp_path):
     m = read_movie(r.path)
     np.testing.assert_allclose(m.thickness, a.thickness, equal_nan=True)
     assert set(m.fields) >= {"valid", "outline"}
+
+
+def test_memory_does_not_grow_with_movie_length(tmp_path):
+    import tracemalloc
+
+    g = synth.FringeGeometry()
+    n = 128
+    ref = synth.render(None, g, shape=(n, n), seed=3)
+    x = (np.arange(n) - 40) * g.pixel_size_m
+    y = (np.arange(n) - n / 2) * g.pixel_size_m
+    h = synth.spreading_release(x, y, 1.0, volume_m3=4e-6, end_semi_axes_m=(0.04, 0.03), start_radius_m=0.02)
+    frame = synth.render(h, g, seed=3, frame_seed=8).image
+    from moire.calibrate import PlateCalibration
+    from moire.fringe import detect_carrier
+
+    cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(),
+                           carrier=detect_carrier(ref.image))
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
+    peaks = []
+    for count in (5, 40):
+        gen = (frame.copy() for _ in range(count))  # a stream: frames exist one at a time
+        tracemalloc.start()
+        process(gen, ref.image, cal, opts, output=tmp_path / f"m{count}.h5", progress=False)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.5 * peaks[0] + 1e6

@@ -100,3 +100,22 @@ def test_bad_inputs_exit_2_without_output(scene, tmp_path, capsys):
     _bad(_args(d, out, **{"--pixel-size-mm": "0"}), capsys, out)
     _bad(_args(d, out, frames=[str(d / "empty")]), capsys, out)
     _bad(_args(d, out, frames=[str(d / "small.png")], **{"--reference": str(d / "ref.png")}), capsys, out)
+
+
+def test_process_reads_an_encoded_video(scene, tmp_path):
+    d, g, truths = scene
+    path = tmp_path / "movie.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (N, N), isColor=False)
+    assert vw.isOpened()
+    for t in truths:
+        vw.write(t.image)
+    vw.release()
+    out = tmp_path / "video.h5"
+    assert main(_args(d, out, frames=[str(path)], **{"--fps": None})) == 0
+    m = read_movie(out)
+    assert m.thickness.shape[0] == len(truths)
+    assert m.time[2] - m.time[1] == pytest.approx(1 / 20.0)  # frame rate from the container
+    v = m.fields["valid"].astype(bool)
+    err = (m.thickness - np.stack([t.thickness for t in truths]))[v]
+    assert v[-1].mean() > 0.9
+    assert np.sqrt(np.mean(err**2)) < 0.1e-3  # JPEG artefacts, still well inside the paper's 0.3 mm
