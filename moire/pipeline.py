@@ -46,7 +46,7 @@ import numpy as np
 
 from moire.fringe import Carrier, Demodulator, detect_carrier
 from moire.movie import InputError, MovieWriter, ThicknessMovie
-from moire.phase import quality_mask, unwrap_temporal
+from moire.phase import TemporalReport, quality_mask, unwrap_spatial, unwrap_temporal
 
 __all__ = ["ProcessOptions", "ProcessResult", "process", "DOWNSLOPE_CHOICES"]
 
@@ -106,6 +106,13 @@ class ProcessOptions:
     prefetch : int
         Frames decoded ahead in a background thread (reading and decoding
         overlap the computation); 0 reads in the calling thread.
+    radius_fraction, taper : float
+        Band-pass window (:func:`moire.fringe.band_window`): radius as a
+        fraction of the carrier frequency, and cosine-tapered fraction of it.
+    unwrap : {"temporal", "spatial"}
+        Per-frame unwrapping: from the previous frame with spatial fallback
+        (default), or spatial unwrapping of every frame on its own (slower;
+        for benchmarks and for movies with large steps between frames).
     """
 
     pixel_size_m: float
@@ -129,12 +136,20 @@ class ProcessOptions:
     offset_px: tuple[int, int] = (0, 0)
     store_mantissa_bits: int | None = 12
     prefetch: int = 2
+    radius_fraction: float = 0.5
+    taper: float = 0.5
+    unwrap: str = "temporal"
 
     def check(self) -> None:
         if self.pixel_size_m is None or not self.pixel_size_m > 0:
             raise InputError("no pixel size: give --pixel-size-mm > 0")
         if self.downslope not in DOWNSLOPE_CHOICES:
             raise InputError(f"--downslope must be one of {', '.join(DOWNSLOPE_CHOICES)}, got {self.downslope!r}")
+        if self.unwrap not in ("temporal", "spatial"):
+            raise InputError(f"unwrap must be 'temporal' or 'spatial', got {self.unwrap!r}")
+        if not (0.0 < self.radius_fraction <= 1.0 and 0.0 <= self.taper <= 1.0):
+            raise InputError(f"band-pass radius_fraction must be in (0, 1] and taper in [0, 1], got "
+                             f"{self.radius_fraction}, {self.taper}")
         if int(self.decimate) < 1:
             raise InputError(f"--decimate must be >= 1, got {self.decimate}")
         if self.fps is not None and not self.fps > 0:
@@ -389,7 +404,8 @@ def process(
     if ref.ndim != 2:
         raise InputError(f"reference must be a 2-D grayscale image, got shape {ref.shape}")
     carrier = carrier or detect_carrier(ref)
-    demod = Demodulator.plan(ref.shape, carrier, oversample=options.oversample, workers=options.workers)
+    demod = Demodulator.plan(ref.shape, carrier, radius_fraction=options.radius_fraction, taper=options.taper,
+                             oversample=options.oversample, workers=options.workers)
     lp_plan = _lowpass_plan(demod)
     spec_ref = demod.spectrum(ref)
     b_ref = demod.from_spectrum(spec_ref.copy())
@@ -477,7 +493,11 @@ def process(
 
                     badc = cv2.resize(bad.astype(np.float32), demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
                     lit &= ~badc
-            u, ok, rep = unwrap_temporal(prev_u, prev_w, w, lit, step_limit_rad=options.step_limit_rad)
+            if options.unwrap == "spatial":
+                u, ok = unwrap_spatial(w, lit)
+                rep = TemporalReport()
+            else:
+                u, ok, rep = unwrap_temporal(prev_u, prev_w, w, lit, step_limit_rad=options.step_limit_rad)
             if rep.fallback:
                 fallbacks.append({"frame": i, "n_fallback_px": rep.n_fallback * int(round(sy * sx)),
                                   "n_unreliable_px": rep.n_unreliable * int(round(sy * sx)), "reason": rep.reason})
