@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+from scipy import ndimage
 
 from moire.fringe import Carrier, Demodulator, detect_carrier
 from moire.movie import InputError, MovieWriter, ThicknessMovie
@@ -258,7 +259,9 @@ def _lowpass_plan(demod: Demodulator) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
     ny, nx = demod.shape
     my, mx = demod.coarse_shape
-    r = band_radius(demod.carrier, demod.radius_fraction)
+    # Hann window out to 0.8 |k0|: reaches neither the +-1 orders (at |k0|) nor, after cropping, the
+    # box's edge, and is 1.6x sharper than the +1 order's band (the outline's edges blur less)
+    r = min(0.8 * demod.carrier.frequency, 0.5 * min(my / ny, mx / nx))
     qy = np.fft.fftfreq(my, 1.0 / my).astype(int)
     qx = np.fft.fftfreq(mx, 1.0 / mx).astype(int)
     rho = np.hypot(qx[None, :] / nx, qy[:, None] / ny) / r
@@ -518,6 +521,10 @@ def process(
             hc = calibration.thickness(np.where(q, u, 0.0).astype(np.float32), carrier)
             ratio = mean / np.maximum(mean_ref, 1e-12)
             outline_c = np.where(q, hc >= options.contour_m, np.abs(ratio - 1.0) > options.outline_change)
+            if not q.all():
+                # where the fringes stretch to near zero frequency (a steep lee side) they leak into
+                # the mean intensity: holes in the outline there, not holes in the mass
+                outline_c = ndimage.binary_fill_holes(outline_c)
             hc = np.where(q, hc, np.float32(np.nan)).astype(np.float32, copy=False)
             h = resample(hc)
             valid = np.isfinite(h)

@@ -87,16 +87,19 @@ def test_paper_like_release_accuracy():
 
 
 def test_period_near_sampling_limit():
-    g = synth.FringeGeometry(period_px=3.2, pixel_size_m=0.8e-3, projector_angle_rad=float(np.arctan(0.3)))
+    # 2.6 px: the band-pass radius is cut to 0.5 - 1/2.6 = 0.115 cycles/px by the Nyquist frequency
+    # and the grid's 3rd harmonic aliases to 0.15 cycles/px, 0.23 from the carrier
+    g = synth.FringeGeometry(period_px=2.6, pixel_size_m=0.8e-3, projector_angle_rad=float(np.arctan(0.24)))
     cam = synth.CameraModel(blur_px=0.4)
     x, y = _axes(g)
     hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t) for t in (0.6, 0.8, 1.0)]
     res, truths, plate_err = run_case(hs, g, cam)
     rms, kept = scores(res, truths)
-    print(f"period 3.2 px: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
-    assert abs(plate_err) < 0.01
-    assert rms <= 0.05e-3
-    assert kept >= 0.9
+    print(f"period 2.6 px: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
+    assert res.report["carrier"]["period_px"] == pytest.approx(2.6, rel=2e-3)
+    assert abs(plate_err) < 0.005
+    assert rms <= 0.03e-3
+    assert kept >= 0.95
 
 
 def test_strong_illumination_gradient():
@@ -145,7 +148,9 @@ def test_shadows_are_masked_and_outlined():
     assert out[mass_in_shadow].mean() > 0.9
     mass = truths[1].thickness > 0.5e-3
     jac = (out & mass).sum() / (out | mass).sum()
-    assert jac > 0.75
+    print(f"shadows: {sh.sum()} px in shadow, outline covers {out[mass_in_shadow].mean():.3f} of the mass in "
+          f"shadow, outline/mass Jaccard {jac:.3f}")
+    assert jac > 0.8
 
 
 def test_fast_motion_falls_back_to_spatial():
