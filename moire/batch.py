@@ -398,7 +398,17 @@ def run_batch(
             result = dict(rows[e.index], status="failed", error=_one_line(result))
         rows[e.index] = result
 
-    drive_tasks(engine, run_experiment, [t for _, t in todo], rows, record,
-                lambda: _write_tables(experiments, rows, out), desc="batch", unit="movie", progress=progress)
+    tasks = {e.index: t for e, t in todo}
+
+    def checkpoint() -> None:
+        for r in rows:  # an experiment that finished on a worker after the interrupt is finished
+            if r.get("status") == "interrupted":
+                done = _cached(experiments[r["index"]], tasks[r["index"]])
+                if done is not None:
+                    rows[r["index"]] = dict(done, cached=False)
+        _write_tables(experiments, rows, out)
+
+    drive_tasks(engine, run_experiment, [t for _, t in todo], rows, record, checkpoint,
+                desc="batch", unit="movie", progress=progress)
     _write_tables(experiments, rows, out)
     return rows

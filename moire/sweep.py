@@ -705,6 +705,10 @@ class DaskEngine:
             raise InputError(f"Dask worker {blind[0]} cannot see the output folder {path} (use a shared filesystem)")
 
     def close(self) -> None:
+        """Disconnect; close the cluster if it was started here. Safe to call twice."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         try:
             self.client.close()
         finally:
@@ -971,7 +975,9 @@ def drive_tasks(
     task died on its worker) in ``rows``; ``checkpoint()`` rewrites the
     tables, at most every few seconds while tasks finish, at the start and
     at the end. On an interrupt every row still ``pending`` becomes
-    ``interrupted``, the tables are written, and the interrupt propagates.
+    ``interrupted``, the engine is closed (``engine.close()``; callers may
+    close it again), the tables are written with every task that finished
+    meanwhile, and the interrupt propagates.
     A tqdm bar on standard error counts the rows done (those not pending).
     """
     checkpoint()
@@ -997,7 +1003,12 @@ def drive_tasks(
         for r in rows:
             if r.get("status") == "pending":
                 r["status"] = "interrupted"
-        checkpoint()
+        # stop the engine first (a local cluster's workers end; a remote cluster is only left), so
+        # that the checkpoint sees every case that finished meanwhile
+        try:
+            engine.close()
+        finally:
+            checkpoint()
         raise
     finally:
         if bar is not None:
@@ -1063,8 +1074,16 @@ def run_sweep(
             result = _row_for_failure(case, out / f"{case.name}.h5", _one_line(result))
         rows[case.index] = result
 
-    drive_tasks(engine, run_case, tasks, rows, record, lambda: write_results(sweep, rows, out),
-                desc="sweep", unit="case", progress=progress)
+    def checkpoint() -> None:
+        for r in rows:  # a case that finished on a worker after the interrupt is finished
+            if r.get("status") == "interrupted":
+                case = sweep.cases[r["index"]]
+                done = _cached_row(case, out / f"{case.name}.h5", out / f"{case.name}.json")
+                if done is not None:
+                    rows[case.index] = dict(done, cached=False)
+        write_results(sweep, rows, out)
+
+    drive_tasks(engine, run_case, tasks, rows, record, checkpoint, desc="sweep", unit="case", progress=progress)
     write_results(sweep, rows, out)
     if plot and sweep.angle_key is not None:
         plot_sweep(sweep, rows, out / "L_W_vs_angle.png")
