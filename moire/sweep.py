@@ -262,6 +262,13 @@ def _check_key_exists(resolved: Mapping, key: str, where: str) -> None:
         node = node[part]
 
 
+def _same_number(a: Any, b: Any) -> bool:
+    """Numbers equal after the loader's coercion (an integer given for a float key)."""
+    nums = (int, float)
+    return (isinstance(a, nums) and isinstance(b, nums) and not isinstance(a, bool) and not isinstance(b, bool)
+            and float(a) == float(b))
+
+
 def _render_template(template: str, values: Mapping[str, Any], where: str) -> str:
     """Fill ``{dotted.key}`` (or ``{dotted.key:fmt}``) fields of an experiment path."""
 
@@ -435,8 +442,12 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
                 base_checked = {}
             raise InputError(f"{cwhere}: {exc}") from None
         resolved = _jsonable(scene.to_dict())
-        for key in list(common) + [k for k, _ in values]:
+        for key, value in list(common.items()) + list(values):
             _check_key_exists(resolved, key, cwhere)
+            got = _maybe(resolved, key)
+            if _jsonable(got) != _jsonable(value) and not _same_number(got, value):
+                # e.g. a key the loader reads but derives (layer.thickness_m), or a preset of a box release
+                raise InputError(f"{cwhere}: {key} = {value!r} does not reach the scene (it resolves to {got!r})")
         stem = _safe(str(meta["name"])) if "name" in meta else case_name(values, shorts)
         if stem in names:
             names[stem] += 1

@@ -152,6 +152,9 @@ BAD_SWEEPS = {
     "missing experiment": ('experiment = "exp_{plane.angle_deg}.h5"\n[vary]\n"plane.angle_deg" = [22.0]\n',
                            "experiment movie not found"),
     "empty cases": ("cases = []\n", "cases is an empty list"),
+    "derived key": ('[vary]\n"layer.thickness_m" = [1e-3, 2e-3]\n', "does not reach the scene"),
+    "no effect": ('[set]\n"release.shape" = "box"\n"release.length_m" = 0.09\n"release.thickness_m" = 0.01\n'
+                  '[vary]\n"release.preset" = ["small", "large"]\n', "release.preset = 'small' does not reach"),
 }
 
 
