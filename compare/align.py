@@ -534,6 +534,14 @@ def search_time_offset(
 
 
 # --- the whole alignment -----------------------------------------------------------
+def _frame_valid(m: ThicknessMovie, i: int) -> np.ndarray:
+    """``m.valid[i]`` without building the mask of the whole movie."""
+    ok = np.isfinite(m.thickness[i])
+    if "valid" in m.fields:
+        ok &= np.asarray(m.fields["valid"][i]).astype(bool)
+    return ok
+
+
 class _FrameCache:
     """Frames of a movie on the common grid, moved, computed once when first asked for.
 
@@ -551,7 +559,7 @@ class _FrameCache:
         i = int(i)
         if i not in self._cache:
             m = self.m
-            h = np.where(m.valid[i], m.thickness[i], np.nan)
+            h = np.where(_frame_valid(m, i), m.thickness[i], np.nan)
             if not self.same_grid:
                 h = transform_field(h, m.x, m.y, self.x, self.y, *self.args)
             self._cache[i] = np.asarray(h, dtype=np.float32)
@@ -631,7 +639,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             ref_index, model_index = int(ie[0]), int(im[0])
         else:
             ref_index, model_index = exp.time.size - 1, model.time.size - 1
-        h_model = np.where(model.valid[model_index], model.thickness[model_index], np.nan)
+        h_model = np.where(_frame_valid(model, model_index), model.thickness[model_index], np.nan)
         ref = exp_f[ref_index]
         sx, sy, rot = estimate_transform(
             ref, np.isfinite(ref), x, y, h_model, model.x, model.y,

@@ -42,7 +42,7 @@ DEFAULT_LEVEL_STEP_M = 0.5e-3
 #: Largest spacing of points along a densified contour line, in cells. A distance
 #: between lines is then exact to within half of this (much better away from
 #: crossings: the error falls as spacing^2 / (8 distance)).
-_DENSIFY_CELLS = 0.1
+_DENSIFY_CELLS = 0.25
 
 
 def contour_levels(h_a: np.ndarray, h_b: np.ndarray, step_m: float = DEFAULT_LEVEL_STEP_M) -> np.ndarray:

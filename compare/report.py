@@ -44,7 +44,7 @@ from compare.metrics import (
     profile_errors,
 )
 
-__all__ = ["compare_movies", "compare_aligned", "write_report", "summary", "N_SNAPSHOTS"]
+__all__ = ["compare_movies", "compare_aligned", "write_report", "summary", "json_ready", "N_SNAPSHOTS"]
 
 #: Columns of the fig. 5 layout.
 N_SNAPSHOTS = 5
@@ -52,19 +52,19 @@ N_SNAPSHOTS = 5
 _ALIGN_KEYS = {f.name for f in dc_fields(AlignOptions)}
 
 
-def _clean(obj: Any) -> Any:
+def json_ready(obj: Any) -> Any:
     """NaN/inf -> None, NumPy scalars -> Python, recursively (strict JSON)."""
     if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
+        return {str(k): json_ready(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [json_ready(v) for v in obj]
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
         v = float(obj)
         return v if math.isfinite(v) else None
     if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
+        return json_ready(obj.tolist())
     return obj
 
 
@@ -105,7 +105,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     alignment = pair.alignment.to_dict()
     if options is not None:
         alignment.update(grid=options.grid, align_on=options.align_on)
-    return _clean({
+    return json_ready({
         "alignment": alignment,
         "deposit": dep,
         "contours": contours,
@@ -235,7 +235,7 @@ def _table(headers: list[str], rows: list[list[str]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def _html(scores: dict, figs, exp_path: Path, model_path: Path, exp: ThicknessMovie, model: ThicknessMovie,
+def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovie, model: ThicknessMovie,
           folder: Path) -> str:
     a = scores["alignment"]
     dep = scores["deposit"]
@@ -314,7 +314,7 @@ def _prepare_target(out_dir: Path) -> None:
 
 
 def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out_dir: str | os.PathLike,
-                 **opts: Any) -> dict:
+                 *, labels: tuple[str, str] | None = None, **opts: Any) -> dict:
     """Compare two movie files and write the report folder.
 
     Writes ``out_dir/scores.json`` (the scores), ``out_dir/figures/`` (PNG
@@ -329,6 +329,8 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         Thickness movies: the measurement and the simulation.
     out_dir : path-like
         Report folder.
+    labels : (str, str), optional
+        How the report names the two inputs (default: their paths).
     **opts
         As :func:`compare_movies`.
 
@@ -350,10 +352,11 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
     align, score_opts = _split_options(opts)
     pair = align_movies(exp, model, align)
     scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
-    scores["inputs"] = _clean({
-        side: {"path": str(p), "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
+    names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
+    scores["inputs"] = json_ready({
+        side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
                "ny": m.shape[1], "nx": m.shape[2]}
-        for side, p, m in (("experiment", exp_path, exp), ("model", model_path, model))
+        for side, name, m in (("experiment", names[0], exp), ("model", names[1], model))
     })
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
@@ -364,7 +367,7 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         scores["figures"] = [f"figures/{q.name}" for _, _, paths in figs for q in paths]
         with open(tmp / "scores.json", "w") as f:
             json.dump(scores, f, indent=1, allow_nan=False)
-        (tmp / "index.html").write_text(_html(scores, figs, exp_path, model_path, exp, model, tmp))
+        (tmp / "index.html").write_text(_html(scores, figs, names[0], names[1], exp, model, tmp))
         old = None
         if out_dir.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))

@@ -242,11 +242,29 @@ def _run_compare(args: argparse.Namespace) -> int:
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="process the shipped sample, simulate it, compare, write a report")
     p.add_argument("-o", "--output", default="demo_out", help="report folder (default ./demo_out)")
+    p.add_argument("--sample", help="sample folder (default: the shipped sample_frames/)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="change the model's scene (e.g. numerics.dx_m=0.003)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_run_demo)
 
 
 def _run_demo(args: argparse.Namespace) -> int:
-    raise InputError("moire demo is not available yet")
+    from moire.demo import run_demo
+
+    res = run_demo(args.output, sample_dir=args.sample, model_overrides=args.set, progress=not args.quiet)
+    s, w = res["summary"], res["wall_s"]
+    rel = s["relative_error"]
+
+    def pct(v):
+        return "n/a" if v is None else f"{100 * v:+.1f} %"
+
+    print(f"moire demo: measured, simulated and compared in {w['total_s']:.1f} s "
+          f"(measure {w['measure_s']:.1f} s, simulate {w['simulate_s']:.1f} s, compare {w['compare_s']:.1f} s); "
+          f"model vs experiment: L {pct(rel['deposit_length_m'])}, W {pct(rel['deposit_width_m'])}, "
+          f"h max {pct(rel['max_thickness_m'])}, deposit Jaccard {s['deposit_jaccard']:.3f}", file=sys.stderr)
+    print(f"report: {res['report']}")
+    return EXIT_OK
 
 
 # --- sweep ------------------------------------------------------------------------
