@@ -5,8 +5,9 @@ Run from the repository root::
     /work/venv/bin/python benchmarks/moire_speed.py [--sizes 1024 2048] [--frames 4] [--repeats 3]
 
 For each image size a synthetic paper-like release (moire.synth, the same
-physical field of view at every size, fringe period 10 px) is rendered once;
-then, in the same run:
+physical field of view at every size, fringe period 10 px) is rendered once
+(``--frames`` frames) and played forwards, backwards and forwards again (a
+movie three times as long, without jumps); then, in the same run:
 
 * ``textbook``: per frame a full-size complex FFT (complex128), the band-pass
   window on the whole spectrum, a full-size inverse FFT, the phase
@@ -18,7 +19,9 @@ then, in the same run:
 * ``moire+file``: the same, writing the HDF5 movie (gzip in a background thread);
 * ``rfft2``: one real FFT of the frame (float32) - the floor.
 
-Times are medians over repeats of the time per frame; errors are RMS
+Times per frame are whole-movie times (set-up, the first frame's spatial
+fallback and every frame included) divided by the number of frames: medians
+and minima over repeats (minima show the machine's unloaded potential); errors are RMS
 thickness errors over the pixels each method trusts (the textbook trusts all
 pixels but a 16-px border). Thread counts: scipy.fft workers; other NumPy /
 OpenCV / scikit-image work is single-threaded here. No Numba is used, so there
@@ -129,20 +132,22 @@ def main(argv=None):
         car = detect_carrier(ref.image)
         cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(),
                                carrier=car)
-        imgs = [f.image for f in frames]
-        truth = [f.thickness for f in frames]
+        # a longer movie without jumps: the rendered frames forwards, backwards, forwards (ping-pong)
+        order = list(range(len(frames))) + list(range(len(frames) - 1, -1, -1)) + list(range(len(frames)))
+        imgs = [frames[i].image for i in order]
+        truth = [frames[i].thickness for i in order]
         # textbook
         tb = Textbook(ref.image, car, g.phase_per_m)
         t_tb, err_tb = [], []
         for r in range(max(1, args.repeats - 1)):
             ts = []
-            for img, h in zip(imgs, truth):
+            for img, h in zip([f.image for f in frames], [f.thickness for f in frames]):
                 t1 = time.perf_counter()
                 out = tb(img)
                 ts.append(time.perf_counter() - t1)
                 if r == 0:
                     err_tb.append((out - h)[16:-16, 16:-16])
-            t_tb.append(statistics.median(ts))
+            t_tb.extend(ts)
         # moire pipeline, in memory and to a file, with all threads and with one
         res = {}
         for label, workers, to_file in (("moire", -1, False), ("moire 1 thread", 1, False), ("moire+file", -1, True)):
@@ -155,11 +160,11 @@ def main(argv=None):
                     out = Path(td) / "m.h5" if to_file else None
                     t1 = time.perf_counter()
                     pr = process(imgs, ref.image, cal, opts, output=out, carrier=car, progress=False, writer=sink)
-                    times.append((time.perf_counter() - t1) / len(imgs))
+                    times.append((time.perf_counter() - t1) / len(imgs))  # whole movie, per frame
                 if r == 0:
                     nfb = len(pr.report["temporal_fallback_frames"])
                     err, kept = sink.error(truth) if sink else (float("nan"), float("nan"))
-            res[label] = (statistics.median(times), err, kept, threads if workers == -1 else 1, nfb)
+            res[label] = (statistics.median(times), min(times), err, kept, threads if workers == -1 else 1, nfb)
         # one real FFT of each frame (float32, as the pipeline takes it), many repeats
         ts = []
         for _ in range(max(5, args.repeats)):
@@ -168,18 +173,22 @@ def main(argv=None):
                 t1 = time.perf_counter()
                 sfft.rfft2(f32, workers=-1)
                 ts.append(time.perf_counter() - t1)
-        t_fft = statistics.median(ts)
-        tt = statistics.median(t_tb)
-        rows.append((n, "textbook FTP", tt, rms(err_tb), 1.0, tt / t_fft, threads, "all px but 16-px border"))
-        for label, (t, e, k, th, nfb) in res.items():
-            note = (f"kept {k:.3f}, " if np.isfinite(k) else "HDF5 gzip-1, background thread, ") + f"{nfb} fallback frames"
-            rows.append((n, label, t, e, tt / t, t / t_fft, th, note))
-        rows.append((n, "one rfft2 (floor)", t_fft, float("nan"), tt / t_fft, 1.0, threads, ""))
-    print("| size | method | ms/frame | fps | RMS error (mm) | speed-up vs textbook | time / one rfft2 | threads | note |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for n, label, t, e, sp, rf, th, note in rows:
+        t_fft, t_fft_min = statistics.median(ts), min(ts)
+        tt, tt_min = statistics.median(t_tb), min(t_tb)
+        rows.append((n, "textbook FTP", tt, tt_min, rms(err_tb), 1.0, tt / t_fft, tt_min / t_fft_min, 1,
+                     "numpy.fft complex128 + skimage; all px but a 16-px border"))
+        for label, (t, tmin, e, k, th, nfb) in res.items():
+            note = (f"kept {k:.3f}, " if np.isfinite(k) else "HDF5 gzip-1, background thread, ") + f"{nfb} fallback frame(s)"
+            rows.append((n, label, t, tmin, e, tt / t, t / t_fft, tmin / t_fft_min, th, note))
+        rows.append((n, "one rfft2 (floor)", t_fft, t_fft_min, float("nan"), tt / t_fft, 1.0, 1.0, threads, "float32"))
+    print(f"load average at the end: {os.getloadavg()[0]:.1f} on {threads} cores")
+    print("| size | method | ms/frame (median) | ms/frame (min) | fps (median) | RMS error (mm) | speed-up vs textbook "
+          "| time / one rfft2 (median) | (min) | threads | note |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for n, label, t, tmin, e, sp, rf, rfm, th, note in rows:
         es = "-" if not np.isfinite(e) else f"{e * 1e3:.4f}"
-        print(f"| {n}x{n} | {label} | {t * 1e3:.1f} | {1 / t:.1f} | {es} | {sp:.1f}x | {rf:.2f} | {th} | {note} |")
+        print(f"| {n}x{n} | {label} | {t * 1e3:.1f} | {tmin * 1e3:.1f} | {1 / t:.1f} | {es} | {sp:.1f}x | {rf:.2f} "
+              f"| {rfm:.2f} | {th} | {note} |")
 
 
 if __name__ == "__main__":

@@ -41,8 +41,11 @@ TWO_PI = 2.0 * np.pi
 
 
 def wrap(phase: np.ndarray) -> np.ndarray:
-    """Wrap a phase (rad) into [-pi, pi)."""
-    return (np.asarray(phase) + np.pi) % TWO_PI - np.pi
+    """Wrap a phase (rad) into [-pi, pi) (keeps float32 input float32)."""
+    p = np.asarray(phase)
+    if p.dtype == np.float32:
+        return (p + np.float32(np.pi)) % np.float32(TWO_PI) - np.float32(np.pi)
+    return (p + np.pi) % TWO_PI - np.pi
 
 
 def tears(phase: np.ndarray, mask: np.ndarray, limit: float = np.pi) -> np.ndarray:
@@ -178,9 +181,12 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
     report : TemporalReport
     """
     mask = np.asarray(mask, dtype=bool)
-    inc = wrap(np.asarray(wrapped, dtype=np.float64) - np.asarray(prev_wrapped, dtype=np.float64))
-    hist = mask & np.isfinite(prev_unwrapped) & np.isfinite(inc)
-    cand = np.where(hist, np.asarray(prev_unwrapped, dtype=np.float64) + inc, np.nan)
+    # float32 is enough: the rounding of one step (~1e-6 rad) stays far below the noise over any movie
+    inc = wrap(np.asarray(wrapped, dtype=np.float32) - np.asarray(prev_wrapped, dtype=np.float32)).astype(
+        np.float32, copy=False)
+    prev = np.asarray(prev_unwrapped, dtype=np.float32)
+    hist = mask & np.isfinite(prev) & np.isfinite(inc)
+    cand = np.where(hist, prev + inc, np.float32(np.nan))
     big = hist & (np.abs(inc) > step_limit_rad)
     torn = tears(cand, hist)
     new = mask & ~hist
@@ -286,5 +292,10 @@ def quality_mask(mod_ratio: np.ndarray, unwrapped: np.ndarray | None, *, carrier
         ok &= np.isfinite(u) & ~(shift > max_frequency_shift)
         ok &= np.isfinite(shift)
     if margin > 0:
-        ok = ~ndimage.binary_dilation(~ok, iterations=margin, border_value=0)
+        import cv2
+
+        # erosion by a diamond of radius `margin` (cross kernel iterated); outside the image counts as trusted
+        cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+        ok = cv2.erode(ok.astype(np.uint8), cross, iterations=int(margin), borderType=cv2.BORDER_CONSTANT,
+                       borderValue=1).astype(bool)
     return ok

@@ -254,45 +254,36 @@ class _Resampler:
 
 
 def _lowpass_plan(demod: Demodulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows, cols and window of the zero order, cropped like the +1 order (same coarse grid)."""
-    from moire.fringe import band_radius
-
+    """Rows, cols and window of the zero order in the half spectrum, for an inverse real FFT
+    onto the same coarse grid as the +1 order."""
     ny, nx = demod.shape
     my, mx = demod.coarse_shape
     # Hann window out to 0.8 |k0|: reaches neither the +-1 orders (at |k0|) nor, after cropping, the
     # box's edge, and is 1.6x sharper than the +1 order's band (the outline's edges blur less)
     r = min(0.8 * demod.carrier.frequency, 0.5 * min(my / ny, mx / nx))
-    qy = np.fft.fftfreq(my, 1.0 / my).astype(int)
-    qx = np.fft.fftfreq(mx, 1.0 / mx).astype(int)
-    rho = np.hypot(qx[None, :] / nx, qy[:, None] / ny) / r
-    w = np.where(rho < 1.0, 0.5 * (1 + np.cos(np.pi * rho)), 0.0) * (my * mx) / (ny * nx)
     if demod.carrier.real_axis == 1:
-        rows, cols = np.mod(qy, ny), np.abs(qx)  # negative kx from conjugate symmetry below
+        qy = np.fft.fftfreq(my, 1.0 / my).astype(int)
+        qx = np.arange(mx // 2 + 1)
+        rows, cols = np.mod(qy, ny), qx
     else:
-        rows, cols = np.abs(qy), np.mod(qx, nx)
+        qy = np.arange(my // 2 + 1)
+        qx = np.fft.fftfreq(mx, 1.0 / mx).astype(int)
+        rows, cols = qy, np.mod(qx, nx)
+    rho = np.hypot(qx[None, :] / nx, qy[:, None] / ny) / r
+    w = np.where(rho < 1.0, 0.5 * (1 + np.cos(np.pi * np.clip(rho, 0, 1))), 0.0) * (my * mx) / (ny * nx)
     return rows, cols, w.astype(np.float32)
 
 
 def _lowpass(spec: np.ndarray, demod: Demodulator, plan) -> np.ndarray:
-    rows, cols, w = plan
+    """Local mean intensity (the zero order, low-passed) on the coarse grid, float32."""
     import scipy.fft as sfft
 
-    if demod.carrier.real_axis == 1:
-        my, mx = w.shape
-        qx = np.fft.fftfreq(mx, 1.0 / mx).astype(int)
-        box = spec[np.ix_(rows, cols)]
-        neg = qx < 0
-        # X(-ky, -kx) = conj X(ky, kx): rows for negative kx come from the mirrored rows
-        if neg.any():
-            box[:, neg] = np.conj(spec[np.ix_(np.mod(-(rows.astype(int) - 0), spec.shape[0]), cols[neg])])
-    else:
-        my, mx = w.shape
-        qy = np.fft.fftfreq(my, 1.0 / my).astype(int)
-        box = spec[np.ix_(rows, cols)]
-        neg = qy < 0
-        if neg.any():
-            box[neg, :] = np.conj(spec[np.ix_(rows[neg], np.mod(-cols.astype(int), spec.shape[1]))])
-    return sfft.ifft2(box * w, workers=1, overwrite_x=True).real.astype(np.float32)
+    rows, cols, w = plan
+    box = spec[np.ix_(rows, cols)]
+    box *= w
+    axes = (0, 1) if demod.carrier.real_axis == 1 else (1, 0)
+    return sfft.irfft2(box, s=tuple(demod.coarse_shape[a] for a in axes), axes=axes, workers=1).astype(
+        np.float32, copy=False)
 
 
 def _unspill(item):
@@ -309,7 +300,8 @@ def _prefetched(frames: Iterable[np.ndarray], depth: int):
     next frame while this one is analysed overlaps the two. Exceptions of the
     reader (a corrupt file) are raised here, in order.
     """
-    if depth <= 0:
+    if depth <= 0 or isinstance(frames, (list, tuple)):
+        # nothing to decode for frames already in memory: a thread would only add hand-offs
         yield from frames
         return
     import queue
@@ -411,7 +403,7 @@ def process(
                              oversample=options.oversample, workers=options.workers)
     lp_plan = _lowpass_plan(demod)
     spec_ref = demod.spectrum(ref)
-    b_ref = demod.from_spectrum(spec_ref.copy())
+    b_ref = demod.from_spectrum(spec_ref)
     mean_ref = _lowpass(spec_ref, demod, lp_plan)
     amp_ref = np.abs(b_ref)
     if not np.median(amp_ref) > 0:
@@ -484,7 +476,7 @@ def process(
             if i == 1 and fps is None:
                 raise InputError("no frame rate: give --fps (the source has none)")
             spec = demod.spectrum(frame)
-            b = demod.from_spectrum(spec.copy())
+            b = demod.from_spectrum(spec)  # crops a copy: spec stays intact for the zero order
             mean = _lowpass(spec, demod, lp_plan)
             w = np.angle(b * np.conj(b_ref)).astype(np.float32)
             mod = np.abs(b) / np.maximum(amp_ref, 1e-12)
