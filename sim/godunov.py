@@ -54,6 +54,7 @@ from sim.friction import G, mu_dynamic_nb, mu_start_nb
 
 __all__ = [
     "H_DRY",
+    "H_THIN",
     "NEG_TOL",
     "STATUS_OK",
     "STATUS_NONFINITE",
@@ -68,6 +69,8 @@ __all__ = [
 
 #: Cells thinner than this (m) are dry: no momentum, no mass through faces to resting neighbours.
 H_DRY = 1e-9
+#: Below this thickness (m) a cell's velocity is desingularised (damped towards 0): thin films.
+H_THIN = 1e-6
 #: Negative thickness beyond this (m) is a blow-up; above it, round-off clipped to 0.
 NEG_TOL = 1e-12
 
@@ -351,6 +354,13 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
                             f = 1.0 - imp / qq
                             qx *= f
                             qy *= f
+                    if hnew < H_THIN:
+                        # desingularised velocity of a thin film (Kurganov & Petrova 2007):
+                        # u = 2 h q / (h^2 + H_THIN^2); with alpha > 1 the momentum flux
+                        # alpha h u^2 would otherwise speed up every thinner cell of a front
+                        f = 2.0 * hnew * hnew / (hnew * hnew + H_THIN * H_THIN)
+                        qx *= f
+                        qy *= f
                     if not (math.isfinite(qx) and math.isfinite(qy)):
                         status = 1
                         bad = i
@@ -517,7 +527,8 @@ def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
         f = np.where(qq > imp, 1.0 - imp / np.where(qq > 0, qq, 1.0), 0.0)
     f = np.where(wet, f, 1.0)
     moving = (hnew > H_DRY) & ~(stay & wet)
-    qx = np.where(moving, qx * f, 0.0)
-    qy = np.where(moving, qy * f, 0.0)
+    thin = np.where(hnew < H_THIN, 2.0 * hnew * hnew / (hnew * hnew + H_THIN * H_THIN), 1.0)
+    qx = np.where(moving, qx * f * thin, 0.0)
+    qy = np.where(moving, qy * f * thin, 0.0)
     hnew = np.where(hnew < 0.0, 0.0, hnew)
     return hnew, qx, qy

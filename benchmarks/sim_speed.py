@@ -1,0 +1,190 @@
+"""Speed of the finite-volume scheme: Numba kernel vs the plain NumPy version, 1 and 2 threads.
+
+Run from the repository root::
+
+    /work/venv/bin/python benchmarks/sim_speed.py [--sizes 256 512 1024] [--repeats 5] [--quick]
+
+In one run:
+
+* **compile**: the first call of the kernels in a fresh interpreter with an empty Numba
+  cache (NUMBA_CACHE_DIR in a temporary folder), minus the steady-state time of one step:
+  the compile time, reported apart from every other figure;
+* **flowing layer**: a uniform 5 mm layer flowing down a 25 deg plane with periodic
+  boundaries (every cell moving, so every face carries the full HLL flux and every cell
+  the dynamic friction), n x n cells. One step is what the driver does per step:
+  ``static_pass`` + ``update`` + ``copy_box`` on the whole grid. Cell updates per second
+  = n^2 / (median time per step), with 1 and 2 Numba threads; the NumPy version
+  (``sim.godunov.step_numpy``, the same arithmetic with whole-array operations,
+  single-threaded) is timed on the same states;
+* **medium cap to rest**: the paper's medium cap at 23 deg, dx = 1.5 mm, Godunov with
+  the active box, wall time from release to rest (no output file), with 1 and 2 threads;
+  the NumPy version is not run to rest (hours): its wall time is estimated as the run's
+  cell updates divided by its measured rate on the 512^2 layer, and labelled so.
+
+Medians over ``--repeats`` repeats. The machine is shared: thread counts are printed
+beside every figure; rerun when it is quiet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numba  # noqa: E402
+
+from sim import godunov as gd  # noqa: E402
+from sim.friction import G, Material, friction_params  # noqa: E402
+
+THETA = math.radians(25.0)
+DX = 1e-3
+
+_COMPILE_SNIPPET = r"""
+import math, time, sys
+sys.path.insert(0, {root!r})
+import numpy as np
+t0 = time.perf_counter()
+from sim import godunov as gd
+from sim.friction import friction_params, Material
+fp = friction_params(Material())
+n = 64
+h = np.full((n, n), 5e-3); hu = 0.3 * h; hv = np.zeros_like(h)
+t1 = time.perf_counter()
+gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True))
+t2 = time.perf_counter()
+gd.max_speed(h, hu, hv, 0, n, 0, n, 1.0, 9.0)
+gd.copy_box(h, hu, hv, h.copy(), hu.copy(), hv.copy(), 0, n, 0, n)
+t3 = time.perf_counter()
+gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True))
+t4 = time.perf_counter()
+print(t2 - t1 + t3 - t2 - (t4 - t3), t1 - t0)
+"""
+
+
+def compile_time() -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
+        r = subprocess.run([sys.executable, "-c", _COMPILE_SNIPPET.format(root=str(ROOT))],
+                           capture_output=True, text=True, env=env, check=True)
+        return float(r.stdout.split()[0])
+
+
+def layer(n):
+    h = np.full((n, n), 5e-3)
+    rng = np.random.default_rng(0)
+    h *= 1.0 + 0.01 * rng.standard_normal((n, n))  # not exactly uniform, so fluxes differ
+    hu = 0.3 * h
+    hv = 0.01 * h
+    return h, hu, hv
+
+
+def time_numba(n, repeats, steps):
+    fp = friction_params(Material())
+    h, hu, hv = layer(n)
+    hb, hub, hvb = h.copy(), hu.copy(), hv.copy()
+    stay = np.ones((n, n), dtype=np.uint8)
+    info = np.zeros((n, 5))
+    k = G * math.cos(THETA)
+    gs, gc = G * math.sin(THETA), G * math.cos(THETA)
+    dt = 0.3 * DX / 1.0
+
+    def step():
+        gd.static_pass(h, hu, hv, stay, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp)
+        gd.update(h, hu, hv, stay, hb, hub, hvb, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp, info)
+        gd.copy_box(hb, hub, hvb, h, hu, hv, 0, n, 0, n)  # the driver swaps and copies; same traffic
+
+    step()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        times.append((time.perf_counter() - t0) / steps)
+    return statistics.median(times)
+
+
+def time_numpy(n, repeats):
+    fp = friction_params(Material())
+    h, hu, hv = layer(n)
+    dt = 0.3 * DX / 1.0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def medium_cap(repeats):
+    from sim.run import simulate_godunov
+    from sim.scene import load_scene
+
+    class Null:
+        def append(self, *a, **k):
+            pass
+
+    s = load_scene(ROOT / "scenes" / "medium_cap_23deg.toml",
+                   ["numerics.dx_m=1.5e-3", "numerics.scheme=godunov", "numerics.output_every_s=0.1"])
+    walls, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = simulate_godunov(s, writer=Null())
+        walls.append(time.perf_counter() - t0)
+    return statistics.median(walls), out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="256 and 512 only, 3 repeats, cap once")
+    a = ap.parse_args(argv)
+    sizes = [256, 512] if a.quick else a.sizes
+    reps = 3 if a.quick else a.repeats
+    threads = [t for t in (1, 2) if t <= numba.config.NUMBA_NUM_THREADS]
+    print(f"machine: {os.cpu_count()} CPUs, Numba max threads {numba.config.NUMBA_NUM_THREADS}; "
+          f"load average {os.getloadavg()[0]:.2f}")
+    ct = compile_time()
+    print(f"Numba compile time of the kernels (fresh cache): {ct:.1f} s (not included below)")
+    print()
+    hdr = f"{'layer':>10s} {'threads':>7s} {'ms/step':>9s} {'Mcell/s':>9s} {'NumPy ms/step':>14s} {'NumPy Mcell/s':>14s} {'speed-up':>9s}"
+    print(hdr)
+    print("-" * len(hdr))
+    np_rate = {}
+    for n in sizes:
+        steps = max(2, int(4e6 // (n * n)))
+        tn = time_numpy(n, max(1, reps if n <= 512 else 2))
+        np_rate[n] = n * n / tn
+        for th in threads:
+            numba.set_num_threads(th)
+            t = time_numba(n, reps, steps)
+            print(f"{n:>5d}^2   {th:>7d} {t * 1e3:9.2f} {n * n / t / 1e6:9.1f} {tn * 1e3:14.1f} "
+                  f"{n * n / tn / 1e6:14.2f} {tn / t:8.1f}x", flush=True)
+    print()
+    print(f"{'medium cap, 23 deg, dx = 1.5 mm, to rest':44s} {'threads':>7s} {'wall s':>8s} {'t_rest s':>8s} "
+          f"{'steps':>6s} {'Mcell upd':>9s} {'Mcell/s':>8s}")
+    for th in threads:
+        numba.set_num_threads(th)
+        wall, out = medium_cap(1 if a.quick else min(reps, 3))
+        cu = out["cell_updates"]
+        print(f"{'Godunov (Numba, active box)':44s} {th:>7d} {wall:8.2f} {out['time_to_rest_s']:8.2f} "
+              f"{out['n_steps']:>6d} {cu / 1e6:9.1f} {cu / wall / 1e6:8.1f}", flush=True)
+    ref = 512 if 512 in np_rate else sizes[0]
+    print(f"{'NumPy version (estimate: cell updates / rate)':44s} {1:>7d} {cu / np_rate[ref]:8.0f} "
+          f"{'':8s} {'':6s} {cu / 1e6:9.1f} {np_rate[ref] / 1e6:8.2f}")
+    print(f"\nNumba threading layer: {numba.threading_layer()}; load average at the end: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
