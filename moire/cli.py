@@ -166,6 +166,8 @@ def _run_process(args: argparse.Namespace) -> int:
                   n_frames=source.n_frames, defects=defects,
                   parameters={"sources": [str(s) for s in args.frames], "roi_px": list(args.roi) if args.roi else None})
     rep = res.report
+    for note in rep.get("notes", []):
+        print(f"moire: note: {note}", file=sys.stderr)
     print(f"moire: wrote {res.path} ({rep['n_frames_written']} frames, release at frame {rep['release_frame']}, "
           f"{len(rep['temporal_fallback_frames'])} frames with spatial fallback, "
           f"{100 * rep['kept_fraction']:.1f} % of samples trusted)", file=sys.stderr)
