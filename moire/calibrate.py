@@ -175,7 +175,7 @@ def find_plate(wrapped: np.ndarray, trusted: np.ndarray, period_px: float, *, to
     min_area = min_area_px if min_area_px is not None else int(max(16, (2 * period_px) ** 2))
     cand = trusted & (np.abs(wrapped) > 2 * tolerance_rad)
     if cand.sum() < min_area:
-        raise InputError("no plate found in the plate image (its phase does not differ from the reference)")
+        raise InputError("no plate found in the plate image (its phase does not differ from the reference; a step of whole cycles needs --plate-roi)")
     hist, edges = np.histogram(wrapped[cand], bins=72, range=(-np.pi, np.pi))
     # circular smoothing of the histogram, then the strongest phase
     hs = hist + np.roll(hist, 1) + np.roll(hist, -1)

@@ -104,10 +104,14 @@ def test_period_near_sampling_limit():
 
 def test_strong_illumination_gradient():
     g = synth.FringeGeometry()
-    cam = synth.CameraModel(illumination_gradient=0.45, vignetting=0.3)
+    # the left of the image gets a third of the light of the right, plus a vignetting fall-off
+    # (exposure set below saturation, as in a lab)
+    cam = synth.CameraModel(illumination_gradient=0.7, vignetting=0.4, brightness=0.55)
     x, y = _axes(g)
     hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t) for t in (0.6, 0.8, 1.0)]
     res, truths, plate_err = run_case(hs, g, cam)
+    lo, hi = truths[0].image[:, :20].mean(), truths[0].image[:, -20:].mean()
+    assert hi > 2.5 * lo
     rms, kept = scores(res, truths)
     print(f"illumination: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
     assert abs(plate_err) < 0.005 and rms <= 0.03e-3 and kept >= 0.95
@@ -122,7 +126,7 @@ def test_heavy_noise_degrades_gracefully():
     rms, kept = scores(res, truths)
     print(f"heavy noise: rms {rms * 1e3:.4f} mm, plate {plate_err * 100:+.3f} %, kept {kept:.3f}")
     # ~6x the sensor noise: still far inside the paper's +-0.3 mm, nothing unwrapped wrongly
-    assert rms <= 0.08e-3 and abs(plate_err) < 0.01 and kept >= 0.9
+    assert rms <= 0.05e-3 and abs(plate_err) < 0.01 and kept >= 0.9
     assert np.nanmax(np.abs(res.movie.thickness - np.stack([t.thickness for t in truths]))) < 1e-3
 
 
@@ -174,6 +178,7 @@ def test_frame_without_mass():
     h = res.movie.thickness
     v = res.movie.fields["valid"].astype(bool)
     assert v.mean() > 0.99
+    print(f"no mass: rms {np.sqrt(np.nanmean(h[v] ** 2)) * 1e3:.4f} mm, kept {v.mean():.3f}")
     assert np.sqrt(np.nanmean(h[v] ** 2)) < 0.01e-3
     assert res.movie.fields["outline"].sum() == 0
     assert "no release detected: t = 0 at the first frame" in res.report["notes"]
