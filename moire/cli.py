@@ -344,14 +344,120 @@ def _run_batch(args: argparse.Namespace) -> int:
 
 # --- bench ------------------------------------------------------------------------
 def _add_bench(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="speed-versus-error benchmark suites")
-    p.add_argument("--quick", action="store_true", help="small sizes, few repeats")
+    p = sub.add_parser("bench", help="speed-versus-error benchmark suites (tables and plots)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, one repeat (a smoke test, not figures)")
+    p.add_argument("--suite", action="append", choices=("measurement", "simulation", "cost", "all"),
+                   help="suite to run (repeat for several; default all)")
+    p.add_argument("--repeats", type=int, default=None, help="repeats of each timing (default: per suite)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="Numba threads (default: numba's, NUMBA_NUM_THREADS); printed beside every timing")
+    p.add_argument("--cost-dx-mm", type=float, default=None,
+                   help="cell size of the cap scenes in the cost suite (default: the scenes' own, 1.5 mm)")
+    p.add_argument("--compile-time", action="store_true",
+                   help="also measure Numba compile time in a fresh interpreter with an empty cache (slow)")
+    p.add_argument("--cache", default=None, help="folder for the cap reference (default OUTPUT/cache)")
     p.add_argument("-o", "--output", default="bench_out", help="output folder")
     p.set_defaults(run=_run_bench)
 
 
 def _run_bench(args: argparse.Namespace) -> int:
-    raise InputError("moire bench is not available yet")
+    import time
+    from pathlib import Path
+
+    from moire import bench
+
+    suites = set(args.suite or ["all"])
+    if "all" in suites:
+        suites = {"measurement", "simulation", "cost"}
+    if args.repeats is not None and args.repeats < 1:
+        raise InputError(f"--repeats must be at least 1, got {args.repeats}")
+    if args.threads is not None:
+        import numba
+
+        if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
+            raise InputError(f"--threads must be in 1..{numba.config.NUMBA_NUM_THREADS}, got {args.threads}")
+        numba.set_num_threads(args.threads)
+    if args.cost_dx_mm is not None and not args.cost_dx_mm > 0:
+        raise InputError(f"--cost-dx-mm must be > 0, got {args.cost_dx_mm}")
+    out = Path(args.output)
+    if not out.parent.exists():
+        raise InputError(f"output folder's parent does not exist: {out.parent}")
+    out.mkdir(exist_ok=True)
+    t_start = time.perf_counter()
+
+    def log(msg: str) -> None:
+        print(f"moire bench [{time.perf_counter() - t_start:7.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    info = bench.thread_info()
+    log(f"threads: numba {info['numba_threads']} (NUMBA_NUM_THREADS={info['NUMBA_NUM_THREADS']}), "
+        f"scipy.fft workers {info['fft_workers']}, {info['cpu_count']} CPUs, load {info['load_average']:.1f}")
+    summary: dict = {"threads": info, "quick": bool(args.quick), "output": str(out), "tables": []}
+    first = bench.first_call_times() if suites & {"simulation", "cost"} else {}
+    summary["first_call_s"] = first
+    if args.compile_time:
+        summary["numba_compile_s"] = bench.numba_compile_times()
+        log(f"Numba compile time (fresh cache): {summary['numba_compile_s']}")
+    th = f"Numba threads {info['numba_threads']}, load average {info['load_average']:.1f} at start"
+    if "measurement" in suites:
+        rows = bench.measurement_suite(quick=args.quick, repeats=args.repeats, log=log)
+        notes = [f"scipy.fft workers {info['fft_workers']} (the pipeline uses no Numba); {th}",
+                 "RMS error over trusted pixels against the rendered truth; exact phase factor (no plate)",
+                 "Pareto front: ms per frame vs RMS error, among rows of the same read_noise trusting "
+                 ">= 90 % of the mass's pixels"]
+        bench.write_tables(rows, bench.MEASUREMENT_COLUMNS, out, "measurement", "Measurement: error vs time per frame",
+                           notes)
+        bench.plot_front(rows, out, "measurement", x="ms_per_frame", y="rms_error_mm", label="varied",
+                         xlabel="ms per frame", ylabel="RMS thickness error (mm)",
+                         title=f"fringe pipeline ({info['fft_workers']} FFT workers)")
+        summary["tables"].append("measurement")
+        summary["measurement_defaults"] = bench.defaults_on_front(
+            rows, ("period_px", "radius_fraction", "taper", "unwrap", "size_px"), "read_noise")
+    if "simulation" in suites:
+        rows = bench.simulation_suite(quick=args.quick, repeats=args.repeats, cache_dir=args.cache or out / "cache",
+                                      log=log)
+        notes = [f"{th}; Lagrangian scheme single-threaded; first call (compile/cache load) apart: {first}",
+                 "l1_rel: integral of |h - h_ref| over integral of h_ref; *_rel_err: deposit figures vs the reference",
+                 "Pareto front per case: wall time vs l1_rel"]
+        bench.write_tables(rows, bench.SIMULATION_COLUMNS, out, "simulation", "Simulation: error vs wall time", notes)
+        for k, case in enumerate(sorted({r["case"] for r in rows})):
+            sel = [dict(r, label=r["scheme"] + (f" cfl {r['cfl']:g}" if r.get("cfl") else
+                                                f" dt {r['dt_s']:g} s" if r.get("dt_s") else ""))
+                   for r in rows if r["case"] == case]
+            bench.plot_front(sel, out, f"simulation_{k + 1}", x="wall_s", y="l1_rel", label="label", title=case,
+                             xlabel=f"wall time (s), Numba threads {info['numba_threads']}",
+                             ylabel="relative L1 error of h")
+        summary["tables"].append("simulation")
+        summary["simulation_defaults"] = bench.defaults_on_front(
+            rows, ("scheme", "dx_mm", "cfl", "n_elements", "dt_s"), "case")
+    if "cost" in suites:
+        rows = bench.cost_suite(quick=args.quick, repeats=args.repeats,
+                                dx_m=None if args.cost_dx_mm is None else args.cost_dx_mm * 1e-3, log=log)
+        notes = [f"{th}; Lagrangian scheme single-threaded; first call (compile/cache load) apart: {first}",
+                 "vs_plain: wall time of the plain run (whole grid, no stop at rest) over the row's"]
+        bench.write_tables(rows, bench.COST_COLUMNS, out, "cost", "Cost: model only what a scene needs", notes)
+        summary["tables"].append("cost")
+    import json
+
+    for key in ("measurement_defaults", "simulation_defaults"):
+        for d in summary.get(key, []):
+            log(f"default {d['settings']} ({d['group']}): {'on' if d['on_front'] else 'NOT on'} the Pareto front"
+                + ("" if d["on_front"] else f"; beaten by {d['beaten_by']}"))
+    import math
+
+    def clean(v):  # NaN (e.g. no deposit) -> null, numpy scalars -> Python
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if hasattr(v, "item") and not isinstance(v, (str, bytes)):
+            v = v.item()
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    summary = clean(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    log(f"done: tables in {out}")
+    _print_json(summary)
+    return EXIT_OK
 
 
 # ----------------------------------------------------------------------------------

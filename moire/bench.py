@@ -1,0 +1,882 @@
+"""Benchmark suites behind ``moire bench``: error against cost, and what the active region buys.
+
+Each suite runs a grid of settings and returns rows (plain dicts: one row per
+setting, settings and measured figures side by side), so that the command line
+only writes them out. Imported only by :mod:`moire.cli`; it may import the
+whole project (``sim``, ``compare``), unlike the library modules.
+
+Suites
+------
+* :func:`measurement_suite` - the fringe pipeline (:func:`moire.pipeline.process`)
+  on synthetic movies with known truth (:mod:`moire.synth`): RMS thickness
+  error over the trusted pixels against milliseconds per frame, one factor at
+  a time around the defaults (fringe period, band-pass radius and taper,
+  unwrapping strategy, sensor noise, image size). The calibration is the
+  renderer's exact phase factor, so only the fringe analysis is measured.
+* :func:`simulation_suite` - the simulator against the analytic dam break of
+  Mangeney, Heinrich & Roche (2000) (Coulomb friction, 30 deg) and against a
+  fine-grid Godunov reference of the paper's medium cap: relative L1 error of
+  the thickness and the deposit figures (L, W, maximum thickness) against
+  wall time, over dx (elements for the Lagrangian scheme) and the CFL number
+  (the time step for the Lagrangian scheme).
+* :func:`cost_suite` - the paper's scenes run with the active region on and
+  off, with each scheme, and with and without ``stop_at_rest``.
+
+Timings are medians over repeats (the count is a column), taken after a
+warm-up run so that Numba compilation is not in them; the thread counts
+(``numba.get_num_threads()``, scipy.fft workers) are columns beside every
+timing; :func:`numba_compile_times` measures compilation apart, in a fresh
+interpreter with an empty Numba cache.
+
+:func:`pareto_front` marks the settings no other setting beats on both cost
+and error; ``is_default`` marks the settings a user gets without asking.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from moire.movie import InputError
+
+__all__ = [
+    "ROOT",
+    "thread_info",
+    "pareto_front",
+    "mark_front",
+    "mangeney_dam_break",
+    "measurement_case",
+    "measure_settings",
+    "measurement_suite",
+    "dam_break_godunov",
+    "dam_break_lagrange",
+    "cap_reference",
+    "simulation_suite",
+    "cost_suite",
+    "numba_compile_times",
+    "first_call_times",
+    "defaults_on_front",
+    "write_tables",
+    "plot_front",
+    "MEASUREMENT_DEFAULTS",
+    "MEASUREMENT_COLUMNS",
+    "SIMULATION_COLUMNS",
+    "COST_COLUMNS",
+]
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+
+#: What ``moire process`` does without options (ProcessOptions defaults) on the
+#: renderer's default set-up (10 px fringes, 8-bit camera with its default noise).
+MEASUREMENT_DEFAULTS = {"period_px": 10.0, "radius_fraction": 0.5, "taper": 0.5, "unwrap": "temporal",
+                        "read_noise": 0.006, "size_px": 512}
+
+MEASUREMENT_COLUMNS = ["varied", "period_px", "radius_fraction", "taper", "unwrap", "read_noise", "size_px",
+                       "n_frames", "ms_per_frame", "setup_ms", "rms_error_mm", "max_error_mm", "kept_fraction",
+                       "mass_kept_fraction", "eligible", "fallback_frames", "repeats", "fft_workers", "is_default", "pareto"]
+SIMULATION_COLUMNS = ["case", "scheme", "dx_mm", "cfl", "n_elements", "dt_s", "wall_s", "repeats", "n_steps",
+                      "cell_updates", "l1_rel", "L_rel_err", "W_rel_err", "hmax_rel_err", "threads", "is_default",
+                      "pareto", "note"]
+COST_COLUMNS = ["scene", "dx_mm", "scheme", "active_region", "stop_at_rest", "wall_s", "repeats", "n_steps",
+                "cell_updates", "t_simulated_s", "time_to_rest_s", "frames", "threads", "vs_plain"]
+
+
+# ----------------------------------------------------------------------------- helpers
+def thread_info() -> dict:
+    """Thread counts and machine load, to print beside every timing.
+
+    Returns
+    -------
+    dict
+        ``numba_threads`` (``numba.get_num_threads()``), ``NUMBA_NUM_THREADS``
+        (the environment variable, or None), ``cpu_count``, ``load_average``
+        (1 minute), ``fft_workers`` (scipy.fft threads of the pipeline: all CPUs).
+    """
+    import numba
+
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # pragma: no cover - not on every platform
+        load = float("nan")
+    return {"numba_threads": int(numba.get_num_threads()), "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS"),
+            "cpu_count": os.cpu_count() or 1, "load_average": float(load), "fft_workers": os.cpu_count() or 1}
+
+
+def _median_run(fn: Callable[[], dict], repeats: int) -> tuple[float, dict]:
+    """Median wall time (s) of ``fn()`` over ``repeats`` calls, and the first call's result."""
+    walls, first = [], None
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+        if first is None:
+            first = out
+    return statistics.median(walls), first
+
+
+def pareto_front(cost: Sequence[float], error: Sequence[float]) -> np.ndarray:
+    """Points that no other point beats on both cost and error (both minimised).
+
+    Point i is on the front when it is finite and no point j has
+    ``cost_j <= cost_i`` and ``error_j <= error_i`` with one of them strict.
+    Equal points are all on the front.
+
+    Parameters
+    ----------
+    cost, error : sequences of float
+        E.g. wall time (s) and error; NaN or inf never lies on the front.
+
+    Returns
+    -------
+    ndarray of bool
+    """
+    c = np.asarray(cost, dtype=np.float64)
+    e = np.asarray(error, dtype=np.float64)
+    if c.shape != e.shape:
+        raise ValueError("cost and error must have the same length")
+    ok = np.isfinite(c) & np.isfinite(e)
+    front = np.zeros(c.shape, dtype=bool)
+    for i in np.flatnonzero(ok):
+        dominated = ok & (c <= c[i]) & (e <= e[i]) & ((c < c[i]) | (e < e[i]))
+        front[i] = not dominated.any()
+    return front
+
+
+def mark_front(rows: list[dict], cost: str, error: str, group: Sequence[str] = (), eligible: str | None = None,
+               key: str = "pareto") -> list[dict]:
+    """Set ``row[key]`` to whether each row lies on the Pareto front of its group (in place).
+
+    Parameters
+    ----------
+    rows : list of dict
+    cost, error : str
+        Column names of the two minimised figures.
+    group : column names
+        Rows compete only with rows that share these values.
+    eligible : str, optional
+        Column holding a bool: ineligible rows (e.g. that trust too few
+        pixels) are never on the front.
+    """
+    groups: dict[tuple, list[int]] = {}
+    for i, r in enumerate(rows):
+        groups.setdefault(tuple(r.get(g) for g in group), []).append(i)
+    for idx in groups.values():
+        c = [float(rows[i].get(cost, np.nan)) if rows[i].get(cost) is not None else np.nan for i in idx]
+        e = [float(rows[i].get(error, np.nan)) if rows[i].get(error) is not None else np.nan for i in idx]
+        if eligible is not None:
+            e = [v if rows[i].get(eligible, True) else np.nan for v, i in zip(e, idx)]
+        f = pareto_front(c, e)
+        for i, on in zip(idx, f):
+            rows[i][key] = bool(on)
+    return rows
+
+
+def mangeney_dam_break(x: np.ndarray, t: float, h0: float, theta_rad: float, delta_rad: float,
+                       K: float = 1.0, g: float = 9.81) -> np.ndarray:
+    """Thickness of the dam break on an incline with Coulomb friction (Mangeney et al. 2000).
+
+    An infinitely long reservoir of thickness ``h0`` behind a gate at x = 0,
+    released at t = 0 on a plane inclined at ``theta`` with friction angle
+    ``delta``. With ``k = K g cos(theta)``, ``c0 = sqrt(k h0)`` and the
+    acceleration ``m = g cos(theta) (tan(theta) - tan(delta))``, in the frame
+    sliding with ``x = m t^2 / 2``: ``h = h0`` behind ``-c0 t``,
+    ``h = (2 c0 - xi / t)^2 / (9 k)`` up to the front at ``2 c0 t``, 0 beyond.
+
+    Parameters
+    ----------
+    x : ndarray
+        Positions, m (gate at 0).
+    t : float
+        Time, s (> 0).
+    h0 : float
+        Reservoir thickness, m.
+    theta_rad, delta_rad : float
+        Inclination and Coulomb friction angle, rad.
+    K : float
+        Earth-pressure coefficient of eq. 3.2.
+    g : float
+        Gravity, m/s^2.
+
+    Returns
+    -------
+    ndarray
+        Thickness, m.
+    """
+    k = K * g * math.cos(theta_rad)
+    m = g * math.cos(theta_rad) * (math.tan(theta_rad) - math.tan(delta_rad))
+    c0 = math.sqrt(k * h0)
+    xi = np.asarray(x, dtype=np.float64) - 0.5 * m * t * t
+    return np.where(xi < -c0 * t, h0, np.where(xi > 2 * c0 * t, 0.0, (2 * c0 - xi / t) ** 2 / (9 * k)))
+
+
+# ----------------------------------------------------------------------------- measurement
+class _ErrorSink:
+    """Writer stand-in for :func:`moire.pipeline.process`: error statistics and frame times."""
+
+    def __init__(self, truth: Sequence[np.ndarray], contour_m: float = 0.5e-3):
+        self.truth = truth
+        self.contour = contour_m
+        self.i = 0
+        self.se = 0.0
+        self.n = 0
+        self.max_err = 0.0
+        self.kept = 0
+        self.total = 0
+        self.mass_kept = 0
+        self.mass_total = 0
+        self.stamps: list[float] = []
+
+    def append(self, t, h, valid, outline):
+        self.stamps.append(time.perf_counter())
+        v = np.asarray(valid).astype(bool)
+        tr = self.truth[self.i]
+        e = (np.asarray(h, dtype=np.float64) - tr)[v]
+        self.se += float(np.sum(e * e))
+        self.n += e.size
+        if e.size:
+            self.max_err = max(self.max_err, float(np.max(np.abs(e))))
+        self.kept += int(v.sum())
+        self.total += v.size
+        mass = tr > self.contour
+        self.mass_kept += int((v & mass).sum())
+        self.mass_total += int(mass.sum())
+        self.i += 1
+
+    def set_attrs(self, **kw):
+        pass
+
+
+def measurement_case(size_px: int, period_px: float, read_noise: float, n_frames: int, seed: int = 1,
+                     bits: int = 8) -> dict:
+    """A synthetic movie of the paper-like spreading release, with its truth.
+
+    The field of view is the same at every size (205 mm across): the pixel
+    shrinks as the image grows, the period stays ``period_px`` pixels. Shot
+    noise equals read noise (relative to full scale). The frames are a late
+    stretch of the spreading (tau from 0.75 to 1), the steps a 25 fps movie sees.
+
+    Returns
+    -------
+    dict
+        ``reference`` (image), ``frames`` (list of images), ``truth`` (list of
+        h, m), ``geometry`` (:class:`moire.synth.FringeGeometry`), ``calibration``
+        (exact :class:`moire.calibrate.PlateCalibration`), ``carrier``.
+    """
+    from moire import synth
+    from moire.calibrate import PlateCalibration
+    from moire.fringe import detect_carrier
+
+    n = int(size_px)
+    pix = 0.8e-3 * 256 / n
+    g = synth.FringeGeometry(period_px=float(period_px), pixel_size_m=pix)
+    cam = synth.CameraModel(read_noise=float(read_noise), shot_noise=float(read_noise), bits=bits,
+                            blur_px=min(0.7, 0.15 * float(period_px)))
+    x = (np.arange(n) - 80 * n / 256) * pix
+    y = (np.arange(n) - n / 2) * pix
+    ref = synth.render(None, g, cam, shape=(n, n), seed=seed)
+    taus = np.linspace(0.75, 1.0, n_frames)
+    frames = [synth.render(synth.spreading_release(x, y, t), g, cam, seed=seed, frame_seed=10 + i, shadows=False)
+              for i, t in enumerate(taus)]
+    car = detect_carrier(ref.image)
+    cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(),
+                           carrier=car)
+    return {"reference": ref.image, "frames": [f.image for f in frames], "truth": [f.thickness for f in frames],
+            "geometry": g, "calibration": cal, "carrier": car}
+
+
+def measure_settings(case: dict, *, radius_fraction: float = 0.5, taper: float = 0.5, unwrap: str = "temporal",
+                     repeats: int = 3) -> dict:
+    """Process a :func:`measurement_case` movie; error and time per frame.
+
+    The time per frame is the median interval between consecutive frames
+    handed to the writer (the planning of the demodulator and the reference's
+    spectrum, done once per movie, is ``setup_ms`` apart), then the median
+    over repeats.
+
+    Returns
+    -------
+    dict
+        ``ms_per_frame``, ``setup_ms``, ``rms_error_mm``, ``max_error_mm``
+        (over trusted pixels), ``kept_fraction`` (trusted / all pixels),
+        ``mass_kept_fraction`` (trusted among pixels with h > 0.5 mm),
+        ``fallback_frames`` (frames that needed spatial unwrapping), ``repeats``.
+    """
+    from moire.pipeline import ProcessOptions, process
+
+    g = case["geometry"]
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, origin_px=(0.0, 0.0), release_frame=0,
+                          radius_fraction=radius_fraction, taper=taper, unwrap=unwrap, workers=-1, prefetch=0)
+    per, setup, first = [], [], None
+    for _ in range(max(1, repeats)):
+        sink = _ErrorSink(case["truth"])
+        t0 = time.perf_counter()
+        rep = process(case["frames"], case["reference"], case["calibration"], opts, carrier=case["carrier"],
+                      progress=False, writer=sink)
+        st = np.array(sink.stamps)
+        setup.append(st[0] - t0 if st.size else np.nan)
+        per.append(float(np.median(np.diff(st))) if st.size > 1 else float(st[0] - t0))
+        if first is None:
+            first = (sink, rep)
+    sink, rep = first
+    return {"ms_per_frame": 1e3 * statistics.median(per), "setup_ms": 1e3 * statistics.median(setup),
+            "rms_error_mm": 1e3 * math.sqrt(sink.se / sink.n) if sink.n else float("nan"),
+            "max_error_mm": 1e3 * sink.max_err if sink.n else float("nan"),
+            "kept_fraction": sink.kept / max(sink.total, 1),
+            "mass_kept_fraction": sink.mass_kept / max(sink.mass_total, 1),
+            "fallback_frames": len(rep.report["temporal_fallback_frames"]), "repeats": max(1, repeats)}
+
+
+def _measurement_grid(quick: bool) -> tuple[dict, list[tuple[str, dict]]]:
+    base = dict(MEASUREMENT_DEFAULTS)
+    if quick:
+        base["size_px"] = 128
+        grid = [("default", {}), ("period_px", {"period_px": 6.0}), ("radius_fraction", {"radius_fraction": 0.3}),
+                ("taper", {"taper": 1.0}), ("unwrap", {"unwrap": "spatial"}), ("read_noise", {"read_noise": 0.02})]
+        return base, grid
+    grid = [("default", {})]
+    grid += [("period_px", {"period_px": p}) for p in (4.0, 6.0, 8.0, 16.0)]
+    grid += [("filter", {"radius_fraction": r, "taper": t}) for r in (0.3, 0.4, 0.5, 0.6)
+             for t in (0.0, 0.25, 0.5, 1.0) if not (r == 0.5 and t == 0.5)]
+    grid += [("unwrap", {"unwrap": "spatial"})]
+    grid += [("read_noise", {"read_noise": s}) for s in (0.003, 0.012, 0.024)]
+    grid += [("size_px", {"size_px": n}) for n in (256, 1024)]
+    return base, grid
+
+
+def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames: int | None = None,
+                      log: Callable[[str], None] | None = None) -> list[dict]:
+    """Error against ms per frame of the fringe pipeline, one factor at a time around the defaults.
+
+    Rows compete on the Pareto front (ms per frame, RMS error) with the rows
+    of the same noise level (noise is the camera's, not a setting), and only
+    when they trust at least 90 % of the mass's pixels (an error over a few
+    trusted pixels is no accuracy).
+
+    Parameters
+    ----------
+    quick : bool
+        128 px images, 3 frames, one repeat, six settings.
+    repeats, n_frames : int, optional
+        Override the repeats (default 3) and frames per movie (default 6).
+    log : callable(str), optional
+        Progress messages.
+
+    Returns
+    -------
+    list of dict (columns :data:`MEASUREMENT_COLUMNS`)
+    """
+    base, grid = _measurement_grid(quick)
+    reps = repeats or (1 if quick else 3)
+    nf = n_frames or (3 if quick else 6)
+    info = thread_info()
+    cases: dict[tuple, dict] = {}
+    rows = []
+    for varied, change in grid:
+        s = {**base, **change}
+        key = (s["size_px"], s["period_px"], s["read_noise"])
+        if key not in cases:
+            cases.clear()  # one movie in memory at a time (1024 px movies are large)
+            cases[key] = measurement_case(s["size_px"], s["period_px"], s["read_noise"], nf)
+        r = measure_settings(cases[key], radius_fraction=s["radius_fraction"], taper=s["taper"], unwrap=s["unwrap"],
+                             repeats=reps)
+        row = {"varied": varied, **s, "n_frames": nf, **r, "fft_workers": info["fft_workers"],
+               "is_default": s == base, "eligible": r["mass_kept_fraction"] >= 0.9}
+        rows.append(row)
+        if log:
+            log(f"measurement {varied}: {row['ms_per_frame']:.1f} ms/frame, RMS {row['rms_error_mm']:.4f} mm, "
+                f"mass kept {row['mass_kept_fraction']:.3f}")
+    mark_front(rows, "ms_per_frame", "rms_error_mm", group=("read_noise",), eligible="eligible")
+    return rows
+
+
+# ----------------------------------------------------------------------------- simulation
+class _Null:
+    """Writer that drops frames (the run's own cost of making them is still paid)."""
+
+    frames = 0
+
+    def append(self, *a, **k):
+        self.frames += 1
+
+
+def _strip_scene(dx: float, cfl: float, h0: float = 0.02, length: float = 0.5, t_end: float = 0.3):
+    from sim.scene import scene_from_dict
+
+    # one row across: the open (zero-gradient) side boundaries make it exactly 1-D
+    return scene_from_dict({
+        "plane": {"angle_deg": 30.0, "x_min_m": -0.6, "x_max_m": 0.6, "y_min_m": -dx / 2, "y_max_m": dx / 2},
+        "material": {"friction": "coulomb", "coulomb_deg": 21.0},
+        "release": {"shape": "box", "length_m": length, "thickness_m": h0},
+        "numerics": {"scheme": "godunov", "dx_m": dx, "cfl": cfl, "t_end_s": t_end, "output_every_s": t_end,
+                     "stop_at_rest": False}})
+
+
+_DAM = {"h0": 0.02, "theta": math.radians(30.0), "delta": math.radians(21.0), "t": 0.3, "window_m": -0.25}
+
+
+def _dam_error(x: np.ndarray, h: np.ndarray) -> float:
+    ha = mangeney_dam_break(x, _DAM["t"], _DAM["h0"], _DAM["theta"], _DAM["delta"])
+    # the rear of the 0.5 m reservoir has not reached x > -0.25 m at t = 0.3 s
+    w = x > _DAM["window_m"]
+    return float(np.abs(h - ha)[w].sum() / ha[w].sum())
+
+
+def dam_break_godunov(dx: float, cfl: float, repeats: int = 3) -> dict:
+    """Godunov on the 1-D Mangeney dam break: relative L1 error at t = 0.3 s and wall time."""
+    from sim.run import simulate_godunov
+
+    scene = _strip_scene(dx, cfl)
+    wall, out = _median_run(lambda: simulate_godunov(scene, writer=_Null()), repeats)
+    return {"wall_s": wall, "repeats": repeats, "n_steps": out["n_steps"], "cell_updates": out["cell_updates"],
+            "l1_rel": _dam_error(out["x"], out["h"][0])}
+
+
+def dam_break_lagrange(n_elements: int, dt: float, repeats: int = 3, out_dx: float = 1e-3) -> dict:
+    """The Lagrangian scheme on the same dam break (n elements along x, 2 across, sides symmetric).
+
+    The error is measured on the thickness rasterised onto a ``out_dx`` grid (what a run writes).
+    """
+    from sim import lagrange as lg
+    from sim.friction import Material, friction_params
+
+    fric = friction_params(Material(friction="coulomb", coulomb_deg=21.0))
+    x = np.arange(-0.6 + out_dx / 2, 0.6, out_dx)
+    y = np.array([-out_dx / 2, out_dx / 2])  # two square cells across a 2 mm wide strip
+    xn0, yn0 = lg.mesh_rectangle(-0.5, 0.0, -out_dx, out_dx, n_elements, 2)
+    mesh = lg.LagrangeMesh(xn0, yn0, _DAM["h0"] * lg.element_areas(xn0, yn0), (False, False, True, True))
+
+    def run():
+        r = lg.run_mesh(mesh, angle_rad=_DAM["theta"], K=1.0, fric=fric, dt=dt, t_end=_DAM["t"],
+                        stop_at_rest=False)
+        h, _, _ = lg.rasterise(r["xn"], r["yn"], r["un"], r["vn"], r["volume"], x, y, mesh.symmetric)
+        return {"h": h, "steps": r["steps"]}
+
+    wall, out = _median_run(run, repeats)
+    return {"wall_s": wall, "repeats": repeats, "n_steps": out["steps"], "cell_updates": None,
+            "l1_rel": _dam_error(x, out["h"].mean(axis=0))}
+
+
+def _cap_scene(quick: bool, overrides: Sequence[str] = ()):
+    from sim.scene import load_scene
+
+    if quick:
+        # the small cap on a smaller plane, compared 0.5 s after release (still moving)
+        base = ["release.preset=small", "plane.x_min_m=-0.06", "plane.x_max_m=0.3", "plane.y_min_m=-0.09",
+                "plane.y_max_m=0.09", "numerics.t_end_s=0.5"]
+    else:
+        base = []
+    return load_scene(SCENES / "medium_cap_23deg.toml", [*base, "numerics.output_every_s=0.5", *overrides])
+
+
+def _run_scene(scene, active: bool = True) -> dict:
+    """Run a scene with the scheme it names; final state and counters."""
+    from sim.run import simulate, simulate_godunov
+
+    if scene.numerics.scheme == "godunov":
+        w = _Null()
+        out = simulate_godunov(scene, writer=w, active=active)
+        return {"h": out["h"], "x": out["x"], "y": out["y"], "n_steps": out["n_steps"],
+                "cell_updates": out["cell_updates"], "time_to_rest_s": out["time_to_rest_s"], "t_s": out["t_s"],
+                "frames": w.frames}
+    w = _Null()
+    res = simulate(scene, writer=w)
+    return {"h": res.final_h, "x": res.x, "y": res.y, "n_steps": res.figures.get("n_steps"), "cell_updates": None,
+            "time_to_rest_s": res.figures.get("time_to_rest_s"), "t_s": res.figures.get("t_end_s"),
+            "frames": w.frames}
+
+
+def cap_reference(quick: bool = False, cache_dir: str | os.PathLike | None = None,
+                  log: Callable[[str], None] | None = None) -> dict:
+    """Fine-grid Godunov reference of the medium cap (1 mm, CFL 0.45; quick: the small cap at 3 mm, 0.5 s).
+
+    Cached as ``cache_dir/cap_reference_*.npz`` (keyed by the settings) since it is the dearest run.
+
+    Returns
+    -------
+    dict
+        ``h``, ``x``, ``y``, ``figures`` (deposit figures), ``dx_m``, ``wall_s``, ``threads``.
+    """
+    import json
+
+    from moire.movie import deposit_figures
+
+    dx = 3e-3 if quick else 1e-3
+    key = f"cap_reference_{'quick' if quick else 'medium'}_godunov_dx{dx * 1e3:g}mm_cfl0.45.npz"
+    path = Path(cache_dir) / key if cache_dir is not None else None
+    if path is not None and path.exists():
+        z = np.load(path)
+        return {"h": z["h"], "x": z["x"], "y": z["y"], "figures": json.loads(str(z["figures"])), "dx_m": dx,
+                "wall_s": float(z["wall_s"]), "threads": int(z["threads"]), "cached": True}
+    scene = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", "numerics.cfl=0.45"])
+    if log:
+        log(f"simulation: computing the cap reference (Godunov, dx = {dx * 1e3:g} mm); cached in {cache_dir}")
+    t0 = time.perf_counter()
+    out = _run_scene(scene)
+    wall = time.perf_counter() - t0
+    fig = deposit_figures(out["h"], out["x"], out["y"], time_to_rest_s=out["time_to_rest_s"])
+    import numba
+
+    ref = {"h": out["h"], "x": out["x"], "y": out["y"], "figures": fig, "dx_m": dx, "wall_s": wall,
+           "threads": numba.get_num_threads(), "cached": False}
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, h=ref["h"], x=ref["x"], y=ref["y"], figures=json.dumps(fig, default=float), wall_s=wall,
+                 threads=ref["threads"])
+        os.replace(tmp, path)
+    return ref
+
+
+def _cap_errors(out: dict, ref: dict) -> dict:
+    from scipy.interpolate import RegularGridInterpolator
+
+    from moire.movie import deposit_figures
+
+    fig = deposit_figures(out["h"], out["x"], out["y"])
+    interp = RegularGridInterpolator((out["y"], out["x"]), out["h"], bounds_error=False, fill_value=0.0)
+    Y, X = np.meshgrid(ref["y"], ref["x"], indexing="ij")
+    h = interp(np.stack([Y, X], axis=-1))
+    l1 = float(np.abs(h - ref["h"]).sum() / ref["h"].sum())
+    rf = ref["figures"]
+
+    def rel(k):
+        return abs(fig[k] - rf[k]) / rf[k] if rf.get(k) else float("nan")
+
+    return {"l1_rel": l1, "L_rel_err": rel("deposit_length_m"), "W_rel_err": rel("deposit_width_m"),
+            "hmax_rel_err": rel("max_thickness_m")}
+
+
+def _simulation_grid(quick: bool):
+    if quick:
+        dam_g = [(dx, c) for dx in (6e-3, 3e-3) for c in (0.45, 0.9)]
+        dam_l = [(n, 5e-4) for n in (25, 50)]
+        cap_g = [(6e-3, c) for c in (0.45, 0.9)]
+        cap_l = [(n, 5e-4) for n in (10, 16)]
+    else:
+        dam_g = [(dx, c) for dx in (6e-3, 3e-3, 1.5e-3, 0.75e-3) for c in (0.2, 0.45, 0.9)]
+        dam_l = [(n, dt) for n in (25, 50, 100, 200) for dt in (1e-3, 5e-4, 2.5e-4)]
+        cap_g = [(3e-3, c) for c in (0.2, 0.45, 0.9)] + [(2e-3, c) for c in (0.45, 0.9)] + \
+                [(1.5e-3, c) for c in (0.45, 0.9)]
+        cap_l = [(n, dt) for n in (15, 25, 35, 50) for dt in (1e-3, 5e-4)]
+    return dam_g, dam_l, cap_g, cap_l
+
+
+def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir: str | os.PathLike | None = None,
+                     log: Callable[[str], None] | None = None) -> list[dict]:
+    """Error against wall time of both schemes: the analytic dam break and the medium cap.
+
+    The Pareto front (wall time, ``l1_rel``) is marked per case. Defaults
+    (``sim.scene.Numerics``): Godunov dx = 1.5 mm with CFL 0.45, and the
+    Lagrangian scheme with 35 elements per side and dt = 5e-4 s (what
+    ``scheme = "auto"`` runs for a release on an empty plane).
+
+    Parameters
+    ----------
+    quick : bool
+        Coarse grids, the small cap 1 s after release against a 3 mm reference.
+    repeats : int, optional
+        Repeats of each timed run (default 3 for the dam break, 1 for the cap; quick 1).
+    cache_dir : path, optional
+        Where the cap reference is cached.
+
+    Returns
+    -------
+    list of dict (columns :data:`SIMULATION_COLUMNS`)
+    """
+    from sim.scene import Numerics
+
+    import numba
+
+    d = Numerics()
+    th = numba.get_num_threads()
+    dam_g, dam_l, cap_g, cap_l = _simulation_grid(quick)
+    rep_dam = repeats or (1 if quick else 3)
+    rep_cap = repeats or 1
+    rows = []
+    # warm-up (compilation and cache loading stay out of the timings)
+    dam_break_godunov(6e-3, 0.45, repeats=1)
+    dam_break_lagrange(10, 5e-4, repeats=1)
+    for dx, c in dam_g:
+        r = dam_break_godunov(dx, c, rep_dam)
+        rows.append({"case": "dam break (Mangeney, 30 deg, 0.3 s)", "scheme": "godunov-1", "dx_mm": dx * 1e3,
+                     "cfl": c, **r, "threads": th, "is_default": dx == d.dx_m and c == d.cfl})
+        if log:
+            log(f"dam break godunov dx {dx * 1e3:g} mm cfl {c}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
+    for n, dt in dam_l:
+        r = dam_break_lagrange(n, dt, rep_dam)
+        rows.append({"case": "dam break (Mangeney, 30 deg, 0.3 s)", "scheme": "lagrange", "n_elements": n,
+                     "dt_s": dt, **r, "threads": 1, "is_default": False,
+                     "note": "n elements along x, 2 across; default mesh is 35 x 35 (2-D)"})
+        if log:
+            log(f"dam break lagrange n {n} dt {dt:g}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
+    ref = cap_reference(quick, cache_dir, log)
+    case = ("small cap, 23 deg, state at 0.5 s" if quick else "medium cap, 23 deg, deposit") + \
+        f" vs Godunov {ref['dx_m'] * 1e3:g} mm"
+    for dx, c in cap_g:
+        sc = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", f"numerics.cfl={c}"])
+        wall, out = _median_run(lambda: _run_scene(sc), rep_cap)
+        rows.append({"case": case, "scheme": "godunov-1", "dx_mm": dx * 1e3, "cfl": c, "wall_s": wall,
+                     "repeats": rep_cap, "n_steps": out["n_steps"], "cell_updates": out["cell_updates"],
+                     **_cap_errors(out, ref), "threads": th, "is_default": dx == d.dx_m and c == d.cfl})
+        if log:
+            log(f"cap godunov dx {dx * 1e3:g} mm cfl {c}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
+    out_dx = 3e-3 if quick else 1.5e-3
+    for n, dt in cap_l:
+        sc = _cap_scene(quick, ["numerics.scheme=lagrange", f"numerics.n_elements={n}",
+                                f"numerics.lagrange_dt_s={dt}", f"numerics.dx_m={out_dx}"])
+        row = {"case": case, "scheme": "lagrange", "n_elements": n, "dt_s": dt, "dx_mm": out_dx * 1e3,
+               "threads": 1, "is_default": n == d.n_elements and dt == d.lagrange_dt_s}
+        try:
+            wall, out = _median_run(lambda: _run_scene(sc), rep_cap)
+        except InputError as exc:  # a step above the mesh's stability bound: not a setting one can run
+            rows.append({**row, "note": f"refused: {exc}"})
+            continue
+        rows.append({**row, "wall_s": wall, "repeats": rep_cap, "n_steps": out["n_steps"], **_cap_errors(out, ref),
+                     "note": f"output grid {out_dx * 1e3:g} mm"})
+        if log:
+            log(f"cap lagrange n {n} dt {dt:g}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
+    mark_front(rows, "wall_s", "l1_rel", group=("case",))
+    return rows
+
+
+# ----------------------------------------------------------------------------- cost
+def _cost_scenes(quick: bool, dx_m: float | None):
+    from sim.scene import load_scene
+
+    if quick:
+        return [("mangeney_dam_break", load_scene(SCENES / "mangeney_dam_break.toml", ["numerics.dx_m=5e-3"])),
+                ("medium_cap_23deg", load_scene(SCENES / "medium_cap_23deg.toml",
+                                                ["numerics.dx_m=6e-3", "numerics.t_end_s=4.0",
+                                                 "numerics.n_elements=12"]))]
+    over = [f"numerics.dx_m={dx_m}"] if dx_m else []
+    return [(name, load_scene(SCENES / f"{name}.toml", over if name != "mangeney_dam_break" else []))
+            for name in ("mangeney_dam_break", "medium_cap_23deg", "small_cap_on_layer_23deg")]
+
+
+def cost_suite(quick: bool = False, repeats: int | None = None, dx_m: float | None = None,
+               log: Callable[[str], None] | None = None) -> list[dict]:
+    """Wall time of the paper's scenes: active region on/off, each scheme, stop_at_rest on/off.
+
+    ``vs_plain`` is the row's wall time divided into that of the plain run
+    of the same scene and scheme (Godunov: whole grid and no stop at rest;
+    Lagrangian: no stop at rest): how much faster modelling only what the
+    scene needs makes it. The Lagrangian scheme has no active region: its
+    elements cover only the mass by construction (``n/a``).
+
+    Parameters
+    ----------
+    quick : bool
+        Coarse grids and short runs.
+    dx_m : float, optional
+        Cell size for the cap scenes instead of their own (1.5 mm).
+    """
+    from sim.lagrange import check_lagrange_scene
+
+    import numba
+
+    th = numba.get_num_threads()
+    reps = repeats or (1 if quick else 2)
+    rows = []
+    first_call_times()  # warm-up: compilation and cache loading stay out of the timings
+    for name, scene in _cost_scenes(quick, dx_m):
+        schemes = ["godunov"]
+        try:
+            check_lagrange_scene(replace(scene, numerics=replace(scene.numerics, scheme="lagrange")))
+            schemes.append("lagrange")
+        except InputError:
+            pass
+        group = []
+        for scheme in schemes:
+            for active in ((True, False) if scheme == "godunov" else (None,)):
+                for stop in (True, False):
+                    sc = replace(scene, numerics=replace(scene.numerics, scheme=scheme, stop_at_rest=stop))
+                    wall, out = _median_run(lambda: _run_scene(sc, active=True if active is None else active), reps)
+                    row = {"scene": name, "dx_mm": scene.numerics.dx_m * 1e3, "scheme": scheme,
+                           "active_region": "n/a" if active is None else ("on" if active else "off"),
+                           "stop_at_rest": stop, "wall_s": wall, "repeats": reps, "n_steps": out["n_steps"],
+                           "cell_updates": out["cell_updates"], "t_simulated_s": out["t_s"],
+                           "time_to_rest_s": out["time_to_rest_s"], "frames": out["frames"],
+                           "threads": th if scheme == "godunov" else 1}
+                    group.append(row)
+                    rows.append(row)
+                    if log:
+                        log(f"cost {name} {scheme} active {row['active_region']} stop {stop}: {wall:.2f} s")
+        for scheme in schemes:
+            mine = [r for r in group if r["scheme"] == scheme]
+            plain = [r for r in mine if r["active_region"] in ("off", "n/a") and not r["stop_at_rest"]][0]
+            for r in mine:
+                r["vs_plain"] = plain["wall_s"] / r["wall_s"] if r["wall_s"] > 0 else float("nan")
+    return rows
+
+
+def defaults_on_front(rows: Sequence[Mapping], settings: Sequence[str], group: str) -> list[dict]:
+    """The default rows of a suite and whether each lies on its group's Pareto front.
+
+    Returns
+    -------
+    list of dict
+        ``group``, ``settings`` (the default's values of ``settings``), ``on_front``,
+        and ``beaten_by``: the front rows that are both faster and more accurate
+        (empty when on the front).
+    """
+    out = []
+    for r in rows:
+        if not r.get("is_default"):
+            continue
+        g = r.get(group)
+        same = [q for q in rows if q.get(group) == g and q.get("pareto")]
+        cost = "ms_per_frame" if "ms_per_frame" in r else "wall_s"
+        err = "rms_error_mm" if "rms_error_mm" in r else "l1_rel"
+        beaten = [{k: q.get(k) for k in (*settings, cost, err)} for q in same
+                  if q is not r and q.get(cost) is not None and r.get(cost) is not None
+                  and q[cost] <= r[cost] and q[err] <= r[err]]
+        out.append({"group": g, "settings": {k: r.get(k) for k in settings}, cost: r.get(cost), err: r.get(err),
+                    "on_front": bool(r.get("pareto")), "beaten_by": beaten})
+    return out
+
+
+# ----------------------------------------------------------------------------- compile time
+_COMPILE_SNIPPET = r"""
+import sys, time, json
+sys.path.insert(0, {root!r})
+from sim.scene import load_scene
+from sim.run import simulate
+class Null:
+    def append(self, *a, **k): pass
+out = {{}}
+for scheme in ("godunov", "lagrange"):
+    s = load_scene({scene!r}, ["numerics.dx_m=6e-3", "numerics.t_end_s=0.05", "numerics.n_elements=8",
+                               "numerics.scheme=" + scheme])
+    t = []
+    for _ in range(2):
+        t0 = time.perf_counter(); simulate(s, writer=Null()); t.append(time.perf_counter() - t0)
+    out[scheme] = t[0] - t[1]
+print(json.dumps(out))
+"""
+
+
+def numba_compile_times(timeout_s: float = 900.0) -> dict:
+    """Numba compile time of each scheme: first minus second call of a tiny run, empty cache, fresh interpreter.
+
+    Returns
+    -------
+    dict
+        ``{"godunov": s, "lagrange": s}`` (the first call of a process with a
+        warm on-disk cache only loads the cached machine code).
+    """
+    import json
+
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
+        code = _COMPILE_SNIPPET.format(root=str(ROOT), scene=str(SCENES / "medium_cap_23deg.toml"))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                           timeout=timeout_s)
+        if r.returncode != 0:
+            raise RuntimeError(f"compile-time measurement failed: {r.stderr.strip().splitlines()[-1:]}")
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def first_call_times() -> dict:
+    """First-call overhead of each scheme in this process (cache loading or compiling), s."""
+    from sim.run import simulate
+    from sim.scene import load_scene
+
+    out = {}
+    for scheme in ("godunov", "lagrange"):
+        s = load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.dx_m=6e-3", "numerics.t_end_s=0.05",
+                                                          "numerics.n_elements=8", f"numerics.scheme={scheme}"])
+        t = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            simulate(s, writer=_Null())
+            t.append(time.perf_counter() - t0)
+        out[scheme] = t[0] - t[1]
+    return out
+
+
+# ----------------------------------------------------------------------------- tables
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "yes" if v else ""
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return ""
+        if v == 0:
+            return "0"
+        a = abs(v)
+        return f"{v:.4g}" if 1e-3 <= a < 1e5 else f"{v:.3e}"
+    return str(v)
+
+
+def write_tables(rows: Sequence[Mapping], columns: Sequence[str], folder: str | os.PathLike, name: str,
+                 title: str = "", notes: Iterable[str] = ()) -> tuple[Path, Path]:
+    """Write ``folder/name.csv`` (all columns, full precision) and ``folder/name.md`` (a Markdown table).
+
+    Returns
+    -------
+    (csv_path, md_path)
+    """
+    import csv
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    csv_path, md_path = folder / f"{name}.csv", folder / f"{name}.md"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow(["" if r.get(c) is None else r.get(c) for c in columns])
+    lines = [f"## {title}", ""] if title else []
+    lines += [f"- {n}" for n in notes]
+    if notes:
+        lines.append("")
+    lines.append("| " + " | ".join(columns) + " |")
+    lines.append("|" + "---|" * len(columns))
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(c)) for c in columns) + " |")
+    md_path.write_text("\n".join(lines) + "\n")
+    return csv_path, md_path
+
+
+def plot_front(rows: Sequence[Mapping], folder: str | os.PathLike, name: str, *, x: str, y: str, label: str,
+               title: str = "", xlabel: str | None = None, ylabel: str | None = None) -> Path:
+    """PNG of error against cost, one line per ``label``, Pareto points ringed, defaults starred."""
+    from matplotlib.figure import Figure
+
+    from compare.figures import draw_speed_error
+
+    fig = Figure(figsize=(6.0, 4.2), layout="constrained")
+    ax = fig.subplots()
+    draw_speed_error(ax, rows, x=x, y=y, label=label)
+    pts = [(float(r[x]), float(r[y])) for r in rows if r.get("pareto") and r.get(x) and r.get(y)]
+    if pts:
+        pts.sort()
+        px, py = zip(*pts)
+        ax.step(px, py, where="post", color="k", linewidth=0.8, alpha=0.6, zorder=1)
+        ax.scatter(px, py, s=130, facecolors="none", edgecolors="k", linewidths=1.2, zorder=3,
+                   label="Pareto front")
+    dft = [(float(r[x]), float(r[y])) for r in rows if r.get("is_default") and r.get(x) and r.get(y)]
+    if dft:
+        dx_, dy_ = zip(*dft)
+        ax.scatter(dx_, dy_, marker="*", s=220, color="#D55E00", edgecolors="k", zorder=4, label="default")
+    ax.set_xlabel(xlabel or x)
+    ax.set_ylabel(ylabel or y)
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, frameon=False)
+    path = Path(folder) / f"{name}.png"
+    fig.savefig(path, dpi=120)
+    return path
