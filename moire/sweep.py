@@ -787,17 +787,23 @@ def open_engine(
                 client = Client(scheduler_file=str(scheduler_file), timeout=f"{timeout_s}s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"cannot reach the Dask scheduler at {target}: {_one_line(exc)}") from None
-        if n_workers:  # wait (briefly) for the workers a job system is still starting
-            try:
-                client.wait_for_workers(n_workers, timeout=timeout_s)
-            except TimeoutError:
-                pass
-        return DaskEngine(client, None, f"scheduler {client.scheduler.address}")
+        # wait (up to timeout_s) for the workers a job system may still be starting: for the
+        # number asked for, or at least one, without which every case would wait forever
+        try:
+            client.wait_for_workers(n_workers or 1, timeout=timeout_s)
+        except TimeoutError:
+            if not client.scheduler_info(n_workers=-1)["workers"]:
+                client.close()
+                raise InputError(f"no Dask worker joined the scheduler at {target} within {timeout_s:g} s "
+                                 f"(start dask-worker, or raise --timeout-s)") from None
+        return DaskEngine(client, None, f"scheduler {client.scheduler.address}, "
+                                        f"{len(client.scheduler_info(n_workers=-1)['workers'])} worker(s)")
 
     from distributed import LocalCluster
 
     n = n_workers or machine_cores()
-    kw = dict(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    # dashboard on a free port: a fixed 8787 clashes with other clusters on a shared machine
+    kw = dict(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
               silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
     kw.update(local_kwargs or {})
     cluster = LocalCluster(**kw)

@@ -382,3 +382,15 @@ def test_cases_are_scored_against_their_experiment(tmp_path, capsys):
     assert other["score.deposit_jaccard"] < 1.0 and other["score.profile_rmse_m"] > 1e-5
     doc = json.loads((out / "results.json").read_text())
     assert doc["rows"][1]["scores"]["deposit"]["experiment"]["runout_m"] == pytest.approx(same["runout_m"])
+
+
+def test_a_scheduler_without_workers_is_bad_input(tmp_path, capsys):
+    from distributed import LocalCluster
+
+    path = write_sweep(tmp_path, VARY_2x2)
+    with LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=":0",
+                      silence_logs=40) as empty:
+        rc, _, err = run_cli([path, "--scheduler", empty.scheduler_address, "--timeout-s", "1",
+                              "-o", tmp_path / "out"], capsys)
+    assert rc == 2 and "no Dask worker joined the scheduler" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
