@@ -132,6 +132,15 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
         tol = 0.5 * num.dx_m
         if (x0 <= p.x_min_m + tol and x1 >= p.x_max_m - tol) or (y0 <= p.y_min_m + tol and y1 >= p.y_max_m - tol):
             return "godunov", "auto: the file release covers the domain from edge to edge"
+    if _lagrange_available():
+        # whatever else the element scheme refuses (alpha != 1, periodic boundaries the mass
+        # would wrap through, a file release touching an edge) goes to the finite-volume scheme
+        from sim.lagrange import check_lagrange_scene
+
+        try:
+            check_lagrange_scene(scene)
+        except InputError as exc:
+            return "godunov", f"auto: not for the Lagrangian scheme: {exc}"
     return "lagrange", "auto: a release on an empty plane; the Lagrangian element scheme (the paper's appendix A)"
 
 
