@@ -394,3 +394,9 @@ def test_a_scheduler_without_workers_is_bad_input(tmp_path, capsys):
                               "-o", tmp_path / "out"], capsys)
     assert rc == 2 and "no Dask worker joined the scheduler" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name, n_cases", [("fig7.toml", 21), ("sensitivity.toml", 16), ("grid_convergence.toml", 4)])
+def test_shipped_example_sweeps_validate(name, n_cases):
+    s = sw.load_sweep(Path(__file__).resolve().parents[1] / "sweeps" / name)
+    assert len(s.cases) == n_cases and len({c.name for c in s.cases}) == n_cases
