@@ -328,3 +328,19 @@ def test_file_release_covering_the_domain_is_refused(tmp_path):
     mesh = lg.build_mesh(scene)
     v_grid = np.maximum(4e-3 - 8.0 * r2, 0.0).sum() * 1e-6
     assert mesh.volume.sum() == pytest.approx(v_grid, rel=0.03)
+
+
+def test_auto_runs_the_element_scheme_on_an_empty_plane_and_routes_its_refusals_to_godunov():
+    from sim.run import choose_scheme, simulate
+
+    base = {"numerics": {"dx_m": 3e-3, "n_elements": 12, "output_every_s": 1.0}}
+    res = simulate(scene_from_dict(base))
+    assert res.scheme == "lagrange" and "empty plane" in res.scheme_reason
+    assert res.movie.attrs["scheme"] == "lagrange" and math.isfinite(res.figures["time_to_rest_s"])
+    for patch, word in (({"model": {"alpha": 4.0 / 3.0}}, "alpha"),
+                        ({"numerics": {"boundary_x": "periodic"}}, "periodic")):
+        d = {k: dict(v) for k, v in base.items()}
+        for k, v in patch.items():
+            d.setdefault(k, {}).update(v)
+        scheme, reason = choose_scheme(scene_from_dict(d))
+        assert scheme == "godunov" and word in reason

@@ -1,0 +1,153 @@
+"""Lagrangian element scheme against the finite-volume (Godunov/HLL) scheme, paper's caps at 23 deg.
+
+Prints two tables:
+
+1. Deposit figures of the medium cap at 23 deg (gamma = 1e-3 and gamma = 1): the Lagrangian
+   scheme at several element counts, the finite-volume scheme at several cell sizes, and the
+   paper's section 5.3 figures beside them.
+2. Wall time to rest (medians over repeats, Numba compile time reported apart, thread counts
+   beside) and deposit error of each run against the finite-volume result at the finest cell
+   size, for the small, medium and large caps.
+
+The deposit error of a run is the largest relative difference of deposit length, width,
+runout and maximum thickness to the reference. Both schemes run through the same entry
+point as ``moire simulate`` (``sim.run.simulate``), with the scene's default output every
+0.1 s, so rasterising or copying frames is part of their wall time.
+
+Usage::
+
+    python benchmarks/lagrange_vs_godunov.py [--repeats 3] [--elements 35,70]
+        [--dx-mm 3,1.5] [--ref-dx-mm 0.75] [--caps small,medium,large] [--json out.json]
+
+The machine is shared: timings are noisy; rerun when it is quiet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numba  # noqa: E402
+
+from sim.run import simulate  # noqa: E402
+from sim.scene import scene_from_dict  # noqa: E402
+
+KEYS = ("deposit_length_m", "deposit_width_m", "runout_m", "max_thickness_m")
+PAPER = {1e-3: {"deposit_length_m": 0.45, "max_thickness_m": 2.8e-3},
+         1.0: {"deposit_length_m": 0.41, "max_thickness_m": 3.3e-3}}
+
+
+def scene(cap: str, gamma: float, scheme: str, *, dx_mm: float = 1.5, n: int = 35):
+    return scene_from_dict({
+        "release": {"shape": "cap", "preset": cap},
+        "material": {"gamma": gamma},
+        "numerics": {"scheme": scheme, "dx_m": dx_mm * 1e-3, "n_elements": n},
+    })
+
+
+def run(sc) -> tuple[float, dict]:
+    t0 = time.perf_counter()
+    res = simulate(sc)
+    return time.perf_counter() - t0, res.figures
+
+
+def deposit_error(fig: dict, ref: dict) -> float:
+    return max(abs(fig[k] - ref[k]) / abs(ref[k]) for k in KEYS)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--elements", default="35,70")
+    ap.add_argument("--dx-mm", default="3,1.5")
+    ap.add_argument("--ref-dx-mm", type=float, default=0.75)
+    ap.add_argument("--caps", default="small,medium,large")
+    ap.add_argument("--gammas", default="0.001,1", help="gamma values of the medium-cap table")
+    ap.add_argument("--json", help="write all figures and timings here")
+    args = ap.parse_args(argv)
+    elements = [int(v) for v in args.elements.split(",")]
+    dxs = [float(v) for v in args.dx_mm.split(",")]
+    caps = args.caps.split(",")
+    gammas = [float(v) for v in args.gammas.split(",")]
+    threads = numba.get_num_threads()
+    out = {"threads": threads, "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS"), "runs": []}
+    print(f"# Numba threads: {threads} (Lagrangian stepping kernel serial; its rasteriser and the "
+          f"finite-volume kernels parallel over rows)")
+
+    # compile time apart: first call of each scheme on a small case (cache=True may load it)
+    t_l, _ = run(scene("small", 1e-3, "lagrange", dx_mm=3.0, n=8))
+    t_g, _ = run(scene("small", 1e-3, "godunov", dx_mm=3.0))
+    print(f"# first call (Numba compile or cache load + a small run): lagrange {t_l:.2f} s, "
+          f"godunov {t_g:.2f} s")
+    out["first_call_s"] = {"lagrange": t_l, "godunov": t_g}
+
+    def record(cap, gamma, scheme, res, times, fig):
+        out["runs"].append({"cap": cap, "gamma": gamma, "scheme": scheme, "resolution": res,
+                            "wall_s": times, "figures": fig})
+
+    # --- 1. the medium cap, figures beside the paper ------------------------------------
+    table1 = []
+    refs = {}
+    for gamma in gammas:
+        rows = []
+        for n in elements:
+            t, f = run(scene("medium", gamma, "lagrange", n=n))
+            rows.append((f"lagrange {n}x{n}", t, f))
+            record("medium", gamma, "lagrange", n, [t], f)
+        for dx in dxs + [args.ref_dx_mm]:
+            t, f = run(scene("medium", gamma, "godunov", dx_mm=dx))
+            rows.append((f"godunov dx={dx:g} mm", t, f))
+            record("medium", gamma, "godunov", dx, [t], f)
+        refs[("medium", gamma)] = rows[-1][2]
+        table1.append((gamma, rows))
+    print("\n## Medium cap, 23 deg: deposit figures (L, W, runout in cm; h_max in mm; "
+          "error vs finite volume at the finest dx)\n")
+    print("| gamma | run | L | W | runout | h_max | t_rest (s) | error vs FV finest |")
+    print("|---|---|---|---|---|---|---|---|")
+    for gamma, rows in table1:
+        ref = rows[-1][2]
+        for name, _, f in rows:
+            print(f"| {gamma:g} | {name} | {100 * f['deposit_length_m']:.1f} | {100 * f['deposit_width_m']:.1f} | "
+                  f"{100 * f['runout_m']:.1f} | {1e3 * f['max_thickness_m']:.2f} | {f['time_to_rest_s']:.2f} | "
+                  f"{100 * deposit_error(f, ref):.1f} % |")
+        p = PAPER.get(gamma)
+        if p:
+            print(f"| {gamma:g} | paper sec. 5.3 | {100 * p['deposit_length_m']:.0f} | | | "
+                  f"{1e3 * p['max_thickness_m']:.1f} | | |")
+
+    # --- 2. speed and error on the three caps -----------------------------------------------
+    print(f"\n## Wall time to rest (median of {args.repeats}) and deposit error vs finite volume at "
+          f"dx = {args.ref_dx_mm:g} mm, gamma = 1e-3, {threads} Numba threads\n")
+    print("| cap | run | wall to rest (s) | t_rest (s) | L err | W err | runout err | h_max err | max err |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for cap in caps:
+        ref = refs.get((cap, 1e-3))
+        if ref is None:
+            t, ref = run(scene(cap, 1e-3, "godunov", dx_mm=args.ref_dx_mm))
+            record(cap, 1e-3, "godunov", args.ref_dx_mm, [t], ref)
+        cases = [("lagrange", f"lagrange {n}x{n}", dict(n=n)) for n in elements]
+        cases += [("godunov", f"godunov dx={dx:g} mm", dict(dx_mm=dx)) for dx in dxs]
+        for scheme, name, kw in cases:
+            times = []
+            fig = None
+            for _ in range(args.repeats):
+                t, fig = run(scene(cap, 1e-3, scheme, **kw))
+                times.append(t)
+            record(cap, 1e-3, scheme, kw, times, fig)
+            errs = [abs(fig[k] - ref[k]) / abs(ref[k]) for k in KEYS]
+            print(f"| {cap} | {name} | {statistics.median(times):.2f} | {fig['time_to_rest_s']:.2f} | "
+                  + " | ".join(f"{100 * e:.1f} %" for e in errs) + f" | {100 * max(errs):.1f} % |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
