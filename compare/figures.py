@@ -45,6 +45,7 @@ __all__ = [
     "EXPERIMENT_STYLE",
     "MODEL_STYLE",
     "draw_contours",
+    "level_norm",
     "draw_profiles",
     "draw_release",
     "figure_time_evolution",
@@ -84,6 +85,7 @@ def draw_contours(
     vmax_m: float | None = None,
     linestyles: str = "solid",
     title: str | None = None,
+    max_levels: int | None = 24,
 ):
     """Contour lines of constant thickness, axes in cm (x downslope, y across).
 
@@ -100,6 +102,9 @@ def draw_contours(
         Contour levels, m.
     vmax_m : float, optional
         Thickness of the top of the colour scale, m (share it between panels).
+    max_levels : int, optional
+        With more levels than this (a tall released cap: 60 lines at 0.5 mm),
+        only every k-th is drawn and the title says the spacing; None draws all.
 
     Returns
     -------
@@ -112,6 +117,11 @@ def draw_contours(
         n = int(np.floor(top / step_m - 1e-9)) if step_m > 0 else 0
         levels = step_m * np.arange(1, max(n, 0) + 1)
     levels = np.asarray([lv for lv in levels if lv < top])
+    if max_levels and levels.size > max_levels:
+        k = int(np.ceil(levels.size / max_levels))
+        levels = levels[k - 1::k]
+        if step_m > 0:
+            title = f"{title}, every {k * step_m * MM:g} mm" if title else f"every {k * step_m * MM:g} mm"
     ax.set_aspect("equal")
     ax.set_xlabel("x (cm)")
     ax.set_ylabel("y (cm)")
@@ -119,17 +129,34 @@ def draw_contours(
         ax.set_title(title, fontsize=9)
     if levels.size == 0:
         return None
-    vmax = vmax_m if vmax_m is not None else max(float(levels.max()), 1e-12)
-    return ax.contour(x * CM, y * CM, np.ma.masked_invalid(h) * MM, levels=levels * MM, cmap=LEVEL_CMAP,
-                      vmin=0.0, vmax=vmax * MM * 1.1, linestyles=linestyles, linewidths=0.8)
+    vmax = vmax_m if vmax_m is not None else float(levels.max())
+    import matplotlib
+
+    # colours given per level (not a norm): a log norm would make contour() mask the zeros around the mass
+    norm = level_norm(vmax, step_m if step_m > 0 else float(levels.min()))
+    colors = matplotlib.colormaps[LEVEL_CMAP](norm(levels * MM))
+    return ax.contour(x * CM, y * CM, np.ma.masked_invalid(h) * MM, levels=levels * MM, colors=colors,
+                      linestyles=linestyles, linewidths=0.8)
 
 
-def _level_colorbar(fig: Figure, axes, vmax_m: float):
+def level_norm(vmax_m: float, step_m: float = 0.5e-3):
+    """Colour scale of contour levels, in mm: logarithmic from the first level to ``vmax_m``.
+
+    Logarithmic so that the few millimetres of a deposit keep distinct colours
+    when a panel of the same figure holds a 3 cm released cap.
+    """
+    from matplotlib.colors import LogNorm, Normalize
+
+    lo = max(float(step_m), 1e-9) * MM
+    hi = max(float(vmax_m) * MM * 1.05, lo * 1.5)
+    return LogNorm(lo, hi) if hi / lo > 4 else Normalize(0.0, hi)
+
+
+def _level_colorbar(fig: Figure, axes, vmax_m: float, step_m: float = 0.5e-3):
     """Colour scale of the contour levels (a continuous bar: robust to a single level)."""
     from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
 
-    sm = ScalarMappable(norm=Normalize(0.0, max(vmax_m, 1e-12) * MM * 1.1), cmap=LEVEL_CMAP)
+    sm = ScalarMappable(norm=level_norm(vmax_m, step_m), cmap=LEVEL_CMAP)
     return fig.colorbar(sm, ax=axes, label="h (mm)", shrink=0.8)
 
 
@@ -157,6 +184,15 @@ def draw_profiles(ax: Axes, x: np.ndarray, p_exp: np.ndarray | None, p_model: np
     if legend:
         ax.legend(fontsize=7, frameon=False)
     return lines
+
+
+def _crop(h: np.ndarray, x: np.ndarray, y: np.ndarray, xl, yl):
+    """The part of a field inside the view (plus a cell), so contours cost what is shown."""
+    cols = np.flatnonzero((x >= xl[0] - abs(x[1] - x[0])) & (x <= xl[1] + abs(x[1] - x[0])))
+    rows = np.flatnonzero((y >= yl[0] - abs(y[1] - y[0])) & (y <= yl[1] + abs(y[1] - y[0])))
+    if cols.size < 2 or rows.size < 2:
+        return h, x, y
+    return np.asarray(h)[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1], x[cols[0]:cols[-1] + 1], y[rows[0]:rows[-1] + 1]
 
 
 def _view(fields: Iterable[np.ndarray], x: np.ndarray, y: np.ndarray, level_m: float, margin_m: float = 0.01):
@@ -220,23 +256,23 @@ def figure_time_evolution(
     hc = float(np.clip(w * (yl[1] - yl[0]) / max(xl[1] - xl[0], 1e-9), 0.8, 2 * w))
     fig = Figure(figsize=(w * n + 0.8, 2 * hc + 2.2 + 1.2), layout="constrained")
     axes = fig.subplots(3, n, squeeze=False, sharex=True, gridspec_kw={"height_ratios": [hc, hc, 2.0]})
-    hmax_mm = 0.0
     for k, t in enumerate(times_s):
-        cs = draw_contours(axes[0, k], exp_frames[k], x, y, step_m=step_m, vmax_m=vmax, title=f"experiment, t = {t:.2f} s")
-        draw_contours(axes[1, k], model_frames[k], x, y, step_m=step_m, vmax_m=vmax, title=f"model, t = {t:.2f} s")
+        cs = draw_contours(axes[0, k], *_crop(exp_frames[k], x, y, xl, yl), step_m=step_m, vmax_m=vmax,
+                           title=f"experiment, t = {t:.2f} s")
+        draw_contours(axes[1, k], *_crop(model_frames[k], x, y, xl, yl), step_m=step_m, vmax_m=vmax,
+                      title=f"model, t = {t:.2f} s")
         pe, pm = profile(exp_frames[k]), profile(model_frames[k])
         draw_profiles(axes[2, k], x, pe, pm, title=f"y = 0, t = {t:.2f} s", legend=(k == 0))
-        hmax_mm = max(hmax_mm, float(np.nanmax(np.r_[pe, pm, 0.0])) * MM)
+        # each column its own thickness scale: a 3 cm cap would flatten a 3 mm deposit
+        hmax_mm = float(np.nanmax(np.r_[pe, pm, 0.0])) * MM
+        axes[2, k].set_ylim(0, hmax_mm * 1.15 + 1e-3)
         for r in range(2):
             axes[r, k].set_xlim(xl[0] * CM, xl[1] * CM)
             axes[r, k].set_ylim(yl[0] * CM, yl[1] * CM)
-    for k in range(n):
-        axes[2, k].set_ylim(0, hmax_mm * 1.1 + 1e-3)
-        axes[2, k].set_aspect("auto")
     if release_radius_m:
         draw_release(axes[1, 0], release_radius_m)
     if cs is not None:
-        _level_colorbar(fig, axes[:2, -1], vmax)
+        _level_colorbar(fig, axes[:2, -1], vmax, step_m)
     return fig
 
 
@@ -270,13 +306,13 @@ def figure_deposits(columns: Sequence[tuple[str, tuple, tuple]], *, step_m: floa
                 ax.set_axis_off()
                 continue
             h, xx, yy = data
-            got = draw_contours(ax, h, xx, yy, step_m=step_m, vmax_m=vmax, title=f"{side}, {title}")
-            cs = got if got is not None else cs
             xl, yl = _view([h], xx, yy, step_m)
+            got = draw_contours(ax, *_crop(h, xx, yy, xl, yl), step_m=step_m, vmax_m=vmax, title=f"{side}, {title}")
+            cs = got if got is not None else cs
             ax.set_xlim(xl[0] * CM, xl[1] * CM)
             ax.set_ylim(yl[0] * CM, yl[1] * CM)
     if cs is not None:
-        _level_colorbar(fig, axes[:, -1], vmax)
+        _level_colorbar(fig, axes[:, -1], vmax, step_m)
     return fig
 
 

@@ -190,14 +190,14 @@ def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: Thickn
     idx = _snapshot_indices(pair.time_s.size)
     prof = lambda h: centreline_profile(h, pair.y)  # noqa: E731
     fig = F.figure_time_evolution([float(pair.time_s[i]) for i in idx], [pair.exp[i] for i in idx],
-                                  [np.where(pair.valid[i], pair.model[i], np.nan) for i in idx], pair.x, pair.y,
+                                  [pair.model[i] for i in idx], pair.x, pair.y,
                                   step_m=level_step_m, release_radius_m=_release_radius(model.parameters),
                                   profile=prof)
     out.append(("time_evolution", "Time evolution: experiment contours (top), model contours (middle), "
                 "thickness along y = 0 (bottom; solid experiment, dotted model), contours every "
                 f"{level_step_m * 1e3:g} mm (paper fig. 5 layout).", F.save_figure(fig, folder, "time_evolution")))
-    he = np.where(pair.deposit_valid, pair.exp_deposit, np.nan)
-    hm = np.where(pair.deposit_valid, pair.model_deposit, np.nan)
+    # figures show the whole model; only the scores leave out what the experiment did not see
+    he, hm = pair.exp_deposit, pair.model_deposit
     fig = F.figure_deposits([(f"{exp.angle_deg:g} deg", (he, pair.x, pair.y), (hm, pair.x, pair.y))],
                             step_m=level_step_m)
     out.append(("deposit", "Deposits, experiment (top) and model (bottom), contours every "

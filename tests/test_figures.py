@@ -23,6 +23,12 @@ def test_draw_contours_in_cm_at_every_half_millimetre():
     np.testing.assert_allclose(cs.levels, [0.5, 1.0, 1.5, 2.0, 2.5])  # mm
     assert ax.get_xlabel() == "x (cm)" and ax.get_ylabel() == "y (cm)"
     assert F.draw_contours(Figure().subplots(), np.zeros_like(XX), X, Y) is None  # nothing above 0.5 mm
+    ax = Figure().subplots()
+    cs = F.draw_contours(ax, mound(hmax=31e-3), X, Y, title="cap")  # 61 levels at 0.5 mm: thinned
+    assert len(cs.levels) <= 24 and np.allclose(np.diff(cs.levels), 1.5) and ax.get_title() == "cap, every 1.5 mm"
+    # log colour scale: the deposit's first levels keep distinct colours under a 3 cm cap
+    norm = F.level_norm(31e-3)
+    assert norm(2.0) - norm(0.5) > 0.3
 
 
 def test_profiles_in_mm_solid_experiment_dotted_model():
