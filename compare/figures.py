@@ -156,8 +156,17 @@ def _level_colorbar(fig: Figure, axes, vmax_m: float, step_m: float = 0.5e-3):
     """Colour scale of the contour levels (a continuous bar: robust to a single level)."""
     from matplotlib.cm import ScalarMappable
 
-    sm = ScalarMappable(norm=level_norm(vmax_m, step_m), cmap=LEVEL_CMAP)
-    return fig.colorbar(sm, ax=axes, label="h (mm)", shrink=0.8)
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    norm = level_norm(vmax_m, step_m)
+    sm = ScalarMappable(norm=norm, cmap=LEVEL_CMAP)
+    cb = fig.colorbar(sm, ax=axes, label="h (mm)", shrink=0.8)
+    nice = [v for v in (0.5, 1, 2, 3, 5, 10, 20, 30, 50, 100) if norm.vmin <= v <= norm.vmax]
+    if len(nice) >= 2:
+        cb.ax.yaxis.set_major_locator(FixedLocator(nice))
+        cb.ax.yaxis.set_minor_locator(NullLocator())
+    cb.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    return cb
 
 
 def draw_release(ax: Axes, radius_m: float, centre_m: tuple[float, float] = (0.0, 0.0)):
