@@ -124,7 +124,7 @@ class Sweep:
     """A validated sweep: its cases and the names of its columns.
 
     ``columns`` are the varied keys as the sweep file spells them, in the
-    order they first appear; ``angle_key`` / ``group_key`` name the columns
+    order they first appear; ``angle_key`` / ``group_keys`` name the columns
     of the figure-7 plot (L and W against the angle, one line per group),
     or are None when the sweep does not vary them.
     """
@@ -133,7 +133,7 @@ class Sweep:
     columns: tuple
     cases: tuple
     angle_key: str | None = None
-    group_key: str | None = None
+    group_keys: tuple = ()
 
 
 def _suggest(word: str, options: Iterable[str]) -> str:
@@ -462,11 +462,9 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
         raise InputError(f"sweep {where}: two cases share an output name; give them distinct name = ...")
 
     angle_key = next((k for k in columns if k.endswith("angle_deg")), None)
-    group_key = None
-    if angle_key is not None:
-        group_key = next((k for k in columns if k != angle_key and k.startswith("release.")), None)
+    group_keys = tuple(k for k in columns if k != angle_key) if angle_key is not None else ()
     return Sweep(path=str(name), columns=tuple(columns), cases=tuple(cases),
-                 angle_key=angle_key, group_key=group_key)
+                 angle_key=angle_key, group_keys=group_keys)
 
 
 # ----------------------------------------------------------------------------------
@@ -1133,6 +1131,15 @@ def plot_sweep(sweep: Sweep, rows: Sequence[Mapping], path: str | os.PathLike) -
     return p
 
 
+def _group_label(keys: Sequence[str], values: Mapping[str, Any]) -> str:
+    """Label of a line of the figure-7 plot: the cap preset alone as the paper's (small,
+    medium, large, drawn in its styles), else every other varied value (``K=0.5, gamma=0.01``)."""
+    if tuple(keys) == ("release.preset",):
+        return _format_value(values.get("release.preset", ""))
+    shorts = _short_keys(list(keys))
+    return ", ".join(f"{shorts[k]}={_format_value(values[k])}" for k in keys if k in values)
+
+
 def _fig7_runs(sweep: Sweep, rows: Sequence[Mapping]) -> list[dict]:
     """Runs for :func:`compare.figures.draw_length_width` from the finished cases."""
     runs: list[dict] = []
@@ -1142,7 +1149,7 @@ def _fig7_runs(sweep: Sweep, rows: Sequence[Mapping]) -> list[dict]:
             continue
         values = dict(case.values)
         angle = _num(values.get(sweep.angle_key, _maybe(case.resolved, sweep.angle_key)))
-        group = _format_value(values[sweep.group_key]) if sweep.group_key in values else ""
+        group = _group_label(sweep.group_keys, values)
         fig = row.get("figures") or {}
         runs.append({"angle_deg": angle, "cap": group, "kind": "simulation",
                      "length_m": _num(fig.get("deposit_length_m")), "width_m": _num(fig.get("deposit_width_m"))})

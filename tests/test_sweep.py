@@ -75,7 +75,7 @@ def test_cartesian_product_in_file_order_with_names_from_values(tmp_path):
     med = s.cases[1].resolved
     assert med["plane"]["angle_deg"] == 22.0
     assert med["release"]["preset"] == "medium" and med["release"]["height_m"] == pytest.approx(0.031)
-    assert (s.angle_key, s.group_key) == ("plane.angle_deg", "release.preset")
+    assert (s.angle_key, s.group_keys) == ("plane.angle_deg", ("release.preset",))
 
 
 def test_unquoted_dotted_keys_mean_the_same(tmp_path):
@@ -400,3 +400,17 @@ def test_a_scheduler_without_workers_is_bad_input(tmp_path, capsys):
 def test_shipped_example_sweeps_validate(name, n_cases):
     s = sw.load_sweep(Path(__file__).resolve().parents[1] / "sweeps" / name)
     assert len(s.cases) == n_cases and len({c.name for c in s.cases}) == n_cases
+
+
+def test_figure7_lines_are_one_per_value_of_the_other_varied_keys(tmp_path):
+    s = sw.load_sweep(write_sweep(tmp_path, '[vary]\n"plane.angle_deg" = [22.0, 23.0]\n"model.K" = [0.5, 1.0]\n'))
+    rows = [{"status": "ok", "figures": {"deposit_length_m": 0.1 * (i + 1), "deposit_width_m": 0.05}}
+            for i in range(len(s.cases))]
+    rows[3]["status"] = "failed"  # not drawn
+    runs = sw._fig7_runs(s, rows)
+    assert [(r["angle_deg"], r["cap"], r["length_m"]) for r in runs] == [
+        (22.0, "K=0.5", 0.1), (22.0, "K=1", 0.2), (23.0, "K=0.5", 0.30000000000000004)]
+    assert all(r["kind"] == "simulation" for r in runs)
+    caps = sw.load_sweep(write_sweep(tmp_path / "caps", VARY_2x2))
+    labels = {r["cap"] for r in sw._fig7_runs(caps, [{"status": "ok", "figures": {}}] * 4)}
+    assert labels == {"small", "medium"}  # the paper's line styles are keyed by preset name
