@@ -11,12 +11,13 @@ Discretisation
   straight-edged quadrilateral through the four current corner positions (appendix A, step
   ii). The total volume is the sum of the ``V_e`` and never changes: mass is conserved
   exactly, by construction.
-* The pressure term ``-K g cos(theta) h grad h = -grad(K g cos(theta) h^2 / 2) / 1`` of eq.
-  (3.2) is the Galerkin (bilinear finite-element) projection onto the nodal basis with a
-  lumped mass matrix: with ``p_e = K g cos(theta) h_e^2 / 2`` constant on each element, the
-  nodal force is ``F_a = sum_e p_e * integral_e grad N_a dA = sum_e p_e dA_e/dx_a`` (for a
-  straight-edged quadrilateral the integral of grad N_a is exactly the derivative of the
-  element's area with respect to the corner's position), and the lumped nodal mass is
+* The pressure term ``-K g cos(theta) h grad h = -grad(K g cos(theta) h^2 / 2)`` of eq.
+  (3.2) (per unit area, density divided out) is the Galerkin (bilinear finite-element)
+  projection onto the nodal basis with a LUMPED mass matrix: with
+  ``p_e = K g cos(theta) h_e^2 / 2`` constant on each element, the nodal force is
+  ``F_a = sum_e p_e * integral_e grad N_a dA = sum_e p_e dA_e/dx_a`` (for a straight-edged
+  quadrilateral the integral of grad N_a is exactly the derivative of the element's area
+  with respect to the corner's position), and the lumped nodal mass is
   ``m_a = sum_e V_e / 4`` (constant). The node's thickness gradient is then
   ``grad h_a = -F_a / (K g cos(theta) m_a)``, the lumped projection of ``h grad h`` divided
   by the lumped projection of ``h``. This force is exactly minus the gradient of the
@@ -32,6 +33,9 @@ Discretisation
   each of the two nodes of its free side: the pressure gradient at an edge node is the
   drop of ``p`` from its elements' value to zero across the free edge, i.e. the thickness
   falls from ``h_e`` to zero over the edge elements. No ghost values, no extrapolation.
+  (For a linear ramp across the edge element this push is half the exact one, because the
+  lumped edge node carries half the element's volume where a ramp has a quarter: the free
+  edge converges at first order in the element size, like the rest.)
   For the output the bilinear reconstruction takes ``h = 0`` at the free-edge nodes.
 * Mesh sides that lie on the domain boundary (a box release spanning the whole width) are
   lines of symmetry: the normal velocity is zero and the normal pressure force is taken by
@@ -56,12 +60,15 @@ Discretisation
 * Element inversion (an element whose area turns non-positive, whose quadrilateral twists
   into a bow-tie, or which collapses below 1e-3 of its initial area) stops the run with the
   time and the element named (``LagrangeBlowUp``, ``one_line = True``).
-* Output: each element is cut into k x k sub-quadrilaterals along its (straight)
-  iso-parametric lines; the element's volume is shared among them in proportion to the
-  bilinear nodal thickness (zero at free-edge nodes) times their area, and each
+* Output: each element is cut into sub-quadrilaterals about one grid cell long along its
+  (straight) iso-parametric lines; the element's volume is shared among them in proportion
+  to a bounded reconstruction (the bilinear nodal thickness, zero at free-edge nodes, scaled
+  to the element's volume and blended with the element's constant thickness so that it never
+  exceeds the largest of the element's and its corners' values), and each
   sub-quadrilateral's volume is spread over the finite-volume grid cells by its exact
   polygon-cell overlap (Green's theorem on each cell). Volume inside the domain is kept to
-  round-off; velocities are rasterised as momentum / volume.
+  round-off; velocities are rasterised as momentum / volume. Mass carried beyond the domain
+  is not drawn (as mass leaves the finite-volume grid through an open boundary).
 
 Kernels take plain arrays and numbers and know nothing of scenes, files or progress bars.
 """
