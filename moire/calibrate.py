@@ -8,8 +8,10 @@ typical set-up: 5-6 rad), so unwrapping across the edge would silently lose
 whole cycles. Here nothing is unwrapped across it:
 
 1. the plate is found as the largest connected region of uniform wrapped
-   phase, clearly off the plane's zero (or taken from ``roi``), shrunk by two
-   fringe periods away from its edges (the band-pass rings there);
+   phase, clearly off the plane's zero - or, when its step is too close to
+   whole cycles to show in the wrapped phase, as the largest region of
+   changed brightness - (or taken from ``roi``), shrunk by two fringe
+   periods away from its edges (the band-pass rings there);
 2. its phase relative to the surrounding plane is the circular mean of
    ``exp(i (w - w_plane))`` over the plate: a number in (-pi, pi], exact up
    to a whole number of cycles;
@@ -25,6 +27,10 @@ Phase-to-thickness relation (the calibration protocol shared with
 
     h = dphi / (k + c dphi)
 
+where dphi is normalised to the carrier's frequency by the reference's
+local fringe frequency (``dphi * f_carrier / f_local``; crossed optical axes
+project a grid whose frequency drifts across the field, and the phase of a
+given thickness drifts with it - exactly, to first order in the shift).
 With one plate ``c = 0``: the paper's linear factor ``h = dphi / k``. With
 plates of two or more thicknesses ``(k, c)`` are fitted by least squares to
 ``dphi_i = k h_i + c h_i dphi_i``: this is Takeda & Mutoh's (1983) crossed-
@@ -42,12 +48,17 @@ from typing import Sequence
 import numpy as np
 from scipy import ndimage
 
-from moire.fringe import Carrier, analytic_signal, detect_carrier, modulation, phase_difference
+from moire.fringe import Carrier, analytic_signal, detect_carrier, local_frequency, modulation, phase_difference
 from moire.movie import InputError
 
 __all__ = ["PlateCalibration", "PlateMeasurement", "calibrate_plate", "measure_plate", "find_plate"]
 
 TWO_PI = 2 * np.pi
+
+#: Band-pass taper for plates: a full Hann window (taper 1). A plate is flat, so it needs none of the
+#: bandwidth a flowing mass does, while the ringing of its edge's phase step through a flat-top
+#: window reaches ~0.5 % of the step tens of pixels inside the plate; a Hann window cuts it ~10x.
+PLATE_TAPER = 1.0
 
 
 @dataclass(frozen=True)
@@ -70,6 +81,8 @@ class PlateMeasurement:
         ``"wrapped"`` (assumed within (-pi, pi]).
     shadow_width_px : float
         Measured width of the cast shadow (NaN if none).
+    frequency_cycles_per_px : float
+        Mean local fringe frequency of the reference under the plate.
     """
 
     thickness_m: float
@@ -79,6 +92,7 @@ class PlateMeasurement:
     n_pixels: int
     cycles_from: str
     shadow_width_px: float
+    frequency_cycles_per_px: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -95,6 +109,13 @@ class PlateCalibration:
         c = 1 / L, per m (0 for the linear relation of a single plate).
     plates : tuple of PlateMeasurement
     carrier : Carrier
+    frequency_normalised : bool
+        The relation applies to phases normalised to the carrier's frequency,
+        ``dphi * f_carrier / f_local`` (``f_local`` the reference's local fringe
+        frequency, :func:`moire.fringe.local_frequency`); the pipeline
+        normalises before calling :meth:`thickness`. On a uniform grid this
+        changes nothing; with crossed optical axes the grid's frequency drifts
+        across the field and so does the phase a given thickness causes.
     """
 
     phase_per_m: float
@@ -103,6 +124,7 @@ class PlateCalibration:
     plates: tuple[PlateMeasurement, ...]
     carrier: Carrier
     kind: str = "plate"
+    frequency_normalised: bool = False
 
     def thickness(self, dphi: np.ndarray, carrier: Carrier | None = None) -> np.ndarray:
         """Thickness (m) from the unwrapped phase shift ``dphi`` (rad); same shape, float32."""
@@ -126,6 +148,7 @@ class PlateCalibration:
             "phase_per_m_std": self.phase_per_m_std,
             "curvature_per_m": self.curvature_per_m,
             "carrier": self.carrier.to_dict(),
+            "frequency_normalised": self.frequency_normalised,
             "plates": [
                 {
                     "thickness_m": p.thickness_m,
@@ -135,6 +158,7 @@ class PlateCalibration:
                     "n_pixels": p.n_pixels,
                     "cycles_from": p.cycles_from,
                     "shadow_width_px": p.shadow_width_px,
+                    "frequency_cycles_per_px": p.frequency_cycles_per_px,
                 }
                 for p in self.plates
             ],
@@ -194,6 +218,26 @@ def find_plate(wrapped: np.ndarray, trusted: np.ndarray, period_px: float, *, to
     return core
 
 
+def _plate_from_intensity(plate_img: np.ndarray, ref_img: np.ndarray, trusted: np.ndarray, carrier: Carrier,
+                          change: float = 0.1) -> np.ndarray:
+    """The plate as the largest region whose local mean intensity differs from the reference's."""
+    s = max(1.0, carrier.period_px / 3)
+    ratio = ndimage.gaussian_filter(plate_img.astype(np.float64), s) / np.maximum(
+        ndimage.gaussian_filter(ref_img.astype(np.float64), s), 1e-9)
+    region = trusted & (np.abs(ratio - 1.0) > change) & (ratio > 0.5)  # not the shadow
+    labels, n = ndimage.label(region)
+    if n == 0:
+        raise InputError("no plate found in the plate image (neither its phase nor its brightness differs "
+                         "from the reference); give --plate-roi")
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    plate = ndimage.binary_fill_holes(labels == int(np.argmax(sizes)))
+    core = ndimage.binary_erosion(plate, iterations=max(1, int(np.ceil(2 * carrier.period_px)))) & trusted
+    if core.sum() < max(16, (2 * carrier.period_px) ** 2):
+        raise InputError("no plate found in the plate image (no uniform region large enough); give --plate-roi")
+    return core
+
+
 def _shadow_width(plate_img: np.ndarray, ref_img: np.ndarray, plate: np.ndarray, carrier: Carrier) -> tuple[float, int]:
     """Width (px) and side (+1/-1 along the carrier) of the plate's cast shadow; (nan, 0) if none."""
     s = max(1.0, carrier.period_px / 3)  # smooths the fringes away, keeps a shadow a period wide
@@ -247,8 +291,8 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     if img.shape != ref.shape:
         raise InputError(f"plate image {img.shape} and reference {ref.shape} differ in size")
     if a_ref is None:
-        a_ref = analytic_signal(ref, carrier)
-    a = analytic_signal(img, carrier)
+        a_ref = analytic_signal(ref, carrier, taper=PLATE_TAPER)
+    a = analytic_signal(img, carrier, taper=PLATE_TAPER)
     w = phase_difference(a, a_ref).astype(np.float64)
     trusted = modulation(a) >= min_modulation * np.maximum(modulation(a_ref), 1e-12)
     # the band-pass spreads the edge's step over ~2 periods (1 / window radius)
@@ -264,13 +308,16 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
         if plate.sum() < 16:
             raise InputError(f"plate ROI {roi} holds too few usable pixels after a {margin}-px edge margin")
     else:
-        plate = find_plate(w, trusted, carrier.period_px)
-    # the plane around the plate: its level (the reference may not be perfectly flat under noise)
-    outer = ndimage.binary_dilation(plate, iterations=3 * margin)
-    inner = ndimage.binary_dilation(plate, iterations=2 * margin)
-    ring = outer & ~inner & trusted & (np.abs(w) < 0.5)
-    if ring.sum() < 16:
-        ring = trusted & ~inner & (np.abs(w) < 0.5)
+        try:
+            plate = find_plate(w, trusted, carrier.period_px)
+        except InputError:
+            # a step within a fraction of a radian of whole cycles is invisible in the wrapped phase;
+            # the plate still shows in the image's intensity (its own reflectance)
+            plate = _plate_from_intensity(img, ref, trusted, carrier)
+    # the plane's level: all the bare plane, away from the plate's edge (its step rings out to a few
+    # periods) - a narrow ring next to the plate would take in that ringing
+    near = ndimage.binary_dilation(plate, iterations=int(np.ceil(2.5 * margin)))
+    ring = trusted & ~near & (np.abs(w) < 0.5)
     if ring.sum() < 16:
         raise InputError("no flat plane found around the plate")
     zp = np.exp(1j * w[plate]).mean()
@@ -290,9 +337,10 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
         cycles_from = "shadow"
     else:
         step, cycles_from = wrapped_step, "wrapped"
+    freq = float(np.median(local_frequency(a_ref, carrier)[plate]))
     return PlateMeasurement(thickness_m=float(thickness_m), phase_rad=float(step), phase_std_rad=std,
                             box=_box_of(plate), n_pixels=int(plate.sum()), cycles_from=cycles_from,
-                            shadow_width_px=float(width))
+                            shadow_width_px=float(width), frequency_cycles_per_px=freq)
 
 
 def calibrate_plate(reference: np.ndarray, plates: Sequence[tuple[np.ndarray, float]], *,
@@ -319,7 +367,7 @@ def calibrate_plate(reference: np.ndarray, plates: Sequence[tuple[np.ndarray, fl
     if len(plates) == 0:
         raise InputError("no plate image given")
     carrier = carrier or detect_carrier(reference)
-    a_ref = analytic_signal(np.asarray(reference, dtype=np.float32), carrier)
+    a_ref = analytic_signal(np.asarray(reference, dtype=np.float32), carrier, taper=PLATE_TAPER)
     rois = list(rois) if rois is not None else [None] * len(plates)
     if len(rois) != len(plates):
         raise InputError("give one plate ROI per plate image")
@@ -328,8 +376,12 @@ def calibrate_plate(reference: np.ndarray, plates: Sequence[tuple[np.ndarray, fl
         for (img, th), roi in zip(plates, rois)
     )
     h = np.array([m.thickness_m for m in meas])
-    d = np.array([m.phase_rad for m in meas])
-    s = np.array([max(m.phase_std_rad, 1e-9) for m in meas])
+    # phases normalised to the carrier's frequency: a plate under a denser part of a non-uniform
+    # (crossed-axes) grid shows a proportionally larger phase for the same thickness
+    norm = np.array([carrier.frequency / m.frequency_cycles_per_px if m.frequency_cycles_per_px > 0 else 1.0
+                     for m in meas])
+    d = np.array([m.phase_rad for m in meas]) * norm
+    s = np.array([max(m.phase_std_rad, 1e-9) for m in meas]) * norm
     if np.any(np.abs(d) < 1e-6):
         raise InputError("no plate found: the plate causes no phase shift")
     if np.unique(np.round(h, 9)).size >= 2:
@@ -346,4 +398,5 @@ def calibrate_plate(reference: np.ndarray, plates: Sequence[tuple[np.ndarray, fl
         k = float(np.sum(w * ratios) / np.sum(w))
         k_std = float(1.0 / np.sqrt(np.sum(w)))
         c = 0.0
-    return PlateCalibration(phase_per_m=k, phase_per_m_std=k_std, curvature_per_m=c, plates=meas, carrier=carrier)
+    return PlateCalibration(phase_per_m=k, phase_per_m_std=k_std, curvature_per_m=c, plates=meas, carrier=carrier,
+                            frequency_normalised=True)

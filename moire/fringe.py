@@ -39,6 +39,7 @@ __all__ = [
     "phase_difference",
     "modulation",
     "Demodulator",
+    "local_frequency",
 ]
 
 
@@ -358,3 +359,40 @@ class Demodulator:
         """Pixel positions (y, x) of the coarse samples."""
         sy, sx = self.step
         return np.arange(self.coarse_shape[0]) * sy, np.arange(self.coarse_shape[1]) * sx
+
+
+def local_frequency(a: np.ndarray, carrier: Carrier, *, step: tuple[float, float] = (1.0, 1.0),
+                    demodulation: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Local fringe frequency along the carrier's direction (cycles/px), from an analytic image.
+
+    The phase advance between neighbours, ``angle(a[i+1] conj(a[i-1]))`` (central, no unwrapping:
+    the advance is below pi for any period above 2 px and for a demodulated image), divided by the
+    distance, plus the frequency removed by demodulation, projected on the carrier's direction.
+    A uniform grid (parallel optical axes) gives ``carrier.frequency`` everywhere; crossed axes
+    give a frequency that drifts across the field.
+
+    Parameters
+    ----------
+    a : ndarray complex (ny, nx)
+        Analytic image (full size) or demodulated one (:class:`Demodulator`).
+    carrier : Carrier
+    step : (sy, sx)
+        Pixel spacing of ``a``'s samples.
+    demodulation : (ky, kx)
+        Frequency (cycles/px) removed by demodulation (``Demodulator.centre_bin / shape``).
+
+    Returns
+    -------
+    ndarray float32
+    """
+    a = np.asarray(a)
+    gy = np.zeros(a.shape, dtype=np.float64)
+    gx = np.zeros(a.shape, dtype=np.float64)
+    gy[1:-1] = np.angle(a[2:] * np.conj(a[:-2])) / (2 * step[0])
+    gx[:, 1:-1] = np.angle(a[:, 2:] * np.conj(a[:, :-2])) / (2 * step[1])
+    gy[0], gy[-1] = gy[1], gy[-2]
+    gx[:, 0], gx[:, -1] = gx[:, 1], gx[:, -2]
+    fy = gy / (2 * np.pi) + demodulation[0]
+    fx = gx / (2 * np.pi) + demodulation[1]
+    ux, uy = math.cos(carrier.direction_rad), math.sin(carrier.direction_rad)
+    return (fx * ux + fy * uy).astype(np.float32)

@@ -45,7 +45,7 @@ from typing import Any, Iterable
 import numpy as np
 from scipy import ndimage
 
-from moire.fringe import Carrier, Demodulator, detect_carrier
+from moire.fringe import Carrier, Demodulator, detect_carrier, local_frequency
 from moire.movie import InputError, MovieWriter, ThicknessMovie
 from moire.phase import TemporalReport, quality_mask, unwrap_spatial, unwrap_temporal
 
@@ -409,6 +409,14 @@ def process(
     if not np.median(amp_ref) > 0:
         raise InputError("no fringes found in the reference image")
     resample = _Resampler(demod, options.decimate)
+    # the calibration's phase is normalised to the carrier's frequency (crossed axes: the grid drifts)
+    freq_norm = None
+    if getattr(calibration, "frequency_normalised", False):
+        sy_, sx_ = demod.step
+        cy, cx = demod.centre_bin
+        f_loc = local_frequency(b_ref, carrier, step=(sy_, sx_), demodulation=(cy / ref.shape[0], cx / ref.shape[1]))
+        freq_norm = (carrier.frequency / np.clip(f_loc, 0.5 * carrier.frequency, 2.0 * carrier.frequency)).astype(
+            np.float32)
     sy, sx = demod.step
     step_px = float(np.sqrt(sy * sx))
     rad_per_sample = 2 * np.pi * carrier.frequency * step_px
@@ -510,7 +518,10 @@ def process(
                 calibration = calibration.oriented(np.where(q, u, np.nan), carrier)
                 oriented = True
                 params["calibration"] = calibration.to_dict()
-            hc = calibration.thickness(np.where(q, u, 0.0).astype(np.float32), carrier)
+            uq = np.where(q, u, np.float32(0.0)).astype(np.float32, copy=False)
+            if freq_norm is not None:
+                uq = uq * freq_norm
+            hc = calibration.thickness(uq, carrier)
             ratio = mean / np.maximum(mean_ref, 1e-12)
             outline_c = np.where(q, hc >= options.contour_m, np.abs(ratio - 1.0) > options.outline_change)
             if not q.all():

@@ -35,6 +35,9 @@ dy)`` (pixels) says that the camera pixel at ``(x, y)`` sees the surface
 point at ``(x + dx, y + dy)`` (parallel axes: ``dx = -(x - x_axis) h / L``);
 the seen thickness is then found by fixed-point iteration. Shadows are cast
 along the carrier direction (the projector lies on the ``-carrier`` side).
+With ``FringeGeometry.chirp`` the projected grid is non-uniform (crossed
+axes): ``phase_of_height / (2 pi f0)`` is then the sideways shift ``s`` (px)
+of the ray, and the true phase shift is ``phi0(u + s) - phi0(u)``.
 """
 
 from __future__ import annotations
@@ -76,6 +79,12 @@ class FringeGeometry:
         Angle of the projected rays from the camera axis (the plane normal), rad.
     phase0_rad : float
         Phase of the grid at pixel (0, 0), rad.
+    chirp : float
+        Relative change of the fringe frequency across the image along the
+        carrier (crossed optical axes: the projected grid is not uniform on
+        the plane). The local frequency is ``f0 (1 + chirp u / U)`` with ``u``
+        the position along the carrier from the image centre and ``U`` the
+        image's extent; 0 for a uniform grid (parallel axes).
     """
 
     period_px: float = 10.0
@@ -83,6 +92,7 @@ class FringeGeometry:
     pixel_size_m: float = 0.8e-3
     projector_angle_rad: float = float(np.arctan(0.7))
     phase0_rad: float = 0.3
+    chirp: float = 0.0
 
     @property
     def phase_per_m(self) -> float:
@@ -299,7 +309,22 @@ def render(
     dphi = np.asarray(model(seen), dtype=np.float64)
     kx, ky = geometry.carrier_cycles_per_px
     yy, xx = np.mgrid[0:ny, 0:nx].astype(np.float64)
-    phi = 2 * np.pi * (kx * xx + ky * yy) + geometry.phase0_rad + dphi
+    if geometry.chirp == 0.0:
+        phi = 2 * np.pi * (kx * xx + ky * yy) + geometry.phase0_rad + dphi
+    else:
+        # non-uniform grid: the ray reaching height h left the plane s = dphi / (2 pi f0) pixels further
+        # along the carrier, where the grid's phase is phi0(u + s); the true shift is phi0(u + s) - phi0(u)
+        ux, uy = np.cos(geometry.direction_rad), np.sin(geometry.direction_rad)
+        u = (xx - (nx - 1) / 2) * ux + (yy - (ny - 1) / 2) * uy
+        extent = abs(nx * ux) + abs(ny * uy)
+        f0 = 1.0 / geometry.period_px
+
+        def phi0(v):
+            return 2 * np.pi * f0 * (v + geometry.chirp * v * v / (2 * extent)) + geometry.phase0_rad
+
+        s = dphi / (2 * np.pi * f0)
+        phi = phi0(u + s)
+        dphi = phi - phi0(u)
     shadow = _shadow_mask(seen, geometry) if shadows else np.zeros(shape, dtype=bool)
     plane_tex = _texture(shape, camera.plane_texture, fixed)
     grains = seen > camera.grain_threshold_m

@@ -82,3 +82,12 @@ def test_no_plate_found_is_bad_input():
         calibrate_plate(ref.image, [(other.image[:-2], 0.01)])
     with pytest.raises(InputError):
         calibrate_plate(ref.image, [(other.image, -1.0)])
+
+
+def test_plate_step_of_almost_whole_cycles_is_found_by_its_brightness():
+    g = synth.FringeGeometry()
+    th = (2 * np.pi + 0.2) / g.phase_per_m  # 11.8 mm: wraps to 0.2 rad, invisible in the wrapped phase
+    ref, pl = _images(g, th=th)
+    cal = calibrate_plate(ref.image, [(pl.image, th)])
+    assert cal.plates[0].cycles_from == "shadow"
+    assert cal.phase_per_m == pytest.approx(g.phase_per_m, rel=0.005)

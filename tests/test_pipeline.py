@@ -254,3 +254,37 @@ def test_memory_does_not_grow_with_movie_length(tmp_path):
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] < 1.5 * peaks[0] + 1e6
+
+
+def test_crossed_axes_non_uniform_grid_and_two_plates():
+    """Crossed optical axes: the grid's frequency drifts across the field (+-15 %) and the
+    phase-to-height relation is not linear (L = 0.4 m). Two plates on the left of the field
+    calibrate the mound measured on the right."""
+    g = synth.FringeGeometry(chirp=0.3)
+    k, L = g.phase_per_m, 0.4
+    model = lambda h: k * h / (1 - h / L)  # noqa: E731
+    ref = synth.render(None, g, shape=(N, N), seed=3)
+    plates = []
+    for i, th in enumerate((0.005, 0.015)):
+        pl = synth.render(synth.plate_profile((N, N), (15, 60, 100, 200), th), g, seed=3, frame_seed=60 + i,
+                          phase_of_height=model)
+        plates.append((pl.image, th))
+    cal = calibrate_plate(ref.image, plates)
+    x = (np.arange(N) - 125) * g.pixel_size_m  # the mound (centre near column 165) stays inside the frame
+    y = (np.arange(N) - N / 2) * g.pixel_size_m
+    h = synth.spreading_release(x, y, 0.6, volume_m3=15e-6, end_semi_axes_m=(0.05, 0.045), start_radius_m=0.03)
+    fr = synth.render(h, g, seed=3, frame_seed=70, phase_of_height=model)
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=1.0, release_frame=0)
+    m = process([fr.image], ref.image, cal, opts, progress=False).movie
+    v = m.fields["valid"][0].astype(bool)
+    rms = np.sqrt(np.mean((m.thickness[0] - fr.thickness)[v] ** 2))
+    # the paper's way: one plate, linear factor, uniform grid assumed
+    one = calibrate_plate(ref.image, plates[:1])
+    lin = replace(one, phase_per_m=one.plates[0].phase_rad / 0.005, frequency_normalised=False)
+    m2 = process([fr.image], ref.image, lin, opts, progress=False).movie
+    v2 = m2.fields["valid"][0].astype(bool)
+    rms_lin = np.sqrt(np.mean((m2.thickness[0] - fr.thickness)[v2] ** 2))
+    print(f"crossed axes: h max {h.max() * 1e3:.1f} mm, rms {rms * 1e3:.4f} mm (2 plates, normalised), "
+          f"{rms_lin * 1e3:.4f} mm (1 plate, linear), kept {v.mean():.3f}")
+    assert rms <= 0.03e-3
+    assert rms_lin > 3 * rms
