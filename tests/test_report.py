@@ -2,8 +2,7 @@
 
 import json
 import re
-import subprocess
-import sys
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -72,9 +71,14 @@ def test_scores_follow_the_contract_and_see_a_longer_runout():
     assert s["times"][0]["jaccard"] == 1.0  # same release
 
 
-def test_report_folder_scores_figures_and_html(files, tmp_path):
-    out = tmp_path / "report"
-    s = write_report(files / "exp.h5", files / "model.h5", out)
+@pytest.fixture(scope="module")
+def report(files, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports") / "report"
+    return out, write_report(files / "exp.h5", files / "model.h5", out)
+
+
+def test_report_folder_scores_figures_and_html(report):
+    out, s = report
     assert json.loads((out / "scores.json").read_text()) == s
     shipped = sorted(p.name for p in (out / "figures").iterdir())
     assert {"time_evolution.png", "time_evolution.pdf", "deposit.png", "friction_law.pdf"} <= set(shipped)
@@ -88,12 +92,12 @@ def test_report_folder_scores_figures_and_html(files, tmp_path):
         if not ref.startswith("data:"):
             assert (out / ref).is_file()
     assert "Jaccard" in html and "delta1_deg" in html  # score tables and the model's parameters
-    assert [p.name for p in tmp_path.iterdir()] == ["report"]  # no temporary folder left
+    assert [p.name for p in out.parent.iterdir()] == ["report"]  # no temporary folder left
 
 
-def test_rewriting_a_report_replaces_it_but_never_a_foreign_folder(files, tmp_path):
+def test_rewriting_a_report_replaces_it_but_never_a_foreign_folder(files, report, tmp_path):
     out = tmp_path / "report"
-    write_report(files / "exp.h5", files / "model.h5", out)
+    shutil.copytree(report[0], out)
     (out / "figures" / "stale.png").write_bytes(b"x")
     write_report(files / "exp.h5", files / "model.h5", out)
     assert not (out / "figures" / "stale.png").exists()
@@ -104,11 +108,9 @@ def test_rewriting_a_report_replaces_it_but_never_a_foreign_folder(files, tmp_pa
     assert (foreign / "chapter1.tex").read_text() == "precious"
 
 
-def test_cli_prints_the_figures_json_last(files, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "moire.cli", "compare", str(files / "exp.h5"), str(files / "model.h5"),
-                        "-o", str(tmp_path / "rep")], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    last = json.loads(r.stdout.strip().splitlines()[-1])
+def test_cli_prints_the_figures_json_last(files, tmp_path, capsys):
+    assert main(["compare", str(files / "exp.h5"), str(files / "model.h5"), "-o", str(tmp_path / "rep")]) == 0
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert last["relative_error"]["runout_m"] > 0 and last["matched_times"] == T.size
     assert (tmp_path / "rep" / "index.html").is_file()
 
