@@ -55,7 +55,14 @@ def scene(cap: str, gamma: float, scheme: str, *, dx_mm: float = 1.5, n: int = 3
 def run(sc) -> tuple[float, dict]:
     t0 = time.perf_counter()
     res = simulate(sc)
-    return time.perf_counter() - t0, res.figures
+    wall = time.perf_counter() - t0
+    f = res.figures
+    # progress on stderr, so that a run cut short still leaves its figures
+    print(f"# {res.scheme} {sc.release.preset} gamma={sc.material.gamma:g} dx={sc.numerics.dx_m * 1e3:g} mm "
+          f"n={sc.numerics.n_elements}: {wall:.2f} s, L={f['deposit_length_m']:.4f} W={f['deposit_width_m']:.4f} "
+          f"runout={f['runout_m']:.4f} hmax={f['max_thickness_m']:.5f} t_rest={f['time_to_rest_s']:.3f}",
+          file=sys.stderr, flush=True)
+    return wall, f
 
 
 def deposit_error(fig: dict, ref: dict) -> float:
