@@ -34,6 +34,7 @@ __all__ = [
     "relative_errors",
     "deposit_comparison",
     "frame_scores",
+    "front_stop_time",
 ]
 
 #: Spacing of contour levels, m (the paper's figures: every 0.5 mm).
@@ -274,3 +275,33 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
         "width_m": {"experiment": fe["deposit_width_m"], "model": fm["deposit_width_m"]},
         "contours": level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m)),
     }
+
+
+def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float) -> float:
+    """Time from which the front stays within ``tolerance_m`` of its last position, s.
+
+    One definition for both sides (the simulator's own time to rest counts
+    velocities, which a measurement does not have).
+
+    Parameters
+    ----------
+    times_s, front_m : ndarray
+        Frame times (s) and front positions (m, NaN where there is no front).
+    tolerance_m : float
+        e.g. one cell, m.
+
+    Returns
+    -------
+    float
+        NaN when there is no front in the last frame; the first time when it
+        never moved.
+    """
+    t = np.asarray(times_s, dtype=np.float64)
+    f = np.asarray(front_m, dtype=np.float64)
+    if t.size == 0 or not np.isfinite(f[-1]):
+        return float("nan")
+    off = ~(np.abs(f - f[-1]) <= tolerance_m)  # NaN counts as away
+    if not off.any():
+        return float(t[0])
+    last_off = int(np.flatnonzero(off)[-1])
+    return float(t[min(last_off + 1, t.size - 1)])

@@ -40,6 +40,8 @@ from compare.metrics import (
     contour_levels,
     deposit_comparison,
     frame_scores,
+    front_stop_time,
+    relative_errors,
     level_scores,
     profile_errors,
 )
@@ -102,6 +104,15 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         s = frame_scores(pair.exp[k], pair.model[k], x, y, pair.valid[k], contour_m=contour_m,
                          level_step_m=level_step_m)
         times.append({"time_s": float(t), "model_time_s": float(pair.model_time_s[k]), **s})
+    # the same arrest criterion for both sides, from the matched frames
+    if times:
+        cell = max(abs(float(x[1] - x[0])), abs(float(y[1] - y[0])))
+        ts = np.array([r["time_s"] for r in times])
+        for side in ("experiment", "model"):
+            fr = np.array([np.nan if r["front_x_m"][side] is None else r["front_x_m"][side] for r in times],
+                          dtype=np.float64)
+            dep[side]["front_stop_s"] = front_stop_time(ts, fr, cell)
+        dep["relative_error"] = relative_errors(dep["experiment"], dep["model"])
     alignment = pair.alignment.to_dict()
     if options is not None:
         alignment.update(grid=options.grid, align_on=options.align_on)
@@ -261,7 +272,7 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
     ]
     units = {"deposit_length_m": (1e2, "cm"), "deposit_width_m": (1e2, "cm"), "runout_m": (1e2, "cm"),
              "rear_m": (1e2, "cm"), "max_thickness_m": (1e3, "mm"), "volume_m3": (1e6, "cm3"),
-             "time_to_rest_s": (1, "s")}
+             "time_to_rest_s": (1, "s"), "front_stop_s": (1, "s")}
     rows = []
     for k in dep["experiment"]:
         sc, un = units.get(k, (1, ""))
@@ -278,9 +289,10 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
                           _fmt(c["mean_distance_m"], 1e3, "mm", 3), _fmt(c["hausdorff_m"], 1e3, "mm", 3)]
                          for c in scores["contours"]]))
     parts.append("<h2>Through time</h2>")
-    parts.append(_table(["t", "Jaccard (outline)", "profile RMSE", "front x exp.", "front x model",
+    parts.append(_table(["t", "t model", "Jaccard (outline)", "profile RMSE", "front x exp.", "front x model",
                          "h max exp.", "h max model"],
-                        [[_fmt(t["time_s"], 1, "s"), _fmt(t["jaccard"], 1, "", 3), _fmt(t["profile_rmse_m"], 1e3, "mm", 3),
+                        [[_fmt(t["time_s"], 1, "s"), _fmt(t["model_time_s"], 1, "s"), _fmt(t["jaccard"], 1, "", 3),
+                          _fmt(t["profile_rmse_m"], 1e3, "mm", 3),
                           _fmt(t["front_x_m"]["experiment"], 1e2, "cm"), _fmt(t["front_x_m"]["model"], 1e2, "cm"),
                           _fmt(t["max_thickness_m"]["experiment"], 1e3, "mm"), _fmt(t["max_thickness_m"]["model"], 1e3, "mm")]
                          for t in scores["times"]]))

@@ -172,7 +172,9 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", *, sample_dir: str | os.Pa
         t1 = time.perf_counter()
         if progress:
             print(f"moire demo: simulating {sample / 'scene.toml'}", file=sys.stderr)
-        simulated = _simulate(sample, tmp / "model.h5", model_overrides, progress)
+        # model frames at the camera's frame times, so that frames are compared at equal times
+        overrides = [f"numerics.output_every_s={1.0 / float(meta['fps'])!r}", *model_overrides]
+        simulated = _simulate(sample, tmp / "model.h5", overrides, progress)
         wall["simulate_s"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         if progress:

@@ -114,3 +114,13 @@ def test_levels_and_relative_errors():
     ls = level_scores(paraboloid(0.05, 0.05, hmax=1.2e-3), paraboloid(0.05, 0.05, hmax=2.2e-3), X0, Y0,
                       contour_levels(paraboloid(0.05, 0.05, hmax=1.2e-3), paraboloid(0.05, 0.05, hmax=2.2e-3)))
     assert ls[-1]["jaccard"] == 0.0 and math.isnan(ls[-1]["hausdorff_m"])  # only the model reaches 1.5, 2 mm
+
+
+def test_front_stop_time():
+    from compare.metrics import front_stop_time
+
+    t = np.arange(6) * 0.5
+    assert front_stop_time(t, np.array([0.0, 0.1, 0.2, 0.3, 0.3005, 0.3]), 1e-3) == 1.5
+    assert front_stop_time(t, np.full(6, 0.2), 1e-3) == 0.0
+    assert math.isnan(front_stop_time(t, np.r_[np.zeros(5), np.nan], 1e-3))
+    assert front_stop_time(t, np.array([0.3, np.nan, 0.1, 0.3, 0.3, 0.3]), 1e-3) == 1.5
