@@ -386,6 +386,7 @@ def estimate_transform(
     max_rotation_deg: float = 3.0,
     upsample: int = 20,
     window_margin_m: float = 0.02,
+    fixed_rotation_rad: float = 0.0,
 ) -> tuple[float, float, float]:
     """Translation (and optional rotation) of the model that maximises the overlap.
 
@@ -399,6 +400,9 @@ def estimate_transform(
         Model thickness on its own grid (x_model, y_model), m.
     rotation : bool
         Also search a rotation in +- ``max_rotation_deg`` about the origin.
+    fixed_rotation_rad : float
+        Without ``rotation``: the model is rotated by this (rad) and only the
+        translation is searched.
 
     Returns
     -------
@@ -430,7 +434,7 @@ def estimate_transform(
         )
         rot = float(res.x)
     else:
-        rot = 0.0
+        rot = float(fixed_rotation_rad)
     sx, sy, _ = best_shift(rot)
     m_w = mask[rs, cs]
     if m_w.all() or not np.any(~m_w & (model_on_window(sx, sy, rot) > 0)):
@@ -639,12 +643,24 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             ref_index, model_index = int(ie[0]), int(im[0])
         else:
             ref_index, model_index = exp.time.size - 1, model.time.size - 1
+        common = dict(max_rotation_deg=opt.max_rotation_deg, upsample=opt.upsample,
+                      window_margin_m=opt.window_margin_m)
+        rot = 0.0
+        if opt.rotation and opt.align_on == "release":
+            # A released cap is round: its rotation cannot be seen. The camera's
+            # rotation is the same in every frame, so it is read on the elongated
+            # deposits (a rotation does not move the runout along the axis), and
+            # the translation then on the release.
+            last_e, last_m = exp.time.size - 1, model.time.size - 1
+            dep = exp_f[last_e]
+            h_dep = np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan)
+            _, _, rot = estimate_transform(dep, np.isfinite(dep), x, y, h_dep, model.x, model.y,
+                                           rotation=True, **common)
         h_model = np.where(_frame_valid(model, model_index), model.thickness[model_index], np.nan)
         ref = exp_f[ref_index]
         sx, sy, rot = estimate_transform(
             ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
-            rotation=opt.rotation, max_rotation_deg=opt.max_rotation_deg,
-            upsample=opt.upsample, window_margin_m=opt.window_margin_m,
+            rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot, **common,
         )
     model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     offset = 0.0

@@ -186,3 +186,18 @@ def test_a_shadow_under_the_mass_does_not_bias_the_shift():
     assert np.count_nonzero(~valid & (exp > 0)) > 200
     sx, sy, _ = estimate_transform(np.where(valid, exp, np.nan), valid, x, y, tear(X, Y), x, y)
     assert abs(sx - sx0) < 0.1 * DX and abs(sy - sy0) < 0.1 * DX
+
+
+def test_rotation_is_read_on_the_deposit_when_the_release_is_round():
+    """A round cap shows no rotation; the camera's rotation is found on the elongated deposit."""
+    x, y = grid(-60, 160)
+    X, Y = np.meshgrid(x, y)
+    rot0, sx0, sy0 = np.deg2rad(1.5), 0.8 * DX, -0.6 * DX
+    cap = lambda X, Y: np.clip(6e-3 * (1 - (X ** 2 + Y ** 2) / 0.02 ** 2), 0.0, None)  # noqa: E731
+    deposit = lambda X, Y: tear(X, Y, cx=0.04, a=0.06, b=0.02)  # noqa: E731
+    t = [0.0, 1.0]
+    model = movie([cap(X, Y), deposit(X, Y)], t, x, y, kind="simulation")
+    exp = movie([moved(cap, x, y, sx0, sy0, rot0), moved(deposit, x, y, sx0, sy0, rot0)], t, x, y)
+    a = align_movies(exp, model, AlignOptions(rotation=True)).alignment
+    assert abs(a.rotation_rad - rot0) * 0.1 < 0.1 * DX  # over the deposit's 10 cm
+    assert abs(a.shift_x_m - sx0) < 0.1 * DX and abs(a.shift_y_m - sy0) < 0.1 * DX
