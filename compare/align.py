@@ -447,7 +447,7 @@ def estimate_transform(
     rot_unit = 0.01  # rad, so that all three unknowns move by about a cell per unit
 
     def misfit(p: np.ndarray) -> float:
-        b = model_on_window(p[0] * dx, p[1] * dy, p[2] * rot_unit if rotation else 0.0)
+        b = model_on_window(p[0] * dx, p[1] * dy, p[2] * rot_unit)
         d = (a_w - b)[m_w]
         return float(np.dot(d, d))
 
@@ -458,7 +458,7 @@ def estimate_transform(
                             options={"initial_simplex": simplex, "xatol": 5e-3, "fatol": 1e-9 * misfit(p0),
                                      "maxiter": 300})
     q = res.x
-    return float(q[0] * dx), float(q[1] * dy), float(q[2] * rot_unit) if rotation else 0.0
+    return float(q[0] * dx), float(q[1] * dy), float(q[2] * rot_unit) if rotation else rot
 
 
 # --- time -------------------------------------------------------------------------

@@ -201,3 +201,19 @@ def test_rotation_is_read_on_the_deposit_when_the_release_is_round():
     a = align_movies(exp, model, AlignOptions(rotation=True)).alignment
     assert abs(a.rotation_rad - rot0) * 0.1 < 0.1 * DX  # over the deposit's 10 cm
     assert abs(a.shift_x_m - sx0) < 0.1 * DX and abs(a.shift_y_m - sy0) < 0.1 * DX
+
+
+def test_rotation_read_on_the_deposit_survives_a_shadow_on_the_release():
+    x, y = grid(-60, 160)
+    X, Y = np.meshgrid(x, y)
+    rot0 = np.deg2rad(-1.2)
+    cap = lambda X, Y: np.clip(6e-3 * (1 - (X ** 2 + Y ** 2) / 0.02 ** 2), 0.0, None)  # noqa: E731
+    deposit = lambda X, Y: tear(X, Y, cx=0.04, a=0.06, b=0.02)  # noqa: E731
+    t = [0.0, 1.0]
+    model = movie([cap(X, Y), deposit(X, Y)], t, x, y, kind="simulation")
+    release = moved(cap, x, y, 0.0, 0.0, rot0)
+    release[(X > 0.008) & (X < 0.018) & (np.abs(Y) < 0.006)] = np.nan  # shadow on the cap's flank
+    exp = movie([release, moved(deposit, x, y, 0.0, 0.0, rot0)], t, x, y)
+    a = align_movies(exp, model, AlignOptions(rotation=True)).alignment
+    assert abs(a.rotation_rad - rot0) * 0.1 < 0.1 * DX
+    assert abs(a.shift_x_m) < 0.1 * DX and abs(a.shift_y_m) < 0.1 * DX
