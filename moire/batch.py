@@ -53,6 +53,7 @@ from moire.sweep import (
     _safe,
     _suggest,
     _write_json_atomic,
+    check_output_folder,
     drive_tasks,
     write_csv,
 )
@@ -373,7 +374,7 @@ def run_batch(
     ``DIR/<name>.json`` (the row, once finished) and ``DIR/results.csv`` /
     ``results.json``. Returns the rows in the experiments' order.
     """
-    out = Path(out_dir)
+    out = check_output_folder(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     engine.check_folder(out.resolve())
     out = out.resolve()

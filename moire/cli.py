@@ -289,6 +289,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
     if args.threads_per_case < 1:
         raise InputError(f"--threads-per-case must be at least 1, got {args.threads_per_case}")
     plan = sw.load_sweep(args.sweep, overrides=args.set)  # every case checked before any runs
+    sw.check_output_folder(args.output)
     with sw.engine_from_args(args) as engine:
         print(f"moire sweep: {len(plan.cases)} case(s) on {engine.description}", file=sys.stderr)
         rows = sw.run_sweep(plan, args.output, engine, threads_per_case=args.threads_per_case,
@@ -326,6 +327,7 @@ def _run_batch(args: argparse.Namespace) -> int:
     if args.threads_per_task < 1:
         raise InputError(f"--threads-per-task must be at least 1, got {args.threads_per_task}")
     experiments = batch.find_experiments(args.roots)  # every folder checked before any runs
+    sw.check_output_folder(args.output)
     with sw.engine_from_args(args) as engine:
         print(f"moire batch: {len(experiments)} experiment(s) on {engine.description}", file=sys.stderr)
         rows = batch.run_batch(experiments, args.output, engine, threads_per_task=args.threads_per_task,

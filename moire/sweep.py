@@ -73,6 +73,7 @@ __all__ = [
     "write_results",
     "read_results",
     "machine_cores",
+    "check_output_folder",
 ]
 
 #: Top-level keys a sweep file may hold.
@@ -627,6 +628,25 @@ def _cached_row(case: Case, movie: Path, sidecar: Path) -> dict | None:
 # ----------------------------------------------------------------------------------
 # engines
 # ----------------------------------------------------------------------------------
+def check_output_folder(path: str | os.PathLike) -> Path:
+    """The output folder of a sweep or batch: a folder, or a path where one can be made.
+
+    Raises
+    ------
+    InputError
+        The path is an existing file, or lies under one.
+    """
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise InputError(f"output {p} is not a folder ({q} is a file)")
+            if not os.access(q, os.W_OK):
+                raise InputError(f"output folder {q} is not writable")
+            break
+    return p
+
+
 def machine_cores() -> int:
     """Cores this process may use (affinity mask where the OS has one)."""
     try:
@@ -1064,7 +1084,7 @@ def run_sweep(
     list of dict
         One row per case in sweep order (see :func:`run_case`).
     """
-    out = Path(out_dir)
+    out = check_output_folder(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     engine.check_folder(out.resolve())
     out = out.resolve()

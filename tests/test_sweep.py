@@ -414,3 +414,10 @@ def test_figure7_lines_are_one_per_value_of_the_other_varied_keys(tmp_path):
     caps = sw.load_sweep(write_sweep(tmp_path / "caps", VARY_2x2))
     labels = {r["cap"] for r in sw._fig7_runs(caps, [{"status": "ok", "figures": {}}] * 4)}
     assert labels == {"small", "medium"}  # the paper's line styles are keyed by preset name
+
+
+def test_an_output_that_is_a_file_is_bad_input(tmp_path, capsys):
+    path = write_sweep(tmp_path, VARY_2x2)
+    (tmp_path / "taken").write_text("not a folder")
+    rc, _, err = run_cli([path, "--serial", "-o", tmp_path / "taken" / "out"], capsys)
+    assert rc == 2 and "is not a folder" in err and err.count("\n") == 1
