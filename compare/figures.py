@@ -29,7 +29,6 @@ The layouts:
 from __future__ import annotations
 
 import csv
-import math
 import os
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence

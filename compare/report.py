@@ -371,7 +371,10 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         for side, name, m in (("experiment", names[0], exp), ("model", names[1], model))
     })
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
+    except OSError as exc:
+        raise InputError(f"cannot write the report next to {out_dir}: {exc.strerror}") from exc
     try:
         os.chmod(tmp, 0o755)  # mkdtemp makes it private; a report is meant to be shared
         figs = _figures(pair, scores, exp, model, tmp / "figures", score_opts["level_step_m"])

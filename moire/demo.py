@@ -160,7 +160,10 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", *, sample_dir: str | os.Pa
     parent = _prepare(out_dir)
     sample = find_sample(sample_dir)
     meta = json.loads((sample / "sample.json").read_text())
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
+    except OSError as exc:
+        raise InputError(f"cannot write the demo next to {out_dir}: {exc.strerror}") from exc
     os.chmod(tmp, 0o755)
     wall: dict[str, float] = {}
     try:
