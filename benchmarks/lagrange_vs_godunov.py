@@ -98,27 +98,41 @@ def main(argv=None) -> int:
     def record(cap, gamma, scheme, res, times, fig):
         out["runs"].append({"cap": cap, "gamma": gamma, "scheme": scheme, "resolution": res,
                             "wall_s": times, "figures": fig})
+        if args.json:  # rewritten after every run: a run cut short keeps what it measured
+            Path(args.json).write_text(json.dumps(out, indent=1, default=float))
 
-    # --- 1. the medium cap, figures beside the paper ------------------------------------
-    table1 = []
-    refs = {}
-    for gamma in gammas:
+    cases = [("lagrange", f"lagrange {n}x{n}", dict(n=n)) for n in elements]
+    cases += [("godunov", f"godunov dx={dx:g} mm", dict(dx_mm=dx)) for dx in dxs]
+    ref_name = f"godunov dx={args.ref_dx_mm:g} mm"
+
+    def measure(cap, gamma, repeats):
+        """Every case of a cap: (name, median wall, figures), the reference last."""
         rows = []
-        for n in elements:
-            t, f = run(scene("medium", gamma, "lagrange", n=n))
-            rows.append((f"lagrange {n}x{n}", t, f))
-            record("medium", gamma, "lagrange", n, [t], f)
-        for dx in dxs + [args.ref_dx_mm]:
-            t, f = run(scene("medium", gamma, "godunov", dx_mm=dx))
-            rows.append((f"godunov dx={dx:g} mm", t, f))
-            record("medium", gamma, "godunov", dx, [t], f)
-        refs[("medium", gamma)] = rows[-1][2]
-        table1.append((gamma, rows))
+        for scheme, name, kw in cases:
+            times, fig = [], None
+            for _ in range(repeats):
+                t, fig = run(scene(cap, gamma, scheme, **kw))
+                times.append(t)
+            record(cap, gamma, scheme, kw, times, fig)
+            rows.append((name, statistics.median(times), fig))
+        t, ref = run(scene(cap, gamma, "godunov", dx_mm=args.ref_dx_mm))
+        record(cap, gamma, "godunov", args.ref_dx_mm, [t], ref)
+        rows.append((ref_name, t, ref))
+        return rows
+
+    # --- medium cap first (the comparison table), then the other caps ------------------------
+    results = {}
+    order = [("medium", g) for g in gammas] + [(c, 1e-3) for c in caps if c != "medium"]
+    for cap, gamma in order:
+        reps = args.repeats if (gamma == 1e-3 and cap in caps) else 1
+        results[(cap, gamma)] = measure(cap, gamma, reps)
+
     print("\n## Medium cap, 23 deg: deposit figures (L, W, runout in cm; h_max in mm; "
           "error vs finite volume at the finest dx)\n")
     print("| gamma | run | L | W | runout | h_max | t_rest (s) | error vs FV finest |")
     print("|---|---|---|---|---|---|---|---|")
-    for gamma, rows in table1:
+    for gamma in gammas:
+        rows = results[("medium", gamma)]
         ref = rows[-1][2]
         for name, _, f in rows:
             print(f"| {gamma:g} | {name} | {100 * f['deposit_length_m']:.1f} | {100 * f['deposit_width_m']:.1f} | "
@@ -129,30 +143,17 @@ def main(argv=None) -> int:
             print(f"| {gamma:g} | paper sec. 5.3 | {100 * p['deposit_length_m']:.0f} | | | "
                   f"{1e3 * p['max_thickness_m']:.1f} | | |")
 
-    # --- 2. speed and error on the three caps -----------------------------------------------
-    print(f"\n## Wall time to rest (median of {args.repeats}) and deposit error vs finite volume at "
-          f"dx = {args.ref_dx_mm:g} mm, gamma = 1e-3, {threads} Numba threads\n")
+    print(f"\n## Wall time to rest (median of {args.repeats}; the reference run once) and deposit error vs "
+          f"finite volume at dx = {args.ref_dx_mm:g} mm, gamma = 1e-3, {threads} Numba threads\n")
     print("| cap | run | wall to rest (s) | t_rest (s) | L err | W err | runout err | h_max err | max err |")
     print("|---|---|---|---|---|---|---|---|---|")
     for cap in caps:
-        ref = refs.get((cap, 1e-3))
-        if ref is None:
-            t, ref = run(scene(cap, 1e-3, "godunov", dx_mm=args.ref_dx_mm))
-            record(cap, 1e-3, "godunov", args.ref_dx_mm, [t], ref)
-        cases = [("lagrange", f"lagrange {n}x{n}", dict(n=n)) for n in elements]
-        cases += [("godunov", f"godunov dx={dx:g} mm", dict(dx_mm=dx)) for dx in dxs]
-        for scheme, name, kw in cases:
-            times = []
-            fig = None
-            for _ in range(args.repeats):
-                t, fig = run(scene(cap, 1e-3, scheme, **kw))
-                times.append(t)
-            record(cap, 1e-3, scheme, kw, times, fig)
+        rows = results[(cap, 1e-3)]
+        ref = rows[-1][2]
+        for name, wall, fig in rows:
             errs = [abs(fig[k] - ref[k]) / abs(ref[k]) for k in KEYS]
-            print(f"| {cap} | {name} | {statistics.median(times):.2f} | {fig['time_to_rest_s']:.2f} | "
+            print(f"| {cap} | {name} | {wall:.2f} | {fig['time_to_rest_s']:.2f} | "
                   + " | ".join(f"{100 * e:.1f} %" for e in errs) + f" | {100 * max(errs):.1f} % |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
     return 0
 
 

@@ -80,7 +80,7 @@ import time as _time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from moire.movie import InputError
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
@@ -670,32 +670,19 @@ def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_
                         my[jj, ii] += dv * vc
 
 
-#: The rasteriser splits the element rows into this many chunks, each with its own output
-#: buffers, summed in a fixed order: the frames do not depend on the thread count.
-_RASTER_CHUNKS = 4
-
-
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
+    # Serial on purpose: a frame is a few milliseconds of work, and on a shared two-core
+    # machine a parallel region cost 3-7 times more CPU than the work itself (measured).
     ney, nex = vol.shape
-    nc = min(_RASTER_CHUNKS, ney)
-    hb = np.zeros((nc, ny, nx))
-    mxb = np.zeros((nc, ny, nx))
-    myb = np.zeros((nc, ny, nx))
-    for c in prange(nc):
-        px = np.empty(4)
-        py = np.empty(4)
-        for j in range(c * ney // nc, (c + 1) * ney // nc):
-            for i in range(nex):
-                _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub,
-                                hb[c], mxb[c], myb[c], px, py)
-    h = hb[0].copy()
-    mx = mxb[0].copy()
-    my = myb[0].copy()
-    for c in range(1, nc):
-        h += hb[c]
-        mx += mxb[c]
-        my += myb[c]
+    h = np.zeros((ny, nx))
+    mx = np.zeros((ny, nx))
+    my = np.zeros((ny, nx))
+    px = np.empty(4)
+    py = np.empty(4)
+    for j in range(ney):
+        for i in range(nex):
+            _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py)
     cell = dx * dx
     for jj in range(ny):
         for ii in range(nx):
@@ -782,11 +769,28 @@ def rasterise(xn, yn, un, vn, volume, x, y, symmetric=(False, False, False, Fals
         Velocities, m/s (volume-weighted means; 0 where dry).
     """
     dx = float(x[1] - x[0])
+    nx, ny = len(x), len(y)
+    xe0 = float(x[0]) - 0.5 * dx
+    ye0 = float(y[0]) - 0.5 * dx
+    h = np.zeros((ny, nx))
+    u = np.zeros((ny, nx))
+    v = np.zeros((ny, nx))
+    # work on the cells under the mesh only (a small mass on a large plane costs what it needs)
+    i0 = max(0, int(math.floor((float(np.min(xn)) - xe0) / dx)))
+    i1 = min(nx, int(math.floor((float(np.max(xn)) - xe0) / dx)) + 1)
+    j0 = max(0, int(math.floor((float(np.min(yn)) - ye0) / dx)))
+    j1 = min(ny, int(math.floor((float(np.max(yn)) - ye0) / dx)) + 1)
+    if i1 <= i0 or j1 <= j0:
+        return h, u, v
     hn = reconstruction_thickness(xn, yn, volume, symmetric)
-    return _rasterise(np.ascontiguousarray(xn, dtype=np.float64), np.ascontiguousarray(yn, dtype=np.float64),
-                      np.ascontiguousarray(un, dtype=np.float64), np.ascontiguousarray(vn, dtype=np.float64),
-                      np.ascontiguousarray(volume, dtype=np.float64), hn,
-                      float(x[0]) - 0.5 * dx, float(y[0]) - 0.5 * dx, dx, len(x), len(y), int(max_sub))
+    hb, ub, vb = _rasterise(np.ascontiguousarray(xn, dtype=np.float64), np.ascontiguousarray(yn, dtype=np.float64),
+                            np.ascontiguousarray(un, dtype=np.float64), np.ascontiguousarray(vn, dtype=np.float64),
+                            np.ascontiguousarray(volume, dtype=np.float64), hn,
+                            xe0 + i0 * dx, ye0 + j0 * dx, dx, i1 - i0, j1 - j0, int(max_sub))
+    h[j0:j1, i0:i1] = hb
+    u[j0:j1, i0:i1] = ub
+    v[j0:j1, i0:i1] = vb
+    return h, u, v
 
 
 # ----------------------------------------------------------------------------- driver
