@@ -88,6 +88,9 @@ def main(argv=None):
     ap.add_argument("--dx", default="3e-3,1.5e-3,0.75e-3")
     ap.add_argument("--quick", action="store_true", help="dx = 3 mm only")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    ap.add_argument("--layer-dx", type=float, default=None, help="dx of the layer-wave runs (default: as variants)")
+    ap.add_argument("--layer-t-end", type=float, default=6.0, help="duration of the layer-wave runs, s")
+    ap.add_argument("--no-variants", action="store_true", help="skip the K = 1.29 and layer-wave runs")
     a = ap.parse_args(argv)
     dxs = [3e-3] if a.quick else [float(v) for v in a.dx.split(",")]
     rows = []
@@ -107,19 +110,24 @@ def main(argv=None):
             p = PAPER[g]
             show(name, dx, medium(dx, extra), f"{p['L_m'] * 100:.0f} cm, {p['h_m'] * 1e3:.1f} mm")
     dxv = 1.5e-3 if 1.5e-3 in dxs else dxs[0]
+    if a.no_variants:
+        if a.json:
+            Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
+        return
+    dxl = a.layer_dx or dxv
     # alpha = 4/3 is not run on the empty plane: with alpha > 1 the equations are singular at a
     # dry front (the term (alpha - 1) u^2 d(ln h)/dx), the paper varied alpha on the layer case
     # of its fig. 8 (below), and its Lagrangian scheme has alpha = 1.
     show("medium cap, gamma=1e-3, K=1.29", dxv, medium(dxv, ("model.K=1.29",)), "wider, shorter")
     print()
-    print(f"{'small cap on the 2.71 mm layer':34s} {'dx mm':>6s} {'speed cm/s':>10s} {'(t<T/2)':>8s} {'front h mm':>10s} {'front x cm':>10s} {'wall s':>7s}")
+    print(f"{'small cap on the 2.71 mm layer':34s} {'dx mm':>6s} {'speed cm/s':>10s} {'T/4-T/2':>8s} {'front h mm':>10s} {'front x cm':>10s} {'wall s':>7s}")
     for name, extra in (("alpha=1, K=1", ()), ("alpha=4/3", ("model.alpha=1.3333333333333333",)),
                         ("K=1.29", ("model.K=1.29",)), ("gamma=1", ("material.gamma=1.0",))):
         if name != "alpha=1, K=1" and a.quick:
             continue
-        r = layer_wave(dxv, extra=extra)
+        r = layer_wave(dxl, t_end=a.layer_t_end, extra=extra)
         rows.append({"case": "small cap on layer, " + name, **r})
-        print(f"{name:34s} {dxv * 1e3:6.2f} {r['front_speed_m_s'] * 100:10.2f} {r['front_speed_quarter2_m_s'] * 100:8.2f} "
+        print(f"{name:34s} {dxl * 1e3:6.2f} {r['front_speed_m_s'] * 100:10.2f} {r['front_speed_quarter2_m_s'] * 100:8.2f} "
               f"{r['front_thickness_m'] * 1e3:10.2f} {r['front_x_end_m'] * 100:10.1f} {r['wall_s']:7.1f}", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1, default=float))

@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numba
 from numba import njit, prange
 
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
@@ -63,6 +64,8 @@ __all__ = [
     "static_pass",
     "update",
     "copy_box",
+    "advance",
+    "PARALLEL_MIN_CELLS",
     "step_numba",
     "step_numpy",
 ]
@@ -405,6 +408,117 @@ def copy_box(src_h, src_hu, src_hv, dst_h, dst_hu, dst_hv, j0, j1, i0, i1):
             dst_hv[j, i] = src_hv[j, i]
 
 
+#: Boxes smaller than this (cells) are stepped on one thread: below it a parallel launch costs
+#: more than it saves (and far more on a loaded machine, where a second core is not free).
+PARALLEL_MIN_CELLS = 65536
+
+ADV_DONE, ADV_REST, ADV_NONFINITE, ADV_NEGATIVE, ADV_CFL, ADV_DT_COLLAPSE = 0, 1, 2, 3, 4, 5
+
+
+@njit(cache=True)
+def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k,
+            gsin, gcos, fp, px, py, active, margin, dt_min):
+    """Step from t to t_stop (or rest, or failure) inside Numba, updating (h, hu, hv) in place.
+
+    Each step: ``static_pass`` + ``update`` on the active box into (hb, hub, hvb), copied back
+    into (h, hu, hv); the next box is the bounding box of the changed cells grown by
+    ``margin`` cells (whole axis when periodic; the whole grid when not ``active``). dt is
+    ``cfl dx / smax`` (clipped to reach t_stop exactly) or ``dt_fixed`` (> 0).
+
+    Parameters
+    ----------
+    box : int64 array (4,)
+        (j0, j1, i0, i1), updated in place.
+    smax : float
+        Largest s_x + s_y (m/s) of the current state over the box.
+
+    The caller picks the thread count (``numba.set_num_threads``) per call from the box size:
+    a jitted ``set_num_threads`` would keep this function out of Numba's cache.
+
+    Returns
+    -------
+    (t, code, smax, n_steps, cell_updates, bad_row, bad_col, dt)
+        code: ADV_DONE (t reached t_stop), ADV_REST (a step changed nothing: the field is at
+        rest for good; t is its start), ADV_NONFINITE / ADV_NEGATIVE (at t + dt in cell
+        (bad_row, bad_col)), ADV_CFL (fixed dt breaks the CFL condition), ADV_DT_COLLAPSE.
+    """
+    ny, nx = h.shape
+    n_steps = 0
+    cu = 0
+    eps = 1e-12 * max(t_stop, 1.0)
+    dt = 0.0
+    while t < t_stop - eps:
+        j0 = box[0]
+        j1 = box[1]
+        i0 = box[2]
+        i1 = box[3]
+        if dt_fixed > 0.0:
+            dt = dt_fixed
+            if dt * smax / dx > 1.0:
+                return t, ADV_CFL, smax, n_steps, cu, -1, -1, dt
+        else:
+            if smax > 0.0:
+                dt = cfl * dx / smax
+            else:
+                dt = t_stop - t
+            if dt < dt_min:
+                return t, ADV_DT_COLLAPSE, smax, n_steps, cu, -1, -1, dt
+        if dt > t_stop - t:
+            dt = t_stop - t
+        cells = (j1 - j0) * (i1 - i0)
+        static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
+        ri = info[: j1 - j0]
+        update(h, hu, hv, stay, hb, hub, hvb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
+        n_steps += 1
+        cu += cells
+        smx = 0.0
+        rmin = -1
+        rmax = -1
+        cmin = nx
+        cmax = -1
+        for r in range(j1 - j0):
+            if ri[r, 3] != 0.0:
+                code = ADV_NONFINITE if ri[r, 3] == STATUS_NONFINITE else ADV_NEGATIVE
+                return t, code, smax, n_steps, cu, j0 + r, int(ri[r, 4]), dt
+            if ri[r, 0] > smx:
+                smx = ri[r, 0]
+            if ri[r, 2] >= 0.0:
+                if rmin < 0:
+                    rmin = r
+                rmax = r
+                if ri[r, 1] < cmin:
+                    cmin = int(ri[r, 1])
+                if ri[r, 2] > cmax:
+                    cmax = int(ri[r, 2])
+        copy_box(hb, hub, hvb, h, hu, hv, j0, j1, i0, i1)
+        if rmax < 0:
+            return t, ADV_REST, smax, n_steps, cu, -1, -1, dt
+        t += dt
+        if active:
+            if py:
+                nj0, nj1 = 0, ny
+            else:
+                nj0 = max(j0 + rmin - margin, 0)
+                nj1 = min(j0 + rmax + 1 + margin, ny)
+            if px:
+                ni0, ni1 = 0, nx
+            else:
+                ni0 = max(cmin - margin, 0)
+                ni1 = min(cmax + 1 + margin, nx)
+        else:
+            nj0, nj1, ni0, ni1 = 0, ny, 0, nx
+        if nj0 < j0 or nj1 > j1 or ni0 < i0 or ni1 > i1:
+            sm2 = max_speed(h, hu, hv, nj0, nj1, ni0, ni1, alpha, k)
+            if sm2 > smx:
+                smx = sm2
+        smax = smx
+        box[0] = nj0
+        box[1] = nj1
+        box[2] = ni0
+        box[3] = ni1
+    return t, ADV_DONE, smax, n_steps, cu, -1, -1, dt
+
+
 def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), box=None,
                stay=None):
     """One step of the Numba scheme on whole arrays (convenience for tests), new arrays returned.
@@ -432,6 +546,18 @@ def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     """
     ny, nx = h.shape
     j0, j1, i0, i1 = box if box is not None else (0, ny, 0, nx)
+    threads = numba.get_num_threads()
+    if (j1 - j0) * (i1 - i0) < PARALLEL_MIN_CELLS:
+        numba.set_num_threads(1)  # a parallel launch costs more than a small grid's step
+    try:
+        return _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, (j0, j1, i0, i1), stay)
+    finally:
+        numba.set_num_threads(threads)
+
+
+def _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, box, stay):
+    ny, nx = h.shape
+    j0, j1, i0, i1 = box
     k = K * G * math.cos(theta_rad)
     gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
     if stay is None:

@@ -26,6 +26,7 @@ import time as _time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 
 from moire.movie import InputError, MovieWriter, ThicknessMovie, deposit_figures
@@ -245,66 +246,44 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
         box = (j0, j1, i0, i1)
     smax = gd.max_speed(h, hu, hv, *box, alpha, k) if box is not None else 0.0
     info = np.zeros((ny, 5))
+    boxa = np.array(box if box is not None else (0, 0, 0, 0), dtype=np.int64)
+    nthreads = numba.get_num_threads()
+    dt_fixed = num.dt_s if num.dt_s is not None else 0.0
     wall0 = _time.perf_counter()
     at_rest = box is None
     eps_t = 1e-12 * max(t_end, 1.0)
-    while t < t_end - eps_t and not at_rest:
-        t_out = n_out * out_every
-        if num.dt_s is not None:
-            dt = num.dt_s
-            if dt * smax / dx > 1.0:
+    try:
+        while t < t_end - eps_t and not at_rest:
+            t_out = min(n_out * out_every, t_end)
+            # threads per output interval from the box size (small boxes: one thread)
+            cells = int((boxa[1] - boxa[0]) * (boxa[3] - boxa[2]))
+            numba.set_num_threads(nthreads if cells >= gd.PARALLEL_MIN_CELLS else 1)
+            t, code, smax, steps, cu, bj, bi, dt = gd.advance(
+                h, hu, hv, hb, hub, hvb, stay, info, boxa, t, t_out, dt_fixed, num.cfl, smax, dx, alpha, k,
+                gsin, gcos, fp, px, py, active, ACTIVE_MARGIN, DT_MIN_S)
+            n_steps += steps
+            cell_updates += cu
+            if code == gd.ADV_CFL:
                 raise SimulationBlowUp(
                     f"fixed numerics.dt_s = {dt:g} s breaks the CFL condition at t = {t:.4f} s "
                     f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.3g} s)", t)
-        else:
-            dt = num.cfl * dx / smax if smax > 0 else out_every
-            if dt < DT_MIN_S:
+            if code == gd.ADV_DT_COLLAPSE:
                 raise SimulationBlowUp(
                     f"time step collapsed to {dt:.3g} s at t = {t:.5f} s (wave speed {smax:.3g} m/s)", t)
-        dt = min(dt, t_out - t, t_end - t)
-        if dt <= 0:
-            dt = min(num.dt_s or num.cfl * dx / max(smax, 1e-30), t_end - t)
-        j0, j1, i0, i1 = box
-        gd.static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
-        ri = info[: j1 - j0]
-        gd.update(h, hu, hv, stay, hb, hub, hvb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
-        n_steps += 1
-        cell_updates += (j1 - j0) * (i1 - i0)
-        st = ri[:, 3]
-        if np.any(st != 0):
-            r = int(np.flatnonzero(st != 0)[0])
-            jj, ii = j0 + r, int(ri[r, 4])
-            what = "non-finite thickness or velocity" if st[r] == gd.STATUS_NONFINITE else "negative thickness"
-            raise SimulationBlowUp(
-                f"numerical blow-up: {what} at t = {t + dt:.5f} s in cell (row {jj}, column {ii}) at "
-                f"x = {x[ii]:.4f} m, y = {y[jj]:.4f} m", t + dt, (jj, ii))
-        # the new state is in the b-buffers: swap, then make both agree on the box
-        h, hb = hb, h
-        hu, hub = hub, hu
-        hv, hvb = hvb, hv
-        gd.copy_box(h, hu, hv, hb, hub, hvb, j0, j1, i0, i1)
-        t += dt
-        changed = ri[:, 2] >= 0
-        if not changed.any():
-            at_rest = True
-            time_to_rest = t - dt
-            t -= dt  # nothing happened during this step
-            break
-        rows = np.flatnonzero(changed)
-        c0 = int(ri[rows, 1].min())
-        c1 = int(ri[rows, 2].max()) + 1
-        nb = _grow(j0 + rows[0], j0 + rows[-1] + 1, ny, ACTIVE_MARGIN, py) + \
-            _grow(c0, c1, nx, ACTIVE_MARGIN, px)
-        if not active:
-            nb = (0, ny, 0, nx)
-        smax = float(ri[:, 0].max())
-        if nb[0] < j0 or nb[1] > j1 or nb[2] < i0 or nb[3] > i1:
-            smax = max(smax, gd.max_speed(h, hu, hv, *nb, alpha, k))
-        box = nb
-        if t >= t_out - eps_t:
+            if code in (gd.ADV_NONFINITE, gd.ADV_NEGATIVE):
+                what = "non-finite thickness or velocity" if code == gd.ADV_NONFINITE else "negative thickness"
+                raise SimulationBlowUp(
+                    f"numerical blow-up: {what} at t = {t + dt:.5f} s in cell (row {bj}, column {bi}) at "
+                    f"x = {x[bi]:.4f} m, y = {y[bj]:.4f} m", t + dt, (bj, bi))
+            if code == gd.ADV_REST:
+                at_rest = True
+                time_to_rest = t
+                break
             emit(t)
             n_out += 1
-        _call_progress(progress, t, t_end)
+            _call_progress(progress, t, t_end)
+    finally:
+        numba.set_num_threads(nthreads)
     wall = _time.perf_counter() - wall0
     if at_rest:
         if box is None:
