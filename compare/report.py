@@ -188,9 +188,14 @@ def _release_radius(params: dict) -> float | None:
 
 
 def _snapshot_indices(n: int, k: int = N_SNAPSHOTS) -> list[int]:
+    """Frames of the fig. 5 layout: k evenly spread after the release, the last included.
+
+    The release itself is left out when there are enough frames (as in the
+    paper, whose first model panel draws the cap's footprint as a circle).
+    """
     if n <= k:
         return list(range(n))
-    return sorted({int(round(v)) for v in np.linspace(0, n - 1, k)})
+    return sorted({int(round(v)) for v in np.linspace(1, n - 1, k)})
 
 
 def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: ThicknessMovie, folder: Path,
