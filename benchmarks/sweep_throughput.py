@@ -54,6 +54,13 @@ def make_sweep(folder: Path, n_cases: int, dx: float, t_end: float) -> Path:
     return path
 
 
+def load_average() -> str:
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except (AttributeError, OSError):  # not on Windows
+        return "n/a"
+
+
 def timed_sweep(sweep, engine, folder: Path) -> float:
     from moire.sweep import run_sweep
 
@@ -88,7 +95,7 @@ def main() -> int:
         cores = machine_cores()
         print(f"sweep throughput: {args.cases} cases (medium cap, dx = {args.dx_m * 1e3:g} mm, "
               f"t_end = {args.t_end_s:g} s), {args.repeats} repeat(s), {cores} core(s) available, "
-              f"load average {os.getloadavg()[0]:.1f}", flush=True)
+              f"load average {load_average()}", flush=True)
         results = []
         configs = [("serial (baseline)", None), ("LocalCluster", 1), ("LocalCluster", 2)]
         for label, n in configs:
@@ -114,6 +121,8 @@ def main() -> int:
         for label, n, start, warmup, med, best, rate in results:
             print(f"| {label} | {n} x 1 | {cores} | {start:.2f} | {warmup:.2f} | {med:.2f} | {best:.2f} | "
                   f"{rate:.1f} | {rate / base_rate:.2f} |")
+        print(f"\nload average at the end: {load_average()} (other processes share the cores: "
+              f"compare the rows of one run, not runs on a busy machine)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

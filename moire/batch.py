@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 import os
+import platform
 import subprocess
 import sys
 import time
@@ -281,7 +282,7 @@ def run_experiment(task: Mapping) -> dict:
     row: dict[str, Any] = {"index": task["index"], "name": task["name"], "folder": task["folder"],
                            "status": "failed", "error": "", "wall_time_s": float("nan"), "n_frames": 0,
                            "figures": {k: float("nan") for k in FIGURE_KEYS}, "movie": task["movie"],
-                           "cached": False, "worker": f"{os.uname().nodename}:{os.getpid()}"}
+                           "cached": False, "worker": f"{platform.node()}:{os.getpid()}"}
     env = dict(os.environ, PYTHONPATH=_project_pythonpath())
     if task.get("threads"):
         n = str(int(task["threads"]))

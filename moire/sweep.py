@@ -47,6 +47,7 @@ import itertools
 import json
 import math
 import os
+import platform
 import re
 import sys
 import time
@@ -559,7 +560,7 @@ def run_case(task: Mapping) -> dict:
         "status": "failed", "error": "", "wall_time_s": float("nan"), "scheme": "",
         "figures": {k: float("nan") for k in FIGURE_KEYS}, "scores": None,
         "movie": task["movie"], "experiment": task.get("experiment"), "cached": False,
-        "worker": f"{os.uname().nodename}:{os.getpid()}",
+        "worker": f"{platform.node()}:{os.getpid()}",
     }
     previous_threads = None
     try:
