@@ -1,4 +1,4 @@
-"""Parameter sweeps and batch measurement on Dask distributed (``moire sweep``, ``moire batch``).
+"""Parameter sweeps on Dask distributed (``moire sweep``), and the engine ``moire batch`` shares.
 
 A sweep file names a base scene and the values to vary (``DESIGN.md``)::
 
@@ -28,12 +28,15 @@ answer. Each case then runs as one Dask task (or in-process with
 A case whose movie is complete (``movie_info(path)["complete"] == 1``) and
 whose sidecar records the same resolved scene is skipped on a rerun; a
 failing case is recorded with its error while the others finish; movies are
-written under a temporary name, so an interrupt leaves only finished files
-and ``.partial`` files that never look complete.
+written under a temporary name and marked ``complete = 0`` until finished, so
+an interrupt leaves the finished cases and nothing that looks finished but is
+not. When the sweep varies the angle, ``DIR/L_W_vs_angle.png`` is the paper's
+figure 7 (:func:`compare.figures.figure_length_width`).
 
 This module sits at the command line's level: it imports :mod:`sim.scene`,
-:mod:`sim.run`, :mod:`compare.report`, :mod:`moire.pipeline` and Dask lazily,
-and nothing but :mod:`moire.cli` imports it.
+:mod:`sim.run`, :mod:`compare.report`, :mod:`compare.figures` and Dask
+lazily; only :mod:`moire.cli` and :mod:`moire.batch` (batch measurement on
+the same engine) import it.
 """
 
 from __future__ import annotations
