@@ -72,7 +72,8 @@ class PlateMeasurement:
         Phase shift of the plate's top against the plane, rad (whole cycles included).
     phase_std_rad : float
         Standard uncertainty of ``phase_rad`` (noise of the mean, plus the
-        plane level's), rad.
+        plane level's, plus half the difference between the plate's centre
+        and its rim as a systematic part), rad.
     box : (x0, y0, x1, y1)
         Bounding box of the pixels used, pixels.
     n_pixels : int
@@ -328,7 +329,14 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     n_eff_r = max(1.0, ring.sum() / (2 * carrier.period_px) ** 2)
     dev_p = np.angle(np.exp(1j * w[plate]) * np.conj(zp))
     dev_r = np.angle(np.exp(1j * w[ring]) * np.conj(zr))
-    std = float(np.sqrt(dev_p.var() / n_eff_p + dev_r.var() / n_eff_r))
+    # plus a systematic part: the edge's ringing shows as a difference between the plate's centre
+    # and its rim; half of it, in quadrature
+    centre = ndimage.binary_erosion(plate, iterations=max(1, margin // 2))
+    rim = plate & ~centre
+    sys_part = 0.0
+    if centre.sum() >= 16 and rim.sum() >= 16:
+        sys_part = 0.5 * abs(float(np.angle(np.exp(1j * w[centre]).mean() * np.conj(np.exp(1j * w[rim]).mean()))))
+    std = float(np.sqrt(dev_p.var() / n_eff_p + dev_r.var() / n_eff_r + sys_part**2))
     width, side = _shadow_width(img, ref, plate, carrier)
     if side != 0 and np.isfinite(width):
         approx = side * TWO_PI * width / carrier.period_px
