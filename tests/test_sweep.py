@@ -421,3 +421,19 @@ def test_an_output_that_is_a_file_is_bad_input(tmp_path, capsys):
     (tmp_path / "taken").write_text("not a folder")
     rc, _, err = run_cli([path, "--serial", "-o", tmp_path / "taken" / "out"], capsys)
     assert rc == 2 and "is not a folder" in err and err.count("\n") == 1
+
+
+def test_a_case_is_the_run_moire_simulate_makes_with_the_same_overrides(tmp_path, capsys):
+    from moire.movie import movie_info, read_movie
+
+    # a base with an explicit small cap: the sweep's preset must replace it, as --set does
+    base = TINY_BASE.replace('preset = "small"', 'preset = "small"\nheight_m = 0.021\nsphere_radius_m = 0.037')
+    path = write_sweep(tmp_path, '[vary]\n"plane.angle_deg" = [25.0]\n"release.preset" = ["medium"]\n', base=base)
+    assert run_cli([path, "--serial", "-o", tmp_path / "out"], capsys)[0] == 0
+    direct = tmp_path / "direct.h5"
+    assert main(["simulate", str(tmp_path / "base.toml"), "--set", "plane.angle_deg=25",
+                 "--set", "release.preset=medium", "-o", str(direct)]) == 0
+    capsys.readouterr()
+    case = tmp_path / "out" / "angle_deg=25__preset=medium.h5"
+    assert movie_info(case)["parameters"] == movie_info(direct)["parameters"]
+    np.testing.assert_array_equal(read_movie(case).thickness, read_movie(direct).thickness)
