@@ -143,6 +143,11 @@ class TemporalReport:
     n_unreliable : int
         Pixels left untrusted (in regions with neither history nor plane).
     reason : str
+    max_step_rad : float
+        Largest frame-to-frame step met (rad).
+    where : ndarray bool or None
+        Samples that needed the fallback or were left untrusted (None when
+        temporal unwrapping sufficed).
     """
 
     fallback: bool = False
@@ -150,6 +155,7 @@ class TemporalReport:
     n_unreliable: int = 0
     reason: str = ""
     max_step_rad: float = 0.0
+    where: np.ndarray | None = field(default=None, repr=False)
 
 
 def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrapped: np.ndarray, mask: np.ndarray,
@@ -216,6 +222,7 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
     labels, n = ndimage.label(mask & np.isfinite(spatial))
     out = np.full(mask.shape, np.nan)
     ok = np.zeros(mask.shape, dtype=bool)
+    where = np.zeros(mask.shape, dtype=bool)
     for lab, sl in enumerate(ndimage.find_objects(labels), start=1):
         if sl is None:
             continue
@@ -233,17 +240,21 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
             out[sl][reg] = val[reg]
             ok[sl][reg] = True
             rep.n_fallback += int((reg & ~agree).sum())
+            where[sl] |= reg & ~agree
         elif reliable[sl][reg].any():
             out[sl][reg] = s[reg]
             ok[sl][reg] = True
             rep.n_fallback += int(reg.sum())
+            where[sl] |= reg
         else:
             rep.n_unreliable += int(reg.sum())
+            where[sl] |= reg
     if isolated.any():
         why_isolated = int(isolated.sum())
     else:
         why_isolated = 0
     rep.fallback = rep.n_fallback > 0 or rep.n_unreliable > 0
+    rep.where = where if rep.fallback else None
     why = []
     if big.any():
         why.append(f"{int(big.sum())} px stepped > {step_limit_rad:.2f} rad")

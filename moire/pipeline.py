@@ -502,11 +502,18 @@ def process(
             else:
                 u, ok, rep = unwrap_temporal(prev_u, prev_w, w, lit, step_limit_rad=options.step_limit_rad)
             if rep.fallback:
-                fallbacks.append({"frame": i, "n_fallback_px": rep.n_fallback * int(round(sy * sx)),
-                                  "n_unreliable_px": rep.n_unreliable * int(round(sy * sx)), "reason": rep.reason})
+                entry = {"frame": i, "n_fallback_px": rep.n_fallback * int(round(sy * sx)),
+                         "n_unreliable_px": rep.n_unreliable * int(round(sy * sx)), "reason": rep.reason}
+                if rep.where is not None and rep.where.any():
+                    # the region, as a box in image pixels (X0, Y0, X1, Y1)
+                    rr, cc = np.nonzero(rep.where)
+                    entry["region_px"] = [int(cc.min() * sx), int(rr.min() * sy),
+                                          int(min(np.ceil((cc.max() + 1) * sx), ref.shape[1])),
+                                          int(min(np.ceil((rr.max() + 1) * sy), ref.shape[0]))]
+                fallbacks.append(entry)
                 if progress:
-                    tqdm.write(f"moire: frame {i}: temporal unwrapping fell back to spatial ({rep.reason})",
-                               file=sys.stderr)
+                    tqdm.write(f"moire: frame {i}: temporal unwrapping fell back to spatial ({rep.reason}; "
+                               f"region {entry.get('region_px')})", file=sys.stderr)
             prev_u, prev_w = u, w
             q = quality_mask(mod, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
                              min_modulation=options.min_modulation, max_frequency_shift=options.max_frequency_shift,

@@ -166,6 +166,10 @@ def test_fast_motion_falls_back_to_spatial():
     rep = res.report["temporal_fallback_frames"]
     print(rep)
     assert any(f["frame"] == 2 and f["n_fallback_px"] > 0 for f in rep)
+    # the region reported is where the mound moved
+    x0, y0, x1, y1 = next(f for f in rep if f["frame"] == 2)["region_px"]
+    rows, cols = np.nonzero(np.abs(hs[2] - hs[1]) > 1e-3)
+    assert x0 <= np.median(cols) <= x1 and y0 <= np.median(rows) <= y1
     rms, kept = scores(res, truths)
     print(f"fast motion: rms {rms * 1e3:.4f} mm, kept {kept:.3f}")
     assert rms <= 0.03e-3 and kept >= 0.95
