@@ -762,6 +762,7 @@ def open_engine(
     scheduler_file: str | os.PathLike | None = None,
     n_workers: int | None = None,
     timeout_s: float = 10.0,
+    numba_threads: int = 1,
     local_kwargs: Mapping | None = None,
 ) -> SerialEngine | DaskEngine:
     """The engine that runs a sweep's tasks.
@@ -775,11 +776,14 @@ def open_engine(
     scheduler_file : path-like, optional
         Scheduler file written by ``dask-scheduler --scheduler-file`` (or dask-jobqueue).
     n_workers : int, optional
-        Workers of the default ``LocalCluster`` (default: the machine's cores).
-        Each is a process with one thread and ``NUMBA_NUM_THREADS=1``, so
-        that the cases do not oversubscribe the cores.
+        Workers of the default ``LocalCluster`` (default: the machine's cores
+        divided by ``numba_threads``). Each is a process running one task at
+        a time with ``NUMBA_NUM_THREADS=numba_threads``, so that the cases do
+        not oversubscribe the cores.
     timeout_s : float
         How long to wait for an existing scheduler, s.
+    numba_threads : int
+        Numba threads each local worker may use (the tasks' ``threads``).
     local_kwargs : mapping, optional
         Extra keyword arguments of ``LocalCluster`` (tests: ``host="127.0.0.1"``).
 
@@ -823,14 +827,18 @@ def open_engine(
 
     from distributed import LocalCluster
 
-    n = n_workers or machine_cores()
+    if numba_threads < 1:
+        raise InputError(f"Numba threads per task must be at least 1, got {numba_threads}")
+    n = n_workers or max(1, machine_cores() // numba_threads)
+    nt = str(int(numba_threads))
     # dashboard on a free port: a fixed 8787 clashes with other clusters on a shared machine
     kw = dict(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-              silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+              silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": nt, "OMP_NUM_THREADS": nt})
     kw.update(local_kwargs or {})
     cluster = LocalCluster(**kw)
     client = Client(cluster)
-    return DaskEngine(client, cluster, f"LocalCluster, {n} worker process(es) x 1 thread")
+    return DaskEngine(client, cluster, f"LocalCluster, {n} worker process(es), one task and "
+                                       f"{nt} Numba thread(s) each")
 
 
 def add_engine_arguments(parser: Any) -> None:
@@ -848,8 +856,9 @@ def add_engine_arguments(parser: Any) -> None:
 
 def engine_from_args(args: Any) -> "SerialEngine | DaskEngine":
     """The engine that :func:`add_engine_arguments`' options describe (see :func:`open_engine`)."""
+    threads = getattr(args, "threads_per_case", None) or getattr(args, "threads_per_task", None) or 1
     return open_engine(serial=bool(args.serial), scheduler=args.scheduler, scheduler_file=args.scheduler_file,
-                       n_workers=args.workers, timeout_s=args.timeout_s)
+                       n_workers=args.workers, timeout_s=args.timeout_s, numba_threads=threads)
 
 
 # ----------------------------------------------------------------------------------
