@@ -34,8 +34,20 @@ such faces stays.
 Positivity: with the Davis bounds each HLL fan has a non-negative intermediate
 depth, so under ``dt (s_x + s_y) / dx <= 1/2`` the update keeps ``h >= 0``;
 round-off below ``-NEG_TOL`` is reported as a blow-up, above it clipped to 0.
-Cells thinner than ``H_DRY`` carry no momentum (no velocity blow-up in thin
-cells); dry cells stay exactly 0.0.
+Cells thinner than ``H_DRY`` carry no momentum; below ``H_THIN`` (1 um) the
+velocity is desingularised, ``u = 2 h q / (h^2 + H_THIN^2)`` (Kurganov & Petrova
+2007), so that no velocity blows up in the films numerical diffusion spreads
+ahead of a front; dry cells stay exactly 0.0.
+
+alpha > 1 on a dry front: the equations themselves are singular there (in
+non-conservative form the momentum equation carries ``(alpha - 1) u^2 d(ln h)/dx``),
+and a film running ahead of the front speeds up cell after cell, by up to
+alpha each. The film desingularisation keeps such runs finite, but they crawl
+(the CFL step follows the film's speed); the paper varied alpha only on the
+static-layer case (its fig. 8), where there is no dry front.
+
+:func:`advance` runs the steps between two outputs inside Numba (no Python
+per step): ``static_pass`` + ``update`` on the active box, copy back, next box.
 
 The kernels work on an active box ``[j0, j1) x [i0, i1)`` of rows and columns
 and know nothing of files. :func:`step_numpy` is a plain NumPy-vectorised
