@@ -42,7 +42,7 @@ so the linear factor's error ``~ h (h - h_plate) / (L - h)`` disappears.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np

@@ -38,7 +38,7 @@ import os
 import sys
 import tempfile
 from collections import deque
-from dataclasses import dataclass, field, asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable
 

@@ -42,7 +42,7 @@ of the ray, and the true phase shift is ``phi0(u + s) - phi0(u)``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
