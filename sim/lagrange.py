@@ -122,7 +122,7 @@ class LagrangeBlowUp(RuntimeError):
     element : tuple of int
         (row, column) of the element in the mesh (row along y, column along x).
     reason : str
-        ``"inverted"``, ``"collapsed"``, ``"unstable"`` or ``"non-finite"``.
+        ``"inverted"``, ``"collapsed"``, ``"twisted"``, ``"unstable"`` or ``"non-finite"``.
     """
 
     one_line = True
@@ -805,9 +805,15 @@ def _failure(status, t, ej, ei, xn, yn, vol, area0, dt, angle_rad, K):
                             np.ascontiguousarray(yn[ej:ej + 2, ei:ei + 2]))[0, 0])
     where = f"element (row {ej}, column {ei}) at x = {xc:.4g} m, y = {yc:.4g} m"
     if status == _INVERTED:
-        reason = "collapsed" if a > 0 else "inverted"
-        msg = (f"Lagrangian scheme: element {reason} at t = {t:.4f} s: {where}, area {a:.3g} m^2 "
-               f"(initially {area0[ej, ei]:.3g} m^2); the mesh cannot follow this flow")
+        if a <= 0:
+            reason, what = "inverted", "inverted (area <= 0)"
+        elif a <= COLLAPSE_FRACTION * area0[ej, ei]:
+            reason, what = "collapsed", f"collapsed (area below {COLLAPSE_FRACTION:g} of its initial area)"
+        else:
+            reason, what = "twisted", "twisted into a bow-tie (two re-entrant corners)"
+        msg = (f"Lagrangian scheme: element {what} at t = {t:.4f} s: {where}, area {a:.3g} m^2 "
+               f"(initially {area0[ej, ei]:.3g} m^2); the mesh cannot follow this flow (numerics.scheme = "
+               f"'godunov' can)")
     elif status == _UNSTABLE:
         reason = "unstable"
         bound, _ = stability_dt(xn, yn, vol, angle_rad, K)

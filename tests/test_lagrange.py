@@ -160,6 +160,7 @@ def test_element_inversion_is_detected_with_time_and_element():
                       0.0, 1.0)
     assert isinstance(err, lg.LagrangeBlowUp) and err.one_line is True
     assert err.element == (ej, ei) and err.time_s == pytest.approx(done * 1e-4)
+    assert err.reason in ("inverted", "twisted")
     assert "\n" not in str(err) and f"row {ej}, column {ei}" in str(err) and "t = 0.00" in str(err)
 
 
