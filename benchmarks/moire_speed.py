@@ -136,51 +136,49 @@ def main(argv=None):
         order = list(range(len(frames))) + list(range(len(frames) - 1, -1, -1)) + list(range(len(frames)))
         imgs = [frames[i].image for i in order]
         truth = [frames[i].thickness for i in order]
-        # textbook
         tb = Textbook(ref.image, car, g.phase_per_m)
-        t_tb, err_tb = [], []
-        for r in range(max(1, args.repeats - 1)):
-            ts = []
-            for img, h in zip([f.image for f in frames], [f.thickness for f in frames]):
-                t1 = time.perf_counter()
-                out = tb(img)
-                ts.append(time.perf_counter() - t1)
-                if r == 0:
-                    err_tb.append((out - h)[16:-16, 16:-16])
-            t_tb.extend(ts)
-        # moire pipeline, in memory and to a file, with all threads and with one
-        res = {}
-        for label, workers, to_file in (("moire", -1, False), ("moire 1 thread", 1, False), ("moire+file", -1, True)):
-            opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, workers=workers, origin_px=(0.0, 0.0),
-                                  release_frame=0)
-            times = []
-            for r in range(args.repeats):
+        variants = (("moire", -1, False), ("moire 1 thread", 1, False), ("moire+file", -1, True))
+        t_tb, err_tb, t_fft = [], [], []
+        times = {v[0]: [] for v in variants}
+        info = {}
+        # interleaved rounds, so that the machine's load weighs on every method alike
+        for r in range(args.repeats):
+            if r < max(1, args.repeats - 1):  # textbook: one pass over the rendered frames per round
+                for img, h in zip([f.image for f in frames], [f.thickness for f in frames]):
+                    t1 = time.perf_counter()
+                    out = tb(img)
+                    t_tb.append(time.perf_counter() - t1)
+                    if r == 0:
+                        err_tb.append((out - h)[16:-16, 16:-16])
+            for label, workers, to_file in variants:
+                opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, workers=workers, origin_px=(0.0, 0.0),
+                                      release_frame=0)
                 with tempfile.TemporaryDirectory() as td:
                     sink = None if to_file else ListSink()
                     out = Path(td) / "m.h5" if to_file else None
                     t1 = time.perf_counter()
                     pr = process(imgs, ref.image, cal, opts, output=out, carrier=car, progress=False, writer=sink)
-                    times.append((time.perf_counter() - t1) / len(imgs))  # whole movie, per frame
+                    times[label].append((time.perf_counter() - t1) / len(imgs))  # whole movie, per frame
                 if r == 0:
                     nfb = len(pr.report["temporal_fallback_frames"])
                     err, kept = sink.error(truth) if sink else (float("nan"), float("nan"))
-            res[label] = (statistics.median(times), min(times), err, kept, threads if workers == -1 else 1, nfb)
-        # one real FFT of each frame (float32, as the pipeline takes it), many repeats
-        ts = []
-        for _ in range(max(5, args.repeats)):
-            for img in imgs:
+                    info[label] = (err, kept, threads if workers == -1 else 1, nfb)
+            for img in imgs:  # one real FFT of each frame (float32, as the pipeline takes it)
                 f32 = img.astype(np.float32)
                 t1 = time.perf_counter()
                 sfft.rfft2(f32, workers=-1)
-                ts.append(time.perf_counter() - t1)
-        t_fft, t_fft_min = statistics.median(ts), min(ts)
+                t_fft.append(time.perf_counter() - t1)
+        t_fft_med, t_fft_min = statistics.median(t_fft), min(t_fft)
         tt, tt_min = statistics.median(t_tb), min(t_tb)
-        rows.append((n, "textbook FTP", tt, tt_min, rms(err_tb), 1.0, tt / t_fft, tt_min / t_fft_min, 1,
+        rows.append((n, "textbook FTP", tt, tt_min, rms(err_tb), 1.0, tt / t_fft_med, tt_min / t_fft_min, 1,
                      "numpy.fft complex128 + skimage; all px but a 16-px border"))
-        for label, (t, tmin, e, k, th, nfb) in res.items():
+        for label, *_ in variants:
+            t, tmin = statistics.median(times[label]), min(times[label])
+            e, k, th, nfb = info[label]
             note = (f"kept {k:.3f}, " if np.isfinite(k) else "HDF5 gzip-1, background thread, ") + f"{nfb} fallback frame(s)"
-            rows.append((n, label, t, tmin, e, tt / t, t / t_fft, tmin / t_fft_min, th, note))
-        rows.append((n, "one rfft2 (floor)", t_fft, t_fft_min, float("nan"), tt / t_fft, 1.0, 1.0, threads, "float32"))
+            rows.append((n, label, t, tmin, e, tt / t, t / t_fft_med, tmin / t_fft_min, th, note))
+        rows.append((n, "one rfft2 (floor)", t_fft_med, t_fft_min, float("nan"), tt / t_fft_med, 1.0, 1.0, threads,
+                     "float32"))
     print(f"load average at the end: {os.getloadavg()[0]:.1f} on {threads} cores")
     print("| size | method | ms/frame (median) | ms/frame (min) | fps (median) | RMS error (mm) | speed-up vs textbook "
           "| time / one rfft2 (median) | (min) | threads | note |")
