@@ -8,7 +8,7 @@ import pytest
 
 from compare.metrics import centreline_profile, profile_errors
 from moire.cli import main
-from moire.demo import find_sample, run_demo
+from moire.demo import find_sample
 from moire.movie import InputError, deposit_figures, read_movie
 
 SAMPLE = Path(__file__).resolve().parent.parent / "sample_frames"
@@ -29,14 +29,17 @@ def test_the_sample_is_complete_small_and_consistent_with_its_truth():
     assert find_sample() == SAMPLE or (find_sample() / "sample.json").read_text() == (SAMPLE / "sample.json").read_text()
 
 
-def test_demo_measures_the_truth_and_writes_a_complete_report(tmp_path):
+def test_demo_measures_the_truth_and_writes_a_complete_report(tmp_path, capsys):
     out = tmp_path / "demo"
     # a coarse finite-volume model keeps the test short; the demo itself runs the scene as it is
-    res = run_demo(out, model_overrides=['numerics.scheme="godunov"', "numerics.dx_m=0.006"], progress=False)
+    assert main(["demo", "-o", str(out), "--quiet", "--set", 'numerics.scheme="godunov"',
+                 "--set", "numerics.dx_m=0.006"]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == f"report: {out / 'index.html'}"
     for name in ("experiment.h5", "model.h5", "scores.json", "index.html", "demo.json"):
         assert (out / name).is_file(), name
     assert (out / "figures" / "time_evolution.png").is_file()
-    assert res["report"] == str(out / "index.html")
+    res = json.loads((out / "demo.json").read_text())
+    assert res["model"]["scheme"] == "godunov" and set(res["wall_s"]) >= {"measure_s", "simulate_s", "compare_s"}
     html = (out / "index.html").read_text()
     assert "experiment.h5" in html and ".partial" not in html
     # the measurement recovers the ground truth's deposit
