@@ -69,6 +69,47 @@ def deposit_error(fig: dict, ref: dict) -> float:
     return max(abs(fig[k] - ref[k]) / abs(ref[k]) for k in KEYS)
 
 
+def dam_break_table(sizes=(50, 100, 200, 400), t_s=1.0) -> None:
+    """Mangeney et al. (2000) dam-break, 30 deg, 21 deg Coulomb, h0 = 2 cm, 1 m reservoir."""
+    import math
+
+    import numpy as np
+
+    from sim import lagrange as lg
+    from sim.friction import Material, friction_params
+
+    th, dl, h0, g = math.radians(30.0), math.radians(21.0), 0.02, 9.81
+    gc = g * math.cos(th)
+    c0 = math.sqrt(gc * h0)
+    m = g * math.sin(th) - gc * math.tan(dl)
+    xa, xf = -c0 * t_s + 0.5 * m * t_s ** 2, 2 * c0 * t_s + 0.5 * m * t_s ** 2
+    fric = friction_params(Material(friction="coulomb", coulomb_deg=21.0))
+    print(f"\n## Dam-break (Mangeney et al. 2000), 30 deg, Coulomb 21 deg, h0 = 2 cm, t = {t_s:g} s "
+          f"(x_F = {xf:.4f} m)\n")
+    print("| elements along x | dt (s) | L1(h) over x >= x_A | mesh edge vs x_F | 0.5 mm contour vs exact | wall (s) |")
+    print("|---|---|---|---|---|---|")
+    for n in sizes:
+        dt = 5e-4 if n <= 200 else 2.5e-4
+        xn, yn = lg.mesh_rectangle(-1.0, 0.0, -0.05, 0.05, n, 2)
+        mesh = lg.LagrangeMesh(xn, yn, h0 * lg.element_areas(xn, yn), (False, False, True, True))
+        t0 = time.perf_counter()
+        r = lg.run_mesh(mesh, angle_rad=th, K=1.0, fric=fric, dt=dt, t_end=t_s, stop_at_rest=False)
+        wall = time.perf_counter() - t0
+        X = r["xn"]
+        he = (mesh.volume / lg.element_areas(X, r["yn"]))[0]
+        xc = 0.5 * (X[0, 1:] + X[0, :-1])
+        ln = X[0, 1:] - X[0, :-1]
+        hx = np.where(xc < xa, h0, np.where(xc > xf, 0.0, (2 * c0 - xc / t_s + 0.5 * m * t_s) ** 2 / (9 * gc)))
+        sel = xc >= xa
+        l1 = np.sum(np.abs(he - hx)[sel] * ln[sel]) / np.sum(hx[sel] * ln[sel])
+        xp, hp = np.append(xc, X[0, -1]), np.append(he, 0.0)
+        k = np.flatnonzero(hp > 5e-4)[-1]
+        x_c = xp[k] + (hp[k] - 5e-4) / (hp[k] - hp[k + 1]) * (xp[k + 1] - xp[k])
+        x_ce = t_s * (2 * c0 + 0.5 * m * t_s - 3 * math.sqrt(gc * 5e-4))
+        print(f"| {n} | {dt:g} | {100 * l1:.2f} % | {100 * (X[:, -1].mean() - xf) / xf:+.1f} % | "
+              f"{100 * (x_c - x_ce) / x_ce:+.1f} % | {wall:.3f} |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -119,6 +160,8 @@ def main(argv=None) -> int:
         record(cap, gamma, "godunov", args.ref_dx_mm, [t], ref)
         rows.append((ref_name, t, ref))
         return rows
+
+    dam_break_table()
 
     # --- medium cap first (the comparison table), then the other caps ------------------------
     results = {}
