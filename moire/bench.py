@@ -87,7 +87,7 @@ MEASUREMENT_COLUMNS = ["varied", "period_px", "radius_fraction", "taper", "unwra
                        "mass_kept_fraction", "eligible", "fallback_frames", "repeats", "fft_workers", "is_default", "pareto"]
 SIMULATION_COLUMNS = ["case", "scheme", "dx_mm", "cfl", "n_elements", "dt_s", "wall_s", "repeats", "n_steps",
                       "cell_updates", "l1_rel", "L_rel_err", "W_rel_err", "hmax_rel_err", "threads", "is_default",
-                      "pareto", "note"]
+                      "pareto", "pareto_scheme", "note"]
 COST_COLUMNS = ["scene", "dx_mm", "scheme", "active_region", "stop_at_rest", "wall_s", "repeats", "n_steps",
                 "cell_updates", "t_simulated_s", "time_to_rest_s", "frames", "threads", "vs_plain"]
 
@@ -318,6 +318,9 @@ def measure_settings(case: dict, *, radius_fraction: float = 0.5, taper: float =
     opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, origin_px=(0.0, 0.0), release_frame=0,
                           radius_fraction=radius_fraction, taper=taper, unwrap=unwrap, workers=-1, prefetch=0)
     per, setup, first = [], [], None
+    # one untimed run first: FFT plans, caches and lazy imports stay out of the timings
+    process(case["frames"][:2], case["reference"], case["calibration"], opts, carrier=case["carrier"],
+            progress=False, writer=_ErrorSink(case["truth"]))
     for _ in range(max(1, repeats)):
         sink = _ErrorSink(case["truth"])
         t0 = time.perf_counter()
@@ -602,7 +605,7 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
     th = numba.get_num_threads()
     dam_g, dam_l, cap_g, cap_l = _simulation_grid(quick)
     rep_dam = repeats or (1 if quick else 3)
-    rep_cap = repeats or 1
+    rep_cap = repeats or (1 if quick else 2)
     rows = []
     # warm-up (compilation and cache loading stay out of the timings)
     dam_break_godunov(6e-3, 0.45, repeats=1)
@@ -616,7 +619,7 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
     for n, dt in dam_l:
         r = dam_break_lagrange(n, dt, rep_dam)
         rows.append({"case": "dam break (Mangeney, 30 deg, 0.3 s)", "scheme": "lagrange", "n_elements": n,
-                     "dt_s": dt, **r, "threads": 1, "is_default": False,
+                     "dt_s": dt, **r, "threads": th, "is_default": False,
                      "note": "n elements along x, 2 across; default mesh is 35 x 35 (2-D)"})
         if log:
             log(f"dam break lagrange n {n} dt {dt:g}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
@@ -636,7 +639,7 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
         sc = _cap_scene(quick, ["numerics.scheme=lagrange", f"numerics.n_elements={n}",
                                 f"numerics.lagrange_dt_s={dt}", f"numerics.dx_m={out_dx}"])
         row = {"case": case, "scheme": "lagrange", "n_elements": n, "dt_s": dt, "dx_mm": out_dx * 1e3,
-               "threads": 1, "is_default": n == d.n_elements and dt == d.lagrange_dt_s}
+               "threads": th, "is_default": n == d.n_elements and dt == d.lagrange_dt_s}
         try:
             wall, out = _median_run(lambda: _run_scene(sc), rep_cap)
         except InputError as exc:  # a step above the mesh's stability bound: not a setting one can run
@@ -647,6 +650,7 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
         if log:
             log(f"cap lagrange n {n} dt {dt:g}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
     mark_front(rows, "wall_s", "l1_rel", group=("case",))
+    mark_front(rows, "wall_s", "l1_rel", group=("case", "scheme"), key="pareto_scheme")
     return rows
 
 
@@ -707,7 +711,7 @@ def cost_suite(quick: bool = False, repeats: int | None = None, dx_m: float | No
                            "stop_at_rest": stop, "wall_s": wall, "repeats": reps, "n_steps": out["n_steps"],
                            "cell_updates": out["cell_updates"], "t_simulated_s": out["t_s"],
                            "time_to_rest_s": out["time_to_rest_s"], "frames": out["frames"],
-                           "threads": th if scheme == "godunov" else 1}
+                           "threads": th}
                     group.append(row)
                     rows.append(row)
                     if log:
@@ -735,14 +739,17 @@ def defaults_on_front(rows: Sequence[Mapping], settings: Sequence[str], group: s
         if not r.get("is_default"):
             continue
         g = r.get(group)
-        same = [q for q in rows if q.get(group) == g and q.get("pareto")]
+        same = [q for q in rows if q.get(group) == g and (q.get("pareto") or q.get("pareto_scheme"))]
         cost = "ms_per_frame" if "ms_per_frame" in r else "wall_s"
         err = "rms_error_mm" if "rms_error_mm" in r else "l1_rel"
         beaten = [{k: q.get(k) for k in (*settings, cost, err)} for q in same
                   if q is not r and q.get(cost) is not None and r.get(cost) is not None
                   and q[cost] <= r[cost] and q[err] <= r[err]]
-        out.append({"group": g, "settings": {k: r.get(k) for k in settings}, cost: r.get(cost), err: r.get(err),
-                    "on_front": bool(r.get("pareto")), "beaten_by": beaten})
+        d = {"group": g, "settings": {k: r.get(k) for k in settings}, cost: r.get(cost), err: r.get(err),
+             "on_front": bool(r.get("pareto")), "beaten_by": beaten}
+        if "pareto_scheme" in r:
+            d["on_scheme_front"] = bool(r["pareto_scheme"])
+        out.append(d)
     return out
 
 

@@ -417,7 +417,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     if "simulation" in suites:
         rows = bench.simulation_suite(quick=args.quick, repeats=args.repeats, cache_dir=args.cache or out / "cache",
                                       log=log)
-        notes = [f"{th}; Lagrangian scheme single-threaded; first call (compile/cache load) apart: {first}",
+        notes = [f"{th}; first call (compile/cache load) apart: {first}",
                  "l1_rel: integral of |h - h_ref| over integral of h_ref; *_rel_err: deposit figures vs the reference",
                  "Pareto front per case: wall time vs l1_rel"]
         bench.write_tables(rows, bench.SIMULATION_COLUMNS, out, "simulation", "Simulation: error vs wall time", notes)
@@ -434,7 +434,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     if "cost" in suites:
         rows = bench.cost_suite(quick=args.quick, repeats=args.repeats,
                                 dx_m=None if args.cost_dx_mm is None else args.cost_dx_mm * 1e-3, log=log)
-        notes = [f"{th}; Lagrangian scheme single-threaded; first call (compile/cache load) apart: {first}",
+        notes = [f"{th}; first call (compile/cache load) apart: {first}",
                  "vs_plain: wall time of the plain run (whole grid, no stop at rest) over the row's"]
         bench.write_tables(rows, bench.COST_COLUMNS, out, "cost", "Cost: model only what a scene needs", notes)
         summary["tables"].append("cost")
@@ -442,8 +442,10 @@ def _run_bench(args: argparse.Namespace) -> int:
 
     for key in ("measurement_defaults", "simulation_defaults"):
         for d in summary.get(key, []):
+            sch = "" if "on_scheme_front" not in d else \
+                f", {'on' if d['on_scheme_front'] else 'NOT on'} its scheme's front"
             log(f"default {d['settings']} ({d['group']}): {'on' if d['on_front'] else 'NOT on'} the Pareto front"
-                + ("" if d["on_front"] else f"; beaten by {d['beaten_by']}"))
+                + sch + ("" if d["on_front"] else f"; beaten by {d['beaten_by']}"))
     import math
 
     def clean(v):  # NaN (e.g. no deposit) -> null, numpy scalars -> Python
