@@ -114,6 +114,9 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
             dep[side]["front_stop_s"] = front_stop_time(ts, fr, cell)
         dep["relative_error"] = relative_errors(dep["experiment"], dep["model"])
     alignment = pair.alignment.to_dict()
+    # frames are paired with the nearest model frame: say how far apart they may be
+    mismatch = np.abs(pair.time_s - (pair.model_time_s + pair.alignment.time_offset_s))
+    alignment["max_time_mismatch_s"] = float(mismatch.max()) if mismatch.size else float("nan")
     if options is not None:
         alignment.update(grid=options.grid, align_on=options.align_on)
     return json_ready({
@@ -269,10 +272,12 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
         f"({model.kind}, {model.shape[0]} frames, {model.shape[2]}&times;{model.shape[1]} cells)<br>"
         f"Plane angle {exp.angle_deg:g} deg. Scores: <a href='scores.json'>scores.json</a>.</p>",
         "<h2>Alignment (applied to the model)</h2>",
-        _table(["shift x", "shift y", "rotation", "time offset", "measured on t", "grid"],
+        _table(["shift x", "shift y", "rotation", "time offset", "measured on t", "grid",
+                "largest time between paired frames"],
                [[_fmt(a["shift_x_m"], 1e3, "mm"), _fmt(a["shift_y_m"], 1e3, "mm"),
                  _fmt(None if a["rotation_rad"] is None else math.degrees(a["rotation_rad"]), 1, "deg"),
-                 _fmt(a["time_offset_s"], 1, "s"), _fmt(a["frame_time_s"], 1, "s"), _fmt(a.get("grid"))]]),
+                 _fmt(a["time_offset_s"], 1, "s"), _fmt(a["frame_time_s"], 1, "s"), _fmt(a.get("grid")),
+                 _fmt(a.get("max_time_mismatch_s"), 1, "s", 3)]]),
         "<h2>Deposit</h2>",
     ]
     units = {"deposit_length_m": (1e2, "cm"), "deposit_width_m": (1e2, "cm"), "runout_m": (1e2, "cm"),

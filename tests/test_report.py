@@ -45,7 +45,7 @@ def files(tmp_path_factory):
 def test_identical_movies_score_perfectly():
     s = compare_movies(make(), make("simulation"))
     assert s["alignment"]["shift_x_m"] == 0.0 and s["alignment"]["shift_y_m"] == 0.0
-    assert s["alignment"]["time_offset_s"] == 0.0
+    assert s["alignment"]["time_offset_s"] == 0.0 and s["alignment"]["max_time_mismatch_s"] == 0.0
     assert all(v == 0.0 for v in s["deposit"]["relative_error"].values() if v is not None)
     assert s["profile"] == {"rmse_m": 0.0, "max_error_m": 0.0}
     assert s["contours"] and all(c["jaccard"] == 1.0 and c["hausdorff_m"] == 0.0 and c["mean_distance_m"] == 0.0
