@@ -97,6 +97,10 @@ def test_bench_quick_cli_writes_tables_plots_and_marks_the_front(tmp_path, capsy
         f = bench.pareto_front([float(r["wall_s"]) for r in grp], [float(r["l1_rel"]) for r in grp])
         assert [r["pareto"] == "True" for r in grp] == f.tolist()
         assert all(0 < float(r["l1_rel"]) < 1 for r in grp)
+        for scheme in ("godunov-1", "lagrange"):  # and the front of each scheme alone
+            sub = [r for r in grp if r["scheme"] == scheme]
+            f = bench.pareto_front([float(r["wall_s"]) for r in sub], [float(r["l1_rel"]) for r in sub])
+            assert [r["pareto_scheme"] == "True" for r in sub] == f.tolist()
     # the dam break converges: the finer Godunov grid is closer to the analytic solution
     dam = {(float(r["dx_mm"]), float(r["cfl"])): float(r["l1_rel"]) for r in sim
            if r["scheme"] == "godunov-1" and r["case"].startswith("dam")}
