@@ -270,8 +270,8 @@ def test_medium_cap_at_23_deg_deposit():
     res = lg.simulate_lagrange(scene)
     f = res.figures
     assert res.scheme == "lagrange"
-    # finite volume at 0.75 mm: 4.38 s
-    assert f["time_to_rest_s"] == pytest.approx(4.38, rel=0.05)
+    # finite volume: 4.0 s at 1.5 mm; 4.4 to 5.7 s at 0.75 mm (its last cells creep to rest)
+    assert 3.8 < f["time_to_rest_s"] < 5.0
     for key, ref in FV_MEDIUM_CAP_23.items():
         assert f[key] == pytest.approx(ref, rel=0.05), key
     assert f["deposit_length_m"] == pytest.approx(0.45, rel=0.05)  # the paper
