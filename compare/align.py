@@ -39,6 +39,7 @@ __all__ = [
     "Alignment",
     "AlignOptions",
     "AlignedPair",
+    "FrameSeq",
     "ascending",
     "check_compatible",
     "resample_field",
@@ -127,10 +128,10 @@ class AlignedPair:
     ----------
     x, y : ndarray
         Common grid, cell centres in m.
-    exp, model : ndarray (n, ny, nx)
+    exp, model : FrameSeq (n, ny, nx)
         Thickness of matched frames, m; NaN where not known. ``exp`` has its
-        invalid pixels set to NaN.
-    valid : ndarray bool (n, ny, nx)
+        invalid pixels set to NaN. Indexed like arrays, made frame by frame.
+    valid : FrameSeq of bool (n, ny, nx)
         Pixels known on both sides.
     time_s : ndarray (n,)
         Experiment times of the matched frames, s.
@@ -143,9 +144,9 @@ class AlignedPair:
 
     x: np.ndarray
     y: np.ndarray
-    exp: np.ndarray
-    model: np.ndarray
-    valid: np.ndarray
+    exp: "FrameSeq"
+    model: "FrameSeq"
+    valid: "FrameSeq"
     time_s: np.ndarray
     model_time_s: np.ndarray
     exp_deposit: np.ndarray
@@ -547,32 +548,76 @@ def _frame_valid(m: ThicknessMovie, i: int) -> np.ndarray:
 
 
 class _FrameCache:
-    """Frames of a movie on the common grid, moved, computed once when first asked for.
+    """Frames of a movie on the common grid, moved, computed when asked for.
 
-    Keeps memory to the frames actually compared (a camera-grid movie of a
-    long simulation would not fit otherwise).
+    The most recently used ``size`` frames are kept (None: all, for the time
+    offset search, which visits every frame once per offset); memory then
+    stays at a few frames whatever the length of the movies.
     """
 
-    def __init__(self, m: ThicknessMovie, x: np.ndarray, y: np.ndarray, sx=0.0, sy=0.0, rot=0.0, same_grid=False):
+    def __init__(self, m: ThicknessMovie, x: np.ndarray, y: np.ndarray, sx=0.0, sy=0.0, rot=0.0, same_grid=False,
+                 size: int | None = 4):
+        from collections import OrderedDict
+
         self.m, self.x, self.y = m, x, y
         self.args = (sx, sy, rot)
         self.same_grid = same_grid and sx == 0.0 and sy == 0.0 and rot == 0.0
-        self._cache: dict[int, np.ndarray] = {}
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.size = size
+
+    def resize(self, size: int | None) -> None:
+        self.size = size
+        while size is not None and len(self._cache) > size:
+            self._cache.popitem(last=False)
 
     def __getitem__(self, i: int) -> np.ndarray:
         i = int(i)
-        if i not in self._cache:
-            m = self.m
-            h = np.where(_frame_valid(m, i), m.thickness[i], np.nan)
-            if not self.same_grid:
-                h = transform_field(h, m.x, m.y, self.x, self.y, *self.args)
-            self._cache[i] = np.asarray(h, dtype=np.float32)
-        return self._cache[i]
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        m = self.m
+        h = np.where(_frame_valid(m, i), m.thickness[i], np.nan)
+        if not self.same_grid:
+            h = transform_field(h, m.x, m.y, self.x, self.y, *self.args)
+        h = np.asarray(h, dtype=np.float32)
+        self._cache[i] = h
+        self.resize(self.size)
+        return h
 
-    def stack(self, idx) -> np.ndarray:
-        if len(idx) == 0:
-            return np.zeros((0, self.y.size, self.x.size), dtype=np.float32)
-        return np.stack([self[i] for i in idx])
+
+class FrameSeq:
+    """Matched frames on the common grid, read one at a time (no stacked copy).
+
+    ``seq[k]`` is frame k (float32 [ny, nx], m, NaN where unknown); ``len``,
+    ``shape`` and ``np.asarray(seq)`` behave like the stacked array.
+    """
+
+    def __init__(self, frame, n: int, shape2d: tuple[int, int]):
+        self._frame = frame
+        self._n = int(n)
+        self._shape2d = tuple(shape2d)
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self._n, *self._shape2d)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        k = int(k)
+        if k < 0:
+            k += self._n
+        if not 0 <= k < self._n:
+            raise IndexError(k)
+        return self._frame(k)
+
+    def __iter__(self):
+        return (self[k] for k in range(self._n))
+
+    def __array__(self, dtype=None, copy=None):
+        a = np.stack(list(self)) if self._n else np.zeros(self.shape, dtype=np.float32)
+        return a if dtype is None else a.astype(dtype)
 
 
 def _offset_search(exp_f, t_exp, model_f, t_model, max_offset_s, tol) -> float:
@@ -665,8 +710,12 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     offset = 0.0
     if opt.time_offset_search_s is not None:
+        exp_f.resize(None)
+        model_f.resize(None)
         offset = _offset_search(exp_f, exp.time, model_f, model.time,
                                 float(opt.time_offset_search_s), opt.time_tolerance_s)
+        exp_f.resize(4)
+        model_f.resize(4)
         ie, im = match_times(exp.time, model.time, offset, opt.time_tolerance_s)
         if ie.size == 0:
             raise InputError("movies do not overlap in time for any offset searched")
@@ -675,9 +724,10 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     dep_valid = np.isfinite(exp_dep) & np.isfinite(model_dep)
     if not dep_valid.any():
         raise InputError("movies do not overlap in space (no pixel known on both sides)")
-    e = exp_f.stack(ie)
-    m = model_f.stack(im)
-    valid = np.isfinite(e) & np.isfinite(m)
+    shape2d = (y.size, x.size)
+    e = FrameSeq(lambda k: exp_f[ie[k]], ie.size, shape2d)
+    m = FrameSeq(lambda k: model_f[im[k]], im.size, shape2d)
+    valid = FrameSeq(lambda k: np.isfinite(exp_f[ie[k]]) & np.isfinite(model_f[im[k]]), ie.size, shape2d)
     alignment = Alignment(float(sx), float(sy), float(rot), float(offset), float(exp.time[ref_index]))
     return AlignedPair(
         x=np.asarray(x, dtype=np.float64), y=np.asarray(y, dtype=np.float64),
