@@ -12,7 +12,13 @@ release point in the camera image. The alignment here corrects that error:
   scikit-image's cross-correlation (``normalization=None``, so that its peak
   *is* the overlap integral) with sub-pixel upsampling; the search is seeded
   at the release point, i.e. both fields are windowed around the origin and
-  the shift is measured from zero.
+  the shift is measured from zero. Where the measurement has holes under the
+  model's mass (shadows of a steep cap), the overlap is biased towards moving
+  model mass out of the holes, so the estimate is finished by minimising the
+  misfit over trusted pixels from that seed (the same criterion without holes).
+  A small rotation, when asked for, is read on the deposits when the release
+  is used for the translation: a round cap shows no rotation, while the
+  camera's rotation is the same in every frame.
 * time: both movies count time from the release, so frames are matched at
   equal times; an optional search over a time offset picks the offset that
   minimises the thickness misfit over the matched frames.
