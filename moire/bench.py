@@ -79,10 +79,10 @@ SCENES = ROOT / "scenes"
 
 #: What ``moire process`` does without options (ProcessOptions defaults) on the
 #: renderer's default set-up (10 px fringes, 8-bit camera with its default noise).
-MEASUREMENT_DEFAULTS = {"period_px": 10.0, "radius_fraction": 0.5, "taper": 0.5, "unwrap": "temporal",
+MEASUREMENT_DEFAULTS = {"scene": "late", "period_px": 10.0, "radius_fraction": 0.5, "taper": 0.5, "unwrap": "temporal",
                         "read_noise": 0.006, "size_px": 512}
 
-MEASUREMENT_COLUMNS = ["varied", "period_px", "radius_fraction", "taper", "unwrap", "read_noise", "size_px",
+MEASUREMENT_COLUMNS = ["scene", "varied", "period_px", "radius_fraction", "taper", "unwrap", "read_noise", "size_px",
                        "n_frames", "ms_per_frame", "setup_ms", "rms_error_mm", "max_error_mm", "kept_fraction",
                        "mass_kept_fraction", "eligible", "fallback_frames", "repeats", "fft_workers", "is_default", "pareto"]
 SIMULATION_COLUMNS = ["case", "scheme", "dx_mm", "cfl", "n_elements", "dt_s", "wall_s", "repeats", "n_steps",
@@ -258,7 +258,7 @@ class _ErrorSink:
 
 
 def measurement_case(size_px: int, period_px: float, read_noise: float, n_frames: int, seed: int = 1,
-                     bits: int = 8) -> dict:
+                     bits: int = 8, scene: str = "late") -> dict:
     """A synthetic movie of the paper-like spreading release, with its truth.
 
     The field of view is the same at every size (205 mm across): the pixel
@@ -285,7 +285,9 @@ def measurement_case(size_px: int, period_px: float, read_noise: float, n_frames
     x = (np.arange(n) - 80 * n / 256) * pix
     y = (np.arange(n) - n / 2) * pix
     ref = synth.render(None, g, cam, shape=(n, n), seed=seed)
-    taus = np.linspace(0.75, 1.0, n_frames)
+    # "late": the slow end of the spreading (6-9 mm, gentle slopes); "early": just after release
+    # (11-16 mm, flanks steep enough to push the local fringe frequency towards the band's edge)
+    taus = np.linspace(0.75, 1.0, n_frames) if scene == "late" else np.linspace(0.15, 0.4, n_frames)
     frames = [synth.render(synth.spreading_release(x, y, t), g, cam, seed=seed, frame_seed=10 + i, shadows=False)
               for i, t in enumerate(taus)]
     car = detect_carrier(ref.image)
@@ -354,6 +356,10 @@ def _measurement_grid(quick: bool) -> tuple[dict, list[tuple[str, dict]]]:
     grid += [("unwrap", {"unwrap": "spatial"})]
     grid += [("read_noise", {"read_noise": s}) for s in (0.003, 0.012, 0.024)]
     grid += [("size_px", {"size_px": n}) for n in (256, 1024)]
+    # the steep early movie: what a narrower band costs in trusted pixels there
+    grid += [("default", {"scene": "early"})]
+    grid += [("filter", {"scene": "early", "radius_fraction": r, "taper": t}) for r in (0.3, 0.4, 0.5, 0.6)
+             for t in (0.25, 0.5) if not (r == 0.5 and t == 0.5)]
     return base, grid
 
 
@@ -387,19 +393,20 @@ def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames:
     rows = []
     for varied, change in grid:
         s = {**base, **change}
-        key = (s["size_px"], s["period_px"], s["read_noise"])
+        key = (s["size_px"], s["period_px"], s["read_noise"], s["scene"])
         if key not in cases:
             cases.clear()  # one movie in memory at a time (1024 px movies are large)
-            cases[key] = measurement_case(s["size_px"], s["period_px"], s["read_noise"], nf)
+            cases[key] = measurement_case(s["size_px"], s["period_px"], s["read_noise"], nf, scene=s["scene"])
         r = measure_settings(cases[key], radius_fraction=s["radius_fraction"], taper=s["taper"], unwrap=s["unwrap"],
                              repeats=reps)
+        dflt = {**base, "scene": s["scene"]}
         row = {"varied": varied, **s, "n_frames": nf, **r, "fft_workers": info["fft_workers"],
-               "is_default": s == base, "eligible": r["mass_kept_fraction"] >= 0.9}
+               "is_default": s == dflt, "eligible": r["mass_kept_fraction"] >= 0.9}
         rows.append(row)
         if log:
             log(f"measurement {varied}: {row['ms_per_frame']:.1f} ms/frame, RMS {row['rms_error_mm']:.4f} mm, "
                 f"mass kept {row['mass_kept_fraction']:.3f}")
-    mark_front(rows, "ms_per_frame", "rms_error_mm", group=("read_noise",), eligible="eligible")
+    mark_front(rows, "ms_per_frame", "rms_error_mm", group=("scene", "read_noise"), eligible="eligible")
     return rows
 
 
@@ -724,7 +731,7 @@ def cost_suite(quick: bool = False, repeats: int | None = None, dx_m: float | No
     return rows
 
 
-def defaults_on_front(rows: Sequence[Mapping], settings: Sequence[str], group: str) -> list[dict]:
+def defaults_on_front(rows: Sequence[Mapping], settings: Sequence[str], group: str | Sequence[str]) -> list[dict]:
     """The default rows of a suite and whether each lies on its group's Pareto front.
 
     Returns
@@ -734,12 +741,14 @@ def defaults_on_front(rows: Sequence[Mapping], settings: Sequence[str], group: s
         and ``beaten_by``: the front rows that are both faster and more accurate
         (empty when on the front).
     """
+    keys = (group,) if isinstance(group, str) else tuple(group)
     out = []
     for r in rows:
         if not r.get("is_default"):
             continue
-        g = r.get(group)
-        same = [q for q in rows if q.get(group) == g and (q.get("pareto") or q.get("pareto_scheme"))]
+        g = tuple(r.get(k) for k in keys)
+        same = [q for q in rows if tuple(q.get(k) for k in keys) == g and (q.get("pareto") or q.get("pareto_scheme"))]
+        g = g[0] if len(g) == 1 else list(g)
         cost = "ms_per_frame" if "ms_per_frame" in r else "wall_s"
         err = "rms_error_mm" if "rms_error_mm" in r else "l1_rel"
         beaten = [{k: q.get(k) for k in (*settings, cost, err)} for q in same

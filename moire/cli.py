@@ -404,8 +404,8 @@ def _run_bench(args: argparse.Namespace) -> int:
         rows = bench.measurement_suite(quick=args.quick, repeats=args.repeats, log=log)
         notes = [f"scipy.fft workers {info['fft_workers']} (the pipeline uses no Numba); {th}",
                  "RMS error over trusted pixels against the rendered truth; exact phase factor (no plate)",
-                 "Pareto front: ms per frame vs RMS error, among rows of the same read_noise trusting "
-                 ">= 90 % of the mass's pixels"]
+                 "Pareto front: ms per frame vs RMS error, among rows of the same scene and read_noise "
+                 "trusting >= 90 % of the mass's pixels"]
         bench.write_tables(rows, bench.MEASUREMENT_COLUMNS, out, "measurement", "Measurement: error vs time per frame",
                            notes)
         bench.plot_front(rows, out, "measurement", x="ms_per_frame", y="rms_error_mm", label="varied",
@@ -413,7 +413,8 @@ def _run_bench(args: argparse.Namespace) -> int:
                          title=f"fringe pipeline ({info['fft_workers']} FFT workers)")
         summary["tables"].append("measurement")
         summary["measurement_defaults"] = bench.defaults_on_front(
-            rows, ("period_px", "radius_fraction", "taper", "unwrap", "size_px"), "read_noise")
+            rows, ("scene", "period_px", "radius_fraction", "taper", "unwrap", "size_px", "read_noise"),
+            ("scene", "read_noise"))
     if "simulation" in suites:
         rows = bench.simulation_suite(quick=args.quick, repeats=args.repeats, cache_dir=args.cache or out / "cache",
                                       log=log)

@@ -85,8 +85,8 @@ def test_bench_quick_cli_writes_tables_plots_and_marks_the_front(tmp_path, capsy
     # the written Pareto marks are those of the front of the written numbers
     meas = read_csv(out / "measurement.csv")
     assert sum(r["is_default"] == "True" for r in meas) == 1
-    for noise in {r["read_noise"] for r in meas}:
-        grp = [r for r in meas if r["read_noise"] == noise]
+    for key in {(r["scene"], r["read_noise"]) for r in meas}:
+        grp = [r for r in meas if (r["scene"], r["read_noise"]) == key]
         err = [float(r["rms_error_mm"]) if r["eligible"] == "True" else np.nan for r in grp]
         f = bench.pareto_front([float(r["ms_per_frame"]) for r in grp], err)
         assert [r["pareto"] == "True" for r in grp] == f.tolist()
