@@ -35,6 +35,7 @@ __all__ = [
     "TemporalReport",
     "quality_mask",
     "tears",
+    "seam_mask",
 ]
 
 TWO_PI = 2.0 * np.pi
@@ -310,3 +311,59 @@ def quality_mask(mod_ratio: np.ndarray, unwrapped: np.ndarray | None, *, carrier
         ok = cv2.erode(ok.astype(np.uint8), cross, iterations=int(margin), borderType=cv2.BORDER_CONSTANT,
                        borderValue=1).astype(bool)
     return ok
+
+
+def seam_mask(unwrapped: np.ndarray, ok: np.ndarray, margin: int, *, threshold_rad: float = 0.1) -> np.ndarray:
+    """Samples near the image borders spoiled by the FFT's periodic wrap-around.
+
+    A Fourier transform joins the image's opposite borders. Where the phase shift near one
+    border differs from the one near the opposite border (a mass close to an edge), the joint is a
+    step that the band-pass spreads over about ``margin`` samples on both sides - the bare plane
+    at the border then shows a thickness that is not there. For every row (and column), the phase
+    shift just inside the band of ``margin`` samples along each border is compared across the
+    joint; where it differs by more than ``threshold_rad``, the bands on both sides (and
+    ``margin`` rows around) are marked.
+
+    Parameters
+    ----------
+    unwrapped : ndarray (ny, nx)
+        Unwrapped phase shift, rad.
+    ok : ndarray bool
+        Trusted samples.
+    margin : int
+        Width of the spoiled band, samples (about two fringe periods).
+    threshold_rad : float
+
+    Returns
+    -------
+    ndarray bool
+        True where the wrap-around spoils the phase.
+    """
+    ny, nx = unwrapped.shape
+    bad = np.zeros((ny, nx), dtype=bool)
+    m = int(margin)
+    if m < 1 or 4 * m >= min(ny, nx):
+        return bad
+    u = np.where(ok, unwrapped, np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            # x joint: per row
+            a = np.nanmedian(u[:, m:2 * m], axis=1)
+            b = np.nanmedian(u[:, nx - 2 * m:nx - m], axis=1)
+            jx = np.abs(a - b) > threshold_rad
+            # y joint: per column
+            c = np.nanmedian(u[m:2 * m, :], axis=0)
+            d = np.nanmedian(u[ny - 2 * m:ny - m, :], axis=0)
+            jy = np.abs(c - d) > threshold_rad
+    if jx.any():
+        rows = ndimage.binary_dilation(jx, iterations=m)
+        bad[rows, :m] = True
+        bad[rows, nx - m:] = True
+    if jy.any():
+        cols = ndimage.binary_dilation(jy, iterations=m)
+        bad[:m, cols] = True
+        bad[ny - m:, cols] = True
+    return bad

@@ -10,8 +10,10 @@ Per frame (:func:`process`):
 3. temporal unwrapping from the previous frame (the reference is the frame
    before the first: phase 0), with spatial fallback where the step is too
    large, reported per frame (:func:`moire.phase.unwrap_temporal`);
-4. quality mask (modulation, local frequency inside the band, a margin):
-   thickness NaN and ``valid`` 0 elsewhere;
+4. quality mask (modulation, local frequency inside the band, a margin, and
+   the bands along the image borders where the FFT's wrap-around joins
+   unequal phases - :func:`moire.phase.seam_mask`): thickness NaN and
+   ``valid`` 0 elsewhere;
 5. thickness from the calibration (``calibration.thickness(dphi, carrier)``);
 6. the mass outline: measured thickness above the contour where trusted,
    and, where not (shadows, steep parts), a change of the local mean
@@ -47,7 +49,7 @@ from scipy import ndimage
 
 from moire.fringe import Carrier, Demodulator, detect_carrier, local_frequency
 from moire.movie import InputError, MovieWriter, ThicknessMovie
-from moire.phase import TemporalReport, quality_mask, unwrap_spatial, unwrap_temporal
+from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_spatial, unwrap_temporal
 
 __all__ = ["ProcessOptions", "ProcessResult", "process", "DOWNSLOPE_CHOICES"]
 
@@ -518,6 +520,8 @@ def process(
             q = quality_mask(mod, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
                              min_modulation=options.min_modulation, max_frequency_shift=options.max_frequency_shift,
                              margin=margin) & ok
+            # the FFT joins opposite borders: a mass near one of them spoils both (about a period deep)
+            q &= ~seam_mask(u, q, margin)
             # 0.3 rad: 30x the phase noise, reached by a 2 mm layer already (moire-io: at 1 rad, frames
             # of a thinner first layer were measured with the wrong sign before the orientation)
             if not oriented and np.count_nonzero(q & (np.abs(u) > 0.3)) >= 16:

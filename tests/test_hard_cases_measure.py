@@ -166,10 +166,8 @@ def test_saturated_glints_are_marked_invalid_and_the_rest_is_measured():
 
 
 # --------------------------------------------------------------------------- a mass at the image border
-@pytest.mark.xfail(strict=True, reason=(
-    "moire-core: a mass whose edge comes within a fringe period of the image border (here 4 px) is "
-    "measured up to 0.45 mm thick on trusted border pixels where the plane is bare (true h = 0): "
-    "the band-pass wraps around the frame; the quality mask keeps no margin at the image border"))
+# (was a strict xfail; fixed by moire-core: moire.phase.seam_mask marks the border bands where the
+# FFT's wrap-around joins unequal phases - removed the marker, moire-core)
 def test_mass_at_the_image_border_is_not_silently_wrong():
     g = synth.FringeGeometry(period_px=8.0, pixel_size_m=0.8e-3)
     x, y = axes(g, n=192, x0_px=60)  # the mound's rear edge reaches x = -45 mm, 4 px from column 0

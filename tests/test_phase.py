@@ -93,3 +93,18 @@ def test_tears_and_quality_mask():
     assert q2[20, 20] and not q2[5, 5]
     q3 = quality_mask(mod, 4 * slope, carrier_rad_per_sample=2 * np.pi / 10 * 1.0, max_frequency_shift=0.5, margin=0)
     assert not q3[20:40, 20:40].any()  # a shift of 0.64 of the carrier: outside the band
+
+
+def test_seam_mask_marks_border_bands_only_where_the_joint_is_unequal():
+    from moire.phase import seam_mask
+
+    ok = np.ones((N, N), bool)
+    flat = np.full((N, N), 0.7)  # a uniform offset: the joint is continuous
+    assert not seam_mask(flat, ok, 3).any()
+    u = np.zeros((N, N))
+    u[20:30, :12] = 1.0  # a mass near the left border on rows 20..29
+    bad = seam_mask(u, ok, 3)
+    assert bad[25, :3].all() and bad[25, -3:].all()  # both sides of the joint
+    assert not bad[25, 3:-3].any()  # only the bands
+    assert not bad[50, :].any()  # rows far from the mass keep their border
+    assert not bad[:3, :].any() and not bad[-3:, :].any()  # the y joint is continuous

@@ -25,7 +25,10 @@ def scene(tmp_path_factory):
     cv2.imwrite(str(d / "plate.png"), plate.image)
     (d / "movie").mkdir()
     truths = []
-    hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t, volume_m3=15e-6) for t in (0.7, 0.85, 1.0)]
+    # a small release that stays inside the 154 mm field
+    hs = [np.zeros((N, N))] + [synth.spreading_release(x, y, t, volume_m3=8e-6, start_radius_m=0.025,
+                                                       end_semi_axes_m=(0.05, 0.04), travel_m=0.02)
+                               for t in (0.7, 0.85, 1.0)]
     for i, fr in enumerate(synth.render_movie(hs, g, seed=4)):
         cv2.imwrite(str(d / "movie" / f"f{i}.png"), fr.image)
         truths.append(fr)
