@@ -40,6 +40,7 @@ __all__ = [
     "modulation",
     "Demodulator",
     "local_frequency",
+    "aliased_harmonics",
 ]
 
 
@@ -396,3 +397,31 @@ def local_frequency(a: np.ndarray, carrier: Carrier, *, step: tuple[float, float
     fx = gx / (2 * np.pi) + demodulation[1]
     ux, uy = math.cos(carrier.direction_rad), math.sin(carrier.direction_rad)
     return (fx * ux + fy * uy).astype(np.float32)
+
+
+def aliased_harmonics(carrier: Carrier, *, radius_fraction: float = 0.5, n_max: int = 7) -> list[int]:
+    """Harmonics of the line grid that the sampling folds into the +1 order's band.
+
+    A line grid is not a sinusoid: its n-th harmonic, at ``n k0``, is folded by the pixel grid to
+    ``n k0`` modulo 1 cycle/px (per axis), and a real image also holds its mirror ``-n k0``. When
+    either lands within the band-pass radius of ``+k0`` (e.g. a period of exactly 4 px: ``-3 k0``
+    folds onto ``+k0``), the measured phase mixes ``phi`` with ``-3 phi`` (or ``5 phi``...), an
+    error that depends on the height and that no test on the reference can size: the reference
+    alone samples the grid's profile at too few phases. Reported, not corrected.
+
+    Returns
+    -------
+    list of int
+        The harmonic orders n (2..n_max) that fold into the band.
+    """
+    k = np.array([carrier.kx, carrier.ky])
+    r = band_radius(carrier, radius_fraction)
+    out = []
+    for n in range(2, n_max + 1):
+        for sign in (1, -1):
+            f = sign * n * k
+            f = f - np.round(f)  # folded into [-0.5, 0.5) per axis
+            if np.hypot(*(f - k)) < r:
+                out.append(n)
+                break
+    return out

@@ -47,7 +47,7 @@ from typing import Any, Iterable
 import numpy as np
 from scipy import ndimage
 
-from moire.fringe import Carrier, Demodulator, detect_carrier, local_frequency
+from moire.fringe import Carrier, Demodulator, aliased_harmonics, detect_carrier, local_frequency
 from moire.movie import InputError, MovieWriter, ThicknessMovie
 from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_spatial, unwrap_temporal
 
@@ -587,6 +587,11 @@ def process(
         if i < 0:
             raise InputError("no frames to process")
         notes = []
+        folded = aliased_harmonics(carrier, radius_fraction=options.radius_fraction)
+        if folded:
+            notes.append(f"fringe period {carrier.period_px:.2f} px: the grid's harmonic(s) {folded} fold into the "
+                         "band; a sharp line grid then leaves height-dependent phase errors that the quality mask "
+                         "cannot see (defocus the projector or change the period)")
         for pm in cal_dict.get("plates", []) if isinstance(cal_dict, dict) else []:
             if pm.get("cycles_from") == "wrapped":
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: no cast shadow measured, "

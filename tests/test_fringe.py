@@ -87,3 +87,14 @@ def test_demodulator_matches_the_full_analytic_image(direction):
     assert exact.any() and np.abs(diff[exact]).max() < 1e-3
     with pytest.raises(InputError):
         dem(img[:-1])
+
+
+def test_aliased_harmonics_are_found_at_the_coincident_periods():
+    from moire.fringe import aliased_harmonics
+
+    assert aliased_harmonics(Carrier.from_period(10.0)) == []
+    assert 4 in aliased_harmonics(Carrier.from_period(2.6))  # 4 k0 = 1.54 -> -0.46, mirror 0.46 near 0.385
+    assert 2 not in aliased_harmonics(Carrier.from_period(2.6)) and 3 not in aliased_harmonics(Carrier.from_period(2.6))
+    assert 3 in aliased_harmonics(Carrier.from_period(4.0))  # -3 k0 folds exactly onto +k0
+    assert 2 in aliased_harmonics(Carrier.from_period(3.0))  # -2 k0 = -2/3 -> +1/3
+    assert aliased_harmonics(Carrier.from_period(4.0, 0.0)) == aliased_harmonics(Carrier.from_period(4.0, np.pi / 2))
