@@ -239,37 +239,43 @@ def _hll_p(hL, qnL, qtL, unL, utL, cL, hR, qnR, qtR, unR, utR, cR, alpha, k, no_
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, alpha, k, P):
-    """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[0:8, 0:m+2].
+def _prim_cell(h, hu, hv, stay, j, i, alpha, a2, k, P, q):
+    hc = h[j, i]
+    a = hu[j, i]
+    b = hv[j, i]
+    P[q, 0] = hc
+    P[q, 1] = a
+    P[q, 2] = b
+    if hc > H_DRY:
+        r = 1.0 / hc
+        u = a * r
+        v = b * r
+    else:
+        u = 0.0
+        v = 0.0
+    P[q, 3] = u
+    P[q, 4] = v
+    if a2 == 0.0:
+        c = math.sqrt(k * hc)
+        P[q, 5] = c
+        P[q, 6] = c
+    else:
+        P[q, 5] = math.sqrt(a2 * u * u + k * hc)
+        P[q, 6] = math.sqrt(a2 * v * v + k * hc)
+    P[q, 7] = stay[j, i]
 
-    Rows of P: h, hu, hv, u, v, c_x, c_y, stay.
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, alpha, k, P):
+    """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[0:m+2, 0:8].
+
+    Columns of P (one cache line per cell): h, hu, hv, u, v, c_x, c_y, stay.
     """
     a2 = alpha * alpha - alpha
-    for q in range(m + 2):
-        i = _nb(i0 - 1 + q, nx, px)
-        hc = h[j, i]
-        a = hu[j, i]
-        b = hv[j, i]
-        P[0, q] = hc
-        P[1, q] = a
-        P[2, q] = b
-        if hc > H_DRY:
-            r = 1.0 / hc
-            u = a * r
-            v = b * r
-        else:
-            u = 0.0
-            v = 0.0
-        P[3, q] = u
-        P[4, q] = v
-        if a2 == 0.0:
-            c = math.sqrt(k * hc)
-            P[5, q] = c
-            P[6, q] = c
-        else:
-            P[5, q] = math.sqrt(a2 * u * u + k * hc)
-            P[6, q] = math.sqrt(a2 * v * v + k * hc)
-        P[7, q] = stay[j, i]
+    _prim_cell(h, hu, hv, stay, j, _nb(i0 - 1, nx, px), alpha, a2, k, P, 0)
+    for q in range(1, m + 1):
+        _prim_cell(h, hu, hv, stay, j, i0 - 1 + q, alpha, a2, k, P, q)
+    _prim_cell(h, hu, hv, stay, j, _nb(i0 + m, nx, px), alpha, a2, k, P, m + 1)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -287,7 +293,6 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     """
     ny, nx = h.shape
     lam = dt / dx
-    sqg = math.sqrt(G)
     a2 = alpha * alpha - alpha
     m = i1 - i0
     nrows = j1 - j0
@@ -295,17 +300,17 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     for b in prange(nblk):
         ja = j0 + (nrows * b) // nblk
         jb = j0 + (nrows * (b + 1)) // nblk
-        Pn = np.empty((8, m + 2))  # row j-1
-        Pc = np.empty((8, m + 2))  # row j
-        Ps = np.empty((8, m + 2))  # row j+1
+        Pn = np.empty((m + 2, 8))  # row j-1
+        Pc = np.empty((m + 2, 8))  # row j
+        Ps = np.empty((m + 2, 8))  # row j+1
         gflux = np.empty((3, m))  # flux through the face j-1/2 (between rows j-1 and j)
         _prim_row(h, hu, hv, stay, _nb(ja - 1, ny, py), i0, m, nx, px, alpha, k, Pn)
         _prim_row(h, hu, hv, stay, ja, i0, m, nx, px, alpha, k, Pc)
         for q in range(m):
             c = q + 1
-            f0, f1, f2 = _hll_p(Pn[0, c], Pn[2, c], Pn[1, c], Pn[4, c], Pn[3, c], Pn[6, c],
-                                Pc[0, c], Pc[2, c], Pc[1, c], Pc[4, c], Pc[3, c], Pc[6, c], alpha, k,
-                                Pn[7, c] == 1 and Pc[7, c] == 1)
+            f0, f1, f2 = _hll_p(Pn[c, 0], Pn[c, 2], Pn[c, 1], Pn[c, 4], Pn[c, 3], Pn[c, 6],
+                                Pc[c, 0], Pc[c, 2], Pc[c, 1], Pc[c, 4], Pc[c, 3], Pc[c, 6], alpha, k,
+                                Pn[c, 7] == 1 and Pc[c, 7] == 1)
             gflux[0, q] = f0
             gflux[1, q] = f1
             gflux[2, q] = f2
@@ -316,22 +321,22 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
             cmax = -1
             status = 0
             bad = -1
-            fw0, fw1, fw2 = _hll_p(Pc[0, 0], Pc[1, 0], Pc[2, 0], Pc[3, 0], Pc[4, 0], Pc[5, 0],
-                                   Pc[0, 1], Pc[1, 1], Pc[2, 1], Pc[3, 1], Pc[4, 1], Pc[5, 1], alpha, k,
-                                   Pc[7, 0] == 1 and Pc[7, 1] == 1)
+            fw0, fw1, fw2 = _hll_p(Pc[0, 0], Pc[0, 1], Pc[0, 2], Pc[0, 3], Pc[0, 4], Pc[0, 5],
+                                   Pc[1, 0], Pc[1, 1], Pc[1, 2], Pc[1, 3], Pc[1, 4], Pc[1, 5], alpha, k,
+                                   Pc[0, 7] == 1 and Pc[1, 7] == 1)
             for q in range(m):
                 c = q + 1
                 i = i0 + q
-                hc = Pc[0, c]
-                uc = Pc[1, c]
-                vc = Pc[2, c]
-                st = Pc[7, c] == 1
-                fe0, fe1, fe2 = _hll_p(hc, uc, vc, Pc[3, c], Pc[4, c], Pc[5, c],
-                                       Pc[0, c + 1], Pc[1, c + 1], Pc[2, c + 1], Pc[3, c + 1], Pc[4, c + 1],
-                                       Pc[5, c + 1], alpha, k, st and Pc[7, c + 1] == 1)
-                gn0, gn1, gn2 = _hll_p(hc, vc, uc, Pc[4, c], Pc[3, c], Pc[6, c],
-                                       Ps[0, c], Ps[2, c], Ps[1, c], Ps[4, c], Ps[3, c], Ps[6, c], alpha, k,
-                                       st and Ps[7, c] == 1)
+                hc = Pc[c, 0]
+                uc = Pc[c, 1]
+                vc = Pc[c, 2]
+                st = Pc[c, 7] == 1
+                fe0, fe1, fe2 = _hll_p(hc, uc, vc, Pc[c, 3], Pc[c, 4], Pc[c, 5],
+                                       Pc[c + 1, 0], Pc[c + 1, 1], Pc[c + 1, 2], Pc[c + 1, 3], Pc[c + 1, 4],
+                                       Pc[c + 1, 5], alpha, k, st and Pc[c + 1, 7] == 1)
+                gn0, gn1, gn2 = _hll_p(hc, vc, uc, Pc[c, 4], Pc[c, 3], Pc[c, 6],
+                                       Ps[c, 0], Ps[c, 2], Ps[c, 1], Ps[c, 4], Ps[c, 3], Ps[c, 6], alpha, k,
+                                       st and Ps[c, 7] == 1)
                 gs0 = gflux[0, q]
                 gs1 = gflux[1, q]
                 gs2 = gflux[2, q]
@@ -356,9 +361,9 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
                             mu = mu_start_nb(hc, fp)  # eq. 3.7: leaving rest against mu_start
                         else:
                             # the paper's Froude number |u| / sqrt(g h), from the start of the step
-                            u0 = Pc[3, c]
-                            v0 = Pc[4, c]
-                            fr = math.sqrt(u0 * u0 + v0 * v0) / (sqg * math.sqrt(hc))
+                            u0 = Pc[c, 3]
+                            v0 = Pc[c, 4]
+                            fr = math.sqrt((u0 * u0 + v0 * v0) / (G * hc))
                             mu = mu_dynamic_nb(hc, fr, fp)
                         imp = dt * mu * gcos * hc
                         qq = math.sqrt(qx * qx + qy * qy)
