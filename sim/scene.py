@@ -283,8 +283,11 @@ def _resolve_release(rel: Release, plane: Plane) -> Release:
             mass = rel.mass_kg
         elif rel.bulk_density is not None:
             mass = rel.bulk_density * vol
+        elif rel.preset is not None and (H, R) == (CAP_PRESETS[rel.preset]["height_m"],
+                                              CAP_PRESETS[rel.preset]["sphere_radius_m"]):
+            mass = vals["mass_kg"]
         else:
-            mass = vals.get("mass_kg")
+            mass = None  # a cap of its own size: the preset's mass does not apply
         if mass is not None and mass <= 0:
             raise InputError(f"release.mass_kg must be > 0, got {mass:g}")
         rho = mass / vol if mass is not None else rel.bulk_density

@@ -55,6 +55,13 @@ def test_cap_presets_density_and_volume(preset):
     assert release_thickness_at(s, a * 1.001, 0.0) == 0.0
 
 
+def test_own_cap_size_does_not_take_the_presets_mass():
+    s = scene_from_dict(small(release={"height_m": 0.01, "sphere_radius_m": 0.05}))
+    assert s.release.mass_kg is None and s.release.height_m == 0.01
+    s = scene_from_dict(small(release={"height_m": 0.01, "sphere_radius_m": 0.05, "bulk_density": 1500.0}))
+    assert s.release.mass_kg == pytest.approx(1500.0 * cap_volume(0.01, 0.05))
+
+
 def test_grid_cell_centres():
     s = scene_from_dict(small())
     x, y = grid(s)
