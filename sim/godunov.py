@@ -58,12 +58,20 @@ of the Numba kernel).
 from __future__ import annotations
 
 import math
+import os
 
-import numpy as np
-import numba
-from numba import njit, prange
+# GNU OpenMP (Numba's "omp" threading layer) lets idle threads spin for work by default; on a
+# machine whose cores are busy (shared, oversubscribed) a spinning thread takes the core the
+# other needs and a 2-thread step of a 256^2 grid measured 5x slower than a 1-thread one
+# (benchmarks/sim_speed.py). Wait passively unless the user chose otherwise; this must be set
+# before the OpenMP runtime starts (the first parallel launch of the process).
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
-from sim.friction import G, mu_dynamic_nb, mu_start_nb
+import numpy as np  # noqa: E402
+import numba  # noqa: E402
+from numba import njit, prange  # noqa: E402
+
+from sim.friction import G, mu_dynamic_nb, mu_start_nb  # noqa: E402
 
 __all__ = [
     "H_DRY",
