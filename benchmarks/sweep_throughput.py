@@ -10,6 +10,10 @@ warm-up of each worker (its first case loads the Numba kernels from the
 on-disk cache, or compiles them) are timed apart from the sweep; the table
 gives medians over the repeats, the machine's core count and the threads
 used. Every worker is a process with one thread (``NUMBA_NUM_THREADS=1``).
+"CPU s/case" is the CPU time a case used in its worker; "CPU share" is the
+CPU time over (wall time x workers): 1 on an idle machine, lower when other
+processes take the cores (then the cases/min of the rows are not comparable
+with another run's).
 """
 
 from __future__ import annotations
@@ -61,7 +65,8 @@ def load_average() -> str:
         return "n/a"
 
 
-def timed_sweep(sweep, engine, folder: Path) -> float:
+def timed_sweep(sweep, engine, folder: Path) -> tuple[float, float]:
+    """Wall time of the sweep (s) and the CPU time its cases used (s, summed over the workers)."""
     from moire.sweep import run_sweep
 
     if folder.exists():
@@ -72,7 +77,7 @@ def timed_sweep(sweep, engine, folder: Path) -> float:
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
         raise RuntimeError(f"{len(bad)} case(s) failed: {bad[0]['error']}")
-    return wall
+    return wall, sum(r["cpu_time_s"] for r in rows)
 
 
 def main() -> int:
@@ -107,20 +112,25 @@ def main() -> int:
                 t0 = time.perf_counter()
                 timed_sweep(warm, engine, tmp / "warm_out")
                 warmup = time.perf_counter() - t0
-                walls = [timed_sweep(sweep, engine, tmp / f"out_{label[:6]}_{n}_{r}") for r in range(args.repeats)]
+                runs = [timed_sweep(sweep, engine, tmp / f"out_{label[:6]}_{n}_{r}") for r in range(args.repeats)]
             finally:
                 engine.close()
+            walls = [w for w, _ in runs]
             med = statistics.median(walls)
-            results.append((label, n or 1, start, warmup, med, min(walls), 60.0 * args.cases / med))
+            cpu = statistics.median(c for _, c in runs)
+            # share of the workers' cores the cases got: 1 on an idle machine, less when shared
+            share = statistics.median(c / (w * (n or 1)) for w, c in runs)
+            results.append((label, n or 1, start, warmup, med, min(walls), 60.0 * args.cases / med,
+                            cpu / args.cases, share))
             print(f"  {label:18s} workers={n or 1}: median {med:.2f} s", flush=True)
         base_rate = results[0][6]
         print()
         print(f"| engine | workers x threads | cores | start-up (s) | warm-up (s) | sweep median (s) | "
-              f"min (s) | cases/min | vs serial |")
-        print("|---|---|---|---|---|---|---|---|---|")
-        for label, n, start, warmup, med, best, rate in results:
+              f"min (s) | cases/min | vs serial | CPU s/case | CPU share |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for label, n, start, warmup, med, best, rate, cpu_case, share in results:
             print(f"| {label} | {n} x 1 | {cores} | {start:.2f} | {warmup:.2f} | {med:.2f} | {best:.2f} | "
-                  f"{rate:.1f} | {rate / base_rate:.2f} |")
+                  f"{rate:.1f} | {rate / base_rate:.2f} | {cpu_case:.2f} | {share:.2f} |")
         print(f"\nload average at the end: {load_average()} (other processes share the cores: "
               f"compare the rows of one run, not runs on a busy machine)")
     finally:

@@ -557,7 +557,7 @@ def run_case(task: Mapping) -> dict:
         figures, ``scores`` (dict or None), ``movie``, ``cached`` (False),
         ``worker`` (host:pid).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row: dict[str, Any] = {
         "index": task["index"], "name": task["name"], "values": [list(kv) for kv in task["values"]],
         "status": "failed", "error": "", "wall_time_s": float("nan"), "scheme": "",
@@ -603,6 +603,9 @@ def run_case(task: Mapping) -> dict:
 
             numba.set_num_threads(previous_threads)
     row["wall_time_s"] = time.perf_counter() - t0
+    # CPU time of the worker process (all its threads): far below the wall time when other
+    # processes share the cores
+    row["cpu_time_s"] = time.process_time() - c0
     if row["status"] == "ok":
         _write_json_atomic(Path(task["sidecar"]), {"row": row, "resolved": task["resolved"],
                                                   "experiment": task.get("experiment")})
@@ -894,7 +897,8 @@ def _table_rows(sweep: Sweep, rows: Sequence[Mapping]) -> tuple[list[str], list[
         for col in sweep.columns:
             flat[col] = values.get(col, _maybe(case.resolved, col))
         flat.update(status=row.get("status", "pending"), error=row.get("error", ""),
-                    wall_time_s=row.get("wall_time_s", float("nan")), cached=int(bool(row.get("cached"))),
+                    wall_time_s=row.get("wall_time_s", float("nan")),
+                    cpu_time_s=row.get("cpu_time_s", float("nan")), cached=int(bool(row.get("cached"))),
                     scheme=row.get("scheme", ""))
         for k, v in (row.get("figures") or {}).items():
             flat[k] = v
@@ -909,7 +913,7 @@ def _table_rows(sweep: Sweep, rows: Sequence[Mapping]) -> tuple[list[str], list[
         flat_rows.append(flat)
     # fixed order whatever order the rows come in (fresh, or reused from a sorted sidecar)
     figure_cols = list(FIGURE_KEYS) + sorted(set(figure_cols) - set(FIGURE_KEYS))
-    cols = (["case", "name", *sweep.columns, "status", "error", "wall_time_s", "cached", "scheme"]
+    cols = (["case", "name", *sweep.columns, "status", "error", "wall_time_s", "cpu_time_s", "cached", "scheme"]
             + figure_cols + score_cols + ["movie", "experiment"])
     return cols, flat_rows
 
@@ -952,8 +956,8 @@ def write_results(sweep: Sweep, rows: Sequence[Mapping], out_dir: str | os.PathL
 
     Columns: ``case``, ``name``, the varied keys as the sweep file spells
     them, ``status`` (``ok`` | ``failed`` | ``pending`` | ``interrupted``),
-    ``error``, ``wall_time_s``, ``cached`` (1 when reused from a previous
-    run), ``scheme``, the deposit figures (m, m3, s), ``score.*`` when an
+    ``error``, ``wall_time_s``, ``cpu_time_s`` (of the worker process),
+    ``cached`` (1 when reused from a previous run), ``scheme``, the deposit figures (m, m3, s), ``score.*`` when an
     experiment is given, ``movie``, ``experiment``. Floats are written with
     ``repr`` (round-trip exact), NaN as ``nan``.
     """

@@ -215,7 +215,7 @@ def run_cli(args, capsys):
     return rc, summary, err
 
 
-STATIC_COLS = ("wall_time_s", "cached")  # what may differ between engines and reruns
+STATIC_COLS = ("wall_time_s", "cpu_time_s", "cached")  # what may differ between engines and reruns
 
 
 def table(path: Path) -> list[dict]:
