@@ -603,7 +603,7 @@ def release_thickness_at(scene: Scene, X, Y) -> np.ndarray:
         from scipy.interpolate import RegularGridInterpolator
 
         x, y = grid(scene)
-        interp = RegularGridInterpolator((y, x), _file_release(scene), bounds_error=False, fill_value=None)
+        interp = RegularGridInterpolator((y, x), _file_release(scene), bounds_error=False, fill_value=0.0)
         h = interp(np.stack([Y.ravel(), X.ravel()], axis=1)).reshape(X.shape)
         return np.maximum(h, 0.0)
     return np.zeros(X.shape)
