@@ -222,39 +222,40 @@ def mangeney_dam_break(x: np.ndarray, t: float, h0: float, theta_rad: float, del
 
 # ----------------------------------------------------------------------------- measurement
 class _ErrorSink:
-    """Writer stand-in for :func:`moire.pipeline.process`: error statistics and frame times."""
+    """Writer stand-in for :func:`moire.pipeline.process`: keeps the frames and their hand-over times.
 
-    def __init__(self, truth: Sequence[np.ndarray], contour_m: float = 0.5e-3):
-        self.truth = truth
-        self.contour = contour_m
-        self.i = 0
-        self.se = 0.0
-        self.n = 0
-        self.max_err = 0.0
-        self.kept = 0
-        self.total = 0
-        self.mass_kept = 0
-        self.mass_total = 0
+    The errors are computed after the run (:meth:`stats`), so that the timed interval between
+    two frames holds only the pipeline's work and a copy, as a file writer's queue would.
+    """
+
+    def __init__(self):
+        self.frames: list[tuple[np.ndarray, np.ndarray]] = []
         self.stamps: list[float] = []
 
     def append(self, t, h, valid, outline):
+        self.frames.append((np.array(h), np.array(valid)))
         self.stamps.append(time.perf_counter())
-        v = np.asarray(valid).astype(bool)
-        tr = self.truth[self.i]
-        e = (np.asarray(h, dtype=np.float64) - tr)[v]
-        self.se += float(np.sum(e * e))
-        self.n += e.size
-        if e.size:
-            self.max_err = max(self.max_err, float(np.max(np.abs(e))))
-        self.kept += int(v.sum())
-        self.total += v.size
-        mass = tr > self.contour
-        self.mass_kept += int((v & mass).sum())
-        self.mass_total += int(mass.sum())
-        self.i += 1
 
     def set_attrs(self, **kw):
         pass
+
+    def stats(self, truth: Sequence[np.ndarray], contour_m: float = 0.5e-3) -> dict:
+        se, n, emax, kept, total, mkept, mtotal = 0.0, 0, 0.0, 0, 0, 0, 0
+        for (h, valid), tr in zip(self.frames, truth):
+            v = valid.astype(bool)
+            e = (h.astype(np.float64) - tr)[v]
+            se += float(np.sum(e * e))
+            n += e.size
+            if e.size:
+                emax = max(emax, float(np.max(np.abs(e))))
+            kept += int(v.sum())
+            total += v.size
+            mass = tr > contour_m
+            mkept += int((v & mass).sum())
+            mtotal += int(mass.sum())
+        return {"rms_error_mm": 1e3 * math.sqrt(se / n) if n else float("nan"),
+                "max_error_mm": 1e3 * emax if n else float("nan"), "kept_fraction": kept / max(total, 1),
+                "mass_kept_fraction": mkept / max(mtotal, 1)}
 
 
 def measurement_case(size_px: int, period_px: float, read_noise: float, n_frames: int, seed: int = 1,
@@ -297,6 +298,26 @@ def measurement_case(size_px: int, period_px: float, read_noise: float, n_frames
             "geometry": g, "calibration": cal, "carrier": car}
 
 
+def _process_options(case: dict, radius_fraction: float, taper: float, unwrap: str):
+    from moire.pipeline import ProcessOptions
+
+    return ProcessOptions(pixel_size_m=case["geometry"].pixel_size_m, fps=25.0, origin_px=(0.0, 0.0), release_frame=0,
+                          radius_fraction=radius_fraction, taper=taper, unwrap=unwrap, workers=-1, prefetch=0)
+
+
+def _timed_process(case: dict, opts) -> tuple[float, float, _ErrorSink, dict]:
+    """One run of the pipeline over a case's movie: (s per frame, setup s, sink, report)."""
+    from moire.pipeline import process
+
+    sink = _ErrorSink()
+    t0 = time.perf_counter()
+    res = process(case["frames"], case["reference"], case["calibration"], opts, carrier=case["carrier"],
+                  progress=False, writer=sink)
+    st = np.array(sink.stamps)
+    per = float(np.median(np.diff(st))) if st.size > 1 else float(st[0] - t0)
+    return per, float(st[0] - t0), sink, res.report
+
+
 def measure_settings(case: dict, *, radius_fraction: float = 0.5, taper: float = 0.5, unwrap: str = "temporal",
                      repeats: int = 3) -> dict:
     """Process a :func:`measurement_case` movie; error and time per frame.
@@ -304,7 +325,7 @@ def measure_settings(case: dict, *, radius_fraction: float = 0.5, taper: float =
     The time per frame is the median interval between consecutive frames
     handed to the writer (the planning of the demodulator and the reference's
     spectrum, done once per movie, is ``setup_ms`` apart), then the median
-    over repeats.
+    over repeats, after one untimed run (FFT plans, caches, lazy imports).
 
     Returns
     -------
@@ -314,32 +335,16 @@ def measure_settings(case: dict, *, radius_fraction: float = 0.5, taper: float =
         ``mass_kept_fraction`` (trusted among pixels with h > 0.5 mm),
         ``fallback_frames`` (frames that needed spatial unwrapping), ``repeats``.
     """
-    from moire.pipeline import ProcessOptions, process
+    opts = _process_options(case, radius_fraction, taper, unwrap)
+    _, _, sink, rep = _timed_process(case, opts)
+    timed = [_timed_process(case, opts)[:2] for _ in range(max(1, repeats))]
+    return _measurement_row(case, sink, rep, timed)
 
-    g = case["geometry"]
-    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, origin_px=(0.0, 0.0), release_frame=0,
-                          radius_fraction=radius_fraction, taper=taper, unwrap=unwrap, workers=-1, prefetch=0)
-    per, setup, first = [], [], None
-    # one untimed run first: FFT plans, caches and lazy imports stay out of the timings
-    process(case["frames"][:2], case["reference"], case["calibration"], opts, carrier=case["carrier"],
-            progress=False, writer=_ErrorSink(case["truth"]))
-    for _ in range(max(1, repeats)):
-        sink = _ErrorSink(case["truth"])
-        t0 = time.perf_counter()
-        rep = process(case["frames"], case["reference"], case["calibration"], opts, carrier=case["carrier"],
-                      progress=False, writer=sink)
-        st = np.array(sink.stamps)
-        setup.append(st[0] - t0 if st.size else np.nan)
-        per.append(float(np.median(np.diff(st))) if st.size > 1 else float(st[0] - t0))
-        if first is None:
-            first = (sink, rep)
-    sink, rep = first
-    return {"ms_per_frame": 1e3 * statistics.median(per), "setup_ms": 1e3 * statistics.median(setup),
-            "rms_error_mm": 1e3 * math.sqrt(sink.se / sink.n) if sink.n else float("nan"),
-            "max_error_mm": 1e3 * sink.max_err if sink.n else float("nan"),
-            "kept_fraction": sink.kept / max(sink.total, 1),
-            "mass_kept_fraction": sink.mass_kept / max(sink.mass_total, 1),
-            "fallback_frames": len(rep.report["temporal_fallback_frames"]), "repeats": max(1, repeats)}
+
+def _measurement_row(case, sink, rep, timed) -> dict:
+    return {"ms_per_frame": 1e3 * statistics.median(t[0] for t in timed),
+            "setup_ms": 1e3 * statistics.median(t[1] for t in timed), **sink.stats(case["truth"]),
+            "fallback_frames": len(rep["temporal_fallback_frames"]), "repeats": len(timed)}
 
 
 def _measurement_grid(quick: bool) -> tuple[dict, list[tuple[str, dict]]]:
@@ -377,7 +382,7 @@ def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames:
     quick : bool
         128 px images, 3 frames, one repeat, six settings.
     repeats, n_frames : int, optional
-        Override the repeats (default 3) and frames per movie (default 6).
+        Override the repeats (default 5) and frames per movie (default 6).
     log : callable(str), optional
         Progress messages.
 
@@ -386,19 +391,29 @@ def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames:
     list of dict (columns :data:`MEASUREMENT_COLUMNS`)
     """
     base, grid = _measurement_grid(quick)
-    reps = repeats or (1 if quick else 3)
+    reps = repeats or (1 if quick else 5)
     nf = n_frames or (3 if quick else 6)
     info = thread_info()
+    # every movie is kept (about 150 MB for the full grid), so that the repeats can go round all the
+    # settings in turn: a change of the machine's load then spreads over all of them alike
     cases: dict[tuple, dict] = {}
-    rows = []
+    plan = []
     for varied, change in grid:
         s = {**base, **change}
         key = (s["size_px"], s["period_px"], s["read_noise"], s["scene"])
         if key not in cases:
-            cases.clear()  # one movie in memory at a time (1024 px movies are large)
             cases[key] = measurement_case(s["size_px"], s["period_px"], s["read_noise"], nf, scene=s["scene"])
-        r = measure_settings(cases[key], radius_fraction=s["radius_fraction"], taper=s["taper"], unwrap=s["unwrap"],
-                             repeats=reps)
+        opts = _process_options(cases[key], s["radius_fraction"], s["taper"], s["unwrap"])
+        _, _, sink, rep = _timed_process(cases[key], opts)  # untimed: errors, and warm-up
+        plan.append((varied, s, key, opts, sink, rep, []))
+    for k in range(reps):
+        for varied, s, key, opts, sink, rep, timed in plan:
+            timed.append(_timed_process(cases[key], opts)[:2])
+        if log:
+            log(f"measurement: repeat {k + 1} of {reps} done")
+    rows = []
+    for varied, s, key, opts, sink, rep, timed in plan:
+        r = _measurement_row(cases[key], sink, rep, timed)
         dflt = {**base, "scene": s["scene"]}
         row = {"varied": varied, **s, "n_frames": nf, **r, "fft_workers": info["fft_workers"],
                "is_default": s == dflt, "eligible": r["mass_kept_fraction"] >= 0.9}
