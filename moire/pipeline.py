@@ -107,8 +107,9 @@ class ProcessOptions:
         well below the measurement's noise). Zero low bits let shuffle+gzip
         compress a noisy frame about 2x smaller and faster. None: all 23 bits.
     prefetch : int
-        Frames decoded ahead in a background thread (reading and decoding
-        overlap the computation); 0 reads in the calling thread.
+        Frames read, decoded and Fourier-transformed ahead in a background
+        thread (overlapping the rest of the analysis); 0: all in the calling
+        thread.
     radius_fraction, taper : float
         Band-pass window (:func:`moire.fringe.band_window`): radius as a
         fraction of the carrier frequency, and cosine-tapered fraction of it.
@@ -295,16 +296,18 @@ def _unspill(item):
         return int(z["i"]), z["h"], z["valid"], z["outline"]
 
 
-def _prefetched(frames: Iterable[np.ndarray], depth: int):
-    """Iterate ``frames`` with up to ``depth`` frames read ahead in a background thread.
+def _prefetched(frames: Iterable[np.ndarray], depth: int, work=None):
+    """Iterate ``work(frame)`` for ``frames``, up to ``depth`` frames ahead in a background thread.
 
-    Decoding a video frame or a PNG costs as much as analysing it; reading the
-    next frame while this one is analysed overlaps the two. Exceptions of the
-    reader (a corrupt file) are raised here, in order.
+    Decoding a video frame or a PNG, and the frame's FFT and band-pass (``work``), run in the
+    thread while the previous frame is unwrapped, masked, resampled and written: FFTs, OpenCV and
+    NumPy's array loops release the GIL, so the two cores share the work. Exceptions (a corrupt
+    file, a frame of the wrong size) are raised here, in order.
     """
-    if depth <= 0 or isinstance(frames, (list, tuple)):
-        # nothing to decode for frames already in memory: a thread would only add hand-offs
-        yield from frames
+    work = work or (lambda f: f)
+    if depth <= 0:
+        for f in frames:
+            yield work(f)
         return
     import queue
     import threading
@@ -316,6 +319,7 @@ def _prefetched(frames: Iterable[np.ndarray], depth: int):
     def read():
         try:
             for f in frames:
+                f = work(f)
                 while not stop.is_set():
                     try:
                         q.put((f, None), timeout=0.1)
@@ -482,12 +486,14 @@ def process(
                leave=False, dynamic_ncols=True)
     try:
         i = -1
-        for i, frame in enumerate(_prefetched(frames, options.prefetch)):
+        def decode(frame):
+            spec = demod.spectrum(frame)
+            # from_spectrum crops a copy: spec stays intact for the zero order
+            return frame, demod.from_spectrum(spec), _lowpass(spec, demod, lp_plan)
+
+        for i, (frame, b, mean) in enumerate(_prefetched(frames, options.prefetch, decode)):
             if i == 1 and fps is None:
                 raise InputError("no frame rate: give --fps (the source has none)")
-            spec = demod.spectrum(frame)
-            b = demod.from_spectrum(spec)  # crops a copy: spec stays intact for the zero order
-            mean = _lowpass(spec, demod, lp_plan)
             w = np.angle(b * np.conj(b_ref)).astype(np.float32)
             mod = np.abs(b) / np.maximum(amp_ref, 1e-12)
             lit = mod >= options.min_modulation
