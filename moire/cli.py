@@ -119,6 +119,8 @@ def _run_process(args: argparse.Namespace) -> int:
         carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
     else:
         carrier = detect_carrier(ref)
+    if not args.plate and (args.plate_roi or args.plate_thickness_mm):
+        raise InputError("--plate-roi and --plate-thickness-mm belong to --plate (not to --geometry-mm)")
     if args.plate:
         th = args.plate_thickness_mm or [10.0]
         if len(th) == 1 and len(args.plate) > 1:

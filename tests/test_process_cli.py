@@ -103,6 +103,7 @@ def test_bad_inputs_exit_2_without_output(scene, tmp_path, capsys):
     _bad(_args(d, out, **{"--pixel-size-mm": "0"}), capsys, out)
     _bad(_args(d, out, frames=[str(d / "empty")]), capsys, out)
     _bad(_args(d, out, frames=[str(d / "small.png")], **{"--reference": str(d / "ref.png")}), capsys, out)
+    _bad(_args(d, out, **{"--plate": None, "--geometry-mm": "800,120", "--plate-roi": "1,1,50,50"}), capsys, out)
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"this is not a video" * 100)
     _bad(_args(d, out, frames=[str(junk)]), capsys, out)
