@@ -58,6 +58,7 @@ __all__ = [
     "measurement_case",
     "measure_settings",
     "measurement_suite",
+    "worst_case_rows",
     "dam_break_godunov",
     "dam_break_lagrange",
     "cap_reference",
@@ -373,9 +374,10 @@ def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames:
     """Error against ms per frame of the fringe pipeline, one factor at a time around the defaults.
 
     Rows compete on the Pareto front (ms per frame, RMS error) with the rows
-    of the same noise level (noise is the camera's, not a setting), and only
-    when they trust at least 90 % of the mass's pixels (an error over a few
-    trusted pixels is no accuracy).
+    of the same movie and noise level (noise is the camera's, not a setting),
+    and only when no trusted pixel is off by more than 0.3 mm and they trust at
+    least 90 % of the best coverage of the mass among them (an error over a
+    few trusted pixels is no accuracy).
 
     Parameters
     ----------
@@ -416,13 +418,49 @@ def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames:
         r = _measurement_row(cases[key], sink, rep, timed)
         dflt = {**base, "scene": s["scene"]}
         row = {"varied": varied, **s, "n_frames": nf, **r, "fft_workers": info["fft_workers"],
-               "is_default": s == dflt, "eligible": r["mass_kept_fraction"] >= 0.9}
+               "is_default": s == dflt}
         rows.append(row)
         if log:
             log(f"measurement {varied}: {row['ms_per_frame']:.1f} ms/frame, RMS {row['rms_error_mm']:.4f} mm, "
                 f"mass kept {row['mass_kept_fraction']:.3f}")
+    # eligible: no trusted pixel off by more than the paper's 0.3 mm (never silently wrong), and at
+    # least 90 % of the best coverage of the mass among the rows it competes with
+    best: dict[tuple, float] = {}
+    for row in rows:
+        k = (row["scene"], row["read_noise"])
+        best[k] = max(best.get(k, 0.0), row["mass_kept_fraction"])
+    for row in rows:
+        row["eligible"] = bool(row["max_error_mm"] < 0.3 and
+                               row["mass_kept_fraction"] >= 0.9 * best[(row["scene"], row["read_noise"])])
     mark_front(rows, "ms_per_frame", "rms_error_mm", group=("scene", "read_noise"), eligible="eligible")
-    return rows
+    return rows + worst_case_rows(rows)
+
+
+def worst_case_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """Band-pass settings measured on both movies: worst RMS error and mean ms per frame.
+
+    A default has to serve every movie, so the settings also compete on the
+    worst of their errors over the movies (``scene = "both (worst)"``); a
+    setting ineligible on one movie is ineligible here.
+    """
+    keys = ("period_px", "radius_fraction", "taper", "unwrap", "read_noise", "size_px")
+    by: dict[tuple, list[Mapping]] = {}
+    for r in rows:
+        by.setdefault(tuple(r[k] for k in keys), []).append(r)
+    scenes = {r["scene"] for r in rows}
+    out = []
+    for k, rs in by.items():
+        if {r["scene"] for r in rs} != scenes or len(scenes) < 2:
+            continue
+        out.append({"scene": "both (worst)", "varied": rs[0]["varied"], **dict(zip(keys, k)),
+                    "n_frames": rs[0]["n_frames"], "ms_per_frame": float(np.mean([r["ms_per_frame"] for r in rs])),
+                    "rms_error_mm": max(r["rms_error_mm"] for r in rs),
+                    "max_error_mm": max(r["max_error_mm"] for r in rs),
+                    "mass_kept_fraction": min(r["mass_kept_fraction"] for r in rs),
+                    "eligible": all(r["eligible"] for r in rs), "repeats": rs[0]["repeats"],
+                    "fft_workers": rs[0]["fft_workers"], "is_default": all(r["is_default"] for r in rs)})
+    mark_front(out, "ms_per_frame", "rms_error_mm", eligible="eligible")
+    return out
 
 
 # ----------------------------------------------------------------------------- simulation

@@ -406,13 +406,15 @@ def _run_bench(args: argparse.Namespace) -> int:
         rows = bench.measurement_suite(quick=args.quick, repeats=args.repeats, log=log)
         notes = [f"scipy.fft workers {info['fft_workers']} (the pipeline uses no Numba); {th}",
                  "RMS error over trusted pixels against the rendered truth; exact phase factor (no plate)",
-                 "Pareto front: ms per frame vs RMS error, among rows of the same scene and read_noise "
-                 "trusting >= 90 % of the mass's pixels"]
+                 "Pareto front: ms per frame vs RMS error, among rows of the same scene and read_noise that "
+                 "are eligible: max error < 0.3 mm and >= 90 % of the group's best coverage of the mass"]
         bench.write_tables(rows, bench.MEASUREMENT_COLUMNS, out, "measurement", "Measurement: error vs time per frame",
                            notes)
-        bench.plot_front(rows, out, "measurement", x="ms_per_frame", y="rms_error_mm", label="varied",
-                         xlabel="ms per frame", ylabel="RMS thickness error (mm)",
-                         title=f"fringe pipeline ({info['fft_workers']} FFT workers)")
+        for k, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):  # one plot per movie (and worst case)
+            sel = [r for r in rows if r["scene"] == scene]
+            bench.plot_front(sel, out, f"measurement_{k + 1}", x="ms_per_frame", y="rms_error_mm", label="varied",
+                             xlabel="ms per frame", ylabel="RMS thickness error (mm)",
+                             title=f"fringe pipeline, {scene} movie ({info['fft_workers']} FFT workers)")
         summary["tables"].append("measurement")
         summary["measurement_defaults"] = bench.defaults_on_front(
             rows, ("scene", "period_px", "radius_fraction", "taper", "unwrap", "size_px", "read_noise"),

@@ -80,14 +80,17 @@ def test_bench_quick_cli_writes_tables_plots_and_marks_the_front(tmp_path, capsy
         header = [ln for ln in md if ln.startswith("| ")][0]
         assert header == "| " + " | ".join(cols) + " |"
         assert len([ln for ln in md if ln.startswith("| ")]) == len(rows) + 1  # header + one line a row
-    for png in ("measurement.png", "simulation_1.png", "simulation_2.png"):
+    for png in ("measurement_1.png", "simulation_1.png", "simulation_2.png"):
         assert (out / png).stat().st_size > 1000
     # the written Pareto marks are those of the front of the written numbers
     meas = read_csv(out / "measurement.csv")
     assert sum(r["is_default"] == "True" for r in meas) == 1
     for key in {(r["scene"], r["read_noise"]) for r in meas}:
         grp = [r for r in meas if (r["scene"], r["read_noise"]) == key]
-        err = [float(r["rms_error_mm"]) if r["eligible"] == "True" else np.nan for r in grp]
+        best = max(float(r["mass_kept_fraction"]) for r in grp)
+        ok = [float(r["max_error_mm"]) < 0.3 and float(r["mass_kept_fraction"]) >= 0.9 * best for r in grp]
+        assert [r["eligible"] == "True" for r in grp] == ok
+        err = [float(r["rms_error_mm"]) if o else np.nan for r, o in zip(grp, ok)]
         f = bench.pareto_front([float(r["ms_per_frame"]) for r in grp], err)
         assert [r["pareto"] == "True" for r in grp] == f.tolist()
     sim = read_csv(out / "simulation.csv")
@@ -121,3 +124,20 @@ def test_bench_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert "--repeats" in capsys.readouterr().err
     assert main(["bench", "--suite", "nonsense", "-o", str(tmp_path / "b")]) == 2
     assert not (tmp_path / "b").exists()
+
+
+def test_worst_case_over_movies_takes_the_worse_error_and_both_eligibilities():
+    def row(scene, r, ms, err, ok=True, default=False):
+        return {"scene": scene, "varied": "filter", "period_px": 10.0, "radius_fraction": r, "taper": 0.5,
+                "unwrap": "temporal", "read_noise": 0.006, "size_px": 512, "n_frames": 6, "ms_per_frame": ms,
+                "rms_error_mm": err, "max_error_mm": 0.1, "mass_kept_fraction": 1.0, "eligible": ok,
+                "repeats": 5, "fft_workers": 2, "is_default": default}
+
+    rows = [row("late", 0.5, 4.0, 0.008, default=True), row("early", 0.5, 4.0, 0.009, default=True),
+            row("late", 0.4, 3.0, 0.007), row("early", 0.4, 3.0, 0.030),      # better on one, much worse on the other
+            row("late", 0.3, 2.0, 0.006), row("early", 0.3, 2.0, 0.005, ok=False),  # wrong pixels on one movie
+            row("late", 0.6, 5.0, 0.010)]                                     # measured on one movie only
+    out = bench.worst_case_rows(rows)
+    assert [(r["radius_fraction"], r["rms_error_mm"], r["eligible"]) for r in out] == \
+        [(0.5, 0.009, True), (0.4, 0.030, True), (0.3, 0.006, False)]
+    assert [r["pareto"] for r in out] == [True, True, False] and out[0]["is_default"]
