@@ -95,8 +95,11 @@ __all__ = [
     "element_volumes",
     "stability_dt",
     "advance",
+    "nodal_mass",
+    "reconstruction_thickness",
     "rasterise",
     "run_mesh",
+    "check_lagrange_scene",
     "build_mesh",
     "simulate_lagrange",
 ]
