@@ -15,16 +15,19 @@ movie three times as long, without jumps); then, in the same run:
   by the plate factor (the reference's analytic image is computed once);
 * ``moire`` (``moire.pipeline.process``, in memory, no file): one real FFT,
   the cropped +1 order inverse-transformed on the coarse grid, temporal
-  unwrapping with fallback, quality mask, outline, resampling to pixels;
-* ``moire+file``: the same, writing the HDF5 movie (gzip in a background thread);
+  unwrapping with fallback, quality mask, outline, resampling to pixels -
+  with its defaults (the FFT in a read-ahead thread, overlapping the rest),
+  with the FFT on all cores, and all in one thread;
+* ``moire+file``: the defaults, writing the HDF5 movie (gzip in a background thread);
 * ``rfft2``: one real FFT of the frame (float32) - the floor.
 
 Times per frame are whole-movie times (set-up, the first frame's spatial
 fallback and every frame included) divided by the number of frames: medians
 and minima over repeats (minima show the machine's unloaded potential); errors are RMS
 thickness errors over the pixels each method trusts (the textbook trusts all
-pixels but a 16-px border). Thread counts: scipy.fft workers; other NumPy /
-OpenCV / scikit-image work is single-threaded here. No Numba is used, so there
+pixels but a 16-px border). Thread counts: threads in use (scipy.fft workers,
+the read-ahead thread, the writer's); the textbook is single-threaded
+(numpy.fft, scikit-image). No Numba is used, so there
 is no compile time to report.
 """
 
@@ -137,7 +140,11 @@ def main(argv=None):
         imgs = [frames[i].image for i in order]
         truth = [frames[i].thickness for i in order]
         tb = Textbook(ref.image, car, g.phase_per_m)
-        variants = (("moire", -1, False), ("moire 1 thread", 1, False), ("moire+file", -1, True))
+        # (label, FFT workers, read-ahead frames, to a file, threads in use)
+        variants = (("moire (defaults)", 1, 2, False, "2: FFT 1 + read-ahead 1"),
+                    ("moire, FFT on all cores", -1, 2, False, f"{threads}+1"),
+                    ("moire, one thread", 1, 0, False, "1"),
+                    ("moire+file (defaults)", 1, 2, True, "2 + writer"))
         t_tb, err_tb, t_fft = [], [], []
         times = {v[0]: [] for v in variants}
         info = {}
@@ -150,9 +157,9 @@ def main(argv=None):
                     t_tb.append(time.perf_counter() - t1)
                     if r == 0:
                         err_tb.append((out - h)[16:-16, 16:-16])
-            for label, workers, to_file in variants:
-                opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, workers=workers, origin_px=(0.0, 0.0),
-                                      release_frame=0)
+            for label, workers, prefetch, to_file, nth in variants:
+                opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=25.0, workers=workers, prefetch=prefetch,
+                                      origin_px=(0.0, 0.0), release_frame=0)
                 with tempfile.TemporaryDirectory() as td:
                     sink = None if to_file else ListSink()
                     out = Path(td) / "m.h5" if to_file else None
@@ -162,7 +169,7 @@ def main(argv=None):
                 if r == 0:
                     nfb = len(pr.report["temporal_fallback_frames"])
                     err, kept = sink.error(truth) if sink else (float("nan"), float("nan"))
-                    info[label] = (err, kept, threads if workers == -1 else 1, nfb)
+                    info[label] = (err, kept, nth, nfb)
             for img in imgs:  # one real FFT of each frame (float32, as the pipeline takes it)
                 f32 = img.astype(np.float32)
                 t1 = time.perf_counter()

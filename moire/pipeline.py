@@ -92,7 +92,9 @@ class ProcessOptions:
     oversample : float
         Coarse-grid oversampling of the demodulator.
     workers : int
-        scipy.fft threads (-1: all).
+        scipy.fft threads for the frame's FFT (-1: all). Default 1: with
+        ``prefetch`` the read-ahead thread already keeps a second core busy,
+        which pays more than a second FFT thread (benchmarks/moire_speed.py).
     max_pre_release_in_memory : int
         Frames held in memory before the release and origin are known; older
         ones wait in a temporary folder on disk.
@@ -134,7 +136,7 @@ class ProcessOptions:
     outline_change: float = 0.12
     step_limit_rad: float = 0.6 * np.pi
     oversample: float = 2.0
-    workers: int = -1
+    workers: int = 1
     max_pre_release_in_memory: int = 8
     background_write: bool = True
     offset_px: tuple[int, int] = (0, 0)
