@@ -6,7 +6,8 @@ Run from the repository root::
 
 In one run:
 
-* **compile**: the first call of the kernels in a fresh interpreter with an empty Numba
+* **compile**: the first call of the kernels (``static_pass``, ``update``, ``max_speed``,
+  ``copy_box``, ``advance``) in a fresh interpreter with an empty Numba
   cache (NUMBA_CACHE_DIR in a temporary folder), minus the steady-state time of one step:
   the compile time, reported apart from every other figure;
 * **flowing layer**: a uniform 5 mm layer flowing down a 25 deg plane with periodic
@@ -65,6 +66,9 @@ gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True
 t2 = time.perf_counter()
 gd.max_speed(h, hu, hv, 0, n, 0, n, 1.0, 9.0)
 gd.copy_box(h, hu, hv, h.copy(), hu.copy(), hv.copy(), 0, n, 0, n)
+box = np.array([0, n, 0, n], dtype=np.int64)
+gd.advance(h, hu, hv, h.copy(), hu.copy(), hv.copy(), np.ones((n, n), np.uint8), np.zeros((n, 5)), box,
+           0.0, 1e-3, 0.0, 0.45, 1.0, 1e-3, 1.0, 9.0, 3.8, 9.0, fp, True, True, True, 3, 1e-7)
 t3 = time.perf_counter()
 gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True))
 t4 = time.perf_counter()
