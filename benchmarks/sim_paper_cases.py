@@ -2,7 +2,8 @@
 
 Medium cap on the empty plane at 23 deg (sec. 4.1 and 5.3 of the paper): deposit length,
 width, runout, maximum thickness and time to rest at dx = 3, 1.5 and 0.75 mm, for gamma =
-1e-3 and gamma = 1, and the K = 1.29 variant (sec. 5.2; alpha = 4/3 on the layer case, as in sec. 5.1), beside the
+1e-3 and gamma = 1, and the alpha = 4/3 and K = 1.29 variants (sec. 5.1-5.2; alpha also on the layer case, as
+in the paper), beside the
 paper's figures (sec. 5.3: gamma = 1e-3: L = 45 cm, h = 2.8 mm; gamma = 1: L = 41 cm, 3.3 mm).
 The paper's L is read here as the deposit length (its fig. 7 "maximum length L").
 
@@ -115,9 +116,10 @@ def main(argv=None):
             Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
         return
     dxl = a.layer_dx or dxv
-    # alpha = 4/3 is not run on the empty plane: with alpha > 1 the equations are singular at a
-    # dry front (the term (alpha - 1) u^2 d(ln h)/dx), the paper varied alpha on the layer case
-    # of its fig. 8 (below), and its Lagrangian scheme has alpha = 1.
+    # alpha = 4/3 on the empty plane: the equations are singular at a dry front (the term
+    # (alpha - 1) u^2 d(ln h)/dx); sim.godunov damps films below 0.1 mm then (H_THIN_ALPHA).
+    # The paper varied alpha on the layer case of its fig. 8 (below).
+    show("medium cap, gamma=1e-3, alpha=4/3", dxv, medium(dxv, ("model.alpha=1.3333333333333333",)), "~2 % (fig. 8)")
     show("medium cap, gamma=1e-3, K=1.29", dxv, medium(dxv, ("model.K=1.29",)), "wider, shorter")
     print()
     print(f"{'small cap on the 2.71 mm layer':34s} {'dx mm':>6s} {'speed cm/s':>10s} {'T/4-T/2':>8s} {'front h mm':>10s} {'front x cm':>10s} {'wall s':>7s}")

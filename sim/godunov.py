@@ -34,17 +34,22 @@ such faces stays.
 Positivity: with the Davis bounds each HLL fan has a non-negative intermediate
 depth, so under ``dt (s_x + s_y) / dx <= 1/2`` the update keeps ``h >= 0``;
 round-off below ``-NEG_TOL`` is reported as a blow-up, above it clipped to 0.
-Cells thinner than ``H_DRY`` carry no momentum; below ``H_THIN`` (1 um) the
-velocity is desingularised, ``u = 2 h q / (h^2 + H_THIN^2)`` (Kurganov & Petrova
-2007), so that no velocity blows up in the films numerical diffusion spreads
-ahead of a front; dry cells stay exactly 0.0.
+Cells thinner than ``H_DRY`` carry no momentum; below ``H_THIN`` (1 um; 0.1 mm,
+``H_THIN_ALPHA``, when alpha > 1) the velocity is desingularised,
+``u = 2 h q / (h^2 + H_THIN^2)`` (Kurganov & Petrova 2007), so that no velocity
+blows up in the films numerical diffusion spreads ahead of a front; dry cells
+stay exactly 0.0.
 
 alpha > 1 on a dry front: the equations themselves are singular there (in
 non-conservative form the momentum equation carries ``(alpha - 1) u^2 d(ln h)/dx``),
 and a film running ahead of the front speeds up cell after cell, by up to
-alpha each. The film desingularisation keeps such runs finite, but they crawl
-(the CFL step follows the film's speed); the paper varied alpha only on the
-static-layer case (its fig. 8), where there is no dry front.
+alpha each: with the 1 um threshold a film ran at 4 m/s ahead of the medium
+cap and the run crawled (the CFL step follows it); with 10 um it still carried
+0.7 % of the volume out of the domain; with 0.1 mm the medium cap's deposit
+is within 1.5 % of alpha = 1 and the volume stays in the paper's domain, though
+a film of about 0.1 mm (under the 0.5 mm deposit contour) still runs ~12 cm
+ahead of a small cap's deposit. The paper varied alpha
+on the static-layer case (its fig. 8), where there is no dry front.
 
 :func:`advance` runs the steps between two outputs inside Numba (no Python
 per step): ``static_pass`` + ``update`` on the active box, copy back, next box.
@@ -76,6 +81,7 @@ from sim.friction import G, mu_dynamic_nb, mu_start_nb  # noqa: E402
 __all__ = [
     "H_DRY",
     "H_THIN",
+    "H_THIN_ALPHA",
     "NEG_TOL",
     "STATUS_OK",
     "STATUS_NONFINITE",
@@ -94,6 +100,9 @@ __all__ = [
 H_DRY = 1e-9
 #: Below this thickness (m) a cell's velocity is desingularised (damped towards 0): thin films.
 H_THIN = 1e-6
+#: The same for alpha > 1, where the equations are singular at a dry front (module doc):
+#: 0.1 mm, a fifth of a bead, below which a depth average means little anyway.
+H_THIN_ALPHA = 1e-4
 #: Negative thickness beyond this (m) is a blow-up; above it, round-off clipped to 0.
 NEG_TOL = 1e-12
 
@@ -302,6 +311,7 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     ny, nx = h.shape
     lam = dt / dx
     a2 = alpha * alpha - alpha
+    hthin = H_THIN if alpha == 1.0 else H_THIN_ALPHA
     m = i1 - i0
     nrows = j1 - j0
     nblk = min(nrows, 64)
@@ -382,11 +392,11 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
                             f = 1.0 - imp / qq
                             qx *= f
                             qy *= f
-                    if hnew < H_THIN:
+                    if hnew < hthin:
                         # desingularised velocity of a thin film (Kurganov & Petrova 2007):
-                        # u = 2 h q / (h^2 + H_THIN^2); with alpha > 1 the momentum flux
+                        # u = 2 h q / (h^2 + hthin^2); with alpha > 1 the momentum flux
                         # alpha h u^2 would otherwise speed up every thinner cell of a front
-                        f = 2.0 * hnew * hnew / (hnew * hnew + H_THIN * H_THIN)
+                        f = 2.0 * hnew * hnew / (hnew * hnew + hthin * hthin)
                         qx *= f
                         qy *= f
                     if not (math.isfinite(qx) and math.isfinite(qy)):
@@ -678,7 +688,8 @@ def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
         f = np.where(qq > imp, 1.0 - imp / np.where(qq > 0, qq, 1.0), 0.0)
     f = np.where(wet, f, 1.0)
     moving = (hnew > H_DRY) & ~(stay & wet)
-    thin = np.where(hnew < H_THIN, 2.0 * hnew * hnew / (hnew * hnew + H_THIN * H_THIN), 1.0)
+    ht = H_THIN if alpha == 1.0 else H_THIN_ALPHA
+    thin = np.where(hnew < ht, 2.0 * hnew * hnew / (hnew * hnew + ht * ht), 1.0)
     qx = np.where(moving, qx * f * thin, 0.0)
     qy = np.where(moving, qy * f * thin, 0.0)
     hnew = np.where(hnew < 0.0, 0.0, hnew)

@@ -239,3 +239,24 @@ def test_fixed_dt_breaking_cfl_during_the_run_is_reported():
     dt = 0.95 * 2e-3 / (2 * c0)
     with pytest.raises(SimulationBlowUp, match="CFL"):
         run(strip(2e-3, t_end=0.3, dt_s=dt))
+
+
+def test_alpha_four_thirds_on_a_dry_front_stays_with_the_mass():
+    """alpha > 1 is singular at a dry front; the film regularisation keeps the run sound.
+
+    A film (< 0.15 mm, under the deposit contour) still runs some 12 cm ahead of the small
+    cap's deposit with alpha = 4/3, hence the long domain.
+    """
+    base = {"plane": {"angle_deg": 23.0, "x_min_m": -0.069, "x_max_m": 0.6, "y_min_m": -0.09, "y_max_m": 0.09},
+            "release": {"shape": "cap", "preset": "small"},
+            "numerics": {"scheme": "godunov", "dx_m": 3e-3, "t_end_s": 10.0, "output_every_s": 1.0}}
+    a, _ = run(base)
+    b, wb = run({**base, "model": {"alpha": 4 / 3}})
+    v0 = wb.h[0].sum()
+    assert abs(b["h"].sum() - v0) <= 1e-12 * v0  # no film runs out of the domain
+    assert math.isfinite(b["time_to_rest_s"]) and b["n_steps"] < 3 * a["n_steps"]
+    from moire.movie import deposit_figures
+    fa = deposit_figures(a["h"], a["x"], a["y"])
+    fb = deposit_figures(b["h"], b["x"], b["y"])
+    assert fb["deposit_length_m"] == pytest.approx(fa["deposit_length_m"], rel=0.05)
+    assert fb["max_thickness_m"] == pytest.approx(fa["max_thickness_m"], rel=0.05)
