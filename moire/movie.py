@@ -34,6 +34,8 @@ import json
 import os
 import queue
 import threading
+import zlib
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -265,6 +267,20 @@ def _attr_value(value: Any) -> Any:
     return value
 
 
+def encode_chunk(frame: np.ndarray, level: int) -> bytes:
+    """Encode one frame as an HDF5 chunk filtered by shuffle then deflate.
+
+    Byte-for-byte what HDF5's own shuffle + gzip filters store, so any HDF5
+    reader decodes it; done here because :func:`zlib.compress` releases the
+    GIL while h5py's filter pipeline does not, so frames compress in
+    parallel with the producer's next frame.
+    """
+    a = np.ascontiguousarray(frame)
+    if a.itemsize > 1:  # shuffle: byte k of every element, then byte k+1, ...
+        a = a.view(np.uint8).reshape(-1, a.itemsize).T
+    return zlib.compress(np.ascontiguousarray(a).data, level)
+
+
 class MovieWriter:
     """Write a thickness movie frame by frame.
 
@@ -292,8 +308,8 @@ class MovieWriter:
     gzip_level : int
         gzip compression level (with shuffle); 0 disables compression.
     background : bool
-        Compress and write frames in a background thread, so that the
-        producer's next frame overlaps this one's compression.
+        Compress frames in worker threads and write them from a writer thread,
+        so that the producer's next frame overlaps this one's compression.
     attrs : dict
         Extra root attributes.
     keep_on_error : bool
@@ -336,6 +352,7 @@ class MovieWriter:
         self.n_frames = 0
         self._closed = False
         self._error: BaseException | None = None
+        self._level = int(gzip_level)
         self._file = h5py.File(self.tmp_path, "w")
         f = self._file
         f.attrs["kind"] = kind
@@ -374,8 +391,11 @@ class MovieWriter:
             d.dims[2].attach_scale(f["x"])
         self._queue: queue.Queue | None = None
         self._thread: threading.Thread | None = None
+        self._pool: ThreadPoolExecutor | None = None
         if background:
-            self._queue = queue.Queue(maxsize=2)
+            # at most a few frames in flight: memory stays bounded whatever the movie length
+            self._queue = queue.Queue(maxsize=3)
+            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="movie-gzip")
             self._thread = threading.Thread(target=self._drain, name="movie-writer", daemon=True)
             self._thread.start()
 
@@ -392,24 +412,34 @@ class MovieWriter:
         for name, arr in frame.items():
             if np.shape(arr) != (self.ny, self.nx):
                 raise InputError(f"frame field {name!r} has shape {np.shape(arr)}, expected {(self.ny, self.nx)}")
-        frame = {k: np.asarray(v, dtype=self._specs[k].dtype) for k, v in frame.items()}
+        # copies in the declared dtype: the producer may reuse its buffers
+        frame = {k: np.array(v, dtype=self._specs[k].dtype, order="C") for k, v in frame.items()}
         if self._queue is not None:
             if self._error is not None:
                 raise RuntimeError("background writer failed") from self._error
-            # copies: the producer may reuse its buffers
-            self._queue.put((float(time), {k: v.copy() for k, v in frame.items()}))
+            assert self._pool is not None
+            if self._level > 0:
+                frame = {k: self._pool.submit(encode_chunk, v, self._level) for k, v in frame.items()}
+            self._queue.put((float(time), frame))
         else:
+            if self._level > 0:
+                frame = {k: encode_chunk(v, self._level) for k, v in frame.items()}
             self._write(float(time), frame)
 
-    def _write(self, time: float, frame: dict[str, np.ndarray]) -> None:
+    def _write(self, time: float, frame: dict[str, np.ndarray | bytes | Future]) -> None:
         f = self._file
         i = self.n_frames
         f["time"].resize((i + 1,))
         f["time"][i] = time
-        for name, arr in frame.items():
+        for name, data in frame.items():
             d = f[name]
             d.resize((i + 1, self.ny, self.nx))
-            d[i] = arr
+            if isinstance(data, Future):
+                data = data.result()
+            if isinstance(data, bytes):
+                d.id.write_direct_chunk((i, 0, 0), data, filter_mask=0)
+            else:
+                d[i] = data
         self.n_frames = i + 1
 
     def _drain(self) -> None:
@@ -437,6 +467,9 @@ class MovieWriter:
             self._thread.join()
             self._thread = None
             self._queue = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
         if self._error is not None:
             raise RuntimeError("background writer failed") from self._error
 
