@@ -85,7 +85,8 @@ MEASUREMENT_DEFAULTS = {"scene": "late", "period_px": 10.0, "radius_fraction": 0
 
 MEASUREMENT_COLUMNS = ["scene", "varied", "period_px", "radius_fraction", "taper", "unwrap", "read_noise", "size_px",
                        "n_frames", "ms_per_frame", "setup_ms", "rms_error_mm", "max_error_mm", "kept_fraction",
-                       "mass_kept_fraction", "eligible", "fallback_frames", "repeats", "fft_workers", "is_default", "pareto"]
+                       "mass_kept_fraction", "eligible", "fallback_frames", "repeats", "fft_workers", "prefetch", "is_default",
+                       "pareto"]
 SIMULATION_COLUMNS = ["case", "scheme", "dx_mm", "cfl", "n_elements", "dt_s", "wall_s", "repeats", "n_steps",
                       "cell_updates", "l1_rel", "L_rel_err", "W_rel_err", "hmax_rel_err", "threads", "is_default",
                       "pareto", "pareto_scheme", "note"]
@@ -102,7 +103,7 @@ def thread_info() -> dict:
     dict
         ``numba_threads`` (``numba.get_num_threads()``), ``NUMBA_NUM_THREADS``
         (the environment variable, or None), ``cpu_count``, ``load_average``
-        (1 minute), ``fft_workers`` (scipy.fft threads of the pipeline: all CPUs).
+        (1 minute), ``fft_workers`` (scipy.fft threads of the pipeline's default options).
     """
     import numba
 
@@ -111,7 +112,14 @@ def thread_info() -> dict:
     except OSError:  # pragma: no cover - not on every platform
         load = float("nan")
     return {"numba_threads": int(numba.get_num_threads()), "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS"),
-            "cpu_count": os.cpu_count() or 1, "load_average": float(load), "fft_workers": os.cpu_count() or 1}
+            "cpu_count": os.cpu_count() or 1, "load_average": float(load), "fft_workers": _fft_workers()}
+
+
+def _fft_workers() -> int:
+    from moire.pipeline import ProcessOptions
+
+    w = ProcessOptions(pixel_size_m=1.0).workers
+    return int(w) if w > 0 else (os.cpu_count() or 1)
 
 
 def _median_run(fn: Callable[[], dict], repeats: int) -> tuple[float, dict]:
@@ -302,8 +310,9 @@ def measurement_case(size_px: int, period_px: float, read_noise: float, n_frames
 def _process_options(case: dict, radius_fraction: float, taper: float, unwrap: str):
     from moire.pipeline import ProcessOptions
 
+    # FFT threads and read-ahead as ``moire process`` runs them (the pipeline's defaults)
     return ProcessOptions(pixel_size_m=case["geometry"].pixel_size_m, fps=25.0, origin_px=(0.0, 0.0), release_frame=0,
-                          radius_fraction=radius_fraction, taper=taper, unwrap=unwrap, workers=-1, prefetch=0)
+                          radius_fraction=radius_fraction, taper=taper, unwrap=unwrap)
 
 
 def _timed_process(case: dict, opts) -> tuple[float, float, _ErrorSink, dict]:
@@ -417,7 +426,8 @@ def measurement_suite(quick: bool = False, repeats: int | None = None, n_frames:
     for varied, s, key, opts, sink, rep, timed in plan:
         r = _measurement_row(cases[key], sink, rep, timed)
         dflt = {**base, "scene": s["scene"]}
-        row = {"varied": varied, **s, "n_frames": nf, **r, "fft_workers": info["fft_workers"],
+        w = opts.workers if opts.workers > 0 else info["cpu_count"]
+        row = {"varied": varied, **s, "n_frames": nf, **r, "fft_workers": w, "prefetch": opts.prefetch,
                "is_default": s == dflt}
         rows.append(row)
         if log:
@@ -458,7 +468,8 @@ def worst_case_rows(rows: Sequence[Mapping]) -> list[dict]:
                     "max_error_mm": max(r["max_error_mm"] for r in rs),
                     "mass_kept_fraction": min(r["mass_kept_fraction"] for r in rs),
                     "eligible": all(r["eligible"] for r in rs), "repeats": rs[0]["repeats"],
-                    "fft_workers": rs[0]["fft_workers"], "is_default": all(r["is_default"] for r in rs)})
+                    "fft_workers": rs[0]["fft_workers"], "prefetch": rs[0].get("prefetch"),
+                    "is_default": all(r["is_default"] for r in rs)})
     mark_front(out, "ms_per_frame", "rms_error_mm", eligible="eligible")
     return out
 

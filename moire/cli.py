@@ -404,7 +404,8 @@ def _run_bench(args: argparse.Namespace) -> int:
     th = f"Numba threads {info['numba_threads']}, load average {info['load_average']:.1f} at start"
     if "measurement" in suites:
         rows = bench.measurement_suite(quick=args.quick, repeats=args.repeats, log=log)
-        notes = [f"scipy.fft workers {info['fft_workers']} (the pipeline uses no Numba); {th}",
+        notes = [f"scipy.fft workers {info['fft_workers']} and a read-ahead thread (moire process's defaults; "
+                 f"no Numba in the pipeline); {th}",
                  "RMS error over trusted pixels against the rendered truth; exact phase factor (no plate)",
                  "Pareto front: ms per frame vs RMS error, among rows of the same scene and read_noise that "
                  "are eligible: max error < 0.3 mm and >= 90 % of the group's best coverage of the mass"]
