@@ -76,13 +76,12 @@ def dam_break_table(sizes=(50, 100, 200, 400), t_s=1.0) -> None:
     import numpy as np
 
     from sim import lagrange as lg
+    from sim.analytic import DamBreak
     from sim.friction import Material, friction_params
 
-    th, dl, h0, g = math.radians(30.0), math.radians(21.0), 0.02, 9.81
-    gc = g * math.cos(th)
-    c0 = math.sqrt(gc * h0)
-    m = g * math.sin(th) - gc * math.tan(dl)
-    xa, xf = -c0 * t_s + 0.5 * m * t_s ** 2, 2 * c0 * t_s + 0.5 * m * t_s ** 2
+    th, dl, h0 = math.radians(30.0), math.radians(21.0), 0.02
+    dam = DamBreak(h0, th, dl)
+    xa, xf = dam.rear(t_s), dam.front(t_s)
     fric = friction_params(Material(friction="coulomb", coulomb_deg=21.0))
     print(f"\n## Dam-break (Mangeney et al. 2000), 30 deg, Coulomb 21 deg, h0 = 2 cm, t = {t_s:g} s "
           f"(x_F = {xf:.4f} m)\n")
@@ -99,13 +98,13 @@ def dam_break_table(sizes=(50, 100, 200, 400), t_s=1.0) -> None:
         he = (mesh.volume / lg.element_areas(X, r["yn"]))[0]
         xc = 0.5 * (X[0, 1:] + X[0, :-1])
         ln = X[0, 1:] - X[0, :-1]
-        hx = np.where(xc < xa, h0, np.where(xc > xf, 0.0, (2 * c0 - xc / t_s + 0.5 * m * t_s) ** 2 / (9 * gc)))
+        hx = dam.thickness(xc, t_s)
         sel = xc >= xa
         l1 = np.sum(np.abs(he - hx)[sel] * ln[sel]) / np.sum(hx[sel] * ln[sel])
         xp, hp = np.append(xc, X[0, -1]), np.append(he, 0.0)
         k = np.flatnonzero(hp > 5e-4)[-1]
         x_c = xp[k] + (hp[k] - 5e-4) / (hp[k] - hp[k + 1]) * (xp[k + 1] - xp[k])
-        x_ce = t_s * (2 * c0 + 0.5 * m * t_s - 3 * math.sqrt(gc * 5e-4))
+        x_ce = dam.contour(t_s, 5e-4)
         print(f"| {n} | {dt:g} | {100 * l1:.2f} % | {100 * (X[:, -1].mean() - xf) / xf:+.1f} % | "
               f"{100 * (x_c - x_ce) / x_ce:+.1f} % | {wall:.3f} |")
 

@@ -125,8 +125,8 @@ def main() -> int:
             print(f"  {label:18s} workers={n or 1}: median {med:.2f} s", flush=True)
         base_rate = results[0][6]
         print()
-        print(f"| engine | workers x threads | cores | start-up (s) | warm-up (s) | sweep median (s) | "
-              f"min (s) | cases/min | vs serial | CPU s/case | CPU share |")
+        print("| engine | workers x threads | cores | start-up (s) | warm-up (s) | sweep median (s) | "
+              "min (s) | cases/min | vs serial | CPU s/case | CPU share |")
         print("|---|---|---|---|---|---|---|---|---|---|---|")
         for label, n, start, warmup, med, best, rate, cpu_case, share in results:
             print(f"| {label} | {n} x 1 | {cores} | {start:.2f} | {warmup:.2f} | {med:.2f} | {best:.2f} | "

@@ -47,6 +47,8 @@ from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from sim.analytic import mangeney_dam_break
+
 from moire.movie import InputError
 
 __all__ = [
@@ -189,44 +191,6 @@ def mark_front(rows: list[dict], cost: str, error: str, group: Sequence[str] = (
         for i, on in zip(idx, f):
             rows[i][key] = bool(on)
     return rows
-
-
-def mangeney_dam_break(x: np.ndarray, t: float, h0: float, theta_rad: float, delta_rad: float,
-                       K: float = 1.0, g: float = 9.81) -> np.ndarray:
-    """Thickness of the dam break on an incline with Coulomb friction (Mangeney et al. 2000).
-
-    An infinitely long reservoir of thickness ``h0`` behind a gate at x = 0,
-    released at t = 0 on a plane inclined at ``theta`` with friction angle
-    ``delta``. With ``k = K g cos(theta)``, ``c0 = sqrt(k h0)`` and the
-    acceleration ``m = g cos(theta) (tan(theta) - tan(delta))``, in the frame
-    sliding with ``x = m t^2 / 2``: ``h = h0`` behind ``-c0 t``,
-    ``h = (2 c0 - xi / t)^2 / (9 k)`` up to the front at ``2 c0 t``, 0 beyond.
-
-    Parameters
-    ----------
-    x : ndarray
-        Positions, m (gate at 0).
-    t : float
-        Time, s (> 0).
-    h0 : float
-        Reservoir thickness, m.
-    theta_rad, delta_rad : float
-        Inclination and Coulomb friction angle, rad.
-    K : float
-        Earth-pressure coefficient of eq. 3.2.
-    g : float
-        Gravity, m/s^2.
-
-    Returns
-    -------
-    ndarray
-        Thickness, m.
-    """
-    k = K * g * math.cos(theta_rad)
-    m = g * math.cos(theta_rad) * (math.tan(theta_rad) - math.tan(delta_rad))
-    c0 = math.sqrt(k * h0)
-    xi = np.asarray(x, dtype=np.float64) - 0.5 * m * t * t
-    return np.where(xi < -c0 * t, h0, np.where(xi > 2 * c0 * t, 0.0, (2 * c0 - xi / t) ** 2 / (9 * k)))
 
 
 # ----------------------------------------------------------------------------- measurement

@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numba
 import numpy as np

@@ -526,7 +526,6 @@ def release_bbox(scene: Scene) -> tuple[float, float, float, float]:
         return (-a, a, -a, a)
     if rel.shape == "box":
         return (-rel.length_m, 0.0, -rel.width_m / 2.0, rel.width_m / 2.0)
-    p = scene.plane
     if rel.shape == "file":
         h = _file_release(scene)
         x, y = grid(scene)

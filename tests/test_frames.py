@@ -1,6 +1,5 @@
 """moire.frames: videos, image folders/lists, TIFF stacks; order, values, bit depth, streaming, bad input."""
 
-import os
 import tracemalloc
 
 import cv2

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sim import godunov as gd
+from sim.analytic import mangeney_dam_break
 from sim.friction import G, Material, friction_params, h_start, h_stop, steady_velocity
 from sim.run import SimulationBlowUp, simulate_godunov
 from sim.scene import initial_thickness, scene_from_dict
@@ -39,28 +40,13 @@ def strip(dx, angle=30.0, length=0.5, h0=0.02, t_end=0.3, **num):
                          "stop_at_rest": False, "boundary_y": "periodic", **num}}
 
 
-def mangeney(x, t, h0, theta, delta, K=1.0):
-    """Mangeney, Heinrich & Roche (2000): dam break with Coulomb friction on an incline.
-
-    With m = g cos(theta)(tan(theta) - tan(delta)) and c0 = sqrt(K g cos(theta) h0), in the frame
-    sliding with x = m t^2 / 2: h = h0 behind -c0 t, h = (2 c0 - xi / t)^2 / (9 K g cos) up to the
-    front at 2 c0 t, dry beyond. (The reservoir is long enough that its rear has no effect on the
-    window compared.)
-    """
-    k = K * G * math.cos(theta)
-    m = G * math.cos(theta) * (math.tan(theta) - math.tan(delta))
-    c0 = math.sqrt(k * h0)
-    xi = x - 0.5 * m * t * t
-    return np.where(xi < -c0 * t, h0, np.where(xi > 2 * c0 * t, 0.0, (2 * c0 - xi / t) ** 2 / (9 * k)))
-
-
 def test_mangeney_dam_break_and_convergence():
     errs = {}
     for dx in (2e-3, 1e-3):
         out, _ = run(strip(dx))
         x, h = out["x"], out["h"][0]
         assert out["t_s"] == pytest.approx(0.3)
-        ha = mangeney(x, 0.3, 0.02, math.radians(30.0), math.radians(21.0))
+        ha = mangeney_dam_break(x, 0.3, 0.02, math.radians(30.0), math.radians(21.0))
         w = x > -0.25  # the rear of the 0.5 m reservoir has not reached this window at t = 0.3 s
         errs[dx] = np.abs(h - ha)[w].sum() / ha[w].sum()
     assert errs[1e-3] <= 0.02

@@ -10,6 +10,7 @@ import pytest
 
 from moire.movie import InputError
 from sim import lagrange as lg
+from sim.analytic import DamBreak
 from sim.friction import Material, friction_params
 from sim.scene import scene_from_dict
 
@@ -204,16 +205,6 @@ def test_scheme_is_stable_just_below_its_stability_bound():
 
 
 # --------------------------------------------------------------------------- dam-break
-def _mangeney(x, t, h0, theta, delta):
-    gc = G * math.cos(theta)
-    c0 = math.sqrt(gc * h0)
-    m = G * math.sin(theta) - gc * math.tan(delta)
-    xa = -c0 * t + 0.5 * m * t * t
-    xf = 2 * c0 * t + 0.5 * m * t * t
-    h = np.where(x < xa, h0, np.where(x > xf, 0.0, (2 * c0 - x / t + 0.5 * m * t) ** 2 / (9 * gc)))
-    return h, xa, xf, c0, m
-
-
 def test_dam_break_on_30_deg_with_21_deg_coulomb_matches_mangeney():
     theta, delta, h0, T = math.radians(30.0), math.radians(21.0), 0.02, 1.0
     fric = friction_params(Material(friction="coulomb", coulomb_deg=21.0))
@@ -227,7 +218,8 @@ def test_dam_break_on_30_deg_with_21_deg_coulomb_matches_mangeney():
         he = (mesh.volume / lg.element_areas(X, r["yn"]))[0]
         xc = 0.5 * (X[0, 1:] + X[0, :-1])
         lens = X[0, 1:] - X[0, :-1]
-        hx, xa, xf, c0, m = _mangeney(xc, T, h0, theta, delta)
+        dam = DamBreak(h0, theta, delta)
+        hx, xa, xf = dam.thickness(xc, T), dam.rear(T), dam.front(T)
         sel = xc >= xa
         errs.append(np.sum(np.abs(he - hx)[sel] * lens[sel]) / np.sum(hx[sel] * lens[sel]))
         lags.append((xf - X[:, -1].mean()) / xf)
@@ -235,7 +227,7 @@ def test_dam_break_on_30_deg_with_21_deg_coulomb_matches_mangeney():
         xp, hp = np.append(xc, X[0, -1]), np.append(he, 0.0)
         k = np.flatnonzero(hp > 5e-4)[-1]
         x_c = xp[k] + (hp[k] - 5e-4) / (hp[k] - hp[k + 1]) * (xp[k + 1] - xp[k])
-        x_c_exact = T * (2 * c0 + 0.5 * m * T - 3 * math.sqrt(G * math.cos(theta) * 5e-4))
+        x_c_exact = dam.contour(T, 5e-4)
         if nx == 200:
             assert abs(x_c - x_c_exact) / x_c_exact < 0.02
     # relative L1 error of h over the rarefaction (measured 0.014 and 0.004)

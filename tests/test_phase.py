@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from moire.phase import quality_mask, tears, unwrap_spatial, unwrap_temporal, wrap
 
