@@ -561,11 +561,19 @@ def process(
             # release and origin
             if first_h is None:
                 first_h = np.where(valid, h, 0.0)
-                first_outline = outline
+                first_valid = valid
+                first_outline_band = ndimage.binary_dilation(
+                    outline, iterations=max(1, int(np.ceil(carrier.period_px / int(options.decimate)))))
             if release is None:
-                # measured change, or a change of intensity where the phase is not trusted (a thick cap)
-                changed = valid & (np.abs(np.where(valid, h, 0.0) - first_h) > options.release_threshold_m)
-                changed |= outline & ~first_outline
+                # measured change where both frames are trusted (a pixel trusted now but not in the
+                # first frame, e.g. on a steep flank whose modulation flickers, is no evidence of
+                # motion), or a change of intensity where the phase is not trusted (a thick cap)
+                both = valid & first_valid
+                changed = both & (np.abs(np.where(both, h, 0.0) - first_h) > options.release_threshold_m)
+                # the outline grown where the phase cannot tell (untrusted in either frame) and
+                # beyond a band of one fringe period around the first outline: the intensity test
+                # flickers with the sensor noise along edges of low contrast (a thin rim, a shadow)
+                changed |= outline & ~first_outline_band & ~both
                 if changed.sum() >= options.release_min_px:
                     release = i
             if origin is None and outline.sum() >= options.release_min_px:

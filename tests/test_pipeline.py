@@ -292,3 +292,15 @@ def test_crossed_axes_non_uniform_grid_and_two_plates():
           f"{rms_lin * 1e3:.4f} mm (1 plate, linear), kept {v.mean():.3f}")
     assert rms <= 0.03e-3
     assert rms_lin > 3 * rms
+
+
+def test_release_is_the_first_frame_that_moves_not_noise_on_a_resting_cap():
+    # A thick cap rests for four frames (each with its own sensor noise), then spreads: the
+    # steep flanks flicker between trusted and untrusted and the intensity outline flickers at
+    # its edge, neither of which is a release.
+    g = synth.FringeGeometry()
+    x, y = _axes(g)
+    cap = synth.spreading_release(x, y, 0.0)
+    hs = [cap] * 4 + [synth.spreading_release(x, y, tau) for tau in (0.15, 0.3)]
+    res, _, _ = run_case(hs, g)
+    assert res.report["release_frame"] == 4
