@@ -11,22 +11,27 @@ import tempfile as _tempfile
 __version__ = "0.1.0"
 
 
-def _ensure_numba_cache_dir() -> None:
-    """Point Numba's on-disk cache somewhere writable.
+def numba_cache_dir(package_dir: str, environ, writable=None) -> str | None:
+    """Where Numba should cache compiled kernels, or None to keep its default.
 
     ``cache=True`` kernels write next to their source by default; where the
     installed package is read-only (system site-packages, containers) Numba
-    would fall back silently or warn. Respect a user's NUMBA_CACHE_DIR.
+    cannot, so the cache goes to ``$XDG_CACHE_HOME/moire-numba`` (or
+    ``~/.cache/moire-numba``, or the temporary folder). A user's own
+    ``NUMBA_CACHE_DIR`` always wins.
     """
-    if "NUMBA_CACHE_DIR" in _os.environ:
-        return
-    here = _os.path.dirname(_os.path.abspath(__file__))
-    if _os.access(here, _os.W_OK):
-        return
-    base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
-    if not _os.access(_os.path.dirname(base) if not _os.path.isdir(base) else base, _os.W_OK):
+    writable = writable or (lambda path: _os.access(path, _os.W_OK))
+    if "NUMBA_CACHE_DIR" in environ or writable(package_dir):
+        return None
+    home = environ.get("HOME") or _os.path.expanduser("~")
+    base = environ.get("XDG_CACHE_HOME") or _os.path.join(home, ".cache")
+    probe = base if _os.path.isdir(base) else _os.path.dirname(base)
+    if not writable(probe):
         base = _tempfile.gettempdir()
-    _os.environ["NUMBA_CACHE_DIR"] = _os.path.join(base, "moire-numba")
+    return _os.path.join(base, "moire-numba")
 
 
-_ensure_numba_cache_dir()
+_cache = numba_cache_dir(_os.path.dirname(_os.path.abspath(__file__)), _os.environ)
+if _cache is not None:
+    _os.environ["NUMBA_CACHE_DIR"] = _cache
+del _cache

@@ -21,3 +21,28 @@ def test_missing_required_flag_is_bad_input(capsys):
 def test_console_entry_point_runs():
     r = subprocess.run([sys.executable, "-m", "moire.cli", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.startswith("moire ")
+
+
+def test_numba_cache_moves_out_of_a_read_only_package(tmp_path):
+    import subprocess
+
+    from moire import numba_cache_dir
+
+    pkg, home = str(tmp_path / "site" / "moire"), tmp_path / "home"
+    (home / ".cache").mkdir(parents=True)
+    read_only = {pkg}
+    writable = lambda p: p not in read_only  # noqa: E731
+    assert numba_cache_dir(pkg, {"HOME": str(home)}, writable) == str(home / ".cache" / "moire-numba")
+    assert numba_cache_dir(pkg, {"HOME": str(home), "NUMBA_CACHE_DIR": "/mine"}, writable) is None
+    assert numba_cache_dir(pkg, {"HOME": str(home)}, lambda p: True) is None
+    read_only.add(str(home / ".cache"))
+    assert numba_cache_dir(pkg, {"HOME": str(home)}, writable).endswith("moire-numba")
+    # and a cached kernel compiles and runs with the cache somewhere else entirely
+    code = ("import numpy as np; from sim.friction import Material, friction_params, mu_start_nb;"
+            "print(mu_start_nb(1e-3, friction_params(Material())))")
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "nbcache"), "PATH": "/usr/bin:/bin"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+    assert r.returncode == 0, r.stderr
+    assert 0.4 < float(r.stdout) < 0.6
+    assert any((tmp_path / "nbcache").rglob("*.nbi"))
