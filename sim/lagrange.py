@@ -66,9 +66,16 @@ Discretisation
   to the element's volume and blended with the element's constant thickness so that it never
   exceeds the largest of the element's and its corners' values), and each
   sub-quadrilateral's volume is spread over the finite-volume grid cells by its exact
-  polygon-cell overlap (Green's theorem on each cell). Volume inside the domain is kept to
-  round-off; velocities are rasterised as momentum / volume. Mass carried beyond the domain
-  is not drawn (as mass leaves the finite-volume grid through an open boundary).
+  polygon-cell overlap (Green's theorem on each cell). A dart (an element with one re-entrant
+  corner, which the stepping allows: only two make a bow-tie) is the exception: its bilinear
+  map folds over near that corner, so its iso-parametric sub-quadrilaterals overlap with
+  areas of both signs (dropping the negative ones gained ~1e-6 of the total volume on
+  strongly deformed meshes); it is cut along the diagonal from the re-entrant corner into
+  two triangles that tile it exactly, and its constant thickness ``V_e / A_e`` is spread
+  over sub-triangles about one cell long. Volume inside the domain is kept to round-off
+  (~1e-15 relative, measured); velocities are rasterised as momentum / volume. Mass carried
+  beyond the domain is not drawn (as mass leaves the finite-volume grid through an open
+  boundary).
 
 Kernels take plain arrays and numbers and know nothing of scenes, files or progress bars.
 """
@@ -587,6 +594,10 @@ def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_
     H = (hnode[j, i], hnode[j, i + 1], hnode[j + 1, i + 1], hnode[j + 1, i])
     U = (un[j, i], un[j, i + 1], un[j + 1, i + 1], un[j + 1, i])
     V = (vn[j, i], vn[j, i + 1], vn[j + 1, i + 1], vn[j + 1, i])
+    for k in range(4):
+        if _corner_test(X[k], Y[k], X[(k + 1) % 4], Y[(k + 1) % 4], X[(k + 3) % 4], Y[(k + 3) % 4]) <= 0.0:
+            _raster_dart(X, Y, U, V, k, vol[j, i], xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py)
+            return
     # sub-quads about one cell long in each mesh direction (xi: corners 0-1 and 3-2, eta:
     # corners 0-3 and 1-2)
     len_a = max(math.hypot(X[1] - X[0], Y[1] - Y[0]), math.hypot(X[2] - X[3], Y[2] - Y[3]))
@@ -647,30 +658,87 @@ def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_
                 continue
             uc = w00 * U[0] + w10 * U[1] + w11 * U[2] + w01 * U[3]
             vc = w00 * V[0] + w10 * V[1] + w11 * V[2] + w01 * V[3]
-            xmin = min(min(px[0], px[1]), min(px[2], px[3]))
-            xmax = max(max(px[0], px[1]), max(px[2], px[3]))
-            ymin = min(min(py[0], py[1]), min(py[2], py[3]))
-            ymax = max(max(py[0], py[1]), max(py[2], py[3]))
-            i0 = int(math.floor((xmin - xe0) / dx))
-            i1 = int(math.floor((xmax - xe0) / dx))
-            j0 = int(math.floor((ymin - ye0) / dx))
-            j1 = int(math.floor((ymax - ye0) / dx))
-            if i0 == i1 and j0 == j1:
-                if 0 <= i0 < nx and 0 <= j0 < ny:
-                    h[j0, i0] += vsub
-                    mx[j0, i0] += vsub * uc
-                    my[j0, i0] += vsub * vc
-                continue
-            for jj in range(max(j0, 0), min(j1, ny - 1) + 1):
-                ylo = ye0 + jj * dx
-                for ii in range(max(i0, 0), min(i1, nx - 1) + 1):
-                    xlo = xe0 + ii * dx
-                    ov = _cell_overlap(px, py, xlo, xlo + dx, ylo, ylo + dx)
-                    if ov > 0.0:
-                        dv = vsub * ov / ar
-                        h[jj, ii] += dv
-                        mx[jj, ii] += dv * uc
-                        my[jj, ii] += dv * vc
+            _spread(px, py, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my)
+
+
+@njit(cache=True)
+def _spread(px, py, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my):
+    # spread the volume vsub of the simple, counter-clockwise polygon (px, py) of area ar over
+    # the grid cells by exact overlap; its momentum goes with it at velocity (uc, vc)
+    xmin = min(min(px[0], px[1]), min(px[2], px[3]))
+    xmax = max(max(px[0], px[1]), max(px[2], px[3]))
+    ymin = min(min(py[0], py[1]), min(py[2], py[3]))
+    ymax = max(max(py[0], py[1]), max(py[2], py[3]))
+    i0 = int(math.floor((xmin - xe0) / dx))
+    i1 = int(math.floor((xmax - xe0) / dx))
+    j0 = int(math.floor((ymin - ye0) / dx))
+    j1 = int(math.floor((ymax - ye0) / dx))
+    if i0 == i1 and j0 == j1:
+        if 0 <= i0 < nx and 0 <= j0 < ny:
+            h[j0, i0] += vsub
+            mx[j0, i0] += vsub * uc
+            my[j0, i0] += vsub * vc
+        return
+    for jj in range(max(j0, 0), min(j1, ny - 1) + 1):
+        ylo = ye0 + jj * dx
+        for ii in range(max(i0, 0), min(i1, nx - 1) + 1):
+            xlo = xe0 + ii * dx
+            ov = _cell_overlap(px, py, xlo, xlo + dx, ylo, ylo + dx)
+            if ov > 0.0:
+                dv = vsub * ov / ar
+                h[jj, ii] += dv
+                mx[jj, ii] += dv * uc
+                my[jj, ii] += dv * vc
+
+
+@njit(cache=True)
+def _raster_dart(X, Y, U, V, k, volume, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py):
+    # A dart (corner k re-entrant, the other three convex): its bilinear map folds over near
+    # corner k (the Jacobian there has the sign of the corner test), so the iso-parametric
+    # sub-quadrilaterals overlap with areas of both signs and no positive sharing of the volume
+    # tiles it. The diagonal from corner k to corner k + 2 lies inside a dart: cut it into the
+    # two triangles (k, k+1, k+2) and (k, k+2, k+3), which tile the straight-edged
+    # quadrilateral exactly, and spread the element's constant thickness V_e / A_e over
+    # sub-triangles about one cell long (velocities linear over each triangle).
+    a0 = 0.0
+    for tri in range(2):
+        ia, ib, ic = k, (k + 1 + tri) % 4, (k + 2 + tri) % 4
+        a0 += 0.5 * ((X[ib] - X[ia]) * (Y[ic] - Y[ia]) - (X[ic] - X[ia]) * (Y[ib] - Y[ia]))
+    if not a0 > 0.0:
+        return
+    for tri in range(2):
+        ia, ib, ic = k, (k + 1 + tri) % 4, (k + 2 + tri) % 4
+        lmax = max(max(math.hypot(X[ib] - X[ia], Y[ib] - Y[ia]), math.hypot(X[ic] - X[ib], Y[ic] - Y[ib])),
+                   math.hypot(X[ia] - X[ic], Y[ia] - Y[ic]))
+        n = min(max_sub, max(1, int(math.ceil(lmax / dx))))
+        for p in range(n):
+            for q in range(n - p):
+                for up in range(2):
+                    if up == 1 and q >= n - p - 1:
+                        continue
+                    # barycentric grid points (p, q) = A + p/n (B - A) + q/n (C - A)
+                    if up == 0:
+                        pp = (p, p + 1, p)
+                        qq = (q, q, q + 1)
+                    else:
+                        pp = (p + 1, p + 1, p)
+                        qq = (q, q + 1, q + 1)
+                    uc = 0.0
+                    vc = 0.0
+                    for c in range(3):
+                        sb = pp[c] / n
+                        sc = qq[c] / n
+                        sa = 1.0 - sb - sc
+                        px[c] = sa * X[ia] + sb * X[ib] + sc * X[ic]
+                        py[c] = sa * Y[ia] + sb * Y[ib] + sc * Y[ic]
+                        uc += (sa * U[ia] + sb * U[ib] + sc * U[ic]) / 3.0
+                        vc += (sa * V[ia] + sb * V[ib] + sc * V[ic]) / 3.0
+                    px[3] = px[2]  # a triangle as a quadrilateral with a repeated corner
+                    py[3] = py[2]
+                    ar = 0.5 * ((px[1] - px[0]) * (py[2] - py[0]) - (px[2] - px[0]) * (py[1] - py[0]))
+                    if ar <= 0.0:
+                        continue
+                    _spread(px, py, ar, volume * ar / a0, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my)
 
 
 @njit(cache=True)
@@ -900,8 +968,9 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     if make_frames:
         every = max(1, int(round((output_every if output_every else t_end) / dt)))
 
-    def emit(t):
-        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
+    def emit(t, frame=None):
+        # ``frame``: an already rasterised (h, u, v) of the current state
+        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric) if frame is None else frame
         if writer is not None:
             writer.append(t, h, velocity_x=u, velocity_y=v)
         else:
@@ -941,11 +1010,18 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     t = step * dt
     if make_frames:
         if rest_t is not None and not stop_at_rest:
-            # at rest for good: the remaining frames are this state
+            # at rest for good: the remaining frames are this state. The static rule keeps every
+            # velocity exactly 0, so the nodes cannot move again: rasterise the resting state
+            # once and hand the same arrays to every remaining frame (re-rasterising it for each
+            # frame made the same frames at 4x the cost of the run). Not the frame made at the
+            # rest time itself: its velocities are those from before the last step.
             k = step // every + 1
+            rest_frame = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
             while k * every <= n_total:
-                last = emit(k * every * dt)
+                last = emit(k * every * dt, rest_frame)
                 k += 1
+            # the final state is the resting one even when no frame fell after the rest time
+            last = rest_frame
             t = n_total * dt
         elif step % every != 0:
             last = emit(t)

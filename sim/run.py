@@ -309,33 +309,44 @@ def _figures(h, x, y, time_to_rest_s, extra):
     return fig
 
 
-def simulate(scene: Scene, writer=None, progress=None) -> SimulationResult:
-    """Run a scene.
+def _auto_fallback_reason(exc) -> str:
+    """scheme_reason of a run that ``scheme = "auto"`` moved to the finite-volume scheme."""
+    what = {"twisted": "twisted", "inverted": "inverted", "collapsed": "collapsed"}.get(
+        getattr(exc, "reason", ""), "failed (" + str(getattr(exc, "reason", "blow-up")) + ")")
+    return (f"auto: a release on an empty plane, but the element mesh {what} at t = "
+            f"{getattr(exc, 'time_s', float('nan')):.4g} s; rerun with the finite-volume scheme")
 
-    Parameters
-    ----------
-    scene : Scene
-    writer : object with ``append(t, h, velocity_x=u, velocity_y=v)``, optional
-        Receives every frame; without one the frames are returned as ``result.movie``.
-    progress : tqdm bar (counting simulated seconds) or callable(t), optional
 
-    Returns
-    -------
-    SimulationResult
+def _note(progress, message: str) -> None:
+    """One line on stderr, above a tqdm bar when there is one (no warnings machinery)."""
+    import sys
 
-    Raises
-    ------
-    InputError
-        A scheme that cannot run the scene.
-    SimulationBlowUp
-        Numerical failure, with time and cell (``one_line = True``).
-    """
-    scheme, reason = choose_scheme(scene)
-    if scheme == "lagrange" and not _lagrange_available():
-        if scene.numerics.scheme == "lagrange":
-            raise InputError("numerics.scheme = 'lagrange': the Lagrangian scheme (sim/lagrange.py) is not "
-                             "available yet; use 'godunov'")
-        scheme, reason = "godunov", reason + " -- not available yet, so the finite-volume scheme runs instead"
+    if progress is not None and hasattr(progress, "write") and hasattr(progress, "n"):
+        progress.write(message, file=sys.stderr)
+    else:
+        print(message, file=sys.stderr, flush=True)
+
+
+def _restart_progress(progress) -> None:
+    # a tqdm bar of simulated seconds starts again from 0 for the rerun
+    if progress is not None and hasattr(progress, "reset") and hasattr(progress, "n"):
+        progress.reset()
+
+
+class _Counting:
+    """Passes frames on to a caller's writer and counts them."""
+
+    def __init__(self, writer):
+        self.writer = writer
+        self.n = 0
+
+    def append(self, t, h, velocity_x, velocity_y):
+        self.n += 1
+        self.writer.append(t, h, velocity_x=velocity_x, velocity_y=velocity_y)
+
+
+def _run_scheme(scene: Scene, scheme: str, reason: str, writer, progress) -> SimulationResult:
+    """Run ``scene`` with the named scheme (no choice, no fallback)."""
     if scheme == "lagrange":
         import sim.lagrange as lg
 
@@ -357,6 +368,70 @@ def simulate(scene: Scene, writer=None, progress=None) -> SimulationResult:
                             stats=stats)
 
 
+def _pick(scene: Scene) -> tuple[str, str]:
+    scheme, reason = choose_scheme(scene)
+    if scheme == "lagrange" and not _lagrange_available():
+        if scene.numerics.scheme == "lagrange":
+            raise InputError("numerics.scheme = 'lagrange': the Lagrangian scheme (sim/lagrange.py) is not "
+                             "available yet; use 'godunov'")
+        scheme, reason = "godunov", reason + " -- not available yet, so the finite-volume scheme runs instead"
+    return scheme, reason
+
+
+def simulate(scene: Scene, writer=None, progress=None) -> SimulationResult:
+    """Run a scene.
+
+    When ``numerics.scheme = "auto"`` chose the Lagrangian scheme and its mesh fails
+    (:class:`sim.lagrange.LagrangeBlowUp`: an element twisted, inverted or collapsed, as on
+    long runouts), the scene is run again from the start with the finite-volume scheme: a
+    line on stderr says so and ``scheme_reason`` gives the time of the failure. That rerun
+    needs a fresh output: without a writer it is automatic (the Lagrangian frames are
+    dropped); a caller's writer that already holds Lagrangian frames cannot be rewound, so
+    the error is raised, telling the user to set ``numerics.scheme = "godunov"``
+    (:func:`run_to_file` starts a fresh file instead). A scene that asks for
+    ``"lagrange"`` explicitly gets the error as it is.
+
+    Parameters
+    ----------
+    scene : Scene
+    writer : object with ``append(t, h, velocity_x=u, velocity_y=v)``, optional
+        Receives every frame; without one the frames are returned as ``result.movie``.
+    progress : tqdm bar (counting simulated seconds) or callable(t), optional
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    InputError
+        A scheme that cannot run the scene.
+    SimulationBlowUp
+        Numerical failure, with time and cell (``one_line = True``).
+    sim.lagrange.LagrangeBlowUp
+        The element mesh failed and the scheme was asked for explicitly, or ``auto`` chose it
+        and the caller's writer already received its frames (``one_line = True``).
+    """
+    scheme, reason = _pick(scene)
+    if scheme != "lagrange" or scene.numerics.scheme != "auto":
+        return _run_scheme(scene, scheme, reason, writer, progress)
+    import sim.lagrange as lg
+
+    sink = _Counting(writer) if writer is not None else None
+    try:
+        return _run_scheme(scene, scheme, reason, sink, progress)
+    except lg.LagrangeBlowUp as exc:
+        if sink is not None and sink.n > 0:
+            raise lg.LagrangeBlowUp(
+                f"{exc} -- numerics.scheme = 'auto' chose the Lagrangian scheme; its {sink.n} frames are already "
+                f"in the writer, so set numerics.scheme = 'godunov' and run again", exc.time_s, exc.element,
+                exc.reason) from exc
+        why = _auto_fallback_reason(exc)
+    _note(progress, f"sim.run: {why}")
+    _restart_progress(progress)
+    return _run_scheme(scene, "godunov", why, writer, progress)
+
+
 def run_to_file(scene: Scene, path, progress=None) -> SimulationResult:
     """Run a scene and stream its frames into a thickness movie at ``path``.
 
@@ -366,13 +441,33 @@ def run_to_file(scene: Scene, path, progress=None) -> SimulationResult:
     ``error`` attribute, and the exception propagates. Bad input raises
     before any file is created.
     """
-    scheme, reason = choose_scheme(scene)  # bad input before any file exists
+    scheme, reason = _pick(scene)  # bad input before any file exists
     x, y = grid(scene)
-    writer = MovieWriter(path, x, y, kind="simulation", angle_deg=scene.plane.angle_deg,
-                         parameters=scene.to_dict(), fields=("velocity_x", "velocity_y"),
-                         background=True, keep_on_error=True)
+
+    def new_writer():
+        return MovieWriter(path, x, y, kind="simulation", angle_deg=scene.plane.angle_deg,
+                           parameters=scene.to_dict(), fields=("velocity_x", "velocity_y"),
+                           background=True, keep_on_error=True)
+
+    fallback = scheme == "lagrange" and scene.numerics.scheme == "auto"
+    writer = new_writer()
     try:
-        res = simulate(scene, writer=writer, progress=progress)
+        if fallback:
+            import sim.lagrange as lg
+
+            try:
+                res = _run_scheme(scene, scheme, reason, writer, progress)
+            except lg.LagrangeBlowUp as exc:
+                # auto chose the element scheme and its mesh failed: drop the partial file and
+                # run the finite-volume scheme from the start into a fresh one
+                why = _auto_fallback_reason(exc)
+                writer.abort(f"{type(exc).__name__}: {exc}", keep=False)
+                _note(progress, f"sim.run: {why}")
+                _restart_progress(progress)
+                writer = new_writer()
+                res = _run_scheme(scene, "godunov", why, writer, progress)
+        else:
+            res = _run_scheme(scene, scheme, reason, writer, progress)
     except InputError as exc:
         writer.abort(str(exc), keep=False)
         raise

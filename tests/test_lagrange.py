@@ -48,6 +48,36 @@ def test_rasterisation_keeps_volume_to_round_off_on_a_distorted_mesh():
     assert np.allclose(uu[h > 0], 0.3, rtol=0, atol=1e-14)  # a uniform velocity stays uniform
 
 
+def test_rasterisation_of_dart_elements_keeps_volume_to_round_off():
+    # a regular mesh with one interior node pushed past the diagonal of the element ahead of
+    # it: that element is a dart (one re-entrant corner; its bilinear map folds over, which
+    # made the rasteriser drop part of the fold and gain 0.5 % of the element's volume)
+    xn, yn = lg.mesh_rectangle(0.0, 0.04, 0.0, 0.04, 4, 4)
+    xn[2, 2] = yn[2, 2] = 0.028
+    a = lg.element_areas(xn, yn)
+    assert np.all(a > 0)
+    c = lambda j0, i0, j1, i1, j2, i2: lg._corner_test(xn[j0, i0], yn[j0, i0], xn[j1, i1], yn[j1, i1],
+                                                      xn[j2, i2], yn[j2, i2])
+    assert c(2, 2, 2, 3, 3, 2) < 0  # corner (2, 2) of element (2, 2) is re-entrant
+    vol = a * (1e-3 + 2e-2 * np.arange(16).reshape(4, 4) / 16)  # uneven thicknesses
+    x = np.arange(-0.01, 0.05, 1e-3) + 5e-4
+    u = np.full_like(xn, 0.3)
+    for dx in (1e-3, 5e-3):
+        x = np.arange(-0.01, 0.05, dx) + 0.5 * dx
+        for sym in ((False,) * 4, (True,) * 4):
+            h, uu, _ = lg.rasterise(xn, yn, u, 0 * u, vol, x, x, symmetric=sym)
+            assert abs(h.sum() * dx * dx - vol.sum()) <= 1e-13 * vol.sum()
+            assert h.min() >= 0.0
+            assert np.allclose(uu[h > 0], 0.3, rtol=0, atol=1e-14)
+    # the dart alone: its constant thickness over its own (straight-edged) footprint
+    one = np.zeros_like(vol)
+    one[2, 2] = vol[2, 2]
+    x = np.arange(-0.01, 0.05, 1e-3) + 5e-4
+    h, _, _ = lg.rasterise(xn, yn, u, 0 * u, one, x, x)
+    assert abs(h.sum() * 1e-6 - one.sum()) <= 1e-13 * one.sum()
+    assert h.max() <= vol[2, 2] / a[2, 2] * (1 + 1e-12)
+
+
 def test_rasterisation_of_an_aligned_element_is_exact():
     # one element covering 2 x 3 cells exactly, uniform reconstruction (all sides symmetric)
     xn, yn = lg.mesh_rectangle(0.0, 0.002, 0.0, 0.003, 1, 1)
@@ -91,6 +121,45 @@ def test_mass_conserved_exactly_through_a_run_and_its_frames():
     assert np.allclose(h_e * a, mesh.volume, rtol=1e-15, atol=0)
     assert np.max(frames[-1][2]) > 0.02  # the mass did move
     assert release_thickness_at(scene, 0.0, 0.0) == pytest.approx(H)
+
+
+def test_frames_after_rest_reuse_one_rasterisation_and_are_the_resting_state(monkeypatch):
+    # stop_at_rest = False: once every node is at rest the nodes cannot move again (the static
+    # rule keeps the velocities exactly 0), so the frames left are one rasterisation of the
+    # resting state, not one per frame
+    scene = _coarse_cap(t_end_s=8.0, stop_at_rest=False, output_every_s=0.25)
+    mesh = lg.build_mesh(scene)
+    from sim.scene import grid
+
+    x, y = grid(scene)
+    calls = []
+    real = lg.rasterise
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(lg, "rasterise", counting)
+    kw = dict(angle_rad=scene.plane.angle_rad, K=1.0, fric=friction_params(scene.material), dt=5e-4, x=x, y=y,
+              output_every=0.25)
+    r = lg.run_mesh(mesh, t_end=8.0, stop_at_rest=False, **kw)
+    t_rest = r["time_to_rest_s"]
+    assert t_rest is not None and 1.0 < t_rest < 7.0
+    times = [f[0] for f in r["frames"]]
+    assert times == pytest.approx(0.25 * np.arange(33))
+    before = int(np.floor(t_rest / 0.25 + 1e-9)) + 1  # frames made while moving, t = 0 included
+    assert len(calls) == before + 1  # plus one of the resting state
+    final = real(r["xn"], r["yn"], r["un"], r["vn"], mesh.volume, x, y, mesh.symmetric)
+    for t, h, u, v in r["frames"][before:]:
+        assert np.array_equal(h, final[0]) and np.array_equal(u, final[1]) and np.all(u == 0.0)
+    assert np.array_equal(r["h"], final[0])
+    # the frames while moving are those of the run that stops at rest
+    calls.clear()
+    s = lg.run_mesh(mesh, t_end=8.0, stop_at_rest=True, **kw)
+    assert s["time_to_rest_s"] == t_rest and np.array_equal(s["xn"], r["xn"])
+    for a, b in zip(s["frames"][:before], r["frames"][:before]):
+        assert a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+    assert np.array_equal(s["frames"][-1][1], final[0])  # its last frame: the resting state
 
 
 # --------------------------------------------------------------------------- friction
