@@ -234,65 +234,134 @@ def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin,
                 stay[j, i] = 1 if qx * qx + qy * qy <= lim * lim else 0
 
 
+# Row buffers are structure-of-arrays P[field, column] so that each of the loops below runs
+# over contiguous columns with no branch but selects and LLVM can vectorise it (AVX2/AVX-512:
+# the divisions and square roots, which dominate, then run 4-8 at a time). Fields:
+_H, _QX, _QY, _U, _V, _CX, _CY, _ST = 0, 1, 2, 3, 4, 5, 6, 7
+_NF = 8
+# fields of the cell-update work row: new h, provisional q_x, q_y, Fr, mu, status code, s_x + s_y
+_WH, _WX, _WY, _WF, _WM, _WC, _WS = 0, 1, 2, 3, 4, 5, 6
+_NW = 7
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _hll_p(hL, qnL, qtL, unL, utL, cL, hR, qnR, qtR, unR, utR, cR, alpha, k, no_mass):
-    """:func:`_hll` on precomputed primitive values (u_n, u_t, c) of both sides."""
+def _hll_v(hL, qnL, qtL, unL, utL, cL, sL, hR, qnR, qtR, unR, utR, cR, sR, alpha, k):
+    """:func:`_hll` on precomputed primitives (u_n, u_t, c, stay flag) of both sides.
+
+    The same arithmetic as :func:`_hll` but branch-free (selects), so that a loop over a
+    row of faces vectorises. ``den <= 0`` (both sides dry) gives zero fluxes as in
+    :func:`_hll`; a NaN ``den`` still propagates (blow-up detection). The mass flux is 0
+    when both stay flags are 1 (DESIGN.md "Known traps").
+    """
     sl = min(0.0, min(alpha * unL - cL, alpha * unR - cR))
     sr = max(0.0, max(alpha * unL + cL, alpha * unR + cR))
     den = sr - sl
-    if den <= 0.0:
-        return 0.0, 0.0, 0.0
-    inv = 1.0 / den
+    none = den <= 0.0
+    inv = 1.0 / (1.0 if none else den)
     fL1 = alpha * qnL * unL + 0.5 * k * hL * hL
     fR1 = alpha * qnR * unR + 0.5 * k * hR * hR
     ss = sl * sr
     f1 = (sr * fL1 - sl * fR1 + ss * (qnR - qnL)) * inv
     f2 = (sr * alpha * qnL * utL - sl * alpha * qnR * utR + ss * (qtR - qtL)) * inv
-    if no_mass:
-        f0 = 0.0
-    else:
-        f0 = (sr * qnL - sl * qnR + ss * (hR - hL)) * inv
+    f0 = (sr * qnL - sl * qnR + ss * (hR - hL)) * inv
+    f0 = 0.0 if (none | ((sL == 1.0) & (sR == 1.0))) else f0
+    f1 = 0.0 if none else f1
+    f2 = 0.0 if none else f2
     return f0, f1, f2
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _prim_cell(h, hu, hv, stay, j, i, alpha, a2, k, P, q):
+def _prim_one(h, hu, hv, stay, j, i, a2, k, P, q):
+    """Primitive values of cell (j, i) into column q of P (ghost cells; see _prim_row)."""
     hc = h[j, i]
-    a = hu[j, i]
-    b = hv[j, i]
-    P[q, 0] = hc
-    P[q, 1] = a
-    P[q, 2] = b
-    if hc > H_DRY:
-        r = 1.0 / hc
-        u = a * r
-        v = b * r
-    else:
-        u = 0.0
-        v = 0.0
-    P[q, 3] = u
-    P[q, 4] = v
-    if a2 == 0.0:
-        c = math.sqrt(k * hc)
-        P[q, 5] = c
-        P[q, 6] = c
-    else:
-        P[q, 5] = math.sqrt(a2 * u * u + k * hc)
-        P[q, 6] = math.sqrt(a2 * v * v + k * hc)
-    P[q, 7] = stay[j, i]
+    wet = hc > H_DRY
+    r = 1.0 / (hc if wet else 1.0)
+    u = hu[j, i] * r if wet else 0.0
+    v = hv[j, i] * r if wet else 0.0
+    P[_H, q] = hc
+    P[_QX, q] = hu[j, i]
+    P[_QY, q] = hv[j, i]
+    P[_U, q] = u
+    P[_V, q] = v
+    P[_CX, q] = math.sqrt(a2 * u * u + k * hc)
+    P[_CY, q] = math.sqrt(a2 * v * v + k * hc)
+    P[_ST, q] = stay[j, i]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, alpha, k, P):
-    """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[0:m+2, 0:8].
+def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, a2, k, P):
+    """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[:, 0:m+2].
 
-    Columns of P (one cache line per cell): h, hu, hv, u, v, c_x, c_y, stay.
+    u = q / h (0 in dry cells), c = sqrt((alpha^2 - alpha) u^2 + K g cos h): computed once
+    per cell and row, used by its four faces.
     """
-    a2 = alpha * alpha - alpha
-    _prim_cell(h, hu, hv, stay, j, _nb(i0 - 1, nx, px), alpha, a2, k, P, 0)
-    for q in range(1, m + 1):
-        _prim_cell(h, hu, hv, stay, j, i0 - 1 + q, alpha, a2, k, P, q)
-    _prim_cell(h, hu, hv, stay, j, _nb(i0 + m, nx, px), alpha, a2, k, P, m + 1)
+    _prim_one(h, hu, hv, stay, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
+    _prim_one(h, hu, hv, stay, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
+    if a2 == 0.0:
+        # alpha = 1 (the paper's main case): c_x = c_y = sqrt(k h), one root per cell
+        for q in range(m):
+            i = i0 + q
+            hc = h[j, i]
+            a = hu[j, i]
+            b = hv[j, i]
+            wet = hc > H_DRY
+            r = 1.0 / (hc if wet else 1.0)
+            c = math.sqrt(k * hc)
+            P[_H, q + 1] = hc
+            P[_QX, q + 1] = a
+            P[_QY, q + 1] = b
+            P[_U, q + 1] = a * r if wet else 0.0
+            P[_V, q + 1] = b * r if wet else 0.0
+            P[_CX, q + 1] = c
+            P[_CY, q + 1] = c
+            P[_ST, q + 1] = stay[j, i]
+    else:
+        for q in range(m):
+            i = i0 + q
+            hc = h[j, i]
+            a = hu[j, i]
+            b = hv[j, i]
+            wet = hc > H_DRY
+            r = 1.0 / (hc if wet else 1.0)
+            u = a * r if wet else 0.0
+            v = b * r if wet else 0.0
+            P[_H, q + 1] = hc
+            P[_QX, q + 1] = a
+            P[_QY, q + 1] = b
+            P[_U, q + 1] = u
+            P[_V, q + 1] = v
+            P[_CX, q + 1] = math.sqrt(a2 * u * u + k * hc)
+            P[_CY, q + 1] = math.sqrt(a2 * v * v + k * hc)
+            P[_ST, q + 1] = stay[j, i]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _xfluxes(P, m, alpha, k, F):
+    """Fluxes through the m+1 x-faces of a row: F[:, f] between columns f and f+1 of P."""
+    for f in range(m + 1):
+        g = f + 1
+        f0, f1, f2 = _hll_v(P[_H, f], P[_QX, f], P[_QY, f], P[_U, f], P[_V, f], P[_CX, f], P[_ST, f],
+                            P[_H, g], P[_QX, g], P[_QY, g], P[_U, g], P[_V, g], P[_CX, g], P[_ST, g],
+                            alpha, k)
+        F[0, f] = f0
+        F[1, f] = f1
+        F[2, f] = f2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _yfluxes(PL, PR, m, alpha, k, F):
+    """Fluxes through the y-faces between row PL (north, smaller j) and row PR: F[:, q], cell q.
+
+    Normal momentum is q_y, tangential q_x: F = (mass, y-momentum, x-momentum).
+    """
+    for q in range(m):
+        c = q + 1
+        f0, f1, f2 = _hll_v(PL[_H, c], PL[_QY, c], PL[_QX, c], PL[_V, c], PL[_U, c], PL[_CY, c], PL[_ST, c],
+                            PR[_H, c], PR[_QY, c], PR[_QX, c], PR[_V, c], PR[_U, c], PR[_CY, c], PR[_ST, c],
+                            alpha, k)
+        F[0, q] = f0
+        F[1, q] = f1
+        F[2, q] = f2
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -303,6 +372,9 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     Rows are cut into one block per thread chunk; within a block each face
     flux is computed once (the flux through the face between rows j and j+1
     is kept for row j+1) from primitive values computed once per cell.
+    Per row: primitives of the next row, the x-face and the y-face fluxes (branch-free,
+    vectorised loops), then the cell update (regime, friction: branches), then the new
+    state's wave speeds (vectorised).
     ``row_info[j - j0]`` receives per row: [max s_x + s_y of the new state,
     first changed column, last changed column (-1 if none), status, column of
     a bad cell]. A cell "changed" when it moves at the end of the step or its
@@ -315,122 +387,140 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     m = i1 - i0
     nrows = j1 - j0
     nblk = min(nrows, 64)
+    # friction parameters (friction_params layout) as scalars, for the vectorised pass
+    coulomb = fp[0] != 0.0
+    ft1 = fp[1]
+    fd21 = fp[2] - fp[1]
+    ft3 = fp[3]
+    fL = fp[4]
+    fbeta = fp[5]
+    fcoul = fp[7]
     for b in prange(nblk):
         ja = j0 + (nrows * b) // nblk
         jb = j0 + (nrows * (b + 1)) // nblk
-        Pn = np.empty((m + 2, 8))  # row j-1
-        Pc = np.empty((m + 2, 8))  # row j
-        Ps = np.empty((m + 2, 8))  # row j+1
-        gflux = np.empty((3, m))  # flux through the face j-1/2 (between rows j-1 and j)
-        _prim_row(h, hu, hv, stay, _nb(ja - 1, ny, py), i0, m, nx, px, alpha, k, Pn)
-        _prim_row(h, hu, hv, stay, ja, i0, m, nx, px, alpha, k, Pc)
-        for q in range(m):
-            c = q + 1
-            f0, f1, f2 = _hll_p(Pn[c, 0], Pn[c, 2], Pn[c, 1], Pn[c, 4], Pn[c, 3], Pn[c, 6],
-                                Pc[c, 0], Pc[c, 2], Pc[c, 1], Pc[c, 4], Pc[c, 3], Pc[c, 6], alpha, k,
-                                Pn[c, 7] == 1 and Pc[c, 7] == 1)
-            gflux[0, q] = f0
-            gflux[1, q] = f1
-            gflux[2, q] = f2
+        Pc = np.empty((_NF, m + 2))  # row j
+        Ps = np.empty((_NF, m + 2))  # row j+1 (row ja-1 at the start)
+        FX = np.empty((3, m + 1))  # x-faces of row j
+        GS = np.empty((3, m))  # y-faces j-1/2 (between rows j-1 and j)
+        GN = np.empty((3, m))  # y-faces j+1/2
+        W = np.empty((_NW, m))  # per-cell work row of the cell update (fields _W*)
+        _prim_row(h, hu, hv, stay, _nb(ja - 1, ny, py), i0, m, nx, px, a2, k, Ps)
+        _prim_row(h, hu, hv, stay, ja, i0, m, nx, px, a2, k, Pc)
+        _yfluxes(Ps, Pc, m, alpha, k, GS)
         for j in range(ja, jb):
-            _prim_row(h, hu, hv, stay, _nb(j + 1, ny, py), i0, m, nx, px, alpha, k, Ps)
+            _prim_row(h, hu, hv, stay, _nb(j + 1, ny, py), i0, m, nx, px, a2, k, Ps)
+            _xfluxes(Pc, m, alpha, k, FX)
+            _yfluxes(Pc, Ps, m, alpha, k, GN)
+            # The cell update in three passes over the row, so that the two heavy ones vectorise:
+            # (1) branch-free: new h, provisional momentum (fluxes + gravity), Fr and mu where it
+            #     needs no power; (2) scalar: mu of the cells in the low-Froude branch (eq. 3.6,
+            #     a pow, which LLVM cannot vectorise without SVML); (3) branch-free: friction,
+            #     thin films, the output, the status code and the new wave speed of each cell.
+            # Every expression is the one of the scalar scheme (same operands, same order), so
+            # the result is bit-identical to it and to step_numpy's arithmetic.
+            for q in range(m):
+                c = q + 1
+                hc = Pc[_H, c]
+                uc = Pc[_QX, c]
+                vc = Pc[_QY, c]
+                W[_WH, q] = hc - lam * (FX[0, c] - FX[0, q]) - lam * (GN[0, q] - GS[0, q])
+                W[_WX, q] = uc - lam * (FX[1, c] - FX[1, q]) - lam * (GN[2, q] - GS[2, q]) + dt * gsin * hc
+                W[_WY, q] = vc - lam * (FX[2, c] - FX[2, q]) - lam * (GN[1, q] - GS[1, q])
+                # the paper's Froude number |u| / sqrt(g h), from the start of the step
+                u0 = Pc[_U, c]
+                v0 = Pc[_V, c]
+                fr = math.sqrt((u0 * u0 + v0 * v0) / (G * hc))
+                W[_WF, q] = fr
+                # mu_start (eq. 3.7) for a cell leaving rest and at Fr <= 0, eq. 3.5 for Fr >= beta
+                # (mu_dynamic_nb's expressions); Fr in (0, beta) is done in pass 2
+                x1 = hc / fL + 1.0
+                mst = ft3 + fd21 / x1
+                high = ft1 + fd21 / (hc * fbeta / (fr * fL) + 1.0)
+                rest0 = (uc == 0.0) & (vc == 0.0)
+                mu = mst if (rest0 | (fr <= 0.0)) else high
+                W[_WM, q] = fcoul if coulomb else mu
+            if not coulomb:
+                for q in range(m):
+                    c = q + 1
+                    fr = W[_WF, q]
+                    if Pc[_H, c] > H_DRY and not (Pc[_QX, c] == 0.0 and Pc[_QY, c] == 0.0) and \
+                            not (fr >= fbeta) and not (fr <= 0.0):
+                        W[_WM, q] = mu_dynamic_nb(Pc[_H, c], fr, fp)
+            for q in range(m):
+                c = q + 1
+                i = i0 + q
+                hc = Pc[_H, c]
+                wet0 = hc > H_DRY
+                hnew = W[_WH, q]
+                qx = W[_WX, q]
+                qy = W[_WY, q]
+                # friction (sec. 3.2): stops the cell within the step, never reverses it
+                imp = dt * W[_WM, q] * gcos * hc
+                qq = math.sqrt(qx * qx + qy * qy)
+                stop = qq <= imp
+                f = 1.0 - imp / qq
+                qx = qx if not wet0 else (0.0 if stop else qx * f)
+                qy = qy if not wet0 else (0.0 if stop else qy * f)
+                # desingularised velocity of a thin film (Kurganov & Petrova 2007):
+                # u = 2 h q / (h^2 + hthin^2); with alpha > 1 the momentum flux
+                # alpha h u^2 would otherwise speed up every thinner cell of a front
+                f = 2.0 * hnew * hnew / (hnew * hnew + hthin * hthin)
+                thin = hnew < hthin
+                qx = qx * f if thin else qx
+                qy = qy * f if thin else qy
+                # a cell moves unless it is (nearly) dry now or stays at rest (the static rule,
+                # decided by static_pass); written so that a NaN thickness counts as moving
+                dry = hnew <= H_DRY
+                moving = not dry and not (Pc[_ST, c] == 1.0 and wet0)
+                qx = qx if moving else 0.0
+                qy = qy if moving else 0.0
+                # status: non-finite (1) or negative beyond round-off (2) thickness, non-finite momentum
+                fin = abs(hnew) < math.inf
+                code = (1 if not fin else 2) if (dry and (hnew < -NEG_TOL or not fin)) else 0
+                code = 1 if (moving and not (abs(qx) < math.inf and abs(qy) < math.inf)) else code
+                W[_WC, q] = code
+                hnew = 0.0 if hnew < 0.0 else hnew  # round-off below 0 (h >= 0 by the CFL condition)
+                hn[j, i] = hnew
+                hun[j, i] = qx
+                hvn[j, i] = qy
+                # s_x + s_y of the new state, for the next CFL step
+                wet = hnew > H_DRY
+                r = 1.0 / (hnew if wet else 1.0)
+                un = qx * r
+                vn = qy * r
+                if a2 == 0.0:
+                    s = alpha * (abs(un) + abs(vn)) + 2.0 * math.sqrt(k * hnew)
+                else:
+                    s = (alpha * abs(un) + math.sqrt(a2 * un * un + k * hnew)) + \
+                        (alpha * abs(vn) + math.sqrt(a2 * vn * vn + k * hnew))
+                W[_WS, q] = s if wet else 0.0
+            # row reductions (scalar, cheap): max speed, changed columns, last bad cell
             smax = 0.0
             cmin = nx
             cmax = -1
             status = 0
             bad = -1
-            fw0, fw1, fw2 = _hll_p(Pc[0, 0], Pc[0, 1], Pc[0, 2], Pc[0, 3], Pc[0, 4], Pc[0, 5],
-                                   Pc[1, 0], Pc[1, 1], Pc[1, 2], Pc[1, 3], Pc[1, 4], Pc[1, 5], alpha, k,
-                                   Pc[0, 7] == 1 and Pc[1, 7] == 1)
             for q in range(m):
-                c = q + 1
                 i = i0 + q
-                hc = Pc[c, 0]
-                uc = Pc[c, 1]
-                vc = Pc[c, 2]
-                st = Pc[c, 7] == 1
-                fe0, fe1, fe2 = _hll_p(hc, uc, vc, Pc[c, 3], Pc[c, 4], Pc[c, 5],
-                                       Pc[c + 1, 0], Pc[c + 1, 1], Pc[c + 1, 2], Pc[c + 1, 3], Pc[c + 1, 4],
-                                       Pc[c + 1, 5], alpha, k, st and Pc[c + 1, 7] == 1)
-                gn0, gn1, gn2 = _hll_p(hc, vc, uc, Pc[c, 4], Pc[c, 3], Pc[c, 6],
-                                       Ps[c, 0], Ps[c, 2], Ps[c, 1], Ps[c, 4], Ps[c, 3], Ps[c, 6], alpha, k,
-                                       st and Ps[c, 7] == 1)
-                gs0 = gflux[0, q]
-                gs1 = gflux[1, q]
-                gs2 = gflux[2, q]
-                gflux[0, q] = gn0
-                gflux[1, q] = gn1
-                gflux[2, q] = gn2
-                hnew = hc - lam * (fe0 - fw0) - lam * (gn0 - gs0)
-                qx = 0.0
-                qy = 0.0
-                if hnew <= H_DRY:
-                    if hnew < -NEG_TOL or not math.isfinite(hnew):
-                        status = 1 if not math.isfinite(hnew) else 2
-                        bad = i
-                    if hnew < 0.0:
-                        hnew = 0.0
-                elif not (st and hc > H_DRY):
-                    # moving, or starting to move: fluxes + gravity, then friction (sec. 3.2)
-                    qx = uc - lam * (fe1 - fw1) - lam * (gn2 - gs2) + dt * gsin * hc
-                    qy = vc - lam * (fe2 - fw2) - lam * (gn1 - gs1)
-                    if hc > H_DRY:
-                        if uc == 0.0 and vc == 0.0:
-                            mu = mu_start_nb(hc, fp)  # eq. 3.7: leaving rest against mu_start
-                        else:
-                            # the paper's Froude number |u| / sqrt(g h), from the start of the step
-                            u0 = Pc[c, 3]
-                            v0 = Pc[c, 4]
-                            fr = math.sqrt((u0 * u0 + v0 * v0) / (G * hc))
-                            mu = mu_dynamic_nb(hc, fr, fp)
-                        imp = dt * mu * gcos * hc
-                        qq = math.sqrt(qx * qx + qy * qy)
-                        if qq <= imp:
-                            qx = 0.0  # friction stops the cell, never reverses it
-                            qy = 0.0
-                        else:
-                            f = 1.0 - imp / qq
-                            qx *= f
-                            qy *= f
-                    if hnew < hthin:
-                        # desingularised velocity of a thin film (Kurganov & Petrova 2007):
-                        # u = 2 h q / (h^2 + hthin^2); with alpha > 1 the momentum flux
-                        # alpha h u^2 would otherwise speed up every thinner cell of a front
-                        f = 2.0 * hnew * hnew / (hnew * hnew + hthin * hthin)
-                        qx *= f
-                        qy *= f
-                    if not (math.isfinite(qx) and math.isfinite(qy)):
-                        status = 1
-                        bad = i
-                hn[j, i] = hnew
-                hun[j, i] = qx
-                hvn[j, i] = qy
-                if qx != 0.0 or qy != 0.0 or hnew != hc:
+                s = W[_WS, q]
+                if s > smax:
+                    smax = s
+                if hun[j, i] != 0.0 or hvn[j, i] != 0.0 or hn[j, i] != Pc[_H, q + 1]:
                     if i < cmin:
                         cmin = i
                     cmax = i
-                if hnew > H_DRY:
-                    r = 1.0 / hnew
-                    un = qx * r
-                    vn = qy * r
-                    if a2 == 0.0:
-                        s = alpha * (abs(un) + abs(vn)) + 2.0 * math.sqrt(k * hnew)
-                    else:
-                        s = (alpha * abs(un) + math.sqrt(a2 * un * un + k * hnew)) + \
-                            (alpha * abs(vn) + math.sqrt(a2 * vn * vn + k * hnew))
-                    if s > smax:
-                        smax = s
-                fw0 = fe0
-                fw1 = fe1
-                fw2 = fe2
+                if W[_WC, q] != 0.0:
+                    status = int(W[_WC, q])
+                    bad = i
             r = j - j0
             row_info[r, 0] = smax
             row_info[r, 1] = cmin
             row_info[r, 2] = cmax
             row_info[r, 3] = status
             row_info[r, 4] = bad
-            # roll the row buffers: j -> j-1, j+1 -> j
-            Pn, Pc, Ps = Pc, Ps, Pn
+            # roll the buffers: row j+1 becomes row j; its south faces are its north faces
+            Pc, Ps = Ps, Pc
+            GS, GN = GN, GS
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
