@@ -1220,12 +1220,20 @@ def simulate_lagrange(scene, writer=None, progress=None):
     movie = None
     if writer is None:
         fr = res["frames"]
+
+        def stacked(k):
+            # straight into float32 (a float64 stack of a long run's frames is 2x the memory
+            # and most of the time of making the movie)
+            out = np.empty((len(fr),) + fr[0][k].shape, dtype=np.float32)
+            for n, f in enumerate(fr):
+                out[n] = f[k]
+            return out
+
         movie = ThicknessMovie(
-            thickness=np.stack([f[1] for f in fr]).astype(np.float32),
+            thickness=stacked(1),
             time=np.array([f[0] for f in fr]), x=x, y=y, kind="simulation",
             angle_deg=scene.plane.angle_deg, parameters=scene.to_dict(),
-            fields={"velocity_x": np.stack([f[2] for f in fr]).astype(np.float32),
-                    "velocity_y": np.stack([f[3] for f in fr]).astype(np.float32)},
+            fields={"velocity_x": stacked(2), "velocity_y": stacked(3)},
             attrs={**figures, "scheme": "lagrange", "scheme_reason": reason})
     stats = {"n_steps": res["steps"], "wall_s": res["wall_s"], "first_call_s": res["compile_s"],
              "n_elements": int(mesh.volume.size), "dt_s": dt, "stability_dt_s": bound}
