@@ -439,7 +439,10 @@ def run_to_file(scene: Scene, path, progress=None) -> SimulationResult:
     scheme and its reason) as root attributes. On a blow-up the frames
     written so far are kept at ``path``, marked ``complete = 0`` with an
     ``error`` attribute, and the exception propagates. Bad input raises
-    before any file is created.
+    before any file is created. When ``scheme = "auto"`` chose the
+    Lagrangian scheme and its mesh fails, the partial file is dropped and
+    the scene runs again from the start with the finite-volume scheme into
+    a fresh file (a line on stderr; ``scheme_reason`` says why).
     """
     scheme, reason = _pick(scene)  # bad input before any file exists
     x, y = grid(scene)
