@@ -307,9 +307,9 @@ def test_lagrangian_scheme_on_the_thick_steep_cap_and_the_gamma_range():
         w = Keep()
         res = simulate(scene, writer=w)
         # the frames hold the mesh's volume (the cap integrated over each element); the elements
-        # keep it exactly, the rasterised frames to ~1e-6 (measured 1.2e-6 once the mesh has deformed)
+        # keep it exactly and the rasteriser to round-off, re-entrant ("dart") elements included
         v0 = float(w.h[0].sum()) * 36e-6
         assert v0 == pytest.approx(float(initial_thickness(scene).sum()) * 36e-6, rel=0.02)
-        sound(w, v0, 6e-3, rel=1e-5)
+        sound(w, v0, 6e-3, rel=1e-12)
         if t_end > 1:
             assert math.isfinite(res.figures["time_to_rest_s"]) and np.all(res.final_u == 0.0)
