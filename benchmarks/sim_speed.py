@@ -12,8 +12,8 @@ In one run:
   the compile time, reported apart from every other figure;
 * **flowing layer**: a uniform 5 mm layer flowing down a 25 deg plane with periodic
   boundaries (every cell moving, so every face carries the full HLL flux and every cell
-  the dynamic friction), n x n cells. One step is what the driver does per step:
-  ``static_pass`` + ``update`` + ``copy_box`` on the whole grid. Cell updates per second
+  the dynamic friction), n x n cells. One step is what the driver (``advance``) does per
+  step: ``static_pass`` + ``update`` in place on the whole grid. Cell updates per second
   = n^2 / (median time per step), with 1 and 2 Numba threads; the NumPy version
   (``sim.godunov.step_numpy``, the same arithmetic with whole-array operations,
   single-threaded) is timed on the same states;
@@ -96,7 +96,6 @@ def layer(n):
 def time_numba(n, repeats, steps):
     fp = friction_params(Material())
     h, hu, hv = layer(n)
-    hb, hub, hvb = h.copy(), hu.copy(), hv.copy()
     stay = np.ones((n, n), dtype=np.uint8)
     info = np.zeros((n, 5))
     k = G * math.cos(THETA)
@@ -105,8 +104,8 @@ def time_numba(n, repeats, steps):
 
     def step():
         gd.static_pass(h, hu, hv, stay, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp)
-        gd.update(h, hu, hv, stay, hb, hub, hvb, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp, info)
-        gd.copy_box(hb, hub, hvb, h, hu, hv, 0, n, 0, n)  # the driver swaps and copies; same traffic
+        # in place, as advance() does since update() takes its halo rows first (no copy back)
+        gd.update(h, hu, hv, stay, h, hu, hv, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp, info)
 
     step()
     times = []

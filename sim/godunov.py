@@ -364,6 +364,64 @@ def _yfluxes(PL, PR, m, alpha, k, F):
         F[2, q] = f2
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _cell_pass3(Pc, W, hn, hun, hvn, j, i0, m, dt, gcos, hthin, alpha, a2, k, general):
+    """Pass 3 of the cell update of :func:`update` (friction, thin films, output, status, speed).
+
+    ``general`` (a constant at each call site) is False when alpha = 1 (a2 = 0): the call
+    is then compiled with one root per cell for the new wave speed instead of two, where
+    a run-time test of a2 inside the vectorised loop would compute both forms.
+    """
+    for q in range(m):
+        c = q + 1
+        i = i0 + q
+        hc = Pc[_H, c]
+        wet0 = hc > H_DRY
+        hnew = W[_WH, q]
+        qx = W[_WX, q]
+        qy = W[_WY, q]
+        # friction (sec. 3.2): stops the cell within the step, never reverses it
+        imp = dt * W[_WM, q] * gcos * hc
+        qq = math.sqrt(qx * qx + qy * qy)
+        stop = qq <= imp
+        f = 1.0 - imp / qq
+        qx = qx if not wet0 else (0.0 if stop else qx * f)
+        qy = qy if not wet0 else (0.0 if stop else qy * f)
+        # desingularised velocity of a thin film (Kurganov & Petrova 2007):
+        # u = 2 h q / (h^2 + hthin^2); with alpha > 1 the momentum flux
+        # alpha h u^2 would otherwise speed up every thinner cell of a front
+        f = 2.0 * hnew * hnew / (hnew * hnew + hthin * hthin)
+        thin = hnew < hthin
+        qx = qx * f if thin else qx
+        qy = qy * f if thin else qy
+        # a cell moves unless it is (nearly) dry now or stays at rest (the static rule,
+        # decided by static_pass); written so that a NaN thickness counts as moving
+        dry = hnew <= H_DRY
+        moving = not dry and not (Pc[_ST, c] == 1.0 and wet0)
+        qx = qx if moving else 0.0
+        qy = qy if moving else 0.0
+        # status: non-finite (1) or negative beyond round-off (2) thickness, non-finite momentum
+        fin = abs(hnew) < math.inf
+        code = (1 if not fin else 2) if (dry and (hnew < -NEG_TOL or not fin)) else 0
+        code = 1 if (moving and not (abs(qx) < math.inf and abs(qy) < math.inf)) else code
+        W[_WC, q] = code
+        hnew = 0.0 if hnew < 0.0 else hnew  # round-off below 0 (h >= 0 by the CFL condition)
+        hn[j, i] = hnew
+        hun[j, i] = qx
+        hvn[j, i] = qy
+        # s_x + s_y of the new state, for the next CFL step
+        wet = hnew > H_DRY
+        r = 1.0 / (hnew if wet else 1.0)
+        un = qx * r
+        vn = qy * r
+        if not general:
+            s = alpha * (abs(un) + abs(vn)) + 2.0 * math.sqrt(k * hnew)
+        else:
+            s = (alpha * abs(un) + math.sqrt(a2 * un * un + k * hnew)) + \
+                (alpha * abs(vn) + math.sqrt(a2 * vn * vn + k * hnew))
+        W[_WS, q] = s if wet else 0.0
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp,
            row_info):
@@ -372,6 +430,9 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     Rows are cut into one block per thread chunk; within a block each face
     flux is computed once (the flux through the face between rows j and j+1
     is kept for row j+1) from primitive values computed once per cell.
+    (hn, hun, hvn) may be (h, hu, hv) themselves (in-place step, as :func:`advance`
+    does): a row is read before it is written and never again, and the rows a block
+    reads from its neighbours (its halo rows) are taken before any block writes.
     Per row: primitives of the next row, the x-face and the y-face fluxes (branch-free,
     vectorised loops), then the cell update (regime, friction: branches), then the new
     state's wave speeds (vectorised).
@@ -395,6 +456,14 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
     fL = fp[4]
     fbeta = fp[5]
     fcoul = fp[7]
+    # primitives of each block's halo rows (row ja-1 and row jb, ghosts mapped), taken before
+    # any row is written so that the step can run in place without racing the next block
+    halo = np.empty((nblk, 2, _NF, m + 2))
+    for b in prange(nblk):
+        ja = j0 + (nrows * b) // nblk
+        jb = j0 + (nrows * (b + 1)) // nblk
+        _prim_row(h, hu, hv, stay, _nb(ja - 1, ny, py), i0, m, nx, px, a2, k, halo[b, 0])
+        _prim_row(h, hu, hv, stay, _nb(jb, ny, py), i0, m, nx, px, a2, k, halo[b, 1])
     for b in prange(nblk):
         ja = j0 + (nrows * b) // nblk
         jb = j0 + (nrows * (b + 1)) // nblk
@@ -404,11 +473,13 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
         GS = np.empty((3, m))  # y-faces j-1/2 (between rows j-1 and j)
         GN = np.empty((3, m))  # y-faces j+1/2
         W = np.empty((_NW, m))  # per-cell work row of the cell update (fields _W*)
-        _prim_row(h, hu, hv, stay, _nb(ja - 1, ny, py), i0, m, nx, px, a2, k, Ps)
         _prim_row(h, hu, hv, stay, ja, i0, m, nx, px, a2, k, Pc)
-        _yfluxes(Ps, Pc, m, alpha, k, GS)
+        _yfluxes(halo[b, 0], Pc, m, alpha, k, GS)
         for j in range(ja, jb):
-            _prim_row(h, hu, hv, stay, _nb(j + 1, ny, py), i0, m, nx, px, a2, k, Ps)
+            if j + 1 < jb:
+                _prim_row(h, hu, hv, stay, j + 1, i0, m, nx, px, a2, k, Ps)
+            else:
+                Ps[:, :] = halo[b, 1]
             _xfluxes(Pc, m, alpha, k, FX)
             _yfluxes(Pc, Ps, m, alpha, k, GN)
             # The cell update in three passes over the row, so that the two heavy ones vectorise:
@@ -446,54 +517,10 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
                     if Pc[_H, c] > H_DRY and not (Pc[_QX, c] == 0.0 and Pc[_QY, c] == 0.0) and \
                             not (fr >= fbeta) and not (fr <= 0.0):
                         W[_WM, q] = mu_dynamic_nb(Pc[_H, c], fr, fp)
-            for q in range(m):
-                c = q + 1
-                i = i0 + q
-                hc = Pc[_H, c]
-                wet0 = hc > H_DRY
-                hnew = W[_WH, q]
-                qx = W[_WX, q]
-                qy = W[_WY, q]
-                # friction (sec. 3.2): stops the cell within the step, never reverses it
-                imp = dt * W[_WM, q] * gcos * hc
-                qq = math.sqrt(qx * qx + qy * qy)
-                stop = qq <= imp
-                f = 1.0 - imp / qq
-                qx = qx if not wet0 else (0.0 if stop else qx * f)
-                qy = qy if not wet0 else (0.0 if stop else qy * f)
-                # desingularised velocity of a thin film (Kurganov & Petrova 2007):
-                # u = 2 h q / (h^2 + hthin^2); with alpha > 1 the momentum flux
-                # alpha h u^2 would otherwise speed up every thinner cell of a front
-                f = 2.0 * hnew * hnew / (hnew * hnew + hthin * hthin)
-                thin = hnew < hthin
-                qx = qx * f if thin else qx
-                qy = qy * f if thin else qy
-                # a cell moves unless it is (nearly) dry now or stays at rest (the static rule,
-                # decided by static_pass); written so that a NaN thickness counts as moving
-                dry = hnew <= H_DRY
-                moving = not dry and not (Pc[_ST, c] == 1.0 and wet0)
-                qx = qx if moving else 0.0
-                qy = qy if moving else 0.0
-                # status: non-finite (1) or negative beyond round-off (2) thickness, non-finite momentum
-                fin = abs(hnew) < math.inf
-                code = (1 if not fin else 2) if (dry and (hnew < -NEG_TOL or not fin)) else 0
-                code = 1 if (moving and not (abs(qx) < math.inf and abs(qy) < math.inf)) else code
-                W[_WC, q] = code
-                hnew = 0.0 if hnew < 0.0 else hnew  # round-off below 0 (h >= 0 by the CFL condition)
-                hn[j, i] = hnew
-                hun[j, i] = qx
-                hvn[j, i] = qy
-                # s_x + s_y of the new state, for the next CFL step
-                wet = hnew > H_DRY
-                r = 1.0 / (hnew if wet else 1.0)
-                un = qx * r
-                vn = qy * r
-                if a2 == 0.0:
-                    s = alpha * (abs(un) + abs(vn)) + 2.0 * math.sqrt(k * hnew)
-                else:
-                    s = (alpha * abs(un) + math.sqrt(a2 * un * un + k * hnew)) + \
-                        (alpha * abs(vn) + math.sqrt(a2 * vn * vn + k * hnew))
-                W[_WS, q] = s if wet else 0.0
+            if a2 == 0.0:
+                _cell_pass3(Pc, W, hn, hun, hvn, j, i0, m, dt, gcos, hthin, alpha, a2, k, False)
+            else:
+                _cell_pass3(Pc, W, hn, hun, hvn, j, i0, m, dt, gcos, hthin, alpha, a2, k, True)
             # row reductions (scalar, cheap): max speed, changed columns, last bad cell
             smax = 0.0
             cmin = nx
@@ -545,13 +572,16 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
             gsin, gcos, fp, px, py, active, margin, dt_min):
     """Step from t to t_stop (or rest, or failure) inside Numba, updating (h, hu, hv) in place.
 
-    Each step: ``static_pass`` + ``update`` on the active box into (hb, hub, hvb), copied back
-    into (h, hu, hv); the next box is the bounding box of the changed cells grown by
+    Each step: ``static_pass`` + ``update`` on the active box, in place in (h, hu, hv) (on a
+    failure they hold the failed step); the next box is the bounding box of the changed cells grown by
     ``margin`` cells (whole axis when periodic; the whole grid when not ``active``). dt is
     ``cfl dx / smax`` (clipped to reach t_stop exactly) or ``dt_fixed`` (> 0).
 
     Parameters
     ----------
+    hb, hub, hvb : ndarray
+        No longer used (the step is in place; a copy of the box back per step cost 10-15 %
+        of the step): kept so that callers need not change.
     box : int64 array (4,)
         (j0, j1, i0, i1), updated in place.
     smax : float
@@ -593,7 +623,8 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
         cells = (j1 - j0) * (i1 - i0)
         static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
         ri = info[: j1 - j0]
-        update(h, hu, hv, stay, hb, hub, hvb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
+        # in place (update's halo rows make that safe): no copy of the box back per step
+        update(h, hu, hv, stay, h, hu, hv, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
         n_steps += 1
         cu += cells
         smx = 0.0
@@ -615,7 +646,6 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
                     cmin = int(ri[r, 1])
                 if ri[r, 2] > cmax:
                     cmax = int(ri[r, 2])
-        copy_box(hb, hub, hvb, h, hu, hv, j0, j1, i0, i1)
         if rmax < 0:
             return t, ADV_REST, smax, n_steps, cu, -1, -1, dt
         t += dt
