@@ -504,11 +504,11 @@ def update(h, hu, hv, stay, hn, hun, hvn, j0, j1, i0, i1, px, py, dt, dx, alpha,
                 W[_WF, q] = fr
                 # mu_start (eq. 3.7) for a cell leaving rest and at Fr <= 0, eq. 3.5 for Fr >= beta
                 # (mu_dynamic_nb's expressions); Fr in (0, beta) is done in pass 2
-                x1 = hc / fL + 1.0
-                mst = ft3 + fd21 / x1
-                high = ft1 + fd21 / (hc * fbeta / (fr * fL) + 1.0)
-                rest0 = (uc == 0.0) & (vc == 0.0)
-                mu = mst if (rest0 | (fr <= 0.0)) else high
+                # both are  t + (tan d2 - tan d1) / x: the operands are chosen first so that one
+                # division serves either branch (a vectorised loop would compute both)
+                low0 = (uc == 0.0) & (vc == 0.0) | (fr <= 0.0)
+                x = (hc / fL + 1.0) if low0 else (hc * fbeta / (fr * fL) + 1.0)
+                mu = (ft3 if low0 else ft1) + fd21 / x
                 W[_WM, q] = fcoul if coulomb else mu
             if not coulomb:
                 for q in range(m):
