@@ -288,7 +288,9 @@ def _prim_one(h, hu, hv, stay, j, i, a2, k, P, q):
     P[_ST, q] = stay[j, i]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+# not inlined: it has four call sites, and inlining each copy (two vectorised loops) doubled
+# the compile time of update (26 s -> 50 s, benchmarks/sim_speed.py) for no measurable speed
+@njit(cache=True, error_model="numpy")
 def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, a2, k, P):
     """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[:, 0:m+2].
 
