@@ -25,9 +25,10 @@ import math
 import os
 import shutil
 import tempfile
+from contextlib import contextmanager
 from dataclasses import fields as dc_fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -324,15 +325,49 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
     return "\n".join(parts)
 
 
-def _prepare_target(out_dir: Path) -> None:
+@contextmanager
+def staged_folder(out_dir: str | os.PathLike, *, marker: str, what: str = "report") -> Iterator[Path]:
+    """Build a folder under a temporary name; it replaces ``out_dir`` only when complete.
+
+    Yields the temporary sibling folder. On leaving the block normally it
+    replaces ``out_dir`` (an existing one is swapped out and removed); on any
+    error it is removed and ``out_dir`` is left as it was. An existing
+    ``out_dir`` must be empty or hold ``marker`` (the sign of a previous
+    output of the same kind), so that no foreign folder is ever replaced.
+
+    Raises
+    ------
+    InputError
+        ``out_dir`` is a file or a foreign folder, or its parent is missing or
+        not writable.
+    """
+    out_dir = Path(out_dir)
     if out_dir.exists():
         if not out_dir.is_dir():
-            raise InputError(f"report folder is a file: {out_dir}")
-        if any(out_dir.iterdir()) and not (out_dir / "scores.json").is_file():
-            raise InputError(f"report folder exists and is not a previous report (no scores.json): {out_dir}")
+            raise InputError(f"{what} folder is a file: {out_dir}")
+        if any(out_dir.iterdir()) and not (out_dir / marker).is_file():
+            raise InputError(f"{what} folder exists and is not a previous {what} (no {marker}): {out_dir}")
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
     if not parent.is_dir():
-        raise InputError(f"parent folder of the report does not exist: {parent}")
+        raise InputError(f"parent folder of the {what} does not exist: {parent}")
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
+    except OSError as exc:
+        raise InputError(f"cannot write the {what} next to {out_dir}: {exc.strerror}") from exc
+    try:
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a report is meant to be shared
+        yield tmp
+        old = None
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
+            os.rmdir(old)
+            os.replace(out_dir, old)
+        os.replace(tmp, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out_dir: str | os.PathLike,
@@ -367,41 +402,24 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         Not a thickness movie, empty movie, movies that cannot be compared,
         or an unusable report folder.
     """
-    exp_path, model_path, out_dir = Path(exp_path), Path(model_path), Path(out_dir)
-    _prepare_target(out_dir)
-    exp = read_movie(exp_path)
-    model = read_movie(model_path)
-    align, score_opts = _split_options(opts)
-    pair = align_movies(exp, model, align)
-    scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
-    names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
-    scores["inputs"] = json_ready({
-        side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
-               "ny": m.shape[1], "nx": m.shape[2]}
-        for side, name, m in (("experiment", names[0], exp), ("model", names[1], model))
-    })
-    parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
-    except OSError as exc:
-        raise InputError(f"cannot write the report next to {out_dir}: {exc.strerror}") from exc
-    try:
-        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a report is meant to be shared
+    exp_path, model_path = Path(exp_path), Path(model_path)
+    with staged_folder(out_dir, marker="scores.json") as tmp:
+        exp = read_movie(exp_path)
+        model = read_movie(model_path)
+        align, score_opts = _split_options(opts)
+        pair = align_movies(exp, model, align)
+        scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align,
+                                 **score_opts)
+        names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
+        scores["inputs"] = json_ready({
+            side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
+                   "ny": m.shape[1], "nx": m.shape[2]}
+            for side, name, m in (("experiment", names[0], exp), ("model", names[1], model))
+        })
         figs = _figures(pair, scores, exp, model, tmp / "figures", score_opts["level_step_m"])
         # figure paths as they will be after the rename
         scores["figures"] = [f"figures/{q.name}" for _, _, paths in figs for q in paths]
         with open(tmp / "scores.json", "w") as f:
             json.dump(scores, f, indent=1, allow_nan=False)
         (tmp / "index.html").write_text(_html(scores, figs, names[0], names[1], exp, model, tmp))
-        old = None
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
-            os.rmdir(old)
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return scores

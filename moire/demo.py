@@ -24,9 +24,7 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Sequence
@@ -73,18 +71,6 @@ def find_sample(sample_dir: str | os.PathLike | None = None) -> Path:
             return p
     raise InputError("sample frames not found: run from the source tree, or set "
                      f"{SAMPLE_ENV} to a folder made by sample_frames/make_sample.py")
-
-
-def _prepare(out_dir: Path) -> Path:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(f"demo output is a file: {out_dir}")
-        if any(out_dir.iterdir()) and not (out_dir / "demo.json").is_file():
-            raise InputError(f"demo folder exists and is not a previous demo (no demo.json): {out_dir}")
-    parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"parent folder of the demo output does not exist: {parent}")
-    return parent
 
 
 def _measure(sample: Path, meta: dict, out: Path, progress: bool) -> dict:
@@ -153,20 +139,14 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", *, sample_dir: str | os.Pa
         stage timings ``wall_s`` and the measurement-versus-truth check.
     """
     from compare.metrics import relative_errors
-    from compare.report import json_ready, summary, write_report
+    from compare.report import json_ready, staged_folder, summary, write_report
     from moire.movie import deposit_figures, read_movie
 
     out_dir = Path(out_dir)
-    parent = _prepare(out_dir)
     sample = find_sample(sample_dir)
     meta = json.loads((sample / "sample.json").read_text())
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=parent))
-    except OSError as exc:
-        raise InputError(f"cannot write the demo next to {out_dir}: {exc.strerror}") from exc
-    os.chmod(tmp, 0o755)
     wall: dict[str, float] = {}
-    try:
+    with staged_folder(out_dir, marker="demo.json", what="demo") as tmp:
         t0 = time.perf_counter()
         if progress:
             print(f"moire demo: measuring {sample / 'frames'}", file=sys.stderr)
@@ -205,15 +185,4 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", *, sample_dir: str | os.Pa
             "summary": summary(scores),
         }
         (tmp / "demo.json").write_text(json.dumps(json_ready(info), indent=1, allow_nan=False) + "\n")
-        old = None
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
-            os.rmdir(old)
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return {"report": str(out_dir / "index.html"), "scores": scores, **json_ready(info)}
