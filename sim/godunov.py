@@ -289,7 +289,7 @@ def _prim_one(h, hu, hv, stay, j, i, a2, k, P, q):
 
 
 # not inlined: it has four call sites, and inlining each copy (two vectorised loops) doubled
-# the compile time of update (26 s -> 50 s, benchmarks/sim_speed.py) for no measurable speed
+# the compile time of the kernels (26 s -> 50 s, benchmarks/sim_speed.py); a call per row costs nothing measurable
 @njit(cache=True, error_model="numpy")
 def _prim_row(h, hu, hv, stay, j, i0, m, nx, px, a2, k, P):
     """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[:, 0:m+2].
