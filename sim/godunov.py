@@ -350,7 +350,7 @@ def _xfluxes(P, m, alpha, k, F):
         F[2, f] = f2
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _yfluxes(PL, PR, m, alpha, k, F):
     """Fluxes through the y-faces between row PL (north, smaller j) and row PR: F[:, q], cell q.
 
