@@ -78,7 +78,8 @@ __all__ = [
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENES = ROOT / "scenes"
+# the paper's scenes: scenes/ in a source tree, moire/scenes/ once installed (package data)
+SCENES = ROOT / "scenes" if (ROOT / "scenes").is_dir() else Path(__file__).resolve().parent / "scenes"
 
 #: What ``moire process`` does without options (ProcessOptions defaults) on the
 #: renderer's default set-up (10 px fringes, 8-bit camera with its default noise).
