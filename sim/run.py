@@ -33,7 +33,7 @@ from sim import godunov as gd
 from sim.friction import G, friction_params
 from sim.scene import Scene, grid, initial_thickness, layer_thickness, release_bbox
 
-__all__ = ["SimulationResult", "SimulationBlowUp", "choose_scheme", "simulate", "run_to_file",
+__all__ = ["FrameList", "SimulationResult", "SimulationBlowUp", "choose_scheme", "simulate", "run_to_file",
            "ACTIVE_MARGIN", "DT_MIN_S"]
 
 #: Cells added around the changed cells to form the next active box (3 suffices: see module doc).
@@ -159,17 +159,26 @@ def _velocities(h, hu, hv):
     return np.where(wet, hu / safe, 0.0), np.where(wet, hv / safe, 0.0)
 
 
-class _Frames:
-    """Collects frames in memory when no writer is given."""
+class FrameList:
+    """A writer that keeps every frame in memory (copies: the schemes reuse their buffers).
 
-    def __init__(self):
+    Parameters
+    ----------
+    dtype : numpy dtype
+        Storage of the fields: float32 as in a thickness movie (the default,
+        used when ``simulate`` gets no writer), float64 to keep the schemes'
+        numbers bit for bit (tests of exact rest and conservation).
+    """
+
+    def __init__(self, dtype=np.float32):
+        self.dtype = dtype
         self.t, self.h, self.u, self.v = [], [], [], []
 
     def append(self, t, h, velocity_x, velocity_y):
         self.t.append(float(t))
-        self.h.append(np.asarray(h, dtype=np.float32))
-        self.u.append(np.asarray(velocity_x, dtype=np.float32))
-        self.v.append(np.asarray(velocity_y, dtype=np.float32))
+        self.h.append(np.array(h, dtype=self.dtype))
+        self.u.append(np.array(velocity_x, dtype=self.dtype))
+        self.v.append(np.array(velocity_y, dtype=self.dtype))
 
 
 def _grow(lo, hi, n, margin, periodic):
@@ -351,7 +360,7 @@ def _run_scheme(scene: Scene, scheme: str, reason: str, writer, progress) -> Sim
         import sim.lagrange as lg
 
         return lg.simulate_lagrange(scene, writer=writer, progress=progress)
-    sink = writer if writer is not None else _Frames()
+    sink = writer if writer is not None else FrameList()
     out = simulate_godunov(scene, writer=sink, progress=progress)
     extra = {"t_end_s": out["t_s"], "n_steps": out["n_steps"]}
     figures = _figures(out["h"], out["x"], out["y"], out["time_to_rest_s"], extra)

@@ -8,25 +8,12 @@ import pytest
 from sim import godunov as gd
 from sim.analytic import mangeney_dam_break
 from sim.friction import G, Material, friction_params, h_start, h_stop, steady_velocity
-from sim.run import SimulationBlowUp, simulate_godunov
+from sim.run import FrameList, SimulationBlowUp, simulate_godunov
 from sim.scene import initial_thickness, scene_from_dict
 
 
-class Keep:
-    """A writer that keeps every frame."""
-
-    def __init__(self):
-        self.t, self.h, self.u, self.v = [], [], [], []
-
-    def append(self, t, h, velocity_x, velocity_y):
-        self.t.append(t)
-        self.h.append(np.array(h))
-        self.u.append(np.array(velocity_x))
-        self.v.append(np.array(velocity_y))
-
-
 def run(d, **kw):
-    w = Keep()
+    w = FrameList(np.float64)
     out = simulate_godunov(scene_from_dict(d), writer=w, **kw)
     return out, w
 
@@ -214,7 +201,7 @@ def test_blow_up_is_reported_with_time_and_place():
     h0 = initial_thickness(s)
     h0[0, 100] = np.nan
     with pytest.raises(SimulationBlowUp) as e:
-        simulate_godunov(s, writer=Keep(), h0=h0)
+        simulate_godunov(s, writer=FrameList(np.float64), h0=h0)
     msg = str(e.value)
     assert e.value.one_line and "t = " in msg and "x = " in msg and "\n" not in msg
 

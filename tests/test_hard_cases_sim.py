@@ -16,7 +16,7 @@ import pytest
 from moire.bench import mangeney_dam_break
 from sim import godunov as gd
 from sim.friction import G, Material, friction_params, mu_start, mu_stop, steady_velocity
-from sim.run import simulate, simulate_godunov
+from sim.run import FrameList, simulate, simulate_godunov
 from sim.scene import initial_thickness, scene_from_dict
 
 
@@ -30,20 +30,7 @@ def one_thread():
     numba.set_num_threads(before)
 
 
-class Keep:
-    """Writer that keeps every frame."""
-
-    def __init__(self):
-        self.t, self.h, self.u, self.v = [], [], [], []
-
-    def append(self, t, h, velocity_x, velocity_y):
-        self.t.append(t)
-        self.h.append(np.array(h))
-        self.u.append(np.array(velocity_x))
-        self.v.append(np.array(velocity_y))
-
-
-def sound(w: Keep, v0: float, dx: float, rel: float = 1e-10):
+def sound(w: FrameList, v0: float, dx: float, rel: float = 1e-10):
     """No NaN, h >= 0, volume conserved in every frame (to the round-off of summing ~1e5 cells)."""
     for h, u, v in zip(w.h, w.u, w.v):
         assert np.all(np.isfinite(h)) and np.all(np.isfinite(u)) and np.all(np.isfinite(v))
@@ -53,7 +40,7 @@ def sound(w: Keep, v0: float, dx: float, rel: float = 1e-10):
 
 def run(d, h0=None, **kw):
     scene = scene_from_dict(d)
-    w = Keep()
+    w = FrameList(np.float64)
     out = simulate_godunov(scene, writer=w, h0=h0, **kw)
     v0 = float((initial_thickness(scene) if h0 is None else h0).sum()) * scene.numerics.dx_m ** 2
     return out, w, v0
@@ -304,7 +291,7 @@ def test_lagrangian_scheme_on_the_thick_steep_cap_and_the_gamma_range():
              "numerics": {"scheme": "lagrange", "dx_m": 6e-3, "n_elements": 16, "t_end_s": t_end,
                           "output_every_s": 0.2}}
         scene = scene_from_dict(d)
-        w = Keep()
+        w = FrameList(np.float64)
         res = simulate(scene, writer=w)
         # the frames hold the mesh's volume (the cap integrated over each element); the elements
         # keep it exactly and the rasteriser to round-off, re-entrant ("dart") elements included
