@@ -53,16 +53,6 @@ def lab(tmp_path_factory):
     return root, truth
 
 
-@pytest.fixture(scope="module")
-def scheduler():
-    from distributed import LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=":0", env={"NUMBA_NUM_THREADS": "1"}, silence_logs=40)
-    yield cluster.scheduler_address
-    cluster.close()
-
-
 def _batch(args, capsys):
     rc = main(["batch", *[str(a) for a in args], "--no-progress"])
     out, err = capsys.readouterr()

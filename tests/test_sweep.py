@@ -197,17 +197,6 @@ def test_bad_engine_exits_2_before_any_case_runs(flags, reason, tmp_path, capsys
 
 
 # --------------------------------------------------------------------------- running sweeps
-@pytest.fixture(scope="module")
-def scheduler():
-    """A 2-worker LocalCluster on loopback (processes, one thread each), shared by the tests."""
-    from distributed import LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=":0", env={"NUMBA_NUM_THREADS": "1"}, silence_logs=40)
-    yield cluster.scheduler_address
-    cluster.close()
-
-
 def run_cli(args, capsys):
     rc = main(["sweep", *[str(a) for a in args], "--no-progress"])
     out, err = capsys.readouterr()
