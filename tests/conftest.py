@@ -12,3 +12,20 @@ def scheduler():
                            dashboard_address=":0", env={"NUMBA_NUM_THREADS": "1"}, silence_logs=40)
     yield cluster.scheduler_address
     cluster.close()
+
+
+@pytest.fixture
+def bad_input(capsys):
+    """``bad_input(argv, out)``: ``moire argv`` exits 2 with one line on stderr, no traceback,
+    and leaves neither ``out`` nor its partial file; returns the message."""
+    from moire.cli import main
+
+    def check(argv, out):
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert err.count("\n") == 1 and "Traceback" not in err
+        assert not out.exists() and not out.with_name(out.name + ".partial").exists()
+        return err
+
+    return check

@@ -80,33 +80,24 @@ def test_plate_roi_and_overrides(scene, tmp_path):
     assert m.x.min() < 0 < m.x.max()
 
 
-def _bad(argv, capsys, out):
-    code = main(argv)
-    err = capsys.readouterr().err
-    assert code == 2, err
-    assert err.count("\n") == 1 and "Traceback" not in err
-    assert not out.exists() and not out.with_name(out.name + ".partial").exists()
-    return err
-
-
-def test_bad_inputs_exit_2_without_output(scene, tmp_path, capsys):
+def test_bad_inputs_exit_2_without_output(scene, tmp_path, bad_input):
     d, g, _ = scene
     out = tmp_path / "bad.h5"
-    _bad(_args(d, out, frames=[str(d / "nope")]), capsys, out)
-    _bad(_args(d, out, **{"--reference": str(d / "missing.png")}), capsys, out)
-    _bad(_args(d, out, **{"--reference": str(d / "small.png")}), capsys, out)  # size mismatch
-    e = _bad(_args(d, out, **{"--reference": str(d / "flat.png"), "--plate": str(d / "flat.png")}), capsys, out)
+    bad_input(_args(d, out, frames=[str(d / "nope")]), out)
+    bad_input(_args(d, out, **{"--reference": str(d / "missing.png")}), out)
+    bad_input(_args(d, out, **{"--reference": str(d / "small.png")}), out)  # size mismatch
+    e = bad_input(_args(d, out, **{"--reference": str(d / "flat.png"), "--plate": str(d / "flat.png")}), out)
     assert "fringes" in e
-    e = _bad(_args(d, out, **{"--plate": str(d / "ref.png")}), capsys, out)  # no plate in the image
+    e = bad_input(_args(d, out, **{"--plate": str(d / "ref.png")}), out)  # no plate in the image
     assert "plate" in e
-    _bad(_args(d, out, **{"--pixel-size-mm": None}), capsys, out)
-    _bad(_args(d, out, **{"--pixel-size-mm": "0"}), capsys, out)
-    _bad(_args(d, out, frames=[str(d / "empty")]), capsys, out)
-    _bad(_args(d, out, frames=[str(d / "small.png")], **{"--reference": str(d / "ref.png")}), capsys, out)
-    _bad(_args(d, out, **{"--plate": None, "--geometry-mm": "800,120", "--plate-roi": "1,1,50,50"}), capsys, out)
+    bad_input(_args(d, out, **{"--pixel-size-mm": None}), out)
+    bad_input(_args(d, out, **{"--pixel-size-mm": "0"}), out)
+    bad_input(_args(d, out, frames=[str(d / "empty")]), out)
+    bad_input(_args(d, out, frames=[str(d / "small.png")], **{"--reference": str(d / "ref.png")}), out)
+    bad_input(_args(d, out, **{"--plate": None, "--geometry-mm": "800,120", "--plate-roi": "1,1,50,50"}), out)
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"this is not a video" * 100)
-    _bad(_args(d, out, frames=[str(junk)]), capsys, out)
+    bad_input(_args(d, out, frames=[str(junk)]), out)
 
 
 def test_process_reads_an_encoded_video(scene, tmp_path):

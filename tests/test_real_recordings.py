@@ -248,27 +248,18 @@ def test_noise_floor_falls_with_more_reference_frames(tmp_path):
     assert floors[1] < 0.03e-3
 
 
-def _bad(argv, capsys, out):
-    code = main(argv)
-    err = capsys.readouterr().err
-    assert code == 2, err
-    assert err.count("\n") == 1 and "Traceback" not in err
-    assert not out.exists() and not out.with_name(out.name + ".partial").exists()
-    return err
-
-
-def test_bad_input_exits_2(recording, tmp_path, capsys):
+def test_bad_input_exits_2(recording, tmp_path, bad_input):
     d, _, _, _ = recording
     out = tmp_path / "bad.h5"
     base = ["process", "--quiet", str(d / "clean"), "--pixel-size-mm", "0.4", "--fps", "50", "-o", str(out)]
     ref = ["--reference", str(d / "ref.tif")]
-    assert "D" in _bad(base + ref + ["--geometry-mm", "800,0"], capsys, out)
-    _bad(base + ref + ["--geometry-mm", "800,-120"], capsys, out)
-    _bad(base + ref + ["--geometry-mm", "800"], capsys, out)
-    _bad(base + ref + ["--geometry-mm", "eight,120"], capsys, out)
+    assert "D" in bad_input(base + ref + ["--geometry-mm", "800,0"], out)
+    bad_input(base + ref + ["--geometry-mm", "800,-120"], out)
+    bad_input(base + ref + ["--geometry-mm", "800"], out)
+    bad_input(base + ref + ["--geometry-mm", "eight,120"], out)
     # L and D given in metres instead of mm: L is below the measured heights
-    assert "below" in _bad(base + ref + ["--geometry-mm", "0.8,0.12"], capsys, out)
-    assert "outside" in _bad(base + ref + ["--geometry-mm", "800,120", "--roi", "0,0,161,100"], capsys, out)
-    _bad(base + ref + ["--geometry-mm", "800,120", "--roi", "50,50,40,60"], capsys, out)
-    assert "beyond" in _bad(base + ["--reference-frame", "5", "--geometry-mm", "800,120"], capsys, out)
-    assert "beyond" in _bad(base + ["--reference-frames", "2:9", "--geometry-mm", "800,120"], capsys, out)
+    assert "below" in bad_input(base + ref + ["--geometry-mm", "0.8,0.12"], out)
+    assert "outside" in bad_input(base + ref + ["--geometry-mm", "800,120", "--roi", "0,0,161,100"], out)
+    bad_input(base + ref + ["--geometry-mm", "800,120", "--roi", "50,50,40,60"], out)
+    assert "beyond" in bad_input(base + ["--reference-frame", "5", "--geometry-mm", "800,120"], out)
+    assert "beyond" in bad_input(base + ["--reference-frames", "2:9", "--geometry-mm", "800,120"], out)
