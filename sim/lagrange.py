@@ -48,7 +48,8 @@ Discretisation
   here velocity-first: all forces and the friction regime come from the state at the start
   of the step (``x^n, u^n``), then ``u^{n+1} = u^n + dt F^n`` and
   ``x^{n+1} = x^n + dt u^{n+1}``. ``alpha = 1`` (the material derivative has no
-  profile coefficient). Fixed step, 5e-4 s by default, checked against the stability bound
+  profile coefficient). Fixed step, by default 0.9 of the initial mesh's stability bound
+  (:func:`default_dt`; appendix A's 5e-4 s is ``numerics.lagrange_dt_s = 5e-4``), checked against the bound
   ``dt <= min_e A_e / (d_e sqrt(K g cos(theta) h_e))`` (``d_e`` the longer diagonal), the
   limit of the symplectic scheme for the element's gravity waves, tightened where the
   viscosity acts to ``4 (w_e dt)^2 + 2 gam dt <= 4`` (``w_e`` the inverse of the bound above,
@@ -132,6 +133,7 @@ __all__ = [
     "element_areas",
     "element_volumes",
     "stability_dt",
+    "default_dt",
     "advance",
     "nodal_mass",
     "reconstruction_thickness",
@@ -1340,6 +1342,32 @@ def build_mesh(scene) -> LagrangeMesh:
     return LagrangeMesh(x=xn, y=yn, volume=vol, symmetric=tuple(bool(s) for s in sym))
 
 
+def default_dt(bound: float, fraction: float, interval: float) -> float:
+    """The default time step: ``fraction`` of the stability bound, dividing ``interval``.
+
+    The element scheme's error does not fall with the step below the bound (``moire bench``:
+    the medium cap's deposit is the same from 5e-4 s to 2e-3 s), so the default runs close to
+    it. The bound is that of the initial mesh, at rest with the numerical viscosity on every node
+    (its largest damping); on the paper's caps, 22-30 deg, it only grows as the mass thins, and
+    every step checks it again (a broken bound stops the run with the element named).
+
+    Parameters
+    ----------
+    bound : float
+        Stability bound of the initial mesh, s (:func:`stability_dt`).
+    fraction : float
+        Fraction of the bound, in (0, 1] (``numerics.lagrange_cfl``).
+    interval : float
+        Output interval, s: the step divides it, so frames fall on whole steps.
+
+    Returns
+    -------
+    float
+        Time step, s.
+    """
+    return interval / math.ceil(interval / (fraction * bound) - 1e-9)
+
+
 def simulate_lagrange(scene, writer=None, progress=None):
     """Run a scene with the Lagrangian element scheme.
 
@@ -1374,10 +1402,12 @@ def simulate_lagrange(scene, writer=None, progress=None):
     num = scene.numerics
     angle = scene.plane.angle_rad
     K = scene.model.K
-    dt = num.lagrange_dt_s
     fric = friction_params(scene.material)
     bound, (bj, bi) = stability_dt(mesh.x, mesh.y, mesh.volume, angle, K, symmetric=mesh.symmetric, fric=fric)
-    if dt > bound:
+    dt = num.lagrange_dt_s
+    if dt is None:
+        dt = default_dt(bound, num.lagrange_cfl, num.output_every_s)
+    elif dt > bound:
         raise InputError(f"numerics.lagrange_dt_s = {dt:g} breaks the stability bound of the initial mesh: at most "
                          f"{bound:.3g} s (element row {bj}, column {bi}; {num.n_elements} elements per side)")
     x, y = grid(scene)

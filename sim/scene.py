@@ -126,8 +126,13 @@ class Numerics:
     ``dt_s = None`` selects the adaptive step ``dt = cfl dx / max(s_x + s_y)``
     (s the largest HLL wave speed of a cell in each direction); a fixed
     ``dt_s`` is refused when it breaks that condition. ``n_elements`` and
-    ``lagrange_dt_s`` are the Lagrangian scheme's (35 x 35 elements and
-    5e-4 s in appendix A). ``order`` is 1 (first-order Godunov, the paper's).
+    ``lagrange_dt_s`` are the Lagrangian scheme's (35 x 35 elements as in
+    appendix A). ``lagrange_dt_s = None`` takes ``lagrange_cfl`` (0.9) of the
+    initial mesh's stability bound, rounded down to divide the output interval;
+    a fixed ``lagrange_dt_s`` (the paper's 5e-4 s) is refused above that bound.
+    The error of the element scheme does not fall with the step below its bound
+    (measured in ``moire bench``), so a smaller fixed step only costs time.
+    ``order`` is 1 (first-order Godunov, the paper's) or 2 (MUSCL-Hancock, :mod:`sim.muscl`).
     """
 
     scheme: str = "auto"
@@ -140,7 +145,8 @@ class Numerics:
     boundary_x: str = "open"
     boundary_y: str = "open"
     n_elements: int = 35
-    lagrange_dt_s: float = 5e-4
+    lagrange_dt_s: float | None = None
+    lagrange_cfl: float = 0.9
     order: int = 1
 
 
@@ -342,17 +348,20 @@ def _validate(scene: Scene) -> Scene:
     for key in ("boundary_x", "boundary_y"):
         if getattr(num, key) not in BOUNDARIES:
             raise InputError(f"numerics.{key} must be one of {BOUNDARIES}, got {getattr(num, key)!r}")
-    for key in ("dx_m", "t_end_s", "output_every_s", "lagrange_dt_s"):
+    for key in ("dx_m", "t_end_s", "output_every_s"):
         if getattr(num, key) <= 0:
             raise InputError(f"numerics.{key} must be > 0, got {getattr(num, key):g}")
     if not (0.0 < num.cfl <= 1.0):
         raise InputError(f"numerics.cfl must be in (0, 1], got {num.cfl:g}")
-    if num.dt_s is not None and num.dt_s <= 0:
-        raise InputError(f"numerics.dt_s must be > 0, got {num.dt_s:g}")
+    for key in ("dt_s", "lagrange_dt_s"):
+        if getattr(num, key) is not None and getattr(num, key) <= 0:
+            raise InputError(f"numerics.{key} must be > 0, got {getattr(num, key):g}")
+    if not (0.0 < num.lagrange_cfl <= 1.0):
+        raise InputError(f"numerics.lagrange_cfl must be in (0, 1], got {num.lagrange_cfl:g}")
     if num.n_elements < 2:
         raise InputError(f"numerics.n_elements must be >= 2, got {num.n_elements}")
-    if num.order not in (1,):
-        raise InputError(f"numerics.order must be 1 (first-order Godunov), got {num.order}")
+    if num.order not in (1, 2) or isinstance(num.order, bool):
+        raise InputError(f"numerics.order must be 1 (first-order Godunov) or 2 (MUSCL-Hancock), got {num.order!r}")
     nx = _cells(p.x_min_m, p.x_max_m, num.dx_m, "x")
     ny = _cells(p.y_min_m, p.y_max_m, num.dx_m, "y")
     if nx * ny > 50_000_000:

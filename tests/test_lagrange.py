@@ -252,6 +252,25 @@ def test_time_step_above_the_stability_bound_is_bad_input():
     assert "\n" not in str(exc.value)
 
 
+def test_default_step_runs_near_the_bound_and_gives_the_papers_fixed_step_deposit():
+    # lagrange_dt_s = None: 0.9 of the initial bound, a whole number of steps per frame; the
+    # deposit is that of appendix A's fixed 5e-4 s (the scheme's error is spatial)
+    scene = _coarse_cap(t_end_s=8.0, output_every_s=0.25)
+    mesh = lg.build_mesh(scene)
+    bound, _ = lg.stability_dt(mesh.x, mesh.y, mesh.volume, scene.plane.angle_rad, 1.0, symmetric=mesh.symmetric,
+                               fric=friction_params(scene.material))
+    auto = lg.simulate_lagrange(scene)
+    dt = auto.stats["dt_s"]
+    assert 0.85 * bound < dt <= 0.9 * bound and abs(0.25 / dt - round(0.25 / dt)) < 1e-9
+    fixed = lg.simulate_lagrange(_coarse_cap(t_end_s=8.0, output_every_s=0.25, lagrange_dt_s=5e-4))
+    assert auto.figures["time_to_rest_s"] is not None and fixed.figures["time_to_rest_s"] is not None
+    for key in ("deposit_length_m", "deposit_width_m", "runout_m"):
+        assert abs(auto.figures[key] - fixed.figures[key]) <= 3e-3, key  # one output cell
+    assert abs(auto.figures["max_thickness_m"] / fixed.figures["max_thickness_m"] - 1) < 0.005
+    assert abs(auto.figures["time_to_rest_s"] - fixed.figures["time_to_rest_s"]) < 0.05
+    assert abs(auto.figures["volume_m3"] / fixed.figures["volume_m3"] - 1) < 1e-9
+
+
 def test_scheme_is_stable_just_below_its_stability_bound():
     # a laterally uniform column of gravity waves (level, frictionless; every mode excited):
     # at 0.97 of the bound the oscillation stays bounded over thousands of steps, and the
