@@ -15,10 +15,12 @@ Suites
   renderer's exact phase factor, so only the fringe analysis is measured.
 * :func:`simulation_suite` - the simulator against the analytic dam break of
   Mangeney, Heinrich & Roche (2000) (Coulomb friction, 30 deg) and against a
-  fine-grid Godunov reference of the paper's medium cap: relative L1 error of
-  the thickness and the deposit figures (L, W, maximum thickness) against
-  wall time, over dx (elements for the Lagrangian scheme) and the CFL number
-  (the time step for the Lagrangian scheme).
+  fine-grid Godunov reference of the paper's medium cap (0.5 mm, finer than
+  every setting measured): relative L1 error of the thickness and the deposit
+  figures (L, W, maximum thickness) against wall time, over dx (elements for
+  the Lagrangian scheme), the order of the finite-volume scheme and the CFL
+  number (for the Lagrangian scheme the step as a fraction of its stability
+  bound, and the paper's fixed 5e-4 s).
 * :func:`cost_suite` - the paper's scenes run with the active region on and
   off, with each scheme, and with and without ``stop_at_rest``.
 
@@ -462,7 +464,7 @@ class _Null:
         self.frames += 1
 
 
-def _strip_scene(dx: float, cfl: float, h0: float = 0.02, length: float = 0.5, t_end: float = 0.3):
+def _strip_scene(dx: float, cfl: float, h0: float = 0.02, length: float = 0.5, t_end: float = 0.3, order: int = 1):
     from sim.scene import scene_from_dict
 
     # one row across: the open (zero-gradient) side boundaries make it exactly 1-D
@@ -471,7 +473,7 @@ def _strip_scene(dx: float, cfl: float, h0: float = 0.02, length: float = 0.5, t
         "material": {"friction": "coulomb", "coulomb_deg": 21.0},
         "release": {"shape": "box", "length_m": length, "thickness_m": h0},
         "numerics": {"scheme": "godunov", "dx_m": dx, "cfl": cfl, "t_end_s": t_end, "output_every_s": t_end,
-                     "stop_at_rest": False}})
+                     "stop_at_rest": False, "order": order}})
 
 
 _DAM = {"h0": 0.02, "theta": math.radians(30.0), "delta": math.radians(21.0), "t": 0.3, "window_m": -0.25}
@@ -484,20 +486,23 @@ def _dam_error(x: np.ndarray, h: np.ndarray) -> float:
     return float(np.abs(h - ha)[w].sum() / ha[w].sum())
 
 
-def dam_break_godunov(dx: float, cfl: float, repeats: int = 3) -> dict:
+def dam_break_godunov(dx: float, cfl: float, repeats: int = 3, order: int = 1) -> dict:
     """Godunov on the 1-D Mangeney dam break: relative L1 error at t = 0.3 s and wall time."""
     from sim.run import simulate_godunov
 
-    scene = _strip_scene(dx, cfl)
+    scene = _strip_scene(dx, cfl, order=order)
     wall, out = _median_run(lambda: simulate_godunov(scene, writer=_Null()), repeats)
     return {"wall_s": wall, "repeats": repeats, "n_steps": out["n_steps"], "cell_updates": out["cell_updates"],
             "l1_rel": _dam_error(out["x"], out["h"][0])}
 
 
-def dam_break_lagrange(n_elements: int, dt: float, repeats: int = 3, out_dx: float = 1e-3) -> dict:
+def dam_break_lagrange(n_elements: int, dt: float | None = None, repeats: int = 3, out_dx: float = 1e-3,
+                       fraction: float = 0.9) -> dict:
     """The Lagrangian scheme on the same dam break (n elements along x, 2 across, sides symmetric).
 
-    The error is measured on the thickness rasterised onto a ``out_dx`` grid (what a run writes).
+    ``dt = None``: ``fraction`` of the initial mesh's stability bound (the scene default's rule,
+    :func:`sim.lagrange.default_dt`). The error is measured on the thickness rasterised onto a
+    ``out_dx`` grid (what a run writes).
     """
     from sim import lagrange as lg
     from sim.friction import Material, friction_params
@@ -507,6 +512,9 @@ def dam_break_lagrange(n_elements: int, dt: float, repeats: int = 3, out_dx: flo
     y = np.array([-out_dx / 2, out_dx / 2])  # two square cells across a 2 mm wide strip
     xn0, yn0 = lg.mesh_rectangle(-0.5, 0.0, -out_dx, out_dx, n_elements, 2)
     mesh = lg.LagrangeMesh(xn0, yn0, _DAM["h0"] * lg.element_areas(xn0, yn0), (False, False, True, True))
+    if dt is None:
+        bound, _ = lg.stability_dt(xn0, yn0, mesh.volume, _DAM["theta"], 1.0, symmetric=mesh.symmetric, fric=fric)
+        dt = lg.default_dt(bound, fraction, _DAM["t"])
 
     def run():
         r = lg.run_mesh(mesh, angle_rad=_DAM["theta"], K=1.0, fric=fric, dt=dt, t_end=_DAM["t"],
@@ -515,7 +523,7 @@ def dam_break_lagrange(n_elements: int, dt: float, repeats: int = 3, out_dx: flo
         return {"h": h, "steps": r["steps"]}
 
     wall, out = _median_run(run, repeats)
-    return {"wall_s": wall, "repeats": repeats, "n_steps": out["steps"], "cell_updates": None,
+    return {"wall_s": wall, "repeats": repeats, "n_steps": out["steps"], "cell_updates": None, "dt_s": dt,
             "l1_rel": _dam_error(x, out["h"].mean(axis=0))}
 
 
@@ -545,14 +553,20 @@ def _run_scene(scene, active: bool = True) -> dict:
     res = simulate(scene, writer=w)
     return {"h": res.final_h, "x": res.x, "y": res.y, "n_steps": res.figures.get("n_steps"), "cell_updates": None,
             "time_to_rest_s": res.figures.get("time_to_rest_s"), "t_s": res.figures.get("t_end_s"),
-            "frames": w.frames}
+            "frames": w.frames, "dt_s": (res.stats or {}).get("dt_s")}
 
 
 def cap_reference(quick: bool = False, cache_dir: str | os.PathLike | None = None,
                   log: Callable[[str], None] | None = None) -> dict:
-    """Fine-grid Godunov reference of the medium cap (1 mm, CFL 0.45; quick: the small cap at 3 mm, 0.5 s).
+    """Fine-grid Godunov reference of the medium cap (0.5 mm, CFL 0.45; quick: the small cap at 3 mm, 0.5 s).
 
-    Cached as ``cache_dir/cap_reference_*.npz`` (keyed by the settings) since it is the dearest run.
+    Finer than every setting the suite measures: against a 1 mm reference the 1.5 and 2 mm
+    finite-volume runs, which share its numerical diffusion, came out closer than the element
+    scheme, whose deposit length the finer grids move towards (L = 44.1, 44.4, 44.65 cm at 1,
+    0.75, 0.5 mm; 35 x 35 elements: 45.0 cm). The suite's 0.75 mm row tells how far the
+    reference itself is from converged (first order: its error is about twice that row's).
+    Cached as ``cache_dir/cap_reference_*.npz`` (keyed by the settings) since it is the dearest run
+    (about 90 s on one thread).
 
     Returns
     -------
@@ -563,7 +577,7 @@ def cap_reference(quick: bool = False, cache_dir: str | os.PathLike | None = Non
 
     from moire.movie import deposit_figures
 
-    dx = 3e-3 if quick else 1e-3
+    dx = 3e-3 if quick else REFERENCE_DX_M
     key = f"cap_reference_{'quick' if quick else 'medium'}_godunov_dx{dx * 1e3:g}mm_cfl0.45.npz"
     path = Path(cache_dir) / key if cache_dir is not None else None
     if path is not None and path.exists():
@@ -609,18 +623,41 @@ def _cap_errors(out: dict, ref: dict) -> dict:
             "hmax_rel_err": rel("max_thickness_m")}
 
 
+REFERENCE_DX_M = 0.5e-3  # the medium cap's reference grid (see cap_reference)
+
+
+def _order2_available() -> bool:
+    """Whether the second-order finite-volume scheme (``numerics.order = 2``) is in this tree."""
+    try:
+        import sim.muscl  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def _simulation_grid(quick: bool):
+    """Settings of the simulation suite.
+
+    Godunov rows are ``(dx, cfl, order)``; Lagrangian rows ``(n_elements, dt, fraction)`` with
+    ``dt = None`` for the default rule (``fraction`` of the stability bound) or the paper's fixed
+    5e-4 s (``fraction`` None).
+    """
+    o2 = _order2_available()
     if quick:
-        dam_g = [(dx, c) for dx in (6e-3, 3e-3) for c in (0.45, 0.9)]
-        dam_l = [(n, 5e-4) for n in (25, 50)]
-        cap_g = [(6e-3, c) for c in (0.45, 0.9)]
-        cap_l = [(n, 5e-4) for n in (10, 16)]
+        dam_g = [(dx, c, 1) for dx in (6e-3, 3e-3) for c in (0.45, 0.9)] + ([(6e-3, 0.45, 2)] if o2 else [])
+        dam_l = [(n, None, 0.9) for n in (25, 50)]
+        cap_g = [(6e-3, c, 1) for c in (0.45, 0.9)] + ([(6e-3, 0.45, 2)] if o2 else [])
+        cap_l = [(n, None, 0.9) for n in (10, 16)]
     else:
-        dam_g = [(dx, c) for dx in (6e-3, 3e-3, 1.5e-3, 0.75e-3) for c in (0.2, 0.45, 0.9)]
-        dam_l = [(n, dt) for n in (25, 50, 100, 200) for dt in (1e-3, 5e-4, 2.5e-4)]
-        cap_g = [(3e-3, c) for c in (0.2, 0.45, 0.9)] + [(2e-3, c) for c in (0.45, 0.9)] + \
-                [(1.5e-3, c) for c in (0.45, 0.9)]
-        cap_l = [(n, dt) for n in (15, 25, 35, 50) for dt in (1e-3, 5e-4)]
+        dam_g = [(dx, c, 1) for dx in (6e-3, 3e-3, 1.5e-3, 0.75e-3) for c in (0.2, 0.45, 0.9)]
+        if o2:
+            dam_g += [(dx, c, 2) for dx in (6e-3, 3e-3, 1.5e-3, 0.75e-3) for c in (0.45, 0.9)]
+        dam_l = [(n, dt, f) for n in (25, 50, 100, 200) for dt, f in ((None, 0.9), (None, 0.5), (5e-4, None))]
+        cap_g = [(3e-3, c, 1) for c in (0.2, 0.45, 0.9)] + [(2e-3, c, 1) for c in (0.45, 0.9)] + \
+                [(1.5e-3, c, 1) for c in (0.45, 0.9)] + [(1e-3, 0.9, 1), (0.75e-3, 0.45, 1)]
+        if o2:
+            cap_g += [(dx, c, 2) for dx in (3e-3, 2e-3, 1.5e-3) for c in (0.45, 0.9)]
+        cap_l = [(n, None, f) for n in (15, 25, 35, 50) for f in (0.9, 0.5)] + [(35, 5e-4, None)]
     return dam_g, dam_l, cap_g, cap_l
 
 
@@ -629,9 +666,9 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
     """Error against wall time of both schemes: the analytic dam break and the medium cap.
 
     The Pareto front (wall time, ``l1_rel``) is marked per case. Defaults
-    (``sim.scene.Numerics``): Godunov dx = 1.5 mm with CFL 0.45, and the
-    Lagrangian scheme with 35 elements per side and dt = 5e-4 s (what
-    ``scheme = "auto"`` runs for a release on an empty plane).
+    (``sim.scene.Numerics``): Godunov dx = 1.5 mm with CFL 0.45, first order, and the
+    Lagrangian scheme with 35 elements per side and its step at 0.9 of the stability bound
+    (what ``scheme = "auto"`` runs for a release on an empty plane).
 
     Parameters
     ----------
@@ -657,47 +694,56 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
     rep_cap = repeats or (1 if quick else 2)
     rows = []
     # warm-up (compilation and cache loading stay out of the timings)
-    dam_break_godunov(6e-3, 0.45, repeats=1)
-    dam_break_lagrange(10, 5e-4, repeats=1)
-    for dx, c in dam_g:
-        r = dam_break_godunov(dx, c, rep_dam)
-        rows.append({"case": "dam break (Mangeney, 30 deg, 0.3 s)", "scheme": "godunov-1", "dx_mm": dx * 1e3,
-                     "cfl": c, **r, "threads": th, "is_default": dx == d.dx_m and c == d.cfl})
+    for order in sorted({o for _, _, o in dam_g + cap_g}):
+        dam_break_godunov(6e-3, 0.45, repeats=1, order=order)
+    dam_break_lagrange(10, repeats=1)
+
+    def lag_note(dt, f):
+        return f"step {f:g} of the stability bound" if dt is None else "the paper's fixed step"
+
+    for dx, c, order in dam_g:
+        r = dam_break_godunov(dx, c, rep_dam, order)
+        rows.append({"case": "dam break (Mangeney, 30 deg, 0.3 s)", "scheme": f"godunov-{order}", "dx_mm": dx * 1e3,
+                     "cfl": c, **r, "threads": th, "is_default": dx == d.dx_m and c == d.cfl and order == d.order})
         if log:
-            log(f"dam break godunov dx {dx * 1e3:g} mm cfl {c}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
-    for n, dt in dam_l:
-        r = dam_break_lagrange(n, dt, rep_dam)
+            log(f"dam break godunov-{order} dx {dx * 1e3:g} mm cfl {c}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
+    for n, dt, f in dam_l:
+        r = dam_break_lagrange(n, dt, rep_dam, fraction=f or 0.9)
         rows.append({"case": "dam break (Mangeney, 30 deg, 0.3 s)", "scheme": "lagrange", "n_elements": n,
-                     "dt_s": dt, **r, "threads": th, "is_default": False,
-                     "note": "n elements along x, 2 across; default mesh is 35 x 35 (2-D)"})
+                     "cfl": f, **r, "threads": th, "is_default": False,
+                     "note": f"{lag_note(dt, f)}; n elements along x, 2 across (the 2-D default is 35 x 35)"})
         if log:
-            log(f"dam break lagrange n {n} dt {dt:g}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
+            log(f"dam break lagrange n {n} dt {r['dt_s']:.3g}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
     ref = cap_reference(quick, cache_dir, log)
     case = ("small cap, 23 deg, state at 0.5 s" if quick else "medium cap, 23 deg, deposit") + \
         f" vs Godunov {ref['dx_m'] * 1e3:g} mm"
-    for dx, c in cap_g:
-        sc = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", f"numerics.cfl={c}"])
-        wall, out = _median_run(lambda: _run_scene(sc), rep_cap)
-        rows.append({"case": case, "scheme": "godunov-1", "dx_mm": dx * 1e3, "cfl": c, "wall_s": wall,
-                     "repeats": rep_cap, "n_steps": out["n_steps"], "cell_updates": out["cell_updates"],
-                     **_cap_errors(out, ref), "threads": th, "is_default": dx == d.dx_m and c == d.cfl})
+    for dx, c, order in cap_g:
+        sc = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", f"numerics.cfl={c}",
+                                f"numerics.order={order}"])
+        # the finest rows are single runs: they cost tens of seconds, far above the timer's noise
+        wall, out = _median_run(lambda: _run_scene(sc), 1 if dx < 1e-3 else rep_cap)
+        rows.append({"case": case, "scheme": f"godunov-{order}", "dx_mm": dx * 1e3, "cfl": c, "wall_s": wall,
+                     "repeats": 1 if dx < 1e-3 else rep_cap, "n_steps": out["n_steps"],
+                     "cell_updates": out["cell_updates"], **_cap_errors(out, ref), "threads": th,
+                     "is_default": dx == d.dx_m and c == d.cfl and order == d.order})
         if log:
-            log(f"cap godunov dx {dx * 1e3:g} mm cfl {c}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
+            log(f"cap godunov-{order} dx {dx * 1e3:g} mm cfl {c}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
     out_dx = 3e-3 if quick else 1.5e-3
-    for n, dt in cap_l:
-        sc = _cap_scene(quick, ["numerics.scheme=lagrange", f"numerics.n_elements={n}",
-                                f"numerics.lagrange_dt_s={dt}", f"numerics.dx_m={out_dx}"])
-        row = {"case": case, "scheme": "lagrange", "n_elements": n, "dt_s": dt, "dx_mm": out_dx * 1e3,
-               "threads": th, "is_default": n == d.n_elements and dt == d.lagrange_dt_s}
+    for n, dt, f in cap_l:
+        step = [f"numerics.lagrange_dt_s={dt}"] if dt is not None else [f"numerics.lagrange_cfl={f}"]
+        sc = _cap_scene(quick, ["numerics.scheme=lagrange", f"numerics.n_elements={n}", *step,
+                                f"numerics.dx_m={out_dx}"])
+        row = {"case": case, "scheme": "lagrange", "n_elements": n, "cfl": f, "dx_mm": out_dx * 1e3,
+               "threads": th, "is_default": n == d.n_elements and dt == d.lagrange_dt_s and f == d.lagrange_cfl}
         try:
             wall, out = _median_run(lambda: _run_scene(sc), rep_cap)
         except InputError as exc:  # a step above the mesh's stability bound: not a setting one can run
             rows.append({**row, "note": f"refused: {exc}"})
             continue
-        rows.append({**row, "wall_s": wall, "repeats": rep_cap, "n_steps": out["n_steps"], **_cap_errors(out, ref),
-                     "note": f"output grid {out_dx * 1e3:g} mm"})
+        rows.append({**row, "wall_s": wall, "repeats": rep_cap, "n_steps": out["n_steps"], "dt_s": out["dt_s"],
+                     **_cap_errors(out, ref), "note": f"{lag_note(dt, f)}; output grid {out_dx * 1e3:g} mm"})
         if log:
-            log(f"cap lagrange n {n} dt {dt:g}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
+            log(f"cap lagrange n {n} dt {out['dt_s']:.3g}: {wall:.2f} s, L1 {rows[-1]['l1_rel']:.4f}")
     mark_front(rows, "wall_s", "l1_rel", group=("case",))
     mark_front(rows, "wall_s", "l1_rel", group=("case", "scheme"), key="pareto_scheme")
     return rows

@@ -94,7 +94,7 @@ def test_bench_quick_cli_writes_tables_plots_and_marks_the_front(tmp_path, capsy
         f = bench.pareto_front([float(r["ms_per_frame"]) for r in grp], err)
         assert [r["pareto"] == "True" for r in grp] == f.tolist()
     sim = read_csv(out / "simulation.csv")
-    assert {r["scheme"] for r in sim} == {"godunov-1", "lagrange"}
+    assert {r["scheme"] for r in sim} == {"godunov-1", "lagrange"} | ({"godunov-2"} if bench._order2_available() else set())
     for case in {r["case"] for r in sim}:
         grp = [r for r in sim if r["case"] == case]
         f = bench.pareto_front([float(r["wall_s"]) for r in grp], [float(r["l1_rel"]) for r in grp])
