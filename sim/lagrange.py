@@ -708,9 +708,10 @@ def nodal_mass(volume: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- output
-@njit(cache=True)
-def _clamped_integral(xa, xb, x0, y0, slope, ylo, hgt):
-    # integral over [xa, xb] of clamp(y(x) - ylo, 0, hgt) with y(x) = y0 + slope (x - x0)
+@njit(cache=True, inline="always")
+def _clamped_integral(xa, xb, x0, y0, slope, islope, ylo, hgt):
+    # integral over [xa, xb] of clamp(y(x) - ylo, 0, hgt) with y(x) = y0 + slope (x - x0);
+    # islope = 1 / slope (0 when slope is 0), computed once per edge by the caller
     if xb <= xa:
         return 0.0
     ga = y0 + slope * (xa - x0) - ylo
@@ -718,8 +719,8 @@ def _clamped_integral(xa, xb, x0, y0, slope, ylo, hgt):
     if slope == 0.0:
         return (xb - xa) * min(max(ga, 0.0), hgt)
     # breakpoints where g crosses 0 and hgt, kept inside [xa, xb]
-    t0 = xa + (0.0 - ga) / slope
-    t1 = xa + (hgt - ga) / slope
+    t0 = xa - ga * islope
+    t1 = xa + (hgt - ga) * islope
     lo_b = min(t0, t1)
     hi_b = max(t0, t1)
     p0 = min(max(lo_b, xa), xb)
@@ -737,33 +738,49 @@ def _clamped_integral(xa, xb, x0, y0, slope, ylo, hgt):
     return total
 
 
-@njit(cache=True)
-def _cell_overlap(px, py, xlo, xhi, ylo, yhi):
-    # Exact area of the quadrilateral (px, py) (counter-clockwise, simple) inside the
-    # rectangle [xlo, xhi] x [ylo, yhi], by Green's theorem: the area is the boundary integral
-    # of -F(y) dx restricted to xlo < x < xhi, F(y) = clamp(y - ylo, 0, yhi - ylo).
-    hgt = yhi - ylo
-    area = 0.0
+@njit(cache=True, inline="always")
+def _edges(px, py, ex):
+    # per edge k of the polygon: x0, y0, slope, 1 / slope, x range, orientation (rows of ex);
+    # the orientation is 0 for a vertical edge, which adds nothing to the boundary integral
     for k in range(4):
         x0 = px[k]
         y0 = py[k]
         x1 = px[(k + 1) % 4]
         y1 = py[(k + 1) % 4]
+        ex[k, 0] = x0
+        ex[k, 1] = y0
+        ex[k, 4] = min(x0, x1)
+        ex[k, 5] = max(x0, x1)
         if x1 == x0:
+            ex[k, 2] = 0.0
+            ex[k, 3] = 0.0
+            ex[k, 6] = 0.0
             continue
         slope = (y1 - y0) / (x1 - x0)
-        xa = max(min(x0, x1), xlo)
-        xb = min(max(x0, x1), xhi)
-        val = _clamped_integral(xa, xb, x0, y0, slope, ylo, hgt)
-        if x1 > x0:
-            area -= val
-        else:
-            area += val
+        ex[k, 2] = slope
+        ex[k, 3] = 1.0 / slope if slope != 0.0 else 0.0
+        ex[k, 6] = -1.0 if x1 > x0 else 1.0
+
+
+@njit(cache=True, inline="always")
+def _cell_overlap(ex, xlo, xhi, ylo, yhi):
+    # Exact area of the simple, counter-clockwise quadrilateral whose edges are ``ex``
+    # (:func:`_edges`) inside the rectangle [xlo, xhi] x [ylo, yhi], by Green's theorem: the
+    # area is the boundary integral of -F(y) dx restricted to xlo < x < xhi,
+    # F(y) = clamp(y - ylo, 0, yhi - ylo).
+    hgt = yhi - ylo
+    area = 0.0
+    for k in range(4):
+        if ex[k, 6] == 0.0:
+            continue
+        xa = max(ex[k, 4], xlo)
+        xb = min(ex[k, 5], xhi)
+        area += ex[k, 6] * _clamped_integral(xa, xb, ex[k, 0], ex[k, 1], ex[k, 2], ex[k, 3], ylo, hgt)
     return area
 
 
 @njit(cache=True)
-def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py):
+def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py, ex):
     X = (xn[j, i], xn[j, i + 1], xn[j + 1, i + 1], xn[j + 1, i])
     Y = (yn[j, i], yn[j, i + 1], yn[j + 1, i + 1], yn[j + 1, i])
     H = (hnode[j, i], hnode[j, i + 1], hnode[j + 1, i + 1], hnode[j + 1, i])
@@ -771,7 +788,7 @@ def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_
     V = (vn[j, i], vn[j, i + 1], vn[j + 1, i + 1], vn[j + 1, i])
     for k in range(4):
         if _corner_test(X[k], Y[k], X[(k + 1) % 4], Y[(k + 1) % 4], X[(k + 3) % 4], Y[(k + 3) % 4]) <= 0.0:
-            _raster_dart(X, Y, U, V, k, vol[j, i], xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py)
+            _raster_dart(X, Y, U, V, k, vol[j, i], xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py, ex)
             return
     # sub-quads about one cell long in each mesh direction (xi: corners 0-1 and 3-2, eta:
     # corners 0-3 and 1-2)
@@ -833,11 +850,11 @@ def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_
                 continue
             uc = w00 * U[0] + w10 * U[1] + w11 * U[2] + w01 * U[3]
             vc = w00 * V[0] + w10 * V[1] + w11 * V[2] + w01 * V[3]
-            _spread(px, py, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my)
+            _spread(px, py, ex, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my)
 
 
 @njit(cache=True)
-def _spread(px, py, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my):
+def _spread(px, py, ex, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my):
     # spread the volume vsub of the simple, counter-clockwise polygon (px, py) of area ar over
     # the grid cells by exact overlap; its momentum goes with it at velocity (uc, vc)
     xmin = min(min(px[0], px[1]), min(px[2], px[3]))
@@ -854,11 +871,12 @@ def _spread(px, py, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my):
             mx[j0, i0] += vsub * uc
             my[j0, i0] += vsub * vc
         return
+    _edges(px, py, ex)
     for jj in range(max(j0, 0), min(j1, ny - 1) + 1):
         ylo = ye0 + jj * dx
         for ii in range(max(i0, 0), min(i1, nx - 1) + 1):
             xlo = xe0 + ii * dx
-            ov = _cell_overlap(px, py, xlo, xlo + dx, ylo, ylo + dx)
+            ov = _cell_overlap(ex, xlo, xlo + dx, ylo, ylo + dx)
             if ov > 0.0:
                 dv = vsub * ov / ar
                 h[jj, ii] += dv
@@ -867,7 +885,7 @@ def _spread(px, py, ar, vsub, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my):
 
 
 @njit(cache=True)
-def _raster_dart(X, Y, U, V, k, volume, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py):
+def _raster_dart(X, Y, U, V, k, volume, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py, ex):
     # A dart (corner k re-entrant, the other three convex): its bilinear map folds over near
     # corner k (the Jacobian there has the sign of the corner test), so the iso-parametric
     # sub-quadrilaterals overlap with areas of both signs and no positive sharing of the volume
@@ -913,7 +931,7 @@ def _raster_dart(X, Y, U, V, k, volume, xe0, ye0, dx, nx, ny, max_sub, h, mx, my
                     ar = 0.5 * ((px[1] - px[0]) * (py[2] - py[0]) - (px[2] - px[0]) * (py[1] - py[0]))
                     if ar <= 0.0:
                         continue
-                    _spread(px, py, ar, volume * ar / a0, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my)
+                    _spread(px, py, ex, ar, volume * ar / a0, uc, vc, xe0, ye0, dx, nx, ny, h, mx, my)
 
 
 @njit(cache=True)
@@ -926,9 +944,10 @@ def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
     my = np.zeros((ny, nx))
     px = np.empty(4)
     py = np.empty(4)
+    ex = np.empty((4, 7))
     for j in range(ney):
         for i in range(nex):
-            _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py)
+            _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py, ex)
     cell = dx * dx
     for jj in range(ny):
         for ii in range(nx):
