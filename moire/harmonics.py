@@ -754,8 +754,9 @@ class FoldCorrector:
         informative = max(prior.std(1), prior.std(-1)) <= pp.informative_std
         return estimate_fold([b], [ok], self.plan, prior=prior, iterations=1 if informative else None)
 
-    def __call__(self, b: np.ndarray, ok: np.ndarray | None = None, prior: FoldEstimate | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, FoldEstimate]:
+    def __call__(self, b: np.ndarray, ok: np.ndarray | None = None, prior: FoldEstimate | None = None, *,
+                 frame: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, FoldEstimate]:
+        # (frame: the pixels, unused here; :class:`FoldBound` takes the same call)
         est = self.estimate(b, ok, prior)
         if est.reference is None:
             est = replace(est, reference=correct_phase(self.b_ref, self.plan, est))
@@ -770,22 +771,413 @@ class FoldCorrector:
         return (bc * scale).astype(np.complex64), good, est
 
 
-def fold_note(carrier: Carrier, estimate: FoldEstimate | None, *, radius_fraction: float = 0.5) -> str | None:
+# ----------------------------------------------------------------------------- orders not corrected: a bound
+@dataclass(frozen=True)
+class BoundParams:
+    """Parameters of the folded-harmonic bound for orders above ``FoldParams.max_order``.
+
+    Parameters
+    ----------
+    max_order : int
+        Largest N bounded (6, 8 px: the 5th/7th and 7th/9th harmonics). Beyond it (10 px: the 9th
+        and 11th) a steep young mass leaves too thin a ring of usable slope to measure them in the
+        first frames, which would then be lost whole; not bounded (the note says so).
+    max_error_rad : float
+        Largest worst-case phase error (rad) the uncorrected folded harmonics may cause at a
+        trusted sample. 0.05 rad: about twice the measured phase noise of a frame on the mass
+        (0.02-0.03 rad), i.e. not a visible addition to the measurement's own error.
+    fit_gain : float
+        Samples whose phase feeds the harmonic fit pass either folded term by at most this
+        fraction (the band-pass removed them: the phase there is the fundamental's).
+    fit_shift : float
+        ... and have a local frequency within this fraction of the carrier's (the band-pass
+        follows the phase there without a visible error).
+    mean_periods : float
+        Gaussian sigma (periods) of the local mean intensity removed before the fit.
+    block_periods : float
+        Side of the blocks of the cluster-robust covariance (periods).
+    max_pixels : int
+        Pixels used per frame at most (a regular subsample beyond).
+    unknown_ratio : float
+        Sum of the folded harmonics' ratios assumed while none was measured (no frame had a
+        usable slope yet): 0.45, above a square wave's 0.25 at 8 px.
+    margin : float
+        Relative allowance on the measured ratios for what the fit does not model (the band-
+        passed phase's own error, which dims the n-th harmonic by ``exp(-n^2 var / 2)``).
+    memory : float
+        Factor on earlier frames' information when it is combined with a new frame's.
+    settled_std : float
+        Uncertainty of the folded ratios below which no more frames are fitted.
+    chi_smooth_periods : float
+        Gaussian sigma (periods) of the smoothing of the phase difference in the bound.
+    max_fit_gain : float
+        Largest window gain of a folded term at the fit's samples when too few samples have
+        ``fit_gain`` (the bound's allowance for it grows as ``gain / (2 (1 - gain))``).
+    max_fit_error_rad : float
+        Largest phase error (rad) of the highest folded harmonic, ``N + 1`` times the fundamental's
+        worst-case error, at the samples of a fit that includes samples where the band-pass passes
+        the folded terms (it dims that harmonic by about ``J0`` of it: 0.8 rad, 15 %, within
+        ``margin``).
+    """
+
+    max_order: int = 8
+    max_error_rad: float = 0.05
+    fit_gain: float = 0.05
+    fit_shift: float = 0.25
+    mean_periods: float = 1.0
+    block_periods: float = 2.0
+    max_pixels: int = 1 << 17
+    unknown_ratio: float = 0.45
+    margin: float = 0.2
+    memory: float = 0.9
+    settled_std: float = 0.002
+    chi_smooth_periods: float = 1.0
+    max_fit_error_rad: float = 0.8
+    max_fit_gain: float = 0.3
+
+
+@dataclass(frozen=True)
+class HarmonicContent:
+    """The line profile's folded harmonics measured from the frames' pixels (``c_n / c_1``).
+
+    Attributes
+    ----------
+    ratio : ndarray complex (N + 2,)
+        ``c_n / c_1`` for n = N - 1 and N + 1 (``ratio[1] = 1``; ``ratio[0]`` the mean over ``c_1``),
+        phases relative to the fundamental's; other orders 0 (not fitted).
+    var : ndarray float (N + 2,)
+        Variance of each (sum over real and imaginary parts; cluster-robust; inf: not fitted).
+    order : int
+        N of the folding: harmonics ``N - 1`` and ``N + 1`` fold onto the carrier.
+    n_pixels : int
+        Pixels that took part (all frames so far).
+    """
+
+    ratio: np.ndarray = field(repr=False, compare=False)
+    var: np.ndarray = field(repr=False, compare=False)
+    order: int = 0
+    n_pixels: int = 0
+    gain: float = 0.0
+
+    def std(self, n: int) -> float:
+        """Standard uncertainty of ``|c_n / c_1|`` (root of half the summed variance)."""
+        return float(math.sqrt(max(self.var[n], 0.0) / 2))
+
+    def folded(self) -> dict[int, float]:
+        """``|r_j|`` of the folded terms (j = +1: harmonic N + 1, -1: N - 1)."""
+        n = self.order
+        return {j: float(abs(self.ratio[n + j])) if n + j < self.ratio.size else float("nan") for j in (1, -1)}
+
+    def upper(self, margin: float) -> dict[int, float]:
+        """An upper bound of ``|r_j|``.
+
+        (1 + margin) times the measured value, plus what the folded terms' own ripple in the fit's
+        phase may have taken (where the band-pass passed them by up to ``gain``: at most ``gain / 2``
+        of the true sum ``S <= sum_j |r_j| / (1 - gain)``), plus 2 standard uncertainties.
+        """
+        f = self.folded()
+        g = min(self.gain, 0.9)
+        taken = g / 2 * (f[1] + f[-1]) / (1 - g)
+        return {j: (1 + margin) * (f[j] + taken) + 2 * self.std(self.order + j) for j in (1, -1)}
+
+    def to_dict(self) -> dict:
+        n = self.order
+        return {"order": n, "harmonics": [n - 1, n + 1], "ratio_abs": [self.folded()[-1], self.folded()[1]],
+                "ratio_std": [self.std(n - 1), self.std(n + 1)], "n_pixels": self.n_pixels}
+
+
+def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan: FoldPlan,
+                      bp: BoundParams = BoundParams()) -> HarmonicContent | None:
+    """The grid's folded harmonics ``c_n / c_1`` (n = N - 1, N + 1) from a frame's pixels.
+
+    Where a layer has a slope, the band-pass removes the folded terms (they move ``1 +- N`` times as
+    fast as the fringes, out of the window) and the demodulated phase ``Psi`` is the fundamental's.
+    There the relief makes the pixels sample the line profile at many phases, so the intensity,
+    less its local mean and over the fundamental's amplitude, is regressed on ``cos n Psi`` and
+    ``sin n Psi``: harmonics that the pixel grid folds are told apart by their phase, ``n Psi``,
+    which the band-pass does not see (``Psi`` at the pixels from the coarse analytic image,
+    bilinearly, plus the demodulation). The reference alone cannot do it: at a coincident period
+    it samples the profile at N phases only. Covariance cluster-robust over blocks of
+    ``bp.block_periods`` periods (neighbouring pixels share texture, blur and the mean's error).
+
+    Parameters
+    ----------
+    frame : ndarray (ny, nx)
+        The camera frame (pixels).
+    b : ndarray complex (coarse)
+        Its demodulated analytic image on the plan's grid.
+    usable : ndarray bool (coarse)
+        Samples of good modulation.
+    plan : FoldPlan
+    bp : BoundParams
+
+    Returns
+    -------
+    HarmonicContent (``c_n / c_1`` for n up to N + 1), or None when too few pixels qualify (no
+    slope in the band) or the folded terms spoil the phase the fit needs.
+    """
+    c = plan.carrier
+    b = np.asarray(b, np.complex64)
+    es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
+    gy, gx = _local_offset(plan, es)
+    gains = window_gains(plan, gy, gx)
+    gmax = np.maximum(gains[1], gains[-1])
+    base = np.asarray(usable, bool) & (np.hypot(gy, gx) / c.frequency <= bp.fit_shift)
+    # first where the band-pass removed the folded terms (the phase is the fundamental's); if too
+    # few samples qualify (gentle slopes: at 6 px the 5th harmonic's term leaves the band only
+    # beyond 0.12 of the carrier's frequency), also where it passes them up to bp.max_fit_gain:
+    # the fundamental's regressor, cos of a phase that carries the folded ripple, then holds a part
+    # of the folded harmonics' pixel signal (first order: up to g/2 of the sum of the ratios, which
+    # HarmonicContent.upper adds back), and the ripple dims the fitted harmonics (second order,
+    # J0 of (N + 1) times the phase error: within the margin while below bp.max_fit_error_rad)
+    for tier in (bp.fit_gain, bp.max_fit_gain):
+        got = _fit_profile(frame, b, base & (gmax <= tier), plan, bp, tier)
+        if got is None:
+            continue
+        up = got.upper(bp.margin)
+        delta = math.asin(min(1.0, (up[1] + up[-1]) * tier))
+        if tier == bp.fit_gain or (plan.order + 1) * delta <= bp.max_fit_error_rad:
+            return got
+        return None  # the folded terms spoil the phase the fit needs: not measurable from this frame
+    return None
+
+
+def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPlan, bp: BoundParams,
+                 gain: float = 0.0) -> HarmonicContent | None:
+    """The regression of :func:`measure_harmonics` on the coarse samples ``sel`` (None: too few),
+    ``gain`` the largest window gain of a folded term there."""
+    import cv2
+
+    c = plan.carrier
+    n_fit = plan.order + 1
+    sy, sx = plan.step
+    # away from unusable samples and the borders (the band-pass and the mean mix them in)
+    ry = int(math.ceil(0.5 * c.period_px / sy))
+    rx = int(math.ceil(0.5 * c.period_px / sx))
+    sel = _erode(sel, ry, rx)
+    by, bx = 4 * ry, 4 * rx
+    sel[:by] = sel[-by:] = False
+    sel[:, :bx] = sel[:, -bx:] = False
+    if sel.sum() < 16:
+        return None
+    ny, nx = frame.shape
+    iy = np.clip(np.rint(np.arange(ny) / sy).astype(np.intp), 0, sel.shape[0] - 1)
+    ix = np.clip(np.rint(np.arange(nx) / sx).astype(np.intp), 0, sel.shape[1] - 1)
+    rows = np.flatnonzero(sel[iy].any(axis=1))
+    py, px = np.nonzero(sel[iy[rows]][:, ix])
+    py = rows[py]
+    if py.size > bp.max_pixels:  # a regular subsample: every k-th pixel in raster order
+        k = int(math.ceil(py.size / bp.max_pixels))
+        py, px = py[::k], px[::k]
+    n_par = 7
+    if py.size < 64 * n_par:
+        return None
+    # local mean over a box that holds the selected pixels and the Gaussian's reach
+    s = bp.mean_periods * c.period_px
+    pad = int(math.ceil(3 * s))
+    y0, y1 = max(int(py.min()) - pad, 0), min(int(py.max()) + pad + 1, ny)
+    x0, x1 = max(int(px.min()) - pad, 0), min(int(px.max()) + pad + 1, nx)
+    roi = np.ascontiguousarray(frame[y0:y1, x0:x1], np.float32)
+    k = 2 * pad + 1
+    mean = cv2.GaussianBlur(roi, (k, k), sigmaX=s, sigmaY=s, borderType=cv2.BORDER_REFLECT)
+    inten = roi[py - y0, px - x0].astype(np.float64) - mean[py - y0, px - x0]
+    # the analytic image at the pixels (bilinear on the coarse grid)
+    fy, fx = py / sy, px / sx
+    j0 = np.clip(np.floor(fy).astype(np.intp), 0, b.shape[0] - 2)
+    i0 = np.clip(np.floor(fx).astype(np.intp), 0, b.shape[1] - 2)
+    ty, tx = fy - j0, fx - i0
+    bi = ((1 - ty) * ((1 - tx) * b[j0, i0] + tx * b[j0, i0 + 1])
+          + ty * ((1 - tx) * b[j0 + 1, i0] + tx * b[j0 + 1, i0 + 1]))
+    amp = np.abs(bi)
+    ok = amp > 0
+    psi = (np.angle(bi) + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px))[ok]
+    yv = (inten / np.where(ok, amp, 1.0))[ok]
+    py, px = py[ok], px[ok]
+    # the fundamental and the two folded harmonics; the others, orthogonal to these where the relief
+    # makes Psi run through many cycles, are left in the residual (fewer unknowns: a narrow ring of
+    # slope, as on a steep young cap, still gives enough independent blocks)
+    orders = np.array([1, plan.order - 1, plan.order + 1])
+    ph = psi[:, None] * orders[None, :]
+    X = np.concatenate([np.ones((psi.size, 1)), np.cos(ph), np.sin(ph)], axis=1)
+    try:
+        bread = np.linalg.inv(X.T @ X)
+    except np.linalg.LinAlgError:
+        return None
+    beta = bread @ (X.T @ yv)
+    e = yv - X @ beta
+    # cluster-robust covariance: the summed scores of each block (with the small-sample factor)
+    B = max(2, int(round(bp.block_periods * c.period_px)))
+    nbx = (nx + B - 1) // B
+    _, blk = np.unique((py // B) * nbx + px // B, return_inverse=True)
+    n_blk = int(blk.max()) + 1
+    if n_blk < n_par:
+        return None  # too few independent pieces of the image for the covariance
+    S = np.zeros((n_blk, n_par))
+    np.add.at(S, blk, X * e[:, None])
+    corr = n_blk / (n_blk - 1) * (psi.size - 1) / max(psi.size - n_par, 1)
+    cov = corr * bread @ (S.T @ S) @ bread
+    k = orders.size
+    a = beta[1:k + 1] - 1j * beta[k + 1:]  # 2 c_n / |c1| for the orders
+    va = np.diag(cov)[1:k + 1] + np.diag(cov)[k + 1:]
+    ratio = np.zeros(n_fit + 1, np.complex128)
+    var = np.full(n_fit + 1, np.inf)  # orders not fitted: unknown
+    ratio[orders] = a / a[0]
+    var[orders] = va / abs(a[0]) ** 2
+    var[1] = 0.0
+    ratio[0] = 2 * beta[0] / a[0]
+    var[0] = 0.0
+    return HarmonicContent(ratio=ratio, var=var, order=plan.order, n_pixels=int(psi.size), gain=float(gain))
+
+
+def _combine(old: HarmonicContent | None, new: HarmonicContent | None, memory: float) -> HarmonicContent | None:
+    """Inverse-variance combination of two measurements of the same profile (earlier discounted)."""
+    if old is None or new is None:
+        return new if old is None else old
+    w_old = memory / np.maximum(old.var, 1e-12)
+    w_new = 1.0 / np.maximum(new.var, 1e-12)
+    w = w_old + w_new
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(w > 0, (old.ratio * w_old + new.ratio * w_new) / w, 0.0)
+        var = np.where(w > 0, 1.0 / w, np.inf)
+    var[1] = 0.0
+    ratio[1] = 1.0
+    return HarmonicContent(ratio=ratio, var=var, order=new.order, n_pixels=old.n_pixels + new.n_pixels,
+                           gain=max(old.gain, new.gain))
+
+
+def fold_error_bound(dtheta: np.ndarray, gains: dict, gains_ref: dict, upper: dict[int, float], order: int
+                     ) -> np.ndarray:
+    """Worst-case phase error (rad) of the folded terms in a phase difference against the reference.
+
+    The error is ``arg G(chi; g) - arg G(chi_ref; g_ref)`` with ``G = 1 + sum_j r_j g_j e^{i j chi}``.
+    Two bounds, the smaller one holds: each term alone is at most ``asin(sum_j |r_j| g_j)``; and
+    along the way from the reference's ``(chi_ref, g_ref)`` to the frame's, ``|d arg G| <= |dG| /
+    |G|`` with ``|G| >= 1 - R`` (R the larger of the two sums) gives ``(R N |dtheta| + sum_j |r_j|
+    |g_j - g_ref_j|) / (1 - R)``, since ``chi - chi_ref = N dtheta`` exactly (N an integer: a
+    wrapped ``dtheta`` will do). The second is what keeps the bare plane: there the frame's
+    ripple is the reference's and cancels.
+
+    Parameters
+    ----------
+    dtheta : ndarray float
+        Phase difference frame - reference (wrapped, smoothed), rad.
+    gains, gains_ref : dict j -> ndarray
+        Window gains of the folded terms at the frame's and the reference's local frequency.
+    upper : dict j -> float
+        Upper bounds of ``|r_j|``.
+    order : int
+        N.
+    """
+    rs = upper[1] * gains[1] + upper[-1] * gains[-1]
+    rr = upper[1] * gains_ref[1] + upper[-1] * gains_ref[-1]
+    cap = np.arcsin(np.minimum(rs, 1.0)) + np.arcsin(np.minimum(rr, 1.0))
+    R = np.maximum(rs, rr)
+    dg = upper[1] * np.abs(gains[1] - gains_ref[1]) + upper[-1] * np.abs(gains[-1] - gains_ref[-1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lip = np.where(R < 1.0, (R * order * np.abs(dtheta) + dg) / np.maximum(1.0 - R, 1e-12), np.inf)
+    return np.minimum(cap, lip).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class FoldBound:
+    """Per-frame trust test for folded harmonics of an order that is not corrected (immutable).
+
+    At 6 and 8 px (N = 6, 8) the folded 5th/7th or 7th/9th harmonics are not removed
+    (module doc: their ripple cannot be estimated soundly from the band-passed image). Instead
+    the grid's harmonic content is measured from the frames' pixels (:func:`measure_harmonics`),
+    and a sample is trusted only where the worst-case phase error those harmonics can cause
+    (:func:`fold_error_bound`, with upper bounds of the measured ratios) stays within
+    ``params.max_error_rad``: a soft grid keeps everything, a sharp one loses the mass (its
+    error is then not bounded by the pipeline's), the bare plane stays.
+
+    ``bound(b, ok=None, prior=None, frame=...) -> (b, good, content)``: ``b`` returned unchanged,
+    ``good`` the trust mask (coarse), ``content`` the :class:`HarmonicContent` so far (pass it
+    back as ``prior`` with the next frame), None while no frame had a usable slope.
+    """
+
+    plan: FoldPlan
+    b_ref: np.ndarray = field(repr=False, compare=False)
+    gains_ref: dict = field(repr=False, compare=False)
+    min_modulation: float = 0.5
+    params: BoundParams = BoundParams()
+
+    @classmethod
+    def for_demodulator(cls, demod, b_ref: np.ndarray, *, min_modulation: float = 0.5,
+                        params: BoundParams = BoundParams(), fold_params: FoldParams = FoldParams()
+                        ) -> "FoldBound | None":
+        """The bound for a :class:`moire.fringe.Demodulator`'s grid, or None if nothing folds or the
+        order is corrected (:class:`FoldCorrector`)."""
+        found = fold_order(demod.carrier, radius_fraction=demod.radius_fraction, n_max=fold_params.n_max)
+        if found is None or not fold_params.max_order < found[0] <= params.max_order:
+            return None
+        cy, cx = demod.centre_bin
+        plan = plan_folding(demod.coarse_shape, demod.carrier, step=demod.step,
+                            demodulation=(cy / demod.shape[0], cx / demod.shape[1]),
+                            radius_fraction=demod.radius_fraction, taper=demod.taper,
+                            params=replace(fold_params, max_order=found[0]))
+        b_ref = np.asarray(b_ref, np.complex64)
+        es = _smooth(np.exp(1j * np.angle(b_ref)).astype(np.complex64), plan.gain_sigma_samples)
+        gains_ref = window_gains(plan, *_local_offset(plan, es))
+        return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, min_modulation=float(min_modulation), params=params)
+
+    def __call__(self, b: np.ndarray, ok: np.ndarray | None = None, prior: HarmonicContent | None = None, *,
+                 frame: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, HarmonicContent | None]:
+        bp, plan = self.params, self.plan
+        b = np.asarray(b, np.complex64)
+        if ok is None:
+            ok = np.abs(b) >= self.min_modulation * np.abs(self.b_ref)
+        content = prior
+        settled = prior is not None and max(prior.std(plan.order - 1), prior.std(plan.order + 1)) <= bp.settled_std
+        if frame is not None and not settled:
+            content = _combine(prior, measure_harmonics(np.asarray(frame), b, ok, plan, bp), bp.memory)
+        if content is None:
+            upper = {1: bp.unknown_ratio / 2, -1: bp.unknown_ratio / 2}
+        else:
+            upper = content.upper(bp.margin)
+        es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
+        gains = window_gains(plan, *_local_offset(plan, es))
+        cs = bp.chi_smooth_periods * plan.carrier.period_px
+        d = _smooth2((b * np.conj(self.b_ref) / np.maximum(np.abs(b * self.b_ref), 1e-30)).astype(np.complex64),
+                     (cs / plan.step[0], cs / plan.step[1]))
+        err = fold_error_bound(np.angle(d), gains, self.gains_ref, upper, plan.order)
+        return b, err <= bp.max_error_rad, content
+
+
+def fold_note(carrier: Carrier, estimate: "FoldEstimate | HarmonicContent | None", *, radius_fraction: float = 0.5,
+              bounded: bool = False, params: BoundParams = BoundParams()) -> str | None:
     """The pipeline's note on folded harmonics (None if none folds).
 
     Parameters
     ----------
     carrier : Carrier
-    estimate : FoldEstimate or None
-        The last frame's estimate, or None when no correction ran (order above
-        ``FoldParams.max_order``, or no frame).
+    estimate : FoldEstimate, HarmonicContent or None
+        The last frame's estimate (:class:`FoldCorrector`) or harmonic content (:class:`FoldBound`),
+        or None when no correction ran or no frame's content could be measured.
+    radius_fraction : float
+        The band-pass radius (fraction of the carrier frequency).
+    bounded : bool
+        A :class:`FoldBound` ran (the order is not corrected; samples beyond its bound are marked).
+    params : BoundParams
+        The bound's parameters (its error bound, for the note).
     """
     from moire.fringe import aliased_harmonics
 
-    folded = aliased_harmonics(carrier, radius_fraction=radius_fraction)
+    folded = aliased_harmonics(carrier, radius_fraction=radius_fraction, n_max=FoldParams().n_max if bounded else 7)
     if not folded:
         return None
     head = f"fringe period {carrier.period_px:.2f} px: the grid's harmonic(s) {folded} fold into the band"
+    if bounded or isinstance(estimate, HarmonicContent):
+        tail = (f"; not corrected at this order: samples where they can shift the phase by more than "
+                f"{params.max_error_rad:g} rad are marked invalid")
+        if not isinstance(estimate, HarmonicContent):
+            return head + tail + (" (the grid's harmonic content could not be measured from the frames - no slope "
+                                  "where the band-pass removes the folded terms - so every sample whose phase differs "
+                                  "from the reference's was taken at the worst case)")
+        n = estimate.order
+        fo = estimate.folded()
+        return head + tail + (f" (measured from the frames' pixels: |c{n - 1}/c1| = {fo[-1]:.3f} +- "
+                              f"{estimate.std(n - 1):.3f}, |c{n + 1}/c1| = {fo[1]:.3f} +- {estimate.std(n + 1):.3f}"
+                              "; a sharper grid loses more of the mass: defocus the projector or change the period)")
     if estimate is None:
         return head + ("; a sharp line grid then leaves height-dependent phase errors that the quality mask "
                        "cannot see (not corrected at this order; defocus the projector or change the period)")

@@ -60,7 +60,7 @@ from scipy import ndimage
 
 from moire.calibrate import SignPendingCalibration
 from moire.fringe import Carrier, Demodulator, default_radius_fraction, detect_carrier, local_frequency
-from moire.harmonics import FoldCorrector, fold_note
+from moire.harmonics import FoldBound, FoldCorrector, fold_note
 from moire.movie import InputError, MovieWriter, ThicknessMovie
 from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_spatial, unwrap_temporal
 
@@ -528,6 +528,8 @@ def process(
     inv_amp_ref = (1.0 / np.maximum(amp_ref, 1e-12)).astype(np.float32)
     # grid harmonics that the sampling folds onto the carrier (e.g. at 4 px): estimated per frame, removed
     fold = FoldCorrector.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
+    if fold is None:  # an order not corrected (6, 8 px): its worst-case error bounded, samples beyond marked
+        fold = FoldBound.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
     fold_est = None
     resample = _Resampler(demod, options.decimate)
     # the calibration's phase is normalised to the carrier's frequency (crossed axes: the grid drifts)
@@ -616,7 +618,7 @@ def process(
             if i == 1 and fps is None:
                 raise InputError("no frame rate: give --fps (the source has none)")
             if fold is not None:
-                b, fold_ok, fold_est = fold(b, prior=fold_est)
+                b, fold_ok, fold_est = fold(b, prior=fold_est, frame=frame)
             w = np.angle(b * np.conj(b_ref)).astype(np.float32)
             mod = np.abs(b) * inv_amp_ref
             lit = mod >= options.min_modulation
@@ -733,7 +735,7 @@ def process(
         if i < 0:
             raise InputError("no frames to process")
         notes = []
-        folded = fold_note(carrier, fold_est, radius_fraction=radius_fraction)
+        folded = fold_note(carrier, fold_est, radius_fraction=radius_fraction, bounded=isinstance(fold, FoldBound))
         if folded:
             notes.append(folded)
         if isinstance(calibration, SignPendingCalibration):

@@ -71,7 +71,7 @@ def errors(res, truths):
 
 # --------------------------------------------------------------------------- 4 px fringes
 def _four_px(line_softness, *, period_px=4.0, direction_rad=0.0, n_harmonics=7, taus=(0.7, 0.8, 0.9, 1.0),
-             folding=True):
+             folding=True, min_flat=0.9):
     g = synth.FringeGeometry(period_px=period_px, pixel_size_m=0.8e-3, projector_angle_rad=float(np.arctan(0.7)),
                              direction_rad=direction_rad)
     cam = synth.CameraModel(blur_px=0.5, line_softness=line_softness, n_harmonics=n_harmonics)
@@ -82,10 +82,11 @@ def _four_px(line_softness, *, period_px=4.0, direction_rad=0.0, n_harmonics=7, 
     print(f"{period_px:.3f} px, direction {direction_rad:.3f} rad, line softness {line_softness}, "
           f"{n_harmonics} harmonics: rms {rms * 1e3:.4f} mm, max {emax * 1e3:.3f} mm, mass kept {kept:.3f}")
     flat = truths[-1].thickness == 0
-    assert res.movie.fields["valid"][-1][flat].mean() > 0.9  # the bare plane is measured
+    assert res.movie.fields["valid"][-1][flat].mean() > min_flat  # the bare plane is measured
     # the note says whether folded harmonics were corrected (moire.harmonics)
     notes = " ".join(res.report["notes"])
     assert ("estimated from the frames and removed" in notes) == folding
+    _four_px.last_notes = notes
     return rms, emax, kept
 
 
@@ -110,6 +111,8 @@ def test_four_pixel_fringes_of_a_sharp_line_grid_are_not_silently_wrong():
     (4.0, np.pi / 2, 0.35, 7, True, 0.03),  # horizontal lines
     (2 * np.sqrt(2), np.pi / 4, 0.35, 7, True, 0.03),  # diagonal: 4 k0 = (1, 1) folds onto both axes
     (8.0, 0.0, 0.35, 7, False, 0.03),  # 8 px: the 7th harmonic folds too, but weak: not corrected, fine
+    (8.0, 0.0, 1.0, 1, False, 0.03),  # a sinusoid at 8 px: its (absent) 7th/9th measured ~0, nothing marked
+    (8.0, np.pi / 2, 0.35, 7, False, 0.03),
 ])
 def test_fringes_near_coincident_periods_are_measured(period_px, direction_rad, softness, n_harmonics, folding,
                                                        bound_mm):
@@ -195,3 +198,26 @@ def test_mass_at_the_image_border_is_not_silently_wrong():
     rms, emax, kept = errors(res, truths)
     print(f"border: rms {rms * 1e3:.4f} mm, max {emax * 1e3:.3f} mm, mass kept {kept:.3f}")
     assert emax < PAPER_ACCURACY_M
+
+
+# --------------------------------------------------------------------------- sharp grids at 6 and 8 px
+#: The bound the trusted pixels of a sharp grid must meet (issue 7: the paper's ~0.1 mm), mm.
+SHARP_MAX_MM, SHARP_RMS_MM = 0.1, 0.03
+
+
+@pytest.mark.parametrize("period_px, direction_rad", [(8.0, 0.0), (8.0, np.pi / 2), (6.0, 0.0), (6.0, np.pi / 2)])
+def test_sharp_grid_at_6_and_8_px_is_measured_within_the_bound_or_marked_invalid(period_px, direction_rad):
+    # a square wave (15 harmonics, hardly softened): at 8 px the 7th and 9th fold onto the carrier
+    # (|c7/c1| = 0.13, |c9/c1| = 0.09), at 6 px the 5th and 7th; not corrected, so uncorrected they were
+    # trusted and wrong by up to 0.6 mm (8 px) and 0.86 mm (6 px). moire.harmonics.FoldBound measures
+    # them from the frames' pixels and marks the samples whose worst-case error exceeds its bound
+    rms, emax, kept = _four_px(0.05, period_px=period_px, direction_rad=direction_rad, n_harmonics=15,
+                               taus=(0.7, 0.85, 1.0), folding=False, min_flat=0.6)
+    # (the plane within a period or two of the mass goes too: there the smoothed phase difference is
+    # not yet 0, and with |r| ~ 0.2-0.3 the bound's N |dtheta| term is soon beyond 0.05 rad)
+    assert emax < SHARP_MAX_MM * 1e-3 and rms <= SHARP_RMS_MM * 1e-3  # what is trusted is right ...
+    # ... and what is not is marked, with a note that says why
+    res_notes = _four_px.last_notes
+    assert "marked invalid" in res_notes and "can shift the phase by more than" in res_notes
+    if period_px == 8.0:  # a slope where the band-pass removes the folded terms: the content was measured
+        assert "measured from the frames' pixels: |c7/c1| = " in res_notes

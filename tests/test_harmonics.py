@@ -8,7 +8,7 @@ from scipy import ndimage
 
 from moire import synth
 from moire.fringe import Carrier, Demodulator
-from moire.harmonics import FoldCorrector, FoldParams, fold_order, plan_folding
+from moire.harmonics import FoldBound, FoldCorrector, FoldParams, fold_error_bound, fold_order, plan_folding
 
 N = 256
 
@@ -21,7 +21,7 @@ def test_fold_order_finds_the_coincident_periods():
     assert fold_order(Carrier.from_period(8.0)) == (8, (0, 1))
     assert fold_order(Carrier.from_period(10.0)) == (10, (0, 1))  # the 9th harmonic
     assert fold_order(Carrier.from_period(11.0)) is None  # harmonics 10 and 12 are beyond n_max = 9
-    # orders above max_order are left alone (the 7th and 9th harmonics: not resolvable, see module doc)
+    # orders above max_order are not corrected (the 7th and 9th harmonics: see module doc; FoldBound bounds them)
     assert plan_folding((64, 64), Carrier.from_period(8.0)) is None
     assert plan_folding((64, 64), Carrier.from_period(8.0), params=FoldParams(max_order=8)).order == 8
 
@@ -100,3 +100,66 @@ def test_an_ambiguous_phase_is_marked_invalid():
     assert est.r[-1].real < -0.2 and est.r[1].real > 0.05  # seen, if not exactly (the model is first order in r)
     trusted = m & ok
     assert trusted.sum() < 0.05 * m.sum() and (not trusted.any() or np.abs(err1[trusted]).max() < 0.15)
+
+
+# --------------------------------------------------------------------------- orders not corrected: the bound
+def _bound(period_px, harmonics, noise=0.01):
+    phi = _mound_phase(period_px)
+    car = Carrier.from_period(period_px)
+    d = Demodulator.plan((N, N), car, radius_fraction=0.6)
+    ref = _line_grid(0 * phi, period_px, harmonics, noise, seed=1)
+    img = _line_grid(phi, period_px, harmonics, noise, seed=2)
+    b_ref, b = d(ref), d(img)
+    fb = FoldBound.for_demodulator(d, b_ref)
+    _, good, content = fb(b, frame=img)
+    dth = np.abs(np.angle(b * np.conj(b_ref)))
+    return fb, good, content, dth > 0.3, dth < 0.02  # the mass, the bare plane
+
+
+def test_the_folded_7th_and_9th_harmonics_are_measured_from_the_pixels():
+    # a square wave's series at exactly 8 px: the 7th and 9th fold onto the carrier, where the
+    # band-pass cannot tell them from the fundamental; the pixels on the slopes can (their phase
+    # runs 7 and 9 times as fast as the fundamental's)
+    fb, good, content, mass, bare = _bound(8.0, {3: -1 / 3, 5: 1 / 5, 7: -1 / 7, 9: 1 / 9, 11: -1 / 11, 13: 1 / 13})
+    assert fb.plan.order == 8
+    fo = content.folded()
+    assert fo[-1] == pytest.approx(1 / 7, abs=0.01) and fo[1] == pytest.approx(1 / 9, abs=0.01)
+    assert max(content.std(7), content.std(9)) < 0.005
+    assert not good[mass].any()  # up to ~0.5 rad of error on the mass: all marked
+    assert good[bare].mean() > 0.9  # the bare plane: the frame's ripple is the reference's, it cancels
+
+
+@pytest.mark.parametrize("period_px", [8.0, 6.0])
+def test_a_sinusoidal_grid_keeps_its_mass(period_px):
+    fb, good, content, mass, _ = _bound(period_px, {})
+    fo = content.folded()
+    assert max(fo.values()) < 0.01
+    assert good[mass].mean() > 0.99
+
+
+def test_a_weak_folded_harmonic_keeps_the_mass_a_strong_one_does_not():
+    # the renderer's default softness gives |c7/c1| ~ 0.006: within the bound; 0.05 is not
+    _, good, content, mass, _ = _bound(8.0, {7: 0.006})
+    assert content.folded()[-1] == pytest.approx(0.006, abs=0.003) and good[mass].mean() > 0.99
+    _, good, content, mass, _ = _bound(8.0, {7: 0.05})
+    assert content.folded()[-1] == pytest.approx(0.05, abs=0.005) and good[mass].mean() < 0.2
+
+
+def test_fold_error_bound_vanishes_where_frame_and_reference_agree_and_holds_elsewhere():
+    # the bound against the exact error arg G(chi) - arg G(chi_ref), over random r, chi and gains
+    rng = np.random.default_rng(0)
+    n = 8
+    rp, rm = 0.08 * np.exp(2j * np.pi * rng.random()), 0.12 * np.exp(2j * np.pi * rng.random())
+    theta_ref = rng.uniform(0, 2 * np.pi, 4000)
+    dtheta = rng.normal(0, 0.05, 4000) * (rng.random(4000) < 0.5)
+    g = {1: rng.random(4000), -1: rng.random(4000)}
+    g_ref = {1: np.where(dtheta == 0, g[1], rng.random(4000)), -1: np.where(dtheta == 0, g[-1], rng.random(4000))}
+
+    def arg_g(chi, gains):
+        return np.angle(1 + rp * gains[1] * np.exp(1j * chi) + rm * gains[-1] * np.exp(-1j * chi))
+
+    err = arg_g(n * (theta_ref + dtheta), g) - arg_g(n * theta_ref, g_ref)
+    bound = fold_error_bound(dtheta, g, g_ref, {1: abs(rp), -1: abs(rm)}, n)
+    assert np.all(np.abs(err) <= bound + 1e-6)
+    assert np.all(bound[dtheta == 0] == 0)
+    assert bound.max() <= np.arcsin(0.2) * 2 + 1e-6
