@@ -13,8 +13,8 @@ In one run:
 * **flowing layer**: a uniform 5 mm layer flowing down a 25 deg plane with periodic
   boundaries (every cell moving, so every face carries the full HLL flux and every cell
   the dynamic friction), n x n cells. One step is what the driver (``advance``) does per
-  step: ``static_pass`` + ``update`` in place on the whole grid. Cell updates per second
-  = n^2 / (median time per step), with 1 and 2 Numba threads, and the same per second of
+  step: ``update`` (static rule and update, one parallel region) in place on the whole
+  grid. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba threads, and the same per second of
   CPU time used by the process (on a shared machine the wall-clock rate of 2 threads is
   what the other jobs leave); the NumPy version (``sim.godunov.step_numpy``, the same
   scheme and arithmetic with whole-array operations, each face's HLL flux computed once,
@@ -68,6 +68,7 @@ t1 = time.perf_counter()
 gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True))
 t2 = time.perf_counter()
 gd.max_speed(h, hu, hv, 0, n, 0, n, 1.0, 9.0)
+gd.static_pass(h, hu, hv, np.ones((n, n), np.uint8), 0, n, 0, n, True, True, 1e-4, 1e-3, 1.0, 9.0, 3.8, 9.0, fp)
 gd.copy_box(h, hu, hv, h.copy(), hu.copy(), hv.copy(), 0, n, 0, n)
 box = np.array([0, n, 0, n], dtype=np.int64)
 gd.advance(h, hu, hv, h.copy(), hu.copy(), hv.copy(), np.ones((n, n), np.uint8), np.zeros((n, 5)), box,
@@ -109,7 +110,6 @@ def parity(n):
 def time_numba(n, repeats, steps):
     fp = friction_params(Material())
     h, hu, hv = layer(n)
-    stay = np.ones((n, n), dtype=np.uint8)
     info = np.zeros((n, 5))
     k = G * math.cos(THETA)
     gs, gc = G * math.sin(THETA), G * math.cos(THETA)
@@ -117,9 +117,9 @@ def time_numba(n, repeats, steps):
     ck = np.sqrt(k * h)  # sqrt(K g cos h), kept by update (advance fills it once per call)
 
     def step():
-        gd.static_pass(h, hu, hv, stay, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp)
-        # in place, as advance() does since update() takes its halo rows first (no copy back)
-        gd.update(h, hu, hv, stay, h, hu, hv, ck, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp, info)
+        # in place, as advance() does (update() defers the rows its neighbours read: no copy back);
+        # update() applies the static rule itself (static_pass is not part of a step)
+        gd.update(h, hu, hv, h, hu, hv, ck, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp, info)
 
     step()
     times, cpu = [], []

@@ -52,7 +52,8 @@ ahead of a small cap's deposit. The paper varied alpha
 on the static-layer case (its fig. 8), where there is no dry front.
 
 :func:`advance` runs the steps between two outputs inside Numba (no Python
-per step): ``static_pass`` + ``update`` in place on the active box, next box.
+per step): ``update`` (the static rule and the update, one parallel region) in place on the
+active box, next box.
 
 The kernels work on an active box ``[j0, j1) x [i0, i1)`` of rows and columns
 and know nothing of files. :func:`step_numpy` is a plain NumPy-vectorised
@@ -237,6 +238,8 @@ def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin,
     step that stay at rest (eq. 3.7: the impulse of the other forces over dt is
     at most ``dt mu_start(h) g cos(theta) h``); 0 otherwise. Works on the box
     grown by one cell so that the faces on its edges see their outer cell.
+    :func:`update` applies the same rule itself (row by row, in its parallel loop); this
+    pass gives the flags to a caller that needs them.
     """
     ny, nx = h.shape
     ja = max(j0 - 1, 0)
@@ -300,36 +303,63 @@ def _hll_v(hL, qnL, qtL, unL, utL, cL, sL, hR, qnR, qtR, unR, utR, cR, sR, alpha
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _prim_one(h, hu, hv, stay, ck, j, i, a2, k, P, q):
-    """Primitive values of cell (j, i) into column q of P (ghost cells; see _prim_row)."""
+def _prim_one(h, hu, hv, ck, j, i, a2, k, P, q):
+    """Primitive values of cell (j, i) into column q of P (ghost cells; see _prim_row).
+
+    Returns 1 if the cell is wet and at rest (its stay flag is then the static rule's).
+    """
     hc = h[j, i]
+    a = hu[j, i]
+    b = hv[j, i]
     wet = hc > H_DRY
     r = 1.0 / (hc if wet else 1.0)
-    u = hu[j, i] * r if wet else 0.0
-    v = hv[j, i] * r if wet else 0.0
+    u = a * r if wet else 0.0
+    v = b * r if wet else 0.0
     P[_H, q] = hc
-    P[_QX, q] = hu[j, i]
-    P[_QY, q] = hv[j, i]
+    P[_QX, q] = a
+    P[_QY, q] = b
     P[_U, q] = u
     P[_V, q] = v
     P[_CX, q] = math.sqrt(a2 * u * u + k * hc)
     P[_CY, q] = math.sqrt(a2 * v * v + k * hc)
-    P[_ST, q] = stay[j, i]
+    P[_ST, q] = 0.0 if wet else 1.0
     P[_CK, q] = ck[j, i]
+    return 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
+
+
+@njit(cache=True, error_model="numpy")
+def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P):
+    """Stay flags of the wet cells at rest of row j (columns i0-1 .. i0+m) into P[_ST].
+
+    The static rule of :func:`static_pass` (eq. 3.7, the same arithmetic): a cell at rest
+    stays while the impulse of the other forces over dt is at most dt mu_start(h) g cos h.
+    Scalar; only called for rows that hold a wet cell at rest (a flowing layer has none).
+    """
+    for q in range(m + 2):
+        i = _nb(i0 - 1 + q, nx, px)
+        hc = h[j, i]
+        if hc > H_DRY and hu[j, i] == 0.0 and hv[j, i] == 0.0:
+            qx, qy = _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin)
+            lim = dt * mu_start_nb(hc, fp) * gcos * hc
+            P[_ST, q] = 1.0 if qx * qx + qy * qy <= lim * lim else 0.0
 
 
 # not inlined: it has four call sites, and inlining each copy (two vectorised loops) doubled
 # the compile time of the kernels (26 s -> 50 s, benchmarks/sim_speed.py); a call per row costs nothing measurable
 @njit(cache=True, error_model="numpy")
-def _prim_row(h, hu, hv, stay, ck, j, i0, m, nx, px, a2, k, P):
+def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P):
     """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[:, 0:m+2].
 
     u = q / h (0 in dry cells), c = sqrt((alpha^2 - alpha) u^2 + K g cos h): computed once
     per cell and row, used by its four faces. ``ck`` holds sqrt(K g cos(theta) h) of each cell
     (the previous step's pass 3 computed it for the new wave speed: one root per cell saved).
+    The stay flag (what :func:`static_pass` decides) is 1 for dry cells and for cells at rest
+    that stay at rest, computed here from rows j-1, j, j+1 of (h, hu, hv), which must still
+    hold the state at the start of the step (:func:`update` sees to that).
     """
-    _prim_one(h, hu, hv, stay, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
-    _prim_one(h, hu, hv, stay, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
+    a2 = alpha * alpha - alpha
+    rest = _prim_one(h, hu, hv, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
+    rest |= _prim_one(h, hu, hv, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
     if a2 == 0.0:
         # alpha = 1 (the paper's main case): c_x = c_y = sqrt(k h), one root per cell
         for q in range(m):
@@ -347,8 +377,9 @@ def _prim_row(h, hu, hv, stay, ck, j, i0, m, nx, px, a2, k, P):
             P[_V, q + 1] = b * r if wet else 0.0
             P[_CX, q + 1] = c
             P[_CY, q + 1] = c
-            P[_ST, q + 1] = stay[j, i]
+            P[_ST, q + 1] = 0.0 if wet else 1.0
             P[_CK, q + 1] = c
+            rest |= 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
     else:
         for q in range(m):
             i = i0 + q
@@ -366,8 +397,11 @@ def _prim_row(h, hu, hv, stay, ck, j, i0, m, nx, px, a2, k, P):
             P[_V, q + 1] = v
             P[_CX, q + 1] = math.sqrt(a2 * u * u + k * hc)
             P[_CY, q + 1] = math.sqrt(a2 * v * v + k * hc)
-            P[_ST, q + 1] = stay[j, i]
+            P[_ST, q + 1] = 0.0 if wet else 1.0
             P[_CK, q + 1] = ck[j, i]
+            rest |= 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
+    if rest != 0:
+        _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -451,13 +485,15 @@ def _cell_pass2(Pc, W, m, s0, fbeta, fp):
             W[_WD, q] = 1.0
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a2, k, general):
+@njit(cache=True, error_model="numpy")
+def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k, general):
     """Pass 3 of the cell update of :func:`update` (friction, thin films, output, status, speed).
 
     Branch-free. ``general`` (a constant at each call site) is False when alpha = 1 (a2 = 0):
     the call is then compiled with one root per cell for the new wave speed instead of two,
     where a run-time test of a2 inside the vectorised loop would compute both forms.
+    The new (h, q_x, q_y, sqrt(k h)) of column i0 + q go to oh[off + q], ohu, ohv, ock (a row
+    of the output arrays, or a row of :func:`update`'s buffer of deferred rows).
     Returns (first changed column, last changed column, OR of the status codes); the status
     code and the new s_x + s_y of each cell go to W.
     """
@@ -500,7 +536,7 @@ def _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a
         qx = qx * f if thin else qx
         qy = qy * f if thin else qy
         # a cell moves unless it is (nearly) dry now or stays at rest (the static rule,
-        # decided by static_pass); a NaN thickness counts as moving
+        # decided by _prim_row, as static_pass does); a NaN thickness counts as moving
         dry = hnew <= H_DRY
         moving = not dry and not (Pc[_ST, c] == 1.0 and wet0)
         qx = qx if moving else 0.0
@@ -512,9 +548,9 @@ def _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a
         W[_WC, q] = code
         cor |= code
         hnew = 0.0 if hnew < 0.0 else hnew  # round-off below 0 (h >= 0 by the CFL condition)
-        hn[j, i] = hnew
-        hun[j, i] = qx
-        hvn[j, i] = qy
+        oh[off + q] = hnew
+        ohu[off + q] = qx
+        ohv[off + q] = qy
         # the cell changed (it moves now or its thickness changed): the next active box
         ch = (qx != 0.0) | (qy != 0.0) | (hnew != hc)
         cmin = min(cmin, i if ch else nx)
@@ -524,7 +560,7 @@ def _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a
         un = qx * r
         vn = qy * r
         c = math.sqrt(k * hnew)
-        ck[j, i] = c
+        ock[off + q] = c
         if not general:
             s = alpha * (abs(un) + abs(vn)) + 2.0 * c
         else:
@@ -534,23 +570,43 @@ def _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a
     return cmin, cmax, cor
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _deferred(j, ja, jb):
+    """Slot (0-3) in update's buffer of row j of the block [ja, jb), or -1 if written directly.
+
+    The two first and two last rows of each block are deferred: the blocks next to it read
+    them (its halo rows and their neighbours, for the static rule) while it runs.
+    """
+    if j - ja < 2:
+        return j - ja
+    if jb - j <= 2:
+        return 4 - (jb - j)
+    return -1
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
-def update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp,
+def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp,
            row_info):
-    """One first-order step on the box, from (h, hu, hv) into (hn, hun, hvn).
+    """One first-order step on the box, from (h, hu, hv) into (hn, hun, hvn): the static rule
+    (what :func:`static_pass` decides) and the update, in one parallel region.
 
     ``ck[j, i]`` must hold ``sqrt(k h[j, i])`` (k = K g cos(theta)) for the cells the step
     reads (box grown by one); it receives the same of (hn) over the box, so that a caller
     stepping on keeps it (:func:`advance` fills it once per call).
 
-    Rows are cut into one block per thread; within a block each face
+    Rows are cut into blocks (a prange over them); within a block each face
     flux is computed once (the flux through the face between rows j and j+1
-    is kept for row j+1) from primitive values computed once per cell.
+    is kept for row j+1) from primitive values computed once per cell, with
+    the cell's stay flag (:func:`_prim_row`).
     (hn, hun, hvn) may be (h, hu, hv) themselves (in-place step, as :func:`advance`
-    does): a row is read before it is written and never again, and the rows a block
-    reads from its neighbours (its halo rows) are taken before any block writes.
-    Per row: primitives of the next row, the x-face and the y-face fluxes, the cell
-    update in three passes (branch-free, vectorised loops but for pass 2).
+    does): a block writes a row only after it has read the rows next to it, and it
+    keeps its two first and two last rows in a buffer (copied out after the parallel
+    loop), so that the rows it reads from its neighbours -- their halo rows and the
+    rows next to those, for the static rule -- still hold the start of the step.
+    One parallel launch per step: on a 256^2 grid a launch and join cost as much as
+    a few rows. Per row: primitives and stay flags of the next row, the x-face and the
+    y-face fluxes, the cell update in three passes (branch-free, vectorised loops but
+    for pass 2).
     ``row_info[j - j0]`` receives per row: [max s_x + s_y of the new state,
     first changed column, last changed column (-1 if none), status, column of
     a bad cell]. A cell "changed" when it moves at the end of the step or its
@@ -563,11 +619,12 @@ def update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, al
     s0 = math.sqrt(G / k)  # sqrt(g h) = s0 sqrt(k h)
     m = i1 - i0
     nrows = j1 - j0
-    # blocks of >= 64 rows (at least 4 blocks): a prange's iterations are split statically
-    # between the threads, so that more blocks than threads only add halo rows (3 primitive rows
-    # and a y-face row per block: 64 blocks of 4 rows at 256^2 cost 20 % of the step). The count
-    # does not depend on the threads (a jitted get_num_threads keeps a kernel out of the cache)
-    nblk = min(nrows, max(4, min(nrows // 64, 64)))
+    # blocks of >= 64 rows (at least 4 blocks, so that up to 4 threads share a small grid):
+    # a prange's iterations are split statically between the threads, and each block costs
+    # its two halo rows of primitives and one row of y-faces again, and four deferred rows to
+    # copy out. The count does not depend on the threads (a jitted get_num_threads keeps a
+    # kernel out of the cache)
+    nblk = min(nrows, max(4, min(nrows // 128, 64)))
     # friction parameters (friction_params layout) as scalars, for the vectorised pass
     coulomb = fp[0] != 0.0
     ft1 = fp[1]
@@ -576,14 +633,8 @@ def update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, al
     fL = fp[4]
     fbeta = fp[5]
     fcoul = fp[7]
-    # primitives of each block's halo rows (row ja-1 and row jb, ghosts mapped), taken before
-    # any row is written so that the step can run in place without racing the next block
-    halo = np.empty((nblk, 2, _NF, m + 2))
-    for b in prange(nblk):
-        ja = j0 + (nrows * b) // nblk
-        jb = j0 + (nrows * (b + 1)) // nblk
-        _prim_row(h, hu, hv, stay, ck, _nb(ja - 1, ny, py), i0, m, nx, px, a2, k, halo[b, 0])
-        _prim_row(h, hu, hv, stay, ck, _nb(jb, ny, py), i0, m, nx, px, a2, k, halo[b, 1])
+    # the deferred rows of each block: (h, q_x, q_y, sqrt(k h)) of its rows ja, ja+1, jb-2, jb-1
+    dfr = np.empty((nblk, 4, 4, max(m, 1)))
     for b in prange(nblk):
         ja = j0 + (nrows * b) // nblk
         jb = j0 + (nrows * (b + 1)) // nblk
@@ -596,13 +647,15 @@ def update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, al
         WSi = W[_WS].view(np.int64)
         bits = np.empty(1, dtype=np.int64)
         fbits = bits.view(np.float64)
-        _prim_row(h, hu, hv, stay, ck, ja, i0, m, nx, px, a2, k, Pc)
-        _yfluxes(halo[b, 0], Pc, m, alpha, k, GS)
+        _prim_row(h, hu, hv, ck, _nb(ja - 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp,
+                  Ps)
+        _prim_row(h, hu, hv, ck, ja, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, Pc)
+        _yfluxes(Ps, Pc, m, alpha, k, GS)
         for j in range(ja, jb):
-            if j + 1 < jb:
-                _prim_row(h, hu, hv, stay, ck, j + 1, i0, m, nx, px, a2, k, Ps)
-            else:
-                Ps[:, :] = halo[b, 1]
+            # row j+1 (row jb: the next block's first row, or the box's south ghost), read
+            # before row j is written
+            _prim_row(h, hu, hv, ck, _nb(j + 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos,
+                      fp, Ps)
             _xfluxes(Pc, m, alpha, k, FX)
             _yfluxes(Pc, Ps, m, alpha, k, GN)
             # The cell update in three passes over the row, so that the two heavy ones vectorise:
@@ -615,12 +668,18 @@ def update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, al
                                fbeta, fcoul)
             if npow != 0:
                 _cell_pass2(Pc, W, m, s0, fbeta, fp)
-            if a2 == 0.0:
-                cmin, cmax, cor = _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a2,
-                                              k, False)
+            sl = _deferred(j, ja, jb)
+            if sl >= 0:
+                E = dfr[b, sl]
+                oh, ohu, ohv, ock, off = E[0], E[1], E[2], E[3], 0
             else:
-                cmin, cmax, cor = _cell_pass3(Pc, W, hn, hun, hvn, ck, j, i0, m, nx, dt, gcos, hthin, alpha, a2,
-                                              k, True)
+                oh, ohu, ohv, ock, off = hn[j], hun[j], hvn[j], ck[j], i0
+            if a2 == 0.0:
+                cmin, cmax, cor = _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha,
+                                              a2, k, False)
+            else:
+                cmin, cmax, cor = _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha,
+                                              a2, k, True)
             # row reductions: max speed (integer max of the bits, vectorised), last bad cell
             bits[0] = _row_max(WSi, m)
             status = 0
@@ -639,6 +698,18 @@ def update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, al
             # roll the buffers: row j+1 becomes row j; its south faces are its north faces
             Pc, Ps = Ps, Pc
             GS, GN = GN, GS
+    # the deferred rows, now that no block reads the state any more (a few rows: one thread)
+    for b in range(nblk):
+        ja = j0 + (nrows * b) // nblk
+        jb = j0 + (nrows * (b + 1)) // nblk
+        for j in range(ja, jb):
+            sl = _deferred(j, ja, jb)
+            if sl >= 0:
+                for q in range(m):
+                    hn[j, i0 + q] = dfr[b, sl, 0, q]
+                    hun[j, i0 + q] = dfr[b, sl, 1, q]
+                    hvn[j, i0 + q] = dfr[b, sl, 2, q]
+                    ck[j, i0 + q] = dfr[b, sl, 3, q]
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -663,8 +734,8 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
             gsin, gcos, fp, px, py, active, margin, dt_min):
     """Step from t to t_stop (or rest, or failure) inside Numba, updating (h, hu, hv) in place.
 
-    Each step: ``static_pass`` + ``update`` on the active box, in place in (h, hu, hv) (on a
-    failure they hold the failed step); the next box is the bounding box of the changed cells grown by
+    Each step: :func:`update` (the static rule and the update) on the active box, in place in
+    (h, hu, hv) (on a failure they hold the failed step); the next box is the bounding box of the changed cells grown by
     ``margin`` cells (whole axis when periodic; the whole grid when not ``active``). dt is
     ``cfl dx / smax`` (clipped to reach t_stop exactly) or ``dt_fixed`` (> 0).
 
@@ -674,6 +745,8 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
         Scratch: ``hb`` receives sqrt(K g cos(theta) h) of each cell (filled at the start of
         the call, kept by every step: see :func:`update`); ``hub``, ``hvb`` are not used (the
         step is in place): kept so that callers need not change.
+    stay : uint8 ndarray
+        Not used (update decides the stay flags itself): kept so that callers need not change.
     box : int64 array (4,)
         (j0, j1, i0, i1), updated in place.
     smax : float
@@ -717,10 +790,9 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
         if dt > t_stop - t:
             dt = t_stop - t
         cells = (j1 - j0) * (i1 - i0)
-        static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
         ri = info[: j1 - j0]
-        # in place (update's halo rows make that safe): no copy of the box back per step
-        update(h, hu, hv, stay, h, hu, hv, hb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
+        # in place (update's deferred rows make that safe): no copy of the box back per step
+        update(h, hu, hv, h, hu, hv, hb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
         n_steps += 1
         cu += cells
         smx = 0.0
@@ -798,6 +870,8 @@ def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
         Periodic along x, along y.
     box : (j0, j1, i0, i1), optional
         Active box (default: everything).
+    stay : uint8 ndarray [ny, nx], optional
+        Receives the stay flags of the step (:func:`static_pass`) if given.
 
     Returns
     -------
@@ -819,13 +893,13 @@ def _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, box, stay)
     j0, j1, i0, i1 = box
     k = K * G * math.cos(theta_rad)
     gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
-    if stay is None:
-        stay = np.ones((ny, nx), dtype=np.uint8)
-    static_pass(h, hu, hv, stay, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k, gsin, gcos, fp)
+    if stay is not None:  # the caller's copy of the flags (update decides them itself)
+        static_pass(h, hu, hv, stay, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k, gsin, gcos,
+                    fp)
     hn, hun, hvn = h.copy(), hu.copy(), hv.copy()
     info = np.zeros((max(j1 - j0, 1), 5))
     ck = np.sqrt(k * h)
-    update(h, hu, hv, stay, hn, hun, hvn, ck, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k,
+    update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k,
            gsin, gcos, fp, info)
     return hn, hun, hvn, info
 

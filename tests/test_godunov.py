@@ -55,6 +55,54 @@ def test_numba_kernel_matches_numpy_version():
             assert np.array_equal(x == 0.0, y == 0.0)
 
 
+
+@pytest.mark.parametrize("shape, per, box", [((40, 23), (True, True), None), ((10, 17), (False, True), None),
+                                             ((37, 29), (False, False), (3, 35, 2, 26))])
+def test_in_place_step_by_blocks_matches_numpy_version(shape, per, box):
+    """update() in place (as advance steps), its rows cut into blocks whose edge rows are deferred.
+
+    Most cells at rest, some dry, the layer such that the static rule keeps some and starts
+    others: the stay flags of the rows next to a block's edges need its neighbours' rows as they
+    were at the start of the step (deferring one row instead of two at each block edge changed
+    the in-place result of about one state in five here). In place must equal out of place bit
+    for bit, and the NumPy version to round-off.
+    """
+    fp = friction_params(Material())
+    th, dt, dx = math.radians(23.0), 1e-3, 2e-3
+    k = G * math.cos(th)
+    j0, j1, i0, i1 = box if box is not None else (0, shape[0], 0, shape[1])
+    sides = set()
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        # a rough layer near h_stop(23 deg) = 2.7 mm with dry holes; 30 % of the cells moving
+        h = np.where(rng.random(shape) < 0.1, 0.0, 3.2e-3 * (1.0 + 0.1 * rng.standard_normal(shape)))
+        moving = rng.random(shape) < 0.3
+        hu = np.where(moving, rng.normal(0.05, 0.05, shape), 0.0) * h
+        hv = np.where(moving, rng.normal(0.0, 0.05, shape), 0.0) * h
+        out = [a.copy() for a in (h, hu, hv)]
+        info = np.zeros((j1 - j0, 5))
+        gd.update(h, hu, hv, *out, np.sqrt(k * h), j0, j1, i0, i1, per[0], per[1], dt, dx, 1.0, k,
+                  G * math.sin(th), G * math.cos(th), fp, info)
+        ip = [a.copy() for a in (h, hu, hv)]
+        info2 = np.zeros((j1 - j0, 5))
+        gd.update(*ip, *ip, np.sqrt(k * h), j0, j1, i0, i1, per[0], per[1], dt, dx, 1.0, k,
+                  G * math.sin(th), G * math.cos(th), fp, info2)
+        for a, b in zip(out, ip):
+            assert np.array_equal(a, b), seed
+        assert np.array_equal(info, info2)
+        stay = np.zeros(shape, dtype=np.uint8)
+        gd.static_pass(h, hu, hv, stay, 0, shape[0], 0, shape[1], per[0], per[1], dt, dx, 1.0, k,
+                       G * math.sin(th), G * math.cos(th), fp)
+        sides |= set(stay[(h > gd.H_DRY) & (hu == 0.0) & (hv == 0.0)].tolist())
+        ref = gd.step_numpy(h, hu, hv, dt, dx, th, 1.0, 1.0, fp, per)
+        for a, r in zip(out, ref):
+            if box is None:
+                assert np.allclose(a, r, rtol=0, atol=1e-15)
+                assert np.array_equal(a == 0.0, r == 0.0)
+            else:  # inside the box (its edge cells see the cells outside as the NumPy version does)
+                assert np.allclose(a[j0:j1, i0:i1], r[j0:j1, i0:i1], rtol=0, atol=1e-15)
+    assert sides == {0, 1}  # wet cells at rest that stay and that start
+
 def layer(h, angle, t_end, dx=2e-3, n=8, **num):
     return {"plane": {"angle_deg": angle, "x_min_m": 0.0, "x_max_m": n * dx, "y_min_m": 0.0, "y_max_m": n * dx},
             "release": {"shape": "none"}, "layer": {"thickness": h},
