@@ -257,6 +257,12 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
     boxa = np.array(box if box is not None else (0, 0, 0, 0), dtype=np.int64)
     nthreads = numba.get_num_threads()
     dt_fixed = num.dt_s if num.dt_s is not None else 0.0
+    if num.order == 2:
+        from sim import muscl  # MUSCL-Hancock (optional second order): the same arguments and codes
+
+        stepper = muscl.advance
+    else:
+        stepper = gd.advance
     wall0 = _time.perf_counter()
     at_rest = box is None
     eps_t = 1e-12 * max(t_end, 1.0)
@@ -266,7 +272,7 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
             # threads per output interval from the box size (small boxes: one thread)
             cells = int((boxa[1] - boxa[0]) * (boxa[3] - boxa[2]))
             numba.set_num_threads(nthreads if cells >= gd.PARALLEL_MIN_CELLS else 1)
-            t, code, smax, steps, cu, bj, bi, dt = gd.advance(
+            t, code, smax, steps, cu, bj, bi, dt = stepper(
                 h, hu, hv, hb, hub, hvb, stay, info, boxa, t, t_out, dt_fixed, num.cfl, smax, dx, alpha, k,
                 gsin, gcos, fp, px, py, active, ACTIVE_MARGIN, DT_MIN_S)
             n_steps += steps

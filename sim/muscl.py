@@ -1,0 +1,536 @@
+"""Optional second order for the finite-volume scheme: MUSCL-Hancock with HLL fluxes.
+
+The equations, fluxes and wave speeds are those of :mod:`sim.godunov` (appendix B of the
+paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One step of
+``dt`` (van Leer 1979; Toro, *Riemann solvers*, sec. 14.4):
+
+1. **Reconstruction.** In each cell the primitive variables ``(h, u, v)`` get a slope
+   along x and along y, limited by the generalised minmod ``minmod(th a, (a + b)/2, th b)``
+   of the backward and forward differences ``a, b``. ``th = 2`` is the MC limiter
+   (monotonised central), ``th = 1`` minmod. **MC is the default** (``LIMITER_THETA``): it
+   keeps the central slope wherever the profile is smooth, so it is the one that actually
+   gives second order on the smooth parts of a cap or a rarefaction, and it is still TVD;
+   minmod halves the slope near every change of curvature and measured a larger dam-break
+   error for the same cost (benchmarks/muscl_work_precision.py). For either, ``th <= 2``
+   keeps each face value of ``h`` between the cell's neighbours, hence ``h >= 0`` at faces.
+   Slopes are zero along an axis where the cell or a neighbour on that axis is thinner than
+   the thin-film threshold (``H_THIN``, 1 um; ``H_THIN_ALPHA`` when alpha > 1), so that the
+   scheme is first order at wet/dry fronts and in films, and at open boundaries (the ghost
+   is the edge cell itself: a zero difference).
+2. **Hancock predictor.** The face values of each cell advance half a step with the
+   physical fluxes of its own face values and half the sources (gravity ``g sin(theta) h``,
+   friction with the stop-but-never-reverse rule, regime from the start of the step):
+   ``U_f += -(dt/2dx)(G^x(U_E) - G^x(U_W) + G^y(U_N) - G^y(U_S)) + (dt/2) S``, the same
+   increment for the four faces; its mean, the cell's mid-step state ``U^{n+1/2}``, is kept for
+   the sources. A predicted face thickness below 0 sets that cell's slopes to zero (then the
+   fluxes cancel and the predictor keeps ``h``).
+3. **Corrector.** HLL fluxes (``sim.godunov._hll``, Davis speeds) between the predicted face
+   values; the conservative update of appendix B with the gravity source at mid-step,
+   ``dt g sin(theta) h^{n+1/2}``, and the friction impulse ``dt mu g cos(theta) h^{n+1/2}``
+   with ``mu`` from the mid-step state (``mu_start`` for a cell at rest at the start of the
+   step that starts, eqs 3.5-3.6 at the mid-step ``Fr = |u| / sqrt(g h)``, the paper's
+   Froude number), against the provisional momentum: friction stops a cell within the
+   step but never reverses it. Its size is second order where the flow is smooth; its
+   direction is that of the provisional momentum (the only direction that cannot
+   reverse the velocity), first order in how fast the flow turns.
+
+The static rule of the paper (eq. 3.7) is first order's, decided from the start-of-step
+state by :func:`sim.godunov.static_pass`: a cell at rest stays at velocity 0.0 exactly
+while gravity plus the pressure force is below ``mu_start(h)``; such cells are rigid during
+the step (no velocity slopes, no predictor), and no mass crosses a face whose two cells
+are dry or staying (DESIGN.md, "Known traps"), so a resting pile stays exactly as it is:
+nothing then depends on how the pressure is reconstructed (the plane is flat; the
+hydrostatic-reconstruction problem of a bed slope in the flux does not arise, the slope
+being the source ``g sin(theta) h``).
+
+**Positivity, a posteriori.** A cell whose corrected thickness is below ``-NEG_TOL`` is
+computed again at first order: it and its four neighbours get zero slopes and no
+predictor, so its update is exactly first order's (the fallback of "MOOD", Clain, Diot &
+Loubere 2011); repeated until no such cell is left. Round-off above ``-NEG_TOL`` is clipped
+to 0 as in first order; a first-order cell still below it is a blow-up. Dry cells stay 0.0.
+
+**CFL condition.** ``dt = cfl dx / max(s_x + s_y)``, the measure of first order (s the
+largest Davis wave speed of a cell per direction), with the scene's ``cfl`` (default 0.45).
+The unsplit MUSCL-Hancock step is linearly stable for a Courant number up to 1 per
+direction in 1-D and for ``dt (s_x + s_y) / dx <= 1`` with this predictor in 2-D; first
+order's positivity bound ``dt (s_x + s_y) / dx <= 1/2`` holds for the first-order cells of
+the fallback, so ``cfl <= 0.5`` guarantees ``h >= 0``; above it a run relies on the
+fallback and the blow-up check (cfl 0.9 runs: tests/test_muscl.py).
+
+The active region is first order's: a box of the cells that changed in the last step
+grown by ``margin`` (3) cells; a cell's update reads two cells either side (its
+neighbours' slopes), so a cell farther than 2 from a changed cell cannot change.
+
+Kernels take arrays and numbers and know nothing of files. :func:`advance` has the
+signature of :func:`sim.godunov.advance` (``sim.run.simulate_godunov`` calls it for
+``numerics.order = 2``); :func:`step` is one step on whole arrays (tests, checks).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from sim.friction import G, mu_dynamic_nb, mu_start_nb
+from sim.godunov import (ADV_CFL, ADV_DONE, ADV_DT_COLLAPSE, ADV_NEGATIVE, ADV_NONFINITE, ADV_REST, H_DRY,
+                         H_THIN, H_THIN_ALPHA, NEG_TOL, PARALLEL_MIN_CELLS, _hll, _nb, copy_box, max_speed,
+                         static_pass)
+
+__all__ = ["LIMITER_THETA", "MINMOD", "MC", "advance", "step"]
+
+#: Generalised-minmod parameter of the limiter: 1 is minmod, 2 is MC (the default; module doc).
+MINMOD = 1.0
+MC = 2.0
+LIMITER_THETA = MC
+
+# fields of the predicted-state array P[field, j, i]: face values (h, q_x, q_y) at the faces
+# x-, x+, y-, y+ of each cell, then the cell's mid-step state
+_XM, _XP, _YM, _YP, _MID = 0, 3, 6, 9, 12
+_NP = 15
+# row_info columns of a corrector pass
+_RCMIN, _RCMAX, _RSTAT, _RBAD, _RNEG, _RHELD = 0, 1, 2, 3, 4, 5
+_NI = 6
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _limited(a, b, th):
+    """Generalised minmod of the backward and forward differences ``a``, ``b`` (0 at extrema)."""
+    if a * b <= 0.0:
+        return 0.0
+    c = 0.5 * (a + b)
+    if a > 0.0:
+        return min(min(th * a, c), th * b)
+    return max(max(th * a, c), th * b)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _prim(h, hu, hv, j, i):
+    """(h, u, v) of a cell; 0 velocity in dry cells."""
+    hc = h[j, i]
+    if hc > H_DRY:
+        r = 1.0 / hc
+        return hc, hu[j, i] * r, hv[j, i] * r
+    return hc, 0.0, 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _mu(h, q, rest0, fp):
+    """Friction coefficient of a cell of thickness h, momentum magnitude q (sec. 3.2).
+
+    ``rest0``: at rest at the start of the step (and not staying: it starts) -> mu_start(h);
+    else eqs 3.5-3.6 at the paper's Fr = |u| / sqrt(g h).
+    """
+    if rest0:
+        return mu_start_nb(h, fp)
+    return mu_dynamic_nb(h, (q / h) / math.sqrt(G * h), fp)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin, th):
+    """Steps 1-2 (reconstruction, Hancock predictor) for rows ja..jb-1, columns ia..ib-1 into P."""
+    ny, nx = h.shape
+    lh = 0.5 * dt / dx
+    for j in prange(ja, jb):
+        jm = _nb(j - 1, ny, py)
+        jp = _nb(j + 1, ny, py)
+        for i in range(ia, ib):
+            hc, uc, vc = _prim(h, hu, hv, j, i)
+            qxc = hu[j, i]
+            qyc = hv[j, i]
+            if hc <= H_DRY:
+                # dry: no momentum, nothing to reconstruct
+                for f in range(5):
+                    P[3 * f, j, i] = hc
+                    P[3 * f + 1, j, i] = 0.0
+                    P[3 * f + 2, j, i] = 0.0
+                continue
+            rigid = stay[j, i] == 1  # at rest and staying at rest during this step (static_pass)
+            first = fo[j, i] == 1    # a posteriori first order (module doc)
+            im = _nb(i - 1, nx, px)
+            ip = _nb(i + 1, nx, px)
+            hw, uw, vw = _prim(h, hu, hv, j, im)
+            he, ue, ve = _prim(h, hu, hv, j, ip)
+            hs, us, vs = _prim(h, hu, hv, jm, i)
+            hn, un, vn = _prim(h, hu, hv, jp, i)
+            # limited slopes (cell differences); zero at fronts, in films and for first-order cells
+            dhx = dux = dvx = dhy = duy = dvy = 0.0
+            if not first and min(min(hw, he), hc) > hthin:
+                dhx = _limited(hc - hw, he - hc, th)
+                if not rigid:
+                    dux = _limited(uc - uw, ue - uc, th)
+                    dvx = _limited(vc - vw, ve - vc, th)
+            if not first and min(min(hs, hn), hc) > hthin:
+                dhy = _limited(hc - hs, hn - hc, th)
+                if not rigid:
+                    duy = _limited(uc - us, un - uc, th)
+                    dvy = _limited(vc - vs, vn - vc, th)
+            for attempt in range(2):
+                # face values of the primitives, and their momenta
+                h0 = hc - 0.5 * dhx
+                u0 = uc - 0.5 * dux
+                v0 = vc - 0.5 * dvx
+                h1 = hc + 0.5 * dhx
+                u1 = uc + 0.5 * dux
+                v1 = vc + 0.5 * dvx
+                h2 = hc - 0.5 * dhy
+                u2 = uc - 0.5 * duy
+                v2 = vc - 0.5 * dvy
+                h3 = hc + 0.5 * dhy
+                u3 = uc + 0.5 * duy
+                v3 = vc + 0.5 * dvy
+                dh = 0.0
+                dqx = 0.0
+                dqy = 0.0
+                if not rigid and not first:
+                    # half a step of the conservative equations with the cell's own face values
+                    ax0 = h0 * u0
+                    ax1 = h1 * u1
+                    ay2 = h2 * v2
+                    ay3 = h3 * v3
+                    dh = -lh * ((ax1 - ax0) + (ay3 - ay2))
+                    dqx = -lh * ((alpha * ax1 * u1 + 0.5 * k * h1 * h1 - alpha * ax0 * u0 - 0.5 * k * h0 * h0)
+                                 + (alpha * ay3 * u3 - alpha * ay2 * u2))
+                    dqy = -lh * ((alpha * ax1 * v1 - alpha * ax0 * v0)
+                                 + (alpha * ay3 * v3 + 0.5 * k * h3 * h3 - alpha * ay2 * v2 - 0.5 * k * h2 * h2))
+                    # half the sources: gravity, then friction (stops, never reverses; start-of-step regime)
+                    qx = qxc + dqx + 0.5 * dt * gsin * hc
+                    qy = qyc + dqy
+                    q0 = math.sqrt(qxc * qxc + qyc * qyc)
+                    a = 0.5 * dt * _mu(hc, q0, q0 == 0.0, fp) * gcos * hc
+                    qq = math.sqrt(qx * qx + qy * qy)
+                    if qq <= a:
+                        qx = 0.0
+                        qy = 0.0
+                    else:
+                        f = 1.0 - a / qq
+                        qx *= f
+                        qy *= f
+                    dqx = qx - qxc
+                    dqy = qy - qyc
+                if min(min(h0, h1), min(h2, h3)) + dh >= 0.0 or attempt == 1:
+                    break
+                # a face would run dry within the half step: this cell goes first order
+                dhx = dux = dvx = dhy = duy = dvy = 0.0
+            P[_XM, j, i] = h0 + dh
+            P[_XM + 1, j, i] = h0 * u0 + dqx
+            P[_XM + 2, j, i] = h0 * v0 + dqy
+            P[_XP, j, i] = h1 + dh
+            P[_XP + 1, j, i] = h1 * u1 + dqx
+            P[_XP + 2, j, i] = h1 * v1 + dqy
+            P[_YM, j, i] = h2 + dh
+            P[_YM + 1, j, i] = h2 * u2 + dqx
+            P[_YM + 2, j, i] = h2 * v2 + dqy
+            P[_YP, j, i] = h3 + dh
+            P[_YP + 1, j, i] = h3 * u3 + dqx
+            P[_YP + 2, j, i] = h3 * v3 + dqy
+            P[_MID, j, i] = hc + dh
+            P[_MID + 1, j, i] = qxc + dqx
+            P[_MID + 2, j, i] = qyc + dqy
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _fluxes(stay, P, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
+    """HLL fluxes between predicted face values: x-faces of rows j0..j1-1, y-face rows j0..j1.
+
+    ``FX[:, j, q]`` is the face west of column i0 + q (q = 0..m); ``GY[:, r, q]`` the face
+    between rows j0 + r - 1 and j0 + r. No mass through a face whose two cells stay (or are dry).
+    """
+    ny = P.shape[1]
+    nx = P.shape[2]
+    m = i1 - i0
+    for r in prange(j1 - j0 + 1):
+        j = j0 + r
+        jr = _nb(j, ny, py)
+        jl = _nb(j - 1, ny, py)
+        for q in range(m):
+            i = i0 + q
+            # y-face: normal momentum q_y, tangential q_x -> (mass, y-momentum, x-momentum)
+            f0, f1, f2 = _hll(P[_YP, jl, i], P[_YP + 2, jl, i], P[_YP + 1, jl, i],
+                              P[_YM, jr, i], P[_YM + 2, jr, i], P[_YM + 1, jr, i], alpha, k,
+                              stay[jl, i] == 1 and stay[jr, i] == 1)
+            GY[0, r, q] = f0
+            GY[1, r, q] = f1
+            GY[2, r, q] = f2
+        if j < j1:
+            for q in range(m + 1):
+                il = _nb(i0 + q - 1, nx, px)
+                ir = _nb(i0 + q, nx, px)
+                f0, f1, f2 = _hll(P[_XP, j, il], P[_XP + 1, j, il], P[_XP + 2, j, il],
+                                  P[_XM, j, ir], P[_XM + 1, j, ir], P[_XM + 2, j, ir], alpha, k,
+                                  stay[j, il] == 1 and stay[j, ir] == 1)
+                FX[0, j, q] = f0
+                FX[1, j, q] = f1
+                FX[2, j, q] = f2
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _correct(h, hu, hv, stay, P, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp, hthin):
+    """Step 3: conservative update with mid-step sources, friction, thin films, dry cells.
+
+    ``info[j - j0]``: first and last changed column (nx, -1 if none), status (1 non-finite),
+    column of the bad cell, 1 if a cell came out with h < 0, 1 if a cell was held (below).
+    A cell at rest at the start that static_pass let start (first order's force above
+    mu_start) but whose friction impulse here holds it at rest (the second-order force is
+    below mu_start) is marked ``stay = 2``: it did not start, and :func:`_step` redoes the
+    step with it staying, else HLL's diffusion would move mass between cells at rest.
+    """
+    nx = h.shape[1]
+    lam = dt / dx
+    ht2 = hthin * hthin
+    for j in prange(j0, j1):
+        r = j - j0
+        cmin = nx
+        cmax = -1
+        status = 0
+        bad = -1
+        neg = 0
+        held = 0
+        for q in range(i1 - i0):
+            i = i0 + q
+            hc = h[j, i]
+            qxc = hu[j, i]
+            qyc = hv[j, i]
+            wet0 = hc > H_DRY
+            hnew = hc - lam * (FX[0, j, q + 1] - FX[0, j, q]) - lam * (GY[0, r + 1, q] - GY[0, r, q])
+            qx = qxc - lam * (FX[1, j, q + 1] - FX[1, j, q]) - lam * (GY[2, r + 1, q] - GY[2, r, q])
+            qy = qyc - lam * (FX[2, j, q + 1] - FX[2, j, q]) - lam * (GY[1, r + 1, q] - GY[1, r, q])
+            if wet0:
+                hm = P[_MID, j, i]
+                qm = math.sqrt(P[_MID + 1, j, i] ** 2 + P[_MID + 2, j, i] ** 2)
+                rest0 = qxc == 0.0 and qyc == 0.0
+                if not hm > H_DRY:  # (cannot happen with h >= 0 faces; start-of-step state then)
+                    hm = hc
+                    qm = math.sqrt(qxc * qxc + qyc * qyc)
+                # gravity at mid-step, then the friction impulse: stops, never reverses
+                qx += dt * gsin * hm
+                a = dt * _mu(hm, qm, rest0 or qm == 0.0, fp) * gcos * hm
+                qq = math.sqrt(qx * qx + qy * qy)
+                if qq <= a:
+                    qx = 0.0
+                    qy = 0.0
+                    if rest0 and stay[j, i] == 0:
+                        stay[j, i] = 2
+                        held = 1
+                elif qq > 0.0:
+                    f = 1.0 - a / qq
+                    qx *= f
+                    qy *= f
+            if hnew < hthin and hnew > H_DRY:
+                # thin film: desingularised velocity u = 2 h q / (h^2 + hthin^2) (as first order)
+                f = 2.0 * hnew * hnew / (hnew * hnew + ht2)
+                qx *= f
+                qy *= f
+            # moves unless (nearly) dry now or held at rest by the static rule; NaN h counts as moving
+            moving = not (hnew <= H_DRY) and not (stay[j, i] == 1 and wet0)
+            if not moving:
+                qx = 0.0
+                qy = 0.0
+            if not abs(hnew) < math.inf or (moving and not (abs(qx) < math.inf and abs(qy) < math.inf)):
+                status = 1
+                bad = i
+            if hnew < 0.0:
+                neg = 1
+            hn[j, i] = hnew
+            hun[j, i] = qx
+            hvn[j, i] = qy
+            if qx != 0.0 or qy != 0.0 or hnew != hc:
+                cmin = min(cmin, i)
+                cmax = max(cmax, i)
+        info[r, _RCMIN] = cmin
+        info[r, _RCMAX] = cmax
+        info[r, _RSTAT] = status
+        info[r, _RBAD] = bad
+        info[r, _RNEG] = neg
+        info[r, _RHELD] = held
+
+
+@njit(cache=True, error_model="numpy")
+def _step(h, hu, hv, stay, hn, hun, hvn, fo, P, FX, GY, info, j0, j1, i0, i1, px, py, dt, dx, alpha, k,
+          gsin, gcos, fp, th):
+    """One MUSCL-Hancock step on the box into (hn, hun, hvn); ``stay`` from static_pass.
+
+    Returns (status: 0 ok, 1 non-finite, 2 negative; bad row; bad column; cells redone at
+    first order).
+    """
+    ny, nx = h.shape
+    hthin = H_THIN if alpha == 1.0 else H_THIN_ALPHA
+    ja = max(j0 - 1, 0) if not py else 0
+    jb = min(j1 + 1, ny) if not py else ny
+    ia = max(i0 - 1, 0) if not px else 0
+    ib = min(i1 + 1, nx) if not px else nx
+    for j in range(ja, jb):
+        for i in range(ia, ib):
+            fo[j, i] = 0
+            # the ring just outside the box is not updated: its cells are at rest and unchanged
+            # (all within 3 of no change), so they stay, whatever first order's static_pass says
+            # of one that this scheme's friction held (see _correct); a face to them carries no
+            # mass from a staying cell, and none is lost out of the box
+            if (j < j0 or j >= j1 or i < i0 or i >= i1) and hu[j, i] == 0.0 and hv[j, i] == 0.0:
+                stay[j, i] = 1
+    nfo = 0
+    while True:
+        _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin, th)
+        _fluxes(stay, P, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
+        _correct(h, hu, hv, stay, P, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp, hthin)
+        for r in range(j1 - j0):
+            if info[r, _RSTAT] != 0:
+                return 1, j0 + r, int(info[r, _RBAD]), nfo
+        redo = False
+        for r in range(j1 - j0):
+            if info[r, _RHELD] != 0:
+                j = j0 + r
+                for i in range(i0, i1):
+                    if stay[j, i] == 2:
+                        stay[j, i] = 1
+                redo = True
+            if info[r, _RNEG] == 0:
+                continue
+            j = j0 + r
+            jm = _nb(j - 1, ny, py)
+            jp = _nb(j + 1, ny, py)
+            for i in range(i0, i1):
+                if hn[j, i] >= -NEG_TOL:
+                    if hn[j, i] < 0.0:
+                        hn[j, i] = 0.0  # round-off, as first order
+                    continue
+                im = _nb(i - 1, nx, px)
+                ip = _nb(i + 1, nx, px)
+                if fo[j, i] + fo[j, im] + fo[j, ip] + fo[jm, i] + fo[jp, i] == 5:
+                    return 2, j, i, nfo  # negative at first order: a blow-up
+                for jj, ii in ((j, i), (j, im), (j, ip), (jm, i), (jp, i)):
+                    if fo[jj, ii] == 0:
+                        fo[jj, ii] = 1
+                        nfo += 1
+                redo = True
+        if not redo:
+            return 0, -1, -1, nfo
+
+
+@njit(cache=True)
+def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k, gsin, gcos,
+             fp, px, py, active, margin, dt_min, th):
+    """:func:`advance` with the limiter parameter ``th``."""
+    ny, nx = h.shape
+    P = np.zeros((_NP, ny, nx))
+    FX = np.zeros((3, ny, nx + 1))
+    GY = np.zeros((3, ny + 1, nx))
+    fo = np.zeros((ny, nx), dtype=np.uint8)
+    info = np.zeros((ny, _NI))
+    n_steps = 0
+    cu = 0
+    eps = 1e-12 * max(t_stop, 1.0)
+    dt = 0.0
+    while t < t_stop - eps:
+        j0, j1, i0, i1 = box[0], box[1], box[2], box[3]
+        if dt_fixed > 0.0:
+            dt = dt_fixed
+            if dt * smax / dx > 1.0:
+                return t, ADV_CFL, smax, n_steps, cu, -1, -1, dt
+        else:
+            dt = cfl * dx / smax if smax > 0.0 else t_stop - t
+            if dt < dt_min:
+                return t, ADV_DT_COLLAPSE, smax, n_steps, cu, -1, -1, dt
+        if dt > t_stop - t:
+            dt = t_stop - t
+        static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
+        code, bj, bi, _ = _step(h, hu, hv, stay, hn, hun, hvn, fo, P, FX, GY, info, j0, j1, i0, i1, px, py,
+                                dt, dx, alpha, k, gsin, gcos, fp, th)
+        n_steps += 1
+        cu += (j1 - j0) * (i1 - i0)
+        if code != 0:
+            return t, ADV_NONFINITE if code == 1 else ADV_NEGATIVE, smax, n_steps, cu, bj, bi, dt
+        rmin = -1
+        rmax = -1
+        cmin = nx
+        cmax = -1
+        for r in range(j1 - j0):
+            if info[r, _RCMAX] >= 0.0:
+                if rmin < 0:
+                    rmin = r
+                rmax = r
+                cmin = min(cmin, int(info[r, _RCMIN]))
+                cmax = max(cmax, int(info[r, _RCMAX]))
+        if rmax < 0:
+            return t, ADV_REST, smax, n_steps, cu, -1, -1, dt
+        copy_box(hn, hun, hvn, h, hu, hv, j0, j1, i0, i1)
+        t += dt
+        if active:
+            nj0, nj1 = (0, ny) if py else (max(j0 + rmin - margin, 0), min(j0 + rmax + 1 + margin, ny))
+            ni0, ni1 = (0, nx) if px else (max(cmin - margin, 0), min(cmax + 1 + margin, nx))
+        else:
+            nj0, nj1, ni0, ni1 = 0, ny, 0, nx
+        smax = max_speed(h, hu, hv, nj0, nj1, ni0, ni1, alpha, k)
+        box[0] = nj0
+        box[1] = nj1
+        box[2] = ni0
+        box[3] = ni1
+    return t, ADV_DONE, smax, n_steps, cu, -1, -1, dt
+
+
+def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k, gsin,
+            gcos, fp, px, py, active, margin, dt_min):
+    """Second-order steps from t to t_stop (or rest, or failure), (h, hu, hv) updated in place.
+
+    The arguments and the returned tuple are those of :func:`sim.godunov.advance`;
+    ``hb, hub, hvb`` (arrays like ``h``) receive each step's new state before it is copied
+    back over the active box; ``info`` is not used (kept for the common signature). On a
+    failure (h, hu, hv) hold the state at the start of the failed step.
+
+    Returns
+    -------
+    (t, code, smax, n_steps, cell_updates, bad_row, bad_col, dt)
+        As :func:`sim.godunov.advance` (codes ``sim.godunov.ADV_*``).
+    """
+    return _advance(h, hu, hv, hb, hub, hvb, stay, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k, gsin,
+                    gcos, fp, px, py, active, margin, dt_min, LIMITER_THETA)
+
+
+def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), limiter=LIMITER_THETA):
+    """One second-order step on whole arrays (tests and checks); new arrays returned.
+
+    Parameters
+    ----------
+    h, hu, hv : ndarray [ny, nx]
+        Thickness (m) and momentum (m^2/s).
+    dt, dx : float
+        Time step (s) and cell size (m).
+    theta_rad : float
+        Inclination, rad.
+    alpha, K : float
+        Model coefficients of eq. 3.2.
+    fp : ndarray
+        :func:`sim.friction.friction_params`.
+    periodic : (bool, bool)
+        Periodic along x, along y.
+    limiter : float
+        Generalised-minmod parameter (``MINMOD`` = 1 or ``MC`` = 2).
+
+    Returns
+    -------
+    (h, hu, hv, status, n_first_order)
+        ``status`` 0 (ok), 1 (non-finite), 2 (negative thickness); ``n_first_order`` cells
+        redone at first order by the positivity fallback.
+    """
+    h = np.ascontiguousarray(h, dtype=np.float64)
+    hu = np.ascontiguousarray(hu, dtype=np.float64)
+    hv = np.ascontiguousarray(hv, dtype=np.float64)
+    ny, nx = h.shape
+    k = K * G * math.cos(theta_rad)
+    gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
+    px, py = bool(periodic[0]), bool(periodic[1])
+    stay = np.ones((ny, nx), dtype=np.uint8)
+    hn, hun, hvn = h.copy(), hu.copy(), hv.copy()
+    threads = numba.get_num_threads()
+    if ny * nx < PARALLEL_MIN_CELLS:
+        numba.set_num_threads(1)
+    try:
+        static_pass(h, hu, hv, stay, 0, ny, 0, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp)
+        code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.zeros((ny, nx), np.uint8), np.zeros((_NP, ny, nx)),
+                                np.zeros((3, ny, nx + 1)), np.zeros((3, ny + 1, nx)), np.zeros((ny, _NI)), 0, ny, 0, nx,
+                                px, py, dt, dx, alpha, k, gsin, gcos, fp, float(limiter))
+    finally:
+        numba.set_num_threads(threads)
+    return hn, hun, hvn, code, nfo

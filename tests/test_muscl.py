@@ -1,0 +1,211 @@
+"""The optional second order (numerics.order = 2, sim.muscl): convergence, the dam break,
+conservation, symmetry, the static rule, the flow rule, and a scene through ``moire simulate``.
+
+Small grids; one Numba thread (results do not depend on it, and the machine is shared).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from moire.cli import main
+from moire.movie import InputError, deposit_figures
+from sim import muscl
+from sim.analytic import DamBreak
+from sim.friction import Material, friction_params, h_start, h_stop, steady_velocity
+from sim.run import FrameList, simulate, simulate_godunov
+from sim.scene import initial_thickness, scene_from_dict
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
+
+
+def run(d, **kw):
+    w = FrameList(np.float64)
+    out = simulate_godunov(scene_from_dict(d), writer=w, **kw)
+    return out, w
+
+
+def wave(n, order, cfl=0.45, L=0.1, t=0.2):
+    """A smooth periodic standing wave (h = 1 cm + 2 mm sin) released from rest on a horizontal,
+    frictionless plane, at t = 0.2 s: before its halves steepen into shocks (~0.6 s)."""
+    dx = L / n
+    d = {"plane": {"angle_deg": 0.0, "x_min_m": 0.0, "x_max_m": L, "y_min_m": 0.0, "y_max_m": dx},
+         "material": {"friction": "coulomb", "coulomb_deg": 0.0},
+         "release": {"shape": "none"}, "layer": {"thickness": 0.01},
+         "numerics": {"scheme": "godunov", "dx_m": dx, "t_end_s": t, "output_every_s": t, "cfl": cfl,
+                      "stop_at_rest": False, "order": order, "boundary_x": "periodic", "boundary_y": "periodic"}}
+    x = (np.arange(n) + 0.5) * dx
+    h0 = (0.01 + 0.002 * np.sin(2 * np.pi * x / L))[None, :]
+    out, _ = run(d, h0=h0)
+    return out["h"][0]
+
+
+@pytest.mark.parametrize("cfl", [0.45, 0.9])
+def test_second_order_on_a_smooth_wave(cfl):
+    errs, rates = {}, {}
+    for order in (1, 2):
+        ref = wave(512, order, cfl)  # each order against its own fine solution (cell averages)
+        errs[order] = [np.abs(wave(n, order, cfl) - ref.reshape(n, -1).mean(axis=1)).mean() for n in (32, 64, 128)]
+        rates[order] = [math.log2(a / b) for a, b in zip(errs[order], errs[order][1:])]
+    assert all(0.7 <= r <= 1.3 for r in rates[1]), rates
+    assert all(r >= 1.8 for r in rates[2]), rates
+    assert errs[2][-1] < 0.05 * errs[1][-1], errs
+
+
+def strip(dx, order, t_end=0.3):
+    """The Mangeney dam break of moire.bench: one row, a 0.5 m, 2 cm box behind x = 0, 30 deg, Coulomb 21 deg."""
+    return {"plane": {"angle_deg": 30.0, "x_min_m": -0.6, "x_max_m": 0.6, "y_min_m": -dx / 2, "y_max_m": dx / 2},
+            "material": {"friction": "coulomb", "coulomb_deg": 21.0},
+            "release": {"shape": "box", "length_m": 0.5, "thickness_m": 0.02},
+            "numerics": {"scheme": "godunov", "dx_m": dx, "t_end_s": t_end, "output_every_s": 0.1,
+                         "stop_at_rest": False, "order": order}}
+
+
+def test_mangeney_dam_break_beats_first_order_and_stays_positive():
+    dam = DamBreak(0.02, math.radians(30.0), math.radians(21.0))
+    err = {}
+    for order in (1, 2):
+        out, w = run(strip(2e-3, order))
+        x = out["x"]
+        win = x > -0.25  # the rear of the reservoir has not reached it at 0.3 s
+        ha = dam.thickness(x, 0.3)
+        err[order] = np.abs(out["h"][0] - ha)[win].sum() / ha[win].sum()
+        for t, h, u in zip(w.t, w.h, w.u):
+            assert np.all(np.isfinite(h)) and np.all(np.isfinite(u)) and np.all(h >= 0.0)
+            # dry ahead of the front (numerical diffusion spreads a film a few cm at most): exactly 0.0
+            ahead = x[0] > dam.front(t) + 0.06 if t > 0 else x[0] > 0.0
+            assert np.all(h[0, ahead] == 0.0) and np.all(u[0, ahead] == 0.0)
+        assert abs(w.h[-1].sum() - w.h[0].sum()) <= 1e-12 * w.h[0].sum()  # nothing reached the edges
+    assert err[2] <= 0.003 and err[2] < 0.35 * err[1], err
+
+
+def test_volume_conserved_with_periodic_boundaries():
+    d = {"plane": {"angle_deg": 28.0, "x_min_m": -0.06, "x_max_m": 0.06, "y_min_m": -0.03, "y_max_m": 0.03},
+         "release": {"shape": "box", "length_m": 0.03, "thickness_m": 0.01, "width_m": 0.03},
+         "numerics": {"scheme": "godunov", "dx_m": 1.5e-3, "t_end_s": 1.0, "output_every_s": 0.25, "order": 2,
+                      "boundary_x": "periodic", "boundary_y": "periodic", "stop_at_rest": False}}
+    out, w = run(d)
+    v0 = w.h[0].sum()
+    assert np.any(out["u"] != 0.0) and np.all(out["h"] >= 0.0)
+    for hh in w.h[1:]:
+        assert abs(hh.sum() - v0) <= 1e-12 * v0
+
+
+def test_centred_cap_on_incline_keeps_y_symmetry():
+    d = {"plane": {"angle_deg": 25.0, "x_min_m": -0.06, "x_max_m": 0.24, "y_min_m": -0.09, "y_max_m": 0.09},
+         "release": {"shape": "cap", "preset": "small"},
+         "numerics": {"scheme": "godunov", "dx_m": 3e-3, "t_end_s": 0.6, "output_every_s": 0.3, "order": 2,
+                      "stop_at_rest": False}}
+    out, _ = run(d)
+    h, u, v = out["h"], out["u"], out["v"]
+    assert np.any(np.abs(v) > 1e-3 * np.abs(u).max()) and np.any(u > 0.0)
+    for f in (h, u):
+        assert np.abs(f - f[::-1, :]).max() <= 1e-12 * np.abs(f).max()
+    assert np.abs(v + v[::-1, :]).max() <= 1e-12 * np.abs(u).max()
+
+
+def test_hysteresis_layer_stays_exactly_at_rest_and_pile_below_threshold_never_moves():
+    th = math.radians(23.0)
+    mat = Material()
+    fp = friction_params(mat)
+    hs, hst = float(h_stop(th, mat)), float(h_start(th, mat))
+    for h in (hs, 0.5 * (hs + hst), 0.999 * hst):
+        H0 = np.full((6, 6), h)
+        H, U, V = H0.copy(), np.zeros_like(H0), np.zeros_like(H0)
+        for _ in range(20000):  # 10 s at dt = 5e-4 s, whole periodic grid every step
+            H, U, V, code, _ = muscl.step(H, U, V, 5e-4, 2e-3, th, 1.0, 1.0, fp, (True, True))
+        assert code == 0 and np.array_equal(H, H0) and np.all(U == 0.0) and np.all(V == 0.0)
+    # just above h_start the same layer flows
+    H, U, V = np.full((4, 4), 1.05 * hst), np.zeros((4, 4)), np.zeros((4, 4))
+    H, U, V, _, _ = muscl.step(H, U, V, 5e-4, 2e-3, th, 1.0, 1.0, fp, (True, True))
+    assert np.all(U > 0.0)
+    # a low pile on a horizontal plane: its pressure gradient is below mu_start everywhere
+    d = {"plane": {"angle_deg": 0.0, "x_min_m": -0.1, "x_max_m": 0.1, "y_min_m": -0.1, "y_max_m": 0.1},
+         "release": {"shape": "cap", "preset": None, "height_m": 0.005, "sphere_radius_m": 0.5},
+         "numerics": {"scheme": "godunov", "dx_m": 4e-3, "t_end_s": 2.0, "output_every_s": 0.5, "order": 2,
+                      "stop_at_rest": False}}
+    out, w = run(d, active=False)
+    h0 = initial_thickness(scene_from_dict(d))
+    assert out["time_to_rest_s"] == 0.0 and len(w.t) == 5
+    assert np.array_equal(out["h"], h0) and np.all(out["u"] == 0.0) and np.all(out["v"] == 0.0)
+    # a steeper pile (0.2 of its radius) spreads, then stops for good
+    d["release"]["height_m"] = 0.02
+    d["release"]["sphere_radius_m"] = 0.05
+    d["numerics"]["stop_at_rest"] = True
+    out, _ = run(d)
+    assert 0.0 < out["time_to_rest_s"] < 2.0 and not np.array_equal(out["h"], initial_thickness(scene_from_dict(d)))
+    out2, _ = run({**d, "numerics": {**d["numerics"], "stop_at_rest": False, "t_end_s": 0.3}}, h0=out["h"],
+                  active=False)
+    assert np.array_equal(out2["h"], out["h"]) and np.all(out2["u"] == 0.0)
+
+
+@pytest.mark.parametrize("angle, factor", [(25.0, 1.3), (23.0, 1.6)])
+def test_layer_above_h_start_reaches_the_flow_rule(angle, factor):
+    th = math.radians(angle)
+    h = factor * float(h_start(th, Material()))
+    d = {"plane": {"angle_deg": angle, "x_min_m": 0.0, "x_max_m": 0.02, "y_min_m": 0.0, "y_max_m": 0.02},
+         "release": {"shape": "none"}, "layer": {"thickness": h},
+         "numerics": {"scheme": "godunov", "dx_m": 5e-3, "t_end_s": 30.0, "output_every_s": 7.5, "order": 2,
+                      "stop_at_rest": False, "boundary_x": "periodic", "boundary_y": "periodic"}}
+    out, w = run(d)
+    u_rule = float(steady_velocity(h, th, Material()))  # u = beta sqrt(g h) h / h_stop(theta), eq. 3.4
+    assert np.all(out["h"] == h) and np.all(out["v"] == 0.0)
+    assert np.allclose(out["u"], out["u"].flat[0], rtol=1e-12)
+    assert out["u"].flat[0] == pytest.approx(u_rule, rel=0.01)
+    assert w.u[-1].flat[0] == pytest.approx(w.u[-2].flat[0], rel=1e-3)
+
+
+def test_order_2_scene_through_moire_simulate(tmp_path, capsys):
+    scene = tmp_path / "cap.toml"
+    scene.write_text("""
+[plane]
+angle_deg = 23.0
+x_min_m = -0.069
+x_max_m = 0.255
+y_min_m = -0.09
+y_max_m = 0.09
+[release]
+shape = "cap"
+preset = "small"
+[numerics]
+scheme = "godunov"
+order = 2
+dx_m = 3e-3
+t_end_s = 10.0
+output_every_s = 1.0
+""")
+    out = tmp_path / "cap.h5"
+    assert main(["simulate", str(scene), "-o", str(out)]) == 0
+    fig = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out.exists()
+    res1 = simulate(scene_from_dict({**_toml(scene), "numerics": {**_toml(scene)["numerics"], "order": 1}}))
+    res2 = simulate(scene_from_dict(_toml(scene)))
+    assert res2.scheme == "godunov"
+    for key in ("deposit_length_m", "deposit_width_m", "max_thickness_m", "volume_m3"):
+        assert fig[key] == pytest.approx(res2.figures[key], rel=1e-6)
+        assert fig[key] == pytest.approx(res1.figures[key], rel=0.1), key  # the same deposit, within 10 %
+    assert fig["volume_m3"] == pytest.approx(deposit_figures(res2.movie.thickness[0], res2.x, res2.y)["volume_m3"],
+                                             rel=1e-6)
+    assert res2.final_h.min() >= 0.0
+    # the second order is not the first: its deposit differs
+    assert not np.array_equal(res1.final_h, res2.final_h)
+    # order 3 is refused with a one-line reason
+    with pytest.raises(InputError, match="order"):
+        scene_from_dict({**_toml(scene), "numerics": {**_toml(scene)["numerics"], "order": 3}})
+
+
+def _toml(path):
+    import tomllib
+
+    return tomllib.loads(path.read_text())
