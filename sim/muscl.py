@@ -41,7 +41,17 @@ the step (no velocity slopes, no predictor), and no mass crosses a face whose tw
 are dry or staying (DESIGN.md, "Known traps"), so a resting pile stays exactly as it is:
 nothing then depends on how the pressure is reconstructed (the plane is flat; the
 hydrostatic-reconstruction problem of a bed slope in the flux does not arise, the slope
-being the source ``g sin(theta) h``).
+being the source ``g sin(theta) h``). static_pass weighs the force with first-order
+fluxes; a cell it lets start but whose friction impulse ``dt mu_start g cos h`` then holds
+against the second-order force did not start either: the step is redone with it staying
+(else HLL's diffusion would move mass between two cells at rest, every step, for ever).
+
+Near rest the second order can leave a few cells creeping (~1e-4 m/s, for tens of
+seconds): a cell still moving where ``tan(theta) + K |grad h|`` lies between
+``mu_stop(h)`` and ``mu_start(h)`` keeps moving under the law (with gamma = 1e-3,
+``mu(h, Fr) ~ mu_stop(h)`` for any Fr > 1e-10 or so); what stops it is the drag of its
+neighbours at rest through the faces' numerical diffusion, which first order has more of.
+Its time to rest is then a property of the scheme more than of the flow (README).
 
 **Positivity, a posteriori.** A cell whose corrected thickness is below ``-NEG_TOL`` is
 computed again at first order: it and its four neighbours get zero slopes and no
@@ -50,12 +60,15 @@ Loubere 2011); repeated until no such cell is left. Round-off above ``-NEG_TOL``
 to 0 as in first order; a first-order cell still below it is a blow-up. Dry cells stay 0.0.
 
 **CFL condition.** ``dt = cfl dx / max(s_x + s_y)``, the measure of first order (s the
-largest Davis wave speed of a cell per direction), with the scene's ``cfl`` (default 0.45).
-The unsplit MUSCL-Hancock step is linearly stable for a Courant number up to 1 per
-direction in 1-D and for ``dt (s_x + s_y) / dx <= 1`` with this predictor in 2-D; first
-order's positivity bound ``dt (s_x + s_y) / dx <= 1/2`` holds for the first-order cells of
-the fallback, so ``cfl <= 0.5`` guarantees ``h >= 0``; above it a run relies on the
-fallback and the blow-up check (cfl 0.9 runs: tests/test_muscl.py).
+largest Davis wave speed of a cell per direction), with the scene's ``cfl`` (default 0.45,
+at most 1). The sum of the two directions' Courant numbers is then at most ``cfl``: each
+direction stays within the 1-D MUSCL-Hancock limit (Courant 1), and a flow that is equally
+fast along both stays within the 1/2 per direction usually quoted for the unsplit 2-D
+scheme (no corner-transport terms). First order's positivity bound
+``dt (s_x + s_y) / dx <= 1/2`` holds for the cells of the first-order fallback, so
+``cfl <= 0.5`` guarantees ``h >= 0``; above it the fallback and the blow-up check stand
+guard (the smooth wave converges at second order at cfl 0.9, the dam break stays
+positive: tests/test_muscl.py).
 
 The active region is first order's: a box of the cells that changed in the last step
 grown by ``margin`` (3) cells; a cell's update reads two cells either side (its

@@ -63,20 +63,21 @@ def test_second_order_on_a_smooth_wave(cfl):
     assert errs[2][-1] < 0.05 * errs[1][-1], errs
 
 
-def strip(dx, order, t_end=0.3):
+def strip(dx, order, t_end=0.3, cfl=0.45):
     """The Mangeney dam break of moire.bench: one row, a 0.5 m, 2 cm box behind x = 0, 30 deg, Coulomb 21 deg."""
     return {"plane": {"angle_deg": 30.0, "x_min_m": -0.6, "x_max_m": 0.6, "y_min_m": -dx / 2, "y_max_m": dx / 2},
             "material": {"friction": "coulomb", "coulomb_deg": 21.0},
             "release": {"shape": "box", "length_m": 0.5, "thickness_m": 0.02},
             "numerics": {"scheme": "godunov", "dx_m": dx, "t_end_s": t_end, "output_every_s": 0.1,
-                         "stop_at_rest": False, "order": order}}
+                         "stop_at_rest": False, "order": order, "cfl": cfl}}
 
 
-def test_mangeney_dam_break_beats_first_order_and_stays_positive():
+@pytest.mark.parametrize("cfl", [0.45, 0.9])
+def test_mangeney_dam_break_beats_first_order_and_stays_positive(cfl):
     dam = DamBreak(0.02, math.radians(30.0), math.radians(21.0))
     err = {}
     for order in (1, 2):
-        out, w = run(strip(2e-3, order))
+        out, w = run(strip(2e-3, order, cfl=cfl))
         x = out["x"]
         win = x > -0.25  # the rear of the reservoir has not reached it at 0.3 s
         ha = dam.thickness(x, 0.3)
@@ -209,3 +210,36 @@ def _toml(path):
     import tomllib
 
     return tomllib.loads(path.read_text())
+
+
+def test_active_box_gives_the_same_result_as_the_whole_grid():
+    d = {"plane": {"angle_deg": 24.0, "x_min_m": -0.06, "x_max_m": 0.18, "y_min_m": -0.06, "y_max_m": 0.06},
+         "release": {"shape": "cap", "preset": "small"}, "layer": {"thickness": 1e-3},
+         "numerics": {"scheme": "godunov", "dx_m": 3e-3, "t_end_s": 0.8, "output_every_s": 0.4, "order": 2,
+                      "stop_at_rest": False, "dt_s": 1e-3}}  # fixed dt: the adaptive one sees only the box
+    a, _ = run(d)
+    b, _ = run(d, active=False)
+    assert np.array_equal(a["h"], b["h"]) and np.array_equal(a["u"], b["u"]) and np.array_equal(a["v"], b["v"])
+    assert a["cell_updates"] < b["cell_updates"]
+
+
+def test_rough_fields_stay_positive_and_conservative():
+    """Thick cells next to films and dry cells, fast in every direction, at CFL 0.9: h >= 0 and
+    volume to round-off (the slopes vanish next to films; the a posteriori first-order
+    fallback is the guard behind it, not triggered by these fields)."""
+    rng = np.random.default_rng(3)
+    fp = friction_params(Material())
+    k = 9.81 * math.cos(math.radians(30.0))
+    for _ in range(20):
+        h = np.where(rng.random((16, 16)) < 0.3, 0.0, rng.uniform(0.0, 0.01, (16, 16)) ** 2 / 0.01)
+        h[rng.random(h.shape) < 0.2] = 2e-6
+        hu = h * rng.normal(0.0, 1.0, h.shape)
+        hv = h * rng.normal(0.0, 1.0, h.shape)
+        u, v = hu / np.where(h > 0, h, 1), hv / np.where(h > 0, h, 1)
+        smax = np.max((np.abs(u) + np.sqrt(k * h)) + (np.abs(v) + np.sqrt(k * h)))
+        H, U, V, code, nfo = muscl.step(h, hu, hv, 0.9 * 2e-3 / smax, 2e-3, math.radians(30.0), 1.0, 1.0, fp,
+                                        (True, True))
+        assert code == 0 and np.all(H >= 0.0) and np.all(np.isfinite(U)) and np.all(np.isfinite(V))
+        assert abs(H.sum() - h.sum()) <= 1e-12 * h.sum()
+        assert np.all(U[H <= 1e-9] == 0.0) and np.all(V[H <= 1e-9] == 0.0)
+        assert np.any(H != h)
