@@ -53,11 +53,24 @@ converge, where ``d theta / d psi < min_slope``, or where the ratios' uncertaint
 phase error (2 sigma, against the reference) above ``max_error_rad``: measured within its stated
 error, or invalid, never silently wrong.
 
-Orders above ``FoldParams.max_order`` (5) are not corrected (only reported): at 8 px the 7th and
-9th harmonics fold, but their folded terms move 7 and 9 times as fast as the fringes and the
-band-pass removes them wherever the layer has a slope; what is left beats too slowly for the
-high-pass, and on a pure sinusoid the estimator was measured to find ``r_+ = 0.05 +- 0.006``
-that is not there. A line grid's 7th harmonic is in practice weak (renderer default: 0.8 %).
+Orders above ``FoldParams.max_order`` (5) are not corrected: at 8 px the 7th and 9th harmonics
+fold, but their folded terms move 7 and 9 times as fast as the fringes and the band-pass removes
+them wherever the layer has a slope; what is left beats too slowly for the high-pass, and on a pure
+sinusoid the estimator was measured to find ``r_+ = 0.05 +- 0.006`` that is not there (the high-
+pass keeps quadratics only; its reach, a period, grows with the period, and the relief's 4th-order
+residual, ~0.03 rad at 8 px, is the size of the ripple looked for). Uncorrected, a square wave at
+8 px was trusted and wrong by up to 0.6 mm (6 px: 0.86 mm).
+
+Bound (:class:`FoldBound`, orders 6 to ``BoundParams.max_order`` = 8). The folded harmonics are
+measured where the band-pass did remove them: on slopes the demodulated phase ``Psi`` is the
+fundamental's, and the pixels there sample the line profile at many phases, so the intensity less
+its local mean, over the fundamental's amplitude, regressed on ``cos n Psi, sin n Psi`` (n = 1,
+N - 1, N + 1) gives ``|c_{N-1} / c_1|`` and ``|c_{N+1} / c_1|`` (:func:`measure_harmonics`; the
+pixel grid folds these harmonics, but their phase ``n Psi`` still tells them apart; measured
+0.144 and 0.111 for 1/7 and 1/9). Per sample, :func:`fold_error_bound` gives the worst-case phase
+error those ratios (upper bounds: measured + allowance + 2 sigma) can cause against the reference;
+samples beyond ``BoundParams.max_error_rad`` (0.05 rad) are marked invalid. A sinusoid or the
+renderer's default grid keeps its mass; a sharp grid loses it, and the note says why.
 """
 
 from __future__ import annotations
@@ -72,7 +85,8 @@ from numba import njit, prange
 from moire.fringe import Carrier, band_radius, band_window
 
 __all__ = ["FoldParams", "FoldPlan", "FoldEstimate", "plan_folding", "fold_order", "estimate_fold",
-           "correct_phase", "FoldCorrector", "fold_note"]
+           "correct_phase", "FoldCorrector", "BoundParams", "HarmonicContent", "measure_harmonics",
+           "fold_error_bound", "predicted_fold_error", "FoldBound", "fold_note"]
 
 
 @dataclass(frozen=True)
@@ -313,6 +327,16 @@ def _erode(mask: np.ndarray, ry: int, rx: int) -> np.ndarray:
 
     return cv2.erode(mask.astype(np.uint8), np.ones((2 * ry + 1, 2 * rx + 1), np.uint8),
                      borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
+
+
+def _dilate(a: np.ndarray, plan: FoldPlan) -> np.ndarray:
+    """Local maximum of ``a`` (float32) over about half a fringe period (the band-pass's reach)."""
+    import cv2
+
+    ry = max(1, int(round(0.5 * plan.carrier.period_px / plan.step[0])))
+    rx = max(1, int(round(0.5 * plan.carrier.period_px / plan.step[1])))
+    return cv2.dilate(np.ascontiguousarray(a, np.float32), np.ones((2 * ry + 1, 2 * rx + 1), np.uint8),
+                      borderType=cv2.BORDER_REPLICATE)
 
 
 def _local_offset(plan: FoldPlan, es: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -813,6 +837,9 @@ class BoundParams:
     max_fit_gain : float
         Largest window gain of a folded term at the fit's samples when too few samples have
         ``fit_gain`` (the bound's allowance for it grows as ``gain / (2 (1 - gain))``).
+    relief_rad : float
+        A frame shows relief where its smoothed phase difference exceeds this (rad) beyond 3 times
+        its noise; a frame without any, while no content is measured, is trusted whole.
     max_fit_error_rad : float
         Largest phase error (rad) of the highest folded harmonic, ``N + 1`` times the fundamental's
         worst-case error, at the samples of a fit that includes samples where the band-pass passes
@@ -826,7 +853,7 @@ class BoundParams:
     fit_shift: float = 0.25
     mean_periods: float = 1.0
     block_periods: float = 2.0
-    max_pixels: int = 1 << 17
+    max_pixels: int = 1 << 16
     unknown_ratio: float = 0.45
     margin: float = 0.2
     memory: float = 0.9
@@ -834,6 +861,7 @@ class BoundParams:
     chi_smooth_periods: float = 1.0
     max_fit_error_rad: float = 0.8
     max_fit_gain: float = 0.3
+    relief_rad: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -887,7 +915,7 @@ class HarmonicContent:
 
 
 def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan: FoldPlan,
-                      bp: BoundParams = BoundParams()) -> HarmonicContent | None:
+                      bp: BoundParams = BoundParams(), *, local=None) -> HarmonicContent | None:
     """The grid's folded harmonics ``c_n / c_1`` (n = N - 1, N + 1) from a frame's pixels.
 
     Where a layer has a slope, the band-pass removes the folded terms (they move ``1 +- N`` times as
@@ -910,6 +938,8 @@ def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan
         Samples of good modulation.
     plan : FoldPlan
     bp : BoundParams
+    local : ((gy, gx), gains), optional
+        The local frequency offset and window gains of ``b`` if already at hand.
 
     Returns
     -------
@@ -918,9 +948,11 @@ def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan
     """
     c = plan.carrier
     b = np.asarray(b, np.complex64)
-    es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
-    gy, gx = _local_offset(plan, es)
-    gains = window_gains(plan, gy, gx)
+    if local is None:
+        es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
+        gy, gx = _local_offset(plan, es)
+        local = ((gy, gx), window_gains(plan, gy, gx))
+    (gy, gx), gains = local
     gmax = np.maximum(gains[1], gains[-1])
     base = np.asarray(usable, bool) & (np.hypot(gy, gx) / c.frequency <= bp.fit_shift)
     # first where the band-pass removed the folded terms (the phase is the fundamental's); if too
@@ -1012,8 +1044,7 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     n_blk = int(blk.max()) + 1
     if n_blk < n_par:
         return None  # too few independent pieces of the image for the covariance
-    S = np.zeros((n_blk, n_par))
-    np.add.at(S, blk, X * e[:, None])
+    S = np.stack([np.bincount(blk, weights=X[:, k] * e, minlength=n_blk) for k in range(n_par)], axis=1)
     corr = n_blk / (n_blk - 1) * (psi.size - 1) / max(psi.size - n_par, 1)
     cov = corr * bread @ (S.T @ S) @ bread
     k = orders.size
@@ -1052,15 +1083,19 @@ def fold_error_bound(dtheta: np.ndarray, gains: dict, gains_ref: dict, upper: di
     The error is ``arg G(chi; g) - arg G(chi_ref; g_ref)`` with ``G = 1 + sum_j r_j g_j e^{i j chi}``.
     Two bounds, the smaller one holds: each term alone is at most ``asin(sum_j |r_j| g_j)``; and
     along the way from the reference's ``(chi_ref, g_ref)`` to the frame's, ``|d arg G| <= |dG| /
-    |G|`` with ``|G| >= 1 - R`` (R the larger of the two sums) gives ``(R N |dtheta| + sum_j |r_j|
-    |g_j - g_ref_j|) / (1 - R)``, since ``chi - chi_ref = N dtheta`` exactly (N an integer: a
-    wrapped ``dtheta`` will do). The second is what keeps the bare plane: there the frame's
+    |G|`` with ``|G| >= 1 - R`` (R the larger of the two sums) gives ``|err| <= K |dpsi| + D`` with
+    ``K = R N / (1 - R)``, ``D = sum_j |r_j| |g_j - g_ref_j| / (1 - R)``, since ``chi - chi_ref = N
+    dpsi`` (N an integer: a wrapped difference will do). ``dpsi`` is the *true* difference; the
+    measured one is ``dtheta = dpsi + err``, so ``|err| <= (K |dtheta| + D) / (1 - K)`` where ``K <
+    1`` (the map from true to measured phase is monotonic); where ``K >= 1`` a measured difference
+    near 0 may hide a true one (the measured phase goes back and forth: a sharp grid), and only the
+    first bound is left. The second is what keeps the bare plane of a soft grid: there the frame's
     ripple is the reference's and cancels.
 
     Parameters
     ----------
     dtheta : ndarray float
-        Phase difference frame - reference (wrapped, smoothed), rad.
+        Measured phase difference frame - reference (wrapped), rad.
     gains, gains_ref : dict j -> ndarray
         Window gains of the folded terms at the frame's and the reference's local frequency.
     upper : dict j -> float
@@ -1074,8 +1109,74 @@ def fold_error_bound(dtheta: np.ndarray, gains: dict, gains_ref: dict, upper: di
     R = np.maximum(rs, rr)
     dg = upper[1] * np.abs(gains[1] - gains_ref[1]) + upper[-1] * np.abs(gains[-1] - gains_ref[-1])
     with np.errstate(divide="ignore", invalid="ignore"):
-        lip = np.where(R < 1.0, (R * order * np.abs(dtheta) + dg) / np.maximum(1.0 - R, 1e-12), np.inf)
+        K = R * order / np.maximum(1.0 - R, 1e-12)
+        lip = np.where((R < 1.0) & (K < 1.0),
+                       (K * np.abs(dtheta) + dg / np.maximum(1.0 - R, 1e-12)) / np.maximum(1.0 - K, 1e-12), np.inf)
     return np.minimum(cap, lip).astype(np.float32)
+
+
+def predicted_fold_error(chi: np.ndarray, chi_ref: np.ndarray, gains: dict, gains_ref: dict,
+                         content: HarmonicContent, margin: float) -> np.ndarray:
+    """The folded terms' phase error in a phase difference as predicted from the measured ratios,
+    plus its uncertainty (rad): an upper bound, tighter than :func:`fold_error_bound` when the
+    ratios are small and known.
+
+    With ``r_+ = c_{N+1} / c_1`` and ``r_- = conj(c_{N-1} / c_1)`` (phases as
+    :func:`measure_harmonics` measures them, against the fundamental's phase ``Psi``: the model's
+    convention with ``chi = N theta + alpha``), the error is ``eps = arg G(chi; g) - arg G(chi_ref;
+    g_ref)``. Added to ``|eps|``: 2 standard deviations from the ratios' covariance (linearised,
+    ``d eps = Im(sum_j dr_j (g_j e^{i j chi} / G - ...ref))``); the systematic allowance of
+    :meth:`HarmonicContent.upper` (``margin`` times ``|r_j|`` and what the fit's own ripple took),
+    at most ``(|g_j / G| + |g_ref_j / G_ref|)`` rad per unit; and the error of ``chi`` itself, taken
+    from the measured phase (``N`` times the fundamental's worst-case error, times ``R / (1 - R)``,
+    the largest ``|d eps / d chi|``), for frame and reference, after one fixed-point step that takes
+    the predicted error out of ``chi``.
+
+    Parameters
+    ----------
+    chi, chi_ref : ndarray float
+        The beat ``N theta + alpha`` of the frame and of the reference (smoothed phases), rad.
+    gains, gains_ref : dict j -> ndarray
+        Window gains of the folded terms.
+    content : HarmonicContent
+    margin : float
+        As :class:`BoundParams`.
+    """
+    n = content.order
+    r = {1: complex(content.ratio[n + 1]), -1: complex(np.conj(content.ratio[n - 1]))}
+    var = {1: float(content.var[n + 1]), -1: float(content.var[n - 1])}
+    up = content.upper(margin)
+    rs = up[1] * gains[1] + up[-1] * gains[-1]
+    rr = up[1] * gains_ref[1] + up[-1] * gains_ref[-1]
+
+    def terms(c, g):
+        e = np.exp(1j * c)
+        t = {1: g[1] * e, -1: g[-1] * np.conj(e)}
+        return t, 1 + r[1] * t[1] + r[-1] * t[-1]
+
+    # chi from the measured phase carries N times the folded error itself: one fixed-point step
+    # with the predicted error (theta = psi + arg G) leaves q = N R / (1 - R) of it, plus N times
+    # what the prediction does not know
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dchi = np.zeros(chi.shape)
+        chis = []
+        for c, g, x in ((chi, gains, rs), (chi_ref, gains_ref, rr)):
+            _, G0 = terms(c, g)
+            chis.append(c - n * np.angle(G0))
+            slack = sum((up[j] - abs(r[j])) * g[j] for j in (1, -1)) / np.maximum(1.0 - x, 1e-12)
+            q = n * x / np.maximum(1.0 - x, 1e-12)
+            dchi += x / np.maximum(1.0 - x, 1e-12) * (q * n * np.arcsin(np.minimum(x, 1.0)) + n * slack)
+    t, G = terms(chis[0], gains)
+    tr, Gr = terms(chis[1], gains_ref)
+    eps = np.abs(np.angle(G * np.conj(Gr)))
+    v = np.zeros(chi.shape)
+    sys_ = np.zeros(chi.shape)
+    for j in (1, -1):
+        d = t[j] / G - tr[j] / Gr
+        v += var[j] * np.abs(d) ** 2 / 2  # var[j] = E |dr_j|^2, isotropic: Var Im(dr d) = |d|^2 E|dr|^2 / 2
+        sys_ += (up[j] - abs(r[j]) - 2 * math.sqrt(max(var[j], 0.0))) * (np.abs(t[j] / G) + np.abs(tr[j] / Gr))
+    out = eps + 2 * np.sqrt(v) + np.maximum(sys_, 0.0) + dchi
+    return np.where(np.maximum(rs, rr) < 1.0, out, np.inf).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -1098,6 +1199,7 @@ class FoldBound:
     plan: FoldPlan
     b_ref: np.ndarray = field(repr=False, compare=False)
     gains_ref: dict = field(repr=False, compare=False)
+    theta_ref: np.ndarray = field(repr=False, compare=False)
     min_modulation: float = 0.5
     params: BoundParams = BoundParams()
 
@@ -1118,7 +1220,11 @@ class FoldBound:
         b_ref = np.asarray(b_ref, np.complex64)
         es = _smooth(np.exp(1j * np.angle(b_ref)).astype(np.complex64), plan.gain_sigma_samples)
         gains_ref = window_gains(plan, *_local_offset(plan, es))
-        return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, min_modulation=float(min_modulation), params=params)
+        cs = params.chi_smooth_periods * plan.carrier.period_px
+        theta_ref = np.angle(_smooth2(np.exp(1j * np.angle(b_ref)).astype(np.complex64),
+                                      (cs / plan.step[0], cs / plan.step[1]))).astype(np.float32)
+        return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, theta_ref=theta_ref, min_modulation=float(min_modulation),
+                   params=params)
 
     def __call__(self, b: np.ndarray, ok: np.ndarray | None = None, prior: HarmonicContent | None = None, *,
                  frame: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, HarmonicContent | None]:
@@ -1128,18 +1234,42 @@ class FoldBound:
             ok = np.abs(b) >= self.min_modulation * np.abs(self.b_ref)
         content = prior
         settled = prior is not None and max(prior.std(plan.order - 1), prior.std(plan.order + 1)) <= bp.settled_std
+        es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
+        offset = _local_offset(plan, es)
+        gains = window_gains(plan, *offset)
         if frame is not None and not settled:
-            content = _combine(prior, measure_harmonics(np.asarray(frame), b, ok, plan, bp), bp.memory)
+            content = _combine(prior, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
+                               bp.memory)
         if content is None:
             upper = {1: bp.unknown_ratio / 2, -1: bp.unknown_ratio / 2}
         else:
             upper = content.upper(bp.margin)
-        es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
-        gains = window_gains(plan, *_local_offset(plan, es))
         cs = bp.chi_smooth_periods * plan.carrier.period_px
         d = _smooth2((b * np.conj(self.b_ref) / np.maximum(np.abs(b * self.b_ref), 1e-30)).astype(np.complex64),
                      (cs / plan.step[0], cs / plan.step[1]))
-        err = fold_error_bound(np.angle(d), gains, self.gains_ref, upper, plan.order)
+        # the larger of the smoothed and the raw phase difference (its local maximum, less 3 times the
+        # noise's robust deviation about the smoothed one): the smoothing keeps the sensor noise out
+        # of the bound on the bare plane (there the true beat is the reference's whatever the noise),
+        # but alone it would hide the toe of a mass, where the difference rises within its reach
+        ds = np.angle(d)
+        raw = np.angle(b * np.conj(self.b_ref))
+        dev = np.abs(np.angle(np.exp(1j * (raw - ds))))
+        noise = 1.4826 * float(np.median(dev[ok])) if np.any(ok) else 0.0
+        dth = np.maximum(np.abs(ds), _dilate(np.abs(raw), plan) - 3 * noise)
+        err = fold_error_bound(dth, gains, self.gains_ref, upper, plan.order)
+        if content is not None:
+            # the error predicted from the measured (complex) ratios: far tighter than the worst case
+            # over the beat when the ratios are small and known; either bound holds, the smaller is taken
+            th = np.angle(_smooth2(np.exp(1j * np.angle(b)).astype(np.complex64), (cs / plan.step[0], cs / plan.step[1])))
+            chi = plan.order * th + plan.alpha
+            chi_ref = plan.order * self.theta_ref + plan.alpha
+            err = np.minimum(err, predicted_fold_error(chi, chi_ref, gains, self.gains_ref, content, bp.margin))
+        elif np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) < 16:
+            # nothing measured yet, and no relief anywhere (a frame before the release): the frame is
+            # the reference's plane. A layer hidden by a non-monotonic map (a sharp grid) would still
+            # show along its rim, where the true difference rises from 0 through values the measured
+            # one cannot all miss
+            return b, np.ones(b.shape, bool), content
         return b, err <= bp.max_error_rad, content
 
 

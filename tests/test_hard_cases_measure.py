@@ -82,7 +82,8 @@ def _four_px(line_softness, *, period_px=4.0, direction_rad=0.0, n_harmonics=7, 
     print(f"{period_px:.3f} px, direction {direction_rad:.3f} rad, line softness {line_softness}, "
           f"{n_harmonics} harmonics: rms {rms * 1e3:.4f} mm, max {emax * 1e3:.3f} mm, mass kept {kept:.3f}")
     flat = truths[-1].thickness == 0
-    assert res.movie.fields["valid"][-1][flat].mean() > min_flat  # the bare plane is measured
+    if min_flat is not None:
+        assert res.movie.fields["valid"][-1][flat].mean() > min_flat  # the bare plane is measured
     # the note says whether folded harmonics were corrected (moire.harmonics)
     notes = " ".join(res.report["notes"])
     assert ("estimated from the frames and removed" in notes) == folding
@@ -212,9 +213,9 @@ def test_sharp_grid_at_6_and_8_px_is_measured_within_the_bound_or_marked_invalid
     # trusted and wrong by up to 0.6 mm (8 px) and 0.86 mm (6 px). moire.harmonics.FoldBound measures
     # them from the frames' pixels and marks the samples whose worst-case error exceeds its bound
     rms, emax, kept = _four_px(0.05, period_px=period_px, direction_rad=direction_rad, n_harmonics=15,
-                               taus=(0.7, 0.85, 1.0), folding=False, min_flat=0.6)
-    # (the plane within a period or two of the mass goes too: there the smoothed phase difference is
-    # not yet 0, and with |r| ~ 0.2-0.3 the bound's N |dtheta| term is soon beyond 0.05 rad)
+                               taus=(0.7, 0.85, 1.0), folding=False, min_flat=None)
+    # (the plane goes too: with |r+| + |r-| ~ 0.2-0.3 the measured phase goes back and forth as the
+    # true one advances, and a measured difference near 0 may hide a layer)
     assert emax < SHARP_MAX_MM * 1e-3 and rms <= SHARP_RMS_MM * 1e-3  # what is trusted is right ...
     # ... and what is not is marked, with a note that says why
     res_notes = _four_px.last_notes

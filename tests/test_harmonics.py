@@ -126,7 +126,9 @@ def test_the_folded_7th_and_9th_harmonics_are_measured_from_the_pixels():
     assert fo[-1] == pytest.approx(1 / 7, abs=0.01) and fo[1] == pytest.approx(1 / 9, abs=0.01)
     assert max(content.std(7), content.std(9)) < 0.005
     assert not good[mass].any()  # up to ~0.5 rad of error on the mass: all marked
-    assert good[bare].mean() > 0.9  # the bare plane: the frame's ripple is the reference's, it cancels
+    # and the plane too: with N (|r+| + |r-|) / (1 - ...) ~ 3 the measured phase goes back and forth as
+    # the true one advances, so a measured difference of 0 may hide a layer
+    assert good[bare].mean() < 0.1
 
 
 @pytest.mark.parametrize("period_px", [8.0, 6.0])
@@ -145,21 +147,25 @@ def test_a_weak_folded_harmonic_keeps_the_mass_a_strong_one_does_not():
     assert content.folded()[-1] == pytest.approx(0.05, abs=0.005) and good[mass].mean() < 0.2
 
 
-def test_fold_error_bound_vanishes_where_frame_and_reference_agree_and_holds_elsewhere():
-    # the bound against the exact error arg G(chi) - arg G(chi_ref), over random r, chi and gains
+def test_fold_error_bound_holds_against_the_exact_error():
+    # the bound, given the *measured* difference, against the exact error arg G(chi) - arg G(chi_ref),
+    # over random ratios, true differences and gains; both the monotonic regime (K = R N / (1 - R) < 1:
+    # small ratios, where the bare plane keeps a zero bound) and the sharp one
     rng = np.random.default_rng(0)
     n = 8
-    rp, rm = 0.08 * np.exp(2j * np.pi * rng.random()), 0.12 * np.exp(2j * np.pi * rng.random())
-    theta_ref = rng.uniform(0, 2 * np.pi, 4000)
-    dtheta = rng.normal(0, 0.05, 4000) * (rng.random(4000) < 0.5)
-    g = {1: rng.random(4000), -1: rng.random(4000)}
-    g_ref = {1: np.where(dtheta == 0, g[1], rng.random(4000)), -1: np.where(dtheta == 0, g[-1], rng.random(4000))}
+    for size in (0.02, 0.05, 0.15):
+        rp, rm = size * np.exp(2j * np.pi * rng.random()), size * 1.5 * np.exp(2j * np.pi * rng.random())
+        theta_ref = rng.uniform(0, 2 * np.pi, 4000)
+        dpsi = rng.normal(0, 0.2, 4000) * (rng.random(4000) < 0.5)
+        g = {1: rng.random(4000), -1: rng.random(4000)}
+        g_ref = {j: np.where(dpsi == 0, g[j], rng.random(4000)) for j in (1, -1)}
 
-    def arg_g(chi, gains):
-        return np.angle(1 + rp * gains[1] * np.exp(1j * chi) + rm * gains[-1] * np.exp(-1j * chi))
+        def arg_g(chi, gains):
+            return np.angle(1 + rp * gains[1] * np.exp(1j * chi) + rm * gains[-1] * np.exp(-1j * chi))
 
-    err = arg_g(n * (theta_ref + dtheta), g) - arg_g(n * theta_ref, g_ref)
-    bound = fold_error_bound(dtheta, g, g_ref, {1: abs(rp), -1: abs(rm)}, n)
-    assert np.all(np.abs(err) <= bound + 1e-6)
-    assert np.all(bound[dtheta == 0] == 0)
-    assert bound.max() <= np.arcsin(0.2) * 2 + 1e-6
+        err = arg_g(n * (theta_ref + dpsi), g) - arg_g(n * theta_ref, g_ref)
+        bound = fold_error_bound(dpsi + err, g, g_ref, {1: abs(rp), -1: abs(rm)}, n)
+        assert np.all(np.abs(err) <= bound + 1e-6)
+        assert bound.max() <= 2 * np.arcsin(2.5 * size) + 1e-6
+        if size * 2.5 * n / (1 - size * 2.5) < 1:
+            assert np.all(bound[dpsi == 0] == 0)  # where frame and reference agree, nothing to fear
