@@ -1076,6 +1076,81 @@ def _combine(old: HarmonicContent | None, new: HarmonicContent | None, memory: f
                            gain=max(old.gain, new.gain))
 
 
+@njit(cache=True, nogil=True)
+def _bound_nb(mode, dth, chi, chi_ref, gp, gm, gpr, gmr, n, up_p, up_m, rp, rm, var_p, var_m, stop, out):  # pragma: no cover
+    """Per sample, the smaller of the worst-case bound (``mode & 1``, :func:`fold_error_bound`) and
+    the predicted error with its allowances (``mode & 2``, :func:`predicted_fold_error`), rad; the
+    prediction is skipped where the worst case is already at most ``stop``. Serial, as the
+    pipeline's per-sample kernels (a thread gang beside the read-ahead thread's FFT would wait)."""
+    ny, nx = dth.shape
+    arp, arm = abs(rp), abs(rm)
+    sp, sm = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_m, 0.0))
+    for i in range(ny):
+        for j in range(nx):
+            a, b, ar, br = gp[i, j], gm[i, j], gpr[i, j], gmr[i, j]
+            rs = up_p * a + up_m * b
+            rr = up_p * ar + up_m * br
+            best = math.inf
+            if mode & 1:
+                best = math.asin(min(rs, 1.0)) + math.asin(min(rr, 1.0))
+                big = max(rs, rr)
+                if big < 1.0:
+                    k = big * n / (1.0 - big)
+                    if k < 1.0:
+                        dg = up_p * abs(a - ar) + up_m * abs(b - br)
+                        best = min(best, (k * abs(dth[i, j]) + dg / (1.0 - big)) / (1.0 - k))
+            if mode & 2 and rs < 1.0 and rr < 1.0 and best > stop:
+                pred = 0.0
+                g_f = 1.0 + 0j
+                g_r = 1.0 + 0j
+                tpf = tmf = tpr = tmr = 0j
+                for side in range(2):
+                    c = chi[i, j] if side == 0 else chi_ref[i, j]
+                    g1 = a if side == 0 else ar
+                    g2 = b if side == 0 else br
+                    x = rs if side == 0 else rr
+                    e = complex(math.cos(c), math.sin(c))
+                    g0 = 1.0 + rp * g1 * e + rm * g2 * e.conjugate()
+                    # chi from the measured phase carries N times the folded error: one fixed-point
+                    # step leaves q = N x / (1 - x) of it, plus N times what the prediction does not know
+                    c1 = c - n * math.atan2(g0.imag, g0.real)
+                    slack = ((up_p - arp) * g1 + (up_m - arm) * g2) / (1.0 - x)
+                    q = n * x / (1.0 - x)
+                    pred += x / (1.0 - x) * (q * n * math.asin(min(x, 1.0)) + n * slack)
+                    e = complex(math.cos(c1), math.sin(c1))
+                    tp, tm = g1 * e, g2 * e.conjugate()
+                    gg = 1.0 + rp * tp + rm * tm
+                    if side == 0:
+                        g_f, tpf, tmf = gg, tp / gg, tm / gg
+                    else:
+                        g_r, tpr, tmr = gg, tp / gg, tm / gg
+                ratio = g_f * g_r.conjugate()
+                pred += abs(math.atan2(ratio.imag, ratio.real))
+                # var = E |dr|^2, isotropic: Var Im(dr d) = |d|^2 E |dr|^2 / 2
+                pred += 2.0 * math.sqrt(var_p * abs(tpf - tpr) ** 2 / 2 + var_m * abs(tmf - tmr) ** 2 / 2)
+                sys_ = (up_p - arp - 2 * sp) * (abs(tpf) + abs(tpr)) + (up_m - arm - 2 * sm) * (abs(tmf) + abs(tmr))
+                pred += max(sys_, 0.0)
+                best = min(best, pred)
+            out[i, j] = best
+
+
+def _bound_call(mode, dth, chi, chi_ref, gains, gains_ref, upper, order, content=None, stop=-1.0):
+    """:func:`_bound_nb` on arrays (float32) and the content's ratios; returns the bound, rad."""
+    shape = np.shape(dth)
+    f32 = lambda v: np.ascontiguousarray(v, np.float32).reshape(-1, shape[-1] if shape else 1)  # noqa: E731
+    dth = f32(dth)
+    out = np.empty(dth.shape, np.float32)
+    rp = rm = 0j
+    vp = vm = 0.0
+    if content is not None:
+        n = content.order
+        rp, rm = complex(content.ratio[n + 1]), complex(np.conj(content.ratio[n - 1]))
+        vp, vm = float(content.var[n + 1]), float(content.var[n - 1])
+    _bound_nb(int(mode), dth, f32(chi), f32(chi_ref), f32(gains[1]), f32(gains[-1]), f32(gains_ref[1]),
+              f32(gains_ref[-1]), float(order), float(upper[1]), float(upper[-1]), rp, rm, vp, vm, float(stop), out)
+    return out.reshape(shape)
+
+
 def fold_error_bound(dtheta: np.ndarray, gains: dict, gains_ref: dict, upper: dict[int, float], order: int
                      ) -> np.ndarray:
     """Worst-case phase error (rad) of the folded terms in a phase difference against the reference.
@@ -1103,16 +1178,8 @@ def fold_error_bound(dtheta: np.ndarray, gains: dict, gains_ref: dict, upper: di
     order : int
         N.
     """
-    rs = upper[1] * gains[1] + upper[-1] * gains[-1]
-    rr = upper[1] * gains_ref[1] + upper[-1] * gains_ref[-1]
-    cap = np.arcsin(np.minimum(rs, 1.0)) + np.arcsin(np.minimum(rr, 1.0))
-    R = np.maximum(rs, rr)
-    dg = upper[1] * np.abs(gains[1] - gains_ref[1]) + upper[-1] * np.abs(gains[-1] - gains_ref[-1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        K = R * order / np.maximum(1.0 - R, 1e-12)
-        lip = np.where((R < 1.0) & (K < 1.0),
-                       (K * np.abs(dtheta) + dg / np.maximum(1.0 - R, 1e-12)) / np.maximum(1.0 - K, 1e-12), np.inf)
-    return np.minimum(cap, lip).astype(np.float32)
+    z = np.zeros(np.shape(dtheta), np.float32)
+    return _bound_call(1, dtheta, z, z, gains, gains_ref, upper, order)
 
 
 def predicted_fold_error(chi: np.ndarray, chi_ref: np.ndarray, gains: dict, gains_ref: dict,
@@ -1142,41 +1209,8 @@ def predicted_fold_error(chi: np.ndarray, chi_ref: np.ndarray, gains: dict, gain
     margin : float
         As :class:`BoundParams`.
     """
-    n = content.order
-    r = {1: complex(content.ratio[n + 1]), -1: complex(np.conj(content.ratio[n - 1]))}
-    var = {1: float(content.var[n + 1]), -1: float(content.var[n - 1])}
-    up = content.upper(margin)
-    rs = up[1] * gains[1] + up[-1] * gains[-1]
-    rr = up[1] * gains_ref[1] + up[-1] * gains_ref[-1]
-
-    def terms(c, g):
-        e = np.exp(1j * c)
-        t = {1: g[1] * e, -1: g[-1] * np.conj(e)}
-        return t, 1 + r[1] * t[1] + r[-1] * t[-1]
-
-    # chi from the measured phase carries N times the folded error itself: one fixed-point step
-    # with the predicted error (theta = psi + arg G) leaves q = N R / (1 - R) of it, plus N times
-    # what the prediction does not know
-    with np.errstate(divide="ignore", invalid="ignore"):
-        dchi = np.zeros(chi.shape)
-        chis = []
-        for c, g, x in ((chi, gains, rs), (chi_ref, gains_ref, rr)):
-            _, G0 = terms(c, g)
-            chis.append(c - n * np.angle(G0))
-            slack = sum((up[j] - abs(r[j])) * g[j] for j in (1, -1)) / np.maximum(1.0 - x, 1e-12)
-            q = n * x / np.maximum(1.0 - x, 1e-12)
-            dchi += x / np.maximum(1.0 - x, 1e-12) * (q * n * np.arcsin(np.minimum(x, 1.0)) + n * slack)
-    t, G = terms(chis[0], gains)
-    tr, Gr = terms(chis[1], gains_ref)
-    eps = np.abs(np.angle(G * np.conj(Gr)))
-    v = np.zeros(chi.shape)
-    sys_ = np.zeros(chi.shape)
-    for j in (1, -1):
-        d = t[j] / G - tr[j] / Gr
-        v += var[j] * np.abs(d) ** 2 / 2  # var[j] = E |dr_j|^2, isotropic: Var Im(dr d) = |d|^2 E|dr|^2 / 2
-        sys_ += (up[j] - abs(r[j]) - 2 * math.sqrt(max(var[j], 0.0))) * (np.abs(t[j] / G) + np.abs(tr[j] / Gr))
-    out = eps + 2 * np.sqrt(v) + np.maximum(sys_, 0.0) + dchi
-    return np.where(np.maximum(rs, rr) < 1.0, out, np.inf).astype(np.float32)
+    z = np.zeros(np.shape(chi), np.float32)
+    return _bound_call(2, z, chi, chi_ref, gains, gains_ref, content.upper(margin), content.order, content)
 
 
 @dataclass(frozen=True)
@@ -1200,6 +1234,7 @@ class FoldBound:
     b_ref: np.ndarray = field(repr=False, compare=False)
     gains_ref: dict = field(repr=False, compare=False)
     theta_ref: np.ndarray = field(repr=False, compare=False)
+    unit_ref: np.ndarray = field(repr=False, compare=False)
     min_modulation: float = 0.5
     params: BoundParams = BoundParams()
 
@@ -1223,8 +1258,10 @@ class FoldBound:
         cs = params.chi_smooth_periods * plan.carrier.period_px
         theta_ref = np.angle(_smooth2(np.exp(1j * np.angle(b_ref)).astype(np.complex64),
                                       (cs / plan.step[0], cs / plan.step[1]))).astype(np.float32)
-        return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, theta_ref=theta_ref, min_modulation=float(min_modulation),
-                   params=params)
+        mag = np.abs(b_ref)
+        unit_ref = np.where(mag > 0, b_ref / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)
+        return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, theta_ref=theta_ref, unit_ref=unit_ref,
+                   min_modulation=float(min_modulation), params=params)
 
     def __call__(self, b: np.ndarray, ok: np.ndarray | None = None, prior: HarmonicContent | None = None, *,
                  frame: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, HarmonicContent | None]:
@@ -1234,8 +1271,9 @@ class FoldBound:
             ok = np.abs(b) >= self.min_modulation * np.abs(self.b_ref)
         content = prior
         settled = prior is not None and max(prior.std(plan.order - 1), prior.std(plan.order + 1)) <= bp.settled_std
-        es = _smooth(np.exp(1j * np.angle(b)).astype(np.complex64), plan.gain_sigma_samples)
-        offset = _local_offset(plan, es)
+        mag = np.abs(b)
+        unit = np.where(mag > 0, b / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)  # exp(i theta)
+        offset = _local_offset(plan, _smooth(unit, plan.gain_sigma_samples))
         gains = window_gains(plan, *offset)
         if frame is not None and not settled:
             content = _combine(prior, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
@@ -1245,26 +1283,27 @@ class FoldBound:
         else:
             upper = content.upper(bp.margin)
         cs = bp.chi_smooth_periods * plan.carrier.period_px
-        d = _smooth2((b * np.conj(self.b_ref) / np.maximum(np.abs(b * self.b_ref), 1e-30)).astype(np.complex64),
-                     (cs / plan.step[0], cs / plan.step[1]))
+        sig = (cs / plan.step[0], cs / plan.step[1])
+        bb = unit * np.conj(self.unit_ref)
+        d = _smooth2(bb, sig)
         # the larger of the smoothed and the raw phase difference (its local maximum, less 3 times the
         # noise's robust deviation about the smoothed one): the smoothing keeps the sensor noise out
         # of the bound on the bare plane (there the true beat is the reference's whatever the noise),
         # but alone it would hide the toe of a mass, where the difference rises within its reach
         ds = np.angle(d)
-        raw = np.angle(b * np.conj(self.b_ref))
-        dev = np.abs(np.angle(np.exp(1j * (raw - ds))))
+        raw = np.angle(bb)
+        dev = np.abs(np.angle(bb * np.conj(d)))
         noise = 1.4826 * float(np.median(dev[ok])) if np.any(ok) else 0.0
         dth = np.maximum(np.abs(ds), _dilate(np.abs(raw), plan) - 3 * noise)
-        err = fold_error_bound(dth, gains, self.gains_ref, upper, plan.order)
         if content is not None:
-            # the error predicted from the measured (complex) ratios: far tighter than the worst case
-            # over the beat when the ratios are small and known; either bound holds, the smaller is taken
-            th = np.angle(_smooth2(np.exp(1j * np.angle(b)).astype(np.complex64), (cs / plan.step[0], cs / plan.step[1])))
-            chi = plan.order * th + plan.alpha
-            chi_ref = plan.order * self.theta_ref + plan.alpha
-            err = np.minimum(err, predicted_fold_error(chi, chi_ref, gains, self.gains_ref, content, bp.margin))
-        elif np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) < 16:
+            # the worst case, and the error predicted from the measured (complex) ratios: far tighter
+            # when the ratios are small and known; either bound holds, the smaller is taken
+            th = np.angle(_smooth2(unit, sig))
+            err = _bound_call(3, dth, plan.order * th + plan.alpha, plan.order * self.theta_ref + plan.alpha,
+                              gains, self.gains_ref, upper, plan.order, content, stop=bp.max_error_rad)
+        else:
+            err = fold_error_bound(dth, gains, self.gains_ref, upper, plan.order)
+        if content is None and np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) < 16:
             # nothing measured yet, and no relief anywhere (a frame before the release): the frame is
             # the reference's plane. A layer hidden by a non-monotonic map (a sharp grid) would still
             # show along its rim, where the true difference rises from 0 through values the measured
