@@ -267,7 +267,8 @@ def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin,
 # Row buffers are structure-of-arrays P[field, column] so that each of the loops below runs
 # over contiguous columns with no branch but selects and LLVM can vectorise it (AVX2/AVX-512:
 # the divisions and square roots, which dominate, then run 4-8 at a time). Fields:
-# h, q_x, q_y, u, v, c_x, c_y, stay flag, sqrt(K g cos(theta) h)
+# h, q_x, q_y, u, v, c_x, c_y, stay flag, sqrt(K g cos(theta) h) (alpha = 1: also c_x and c_y,
+# which _prim_row then does not store)
 _H, _QX, _QY, _U, _V, _CX, _CY, _ST, _CK = 0, 1, 2, 3, 4, 5, 6, 7, 8
 _NF = 9
 # fields of the cell-update work row: new h, provisional q_x, q_y, mu = MN / MD as (MN, MD),
@@ -361,7 +362,8 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
     rest = _prim_one(h, hu, hv, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
     rest |= _prim_one(h, hu, hv, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
     if a2 == 0.0:
-        # alpha = 1 (the paper's main case): c_x = c_y = sqrt(k h), one root per cell
+        # alpha = 1 (the paper's main case): c_x = c_y = sqrt(k h), no root at all (ck holds it),
+        # and stored once (field _CK; fewer stores per cell)
         for q in range(m):
             i = i0 + q
             hc = h[j, i]
@@ -375,10 +377,8 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
             P[_QY, q + 1] = b
             P[_U, q + 1] = a * r if wet else 0.0
             P[_V, q + 1] = b * r if wet else 0.0
-            P[_CX, q + 1] = c
-            P[_CY, q + 1] = c
             P[_ST, q + 1] = 0.0 if wet else 1.0
-            P[_CK, q + 1] = c
+            P[_CK, q + 1] = c  # also c_x and c_y (the flux loops read it for both)
             rest |= 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
     else:
         for q in range(m):
@@ -405,12 +405,15 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _xfluxes(P, m, alpha, k, F):
-    """Fluxes through the m+1 x-faces of a row: F[:, f] between columns f and f+1 of P."""
+def _xfluxes(P, m, alpha, k, F, cf):
+    """Fluxes through the m+1 x-faces of a row: F[:, f] between columns f and f+1 of P.
+
+    ``cf``: the field of P that holds c_x (_CX; _CK when alpha = 1, where c_x = sqrt(k h)).
+    """
     for f in range(m + 1):
         g = f + 1
-        f0, f1, f2 = _hll_v(P[_H, f], P[_QX, f], P[_QY, f], P[_U, f], P[_V, f], P[_CX, f], P[_ST, f],
-                            P[_H, g], P[_QX, g], P[_QY, g], P[_U, g], P[_V, g], P[_CX, g], P[_ST, g],
+        f0, f1, f2 = _hll_v(P[_H, f], P[_QX, f], P[_QY, f], P[_U, f], P[_V, f], P[cf, f], P[_ST, f],
+                            P[_H, g], P[_QX, g], P[_QY, g], P[_U, g], P[_V, g], P[cf, g], P[_ST, g],
                             alpha, k)
         F[0, f] = f0
         F[1, f] = f1
@@ -418,15 +421,16 @@ def _xfluxes(P, m, alpha, k, F):
 
 
 @njit(cache=True, error_model="numpy")
-def _yfluxes(PL, PR, m, alpha, k, F):
+def _yfluxes(PL, PR, m, alpha, k, F, cf):
     """Fluxes through the y-faces between row PL (north, smaller j) and row PR: F[:, q], cell q.
 
-    Normal momentum is q_y, tangential q_x: F = (mass, y-momentum, x-momentum).
+    Normal momentum is q_y, tangential q_x: F = (mass, y-momentum, x-momentum). ``cf``: the
+    field that holds c_y (_CY; _CK when alpha = 1).
     """
     for q in range(m):
         c = q + 1
-        f0, f1, f2 = _hll_v(PL[_H, c], PL[_QY, c], PL[_QX, c], PL[_V, c], PL[_U, c], PL[_CY, c], PL[_ST, c],
-                            PR[_H, c], PR[_QY, c], PR[_QX, c], PR[_V, c], PR[_U, c], PR[_CY, c], PR[_ST, c],
+        f0, f1, f2 = _hll_v(PL[_H, c], PL[_QY, c], PL[_QX, c], PL[_V, c], PL[_U, c], PL[cf, c], PL[_ST, c],
+                            PR[_H, c], PR[_QY, c], PR[_QX, c], PR[_V, c], PR[_U, c], PR[cf, c], PR[_ST, c],
                             alpha, k)
         F[0, q] = f0
         F[1, q] = f1
@@ -633,6 +637,9 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
     fL = fp[4]
     fbeta = fp[5]
     fcoul = fp[7]
+    # the fields of the row buffers that hold c_x, c_y (_prim_row)
+    cfx = _CK if a2 == 0.0 else _CX
+    cfy = _CK if a2 == 0.0 else _CY
     # the deferred rows of each block: (h, q_x, q_y, sqrt(k h)) of its rows ja, ja+1, jb-2, jb-1
     dfr = np.empty((nblk, 4, 4, max(m, 1)))
     for b in prange(nblk):
@@ -650,14 +657,14 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
         _prim_row(h, hu, hv, ck, _nb(ja - 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp,
                   Ps)
         _prim_row(h, hu, hv, ck, ja, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, Pc)
-        _yfluxes(Ps, Pc, m, alpha, k, GS)
+        _yfluxes(Ps, Pc, m, alpha, k, GS, cfy)
         for j in range(ja, jb):
             # row j+1 (row jb: the next block's first row, or the box's south ghost), read
             # before row j is written
             _prim_row(h, hu, hv, ck, _nb(j + 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos,
                       fp, Ps)
-            _xfluxes(Pc, m, alpha, k, FX)
-            _yfluxes(Pc, Ps, m, alpha, k, GN)
+            _xfluxes(Pc, m, alpha, k, FX, cfx)
+            _yfluxes(Pc, Ps, m, alpha, k, GN, cfy)
             # The cell update in three passes over the row, so that the two heavy ones vectorise:
             # (1) branch-free: new h, provisional momentum (fluxes + gravity), mu where it needs
             #     no power; (2) scalar, only in rows that have such cells: mu in the low-Froude
