@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from moire import bench  # noqa: E402
 from moire.movie import deposit_figures  # noqa: E402
 from sim import muscl  # noqa: E402
+from sim.scene import initial_thickness  # noqa: E402
 
 
 def _with(scene, **num):
@@ -100,8 +101,8 @@ def cap(out_dir: Path, dx_ref: float, repeats: int, dxs, cfls) -> None:
     print(f"# references: order 2 at {dx_ref * 1e3:g} mm {ref2['figures']}")
     print(f"#             order 1 at {ref1['dx_m'] * 1e3:g} mm {ref1['figures']}")
     print("| order | dx mm | cfl | steps | cell updates | wall s | L1 vs ref2 | L1 vs ref1 | L mm | W mm | h max mm "
-          "| t rest s | moving cells at end | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| t rest s | t end s | volume change | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for dx in dxs:
         for cfl in cfls:
             for order in (1, 2):
@@ -110,9 +111,11 @@ def cap(out_dir: Path, dx_ref: float, repeats: int, dxs, cfls) -> None:
                 e2 = bench._cap_errors(out, ref2)["l1_rel"]
                 e1 = bench._cap_errors(out, ref1)["l1_rel"]
                 f = deposit_figures(out["h"], out["x"], out["y"])
+                v0 = float(initial_thickness(sc).sum())
+                dv = (float(out["h"].sum()) - v0) / v0
                 print(f"| {order} | {dx * 1e3:g} | {cfl} | {out['n_steps']} | {out['cell_updates']:.3g} | {wall:.2f} | "
                       f"{e2:.4f} | {e1:.4f} | {f['deposit_length_m'] * 1e3:.1f} | {f['deposit_width_m'] * 1e3:.1f} | "
-                      f"{f['max_thickness_m'] * 1e3:.3f} | {out['time_to_rest_s']:.3g} | {out['t_s']:.3g} | "
+                      f"{f['max_thickness_m'] * 1e3:.3f} | {out['time_to_rest_s']:.3g} | {out['t_s']:.3g} | {dv:.1e} | "
                       f"{_load()[0]:.2f} |", flush=True)
 
 
