@@ -68,9 +68,15 @@ its local mean, over the fundamental's amplitude, regressed on ``cos n Psi, sin 
 N - 1, N + 1) gives ``|c_{N-1} / c_1|`` and ``|c_{N+1} / c_1|`` (:func:`measure_harmonics`; the
 pixel grid folds these harmonics, but their phase ``n Psi`` still tells them apart; measured
 0.144 and 0.111 for 1/7 and 1/9). Per sample, :func:`fold_error_bound` gives the worst-case phase
-error those ratios (upper bounds: measured + allowance + 2 sigma) can cause against the reference;
-samples beyond ``BoundParams.max_error_rad`` (0.05 rad) are marked invalid. A sinusoid or the
-renderer's default grid keeps its mass; a sharp grid loses it, and the note says why.
+error those ratios (upper bounds: measured + allowance + 2 sigma) can cause against the reference
+(:func:`fold_error_bound`, the worst case over the beat; :func:`predicted_fold_error`, the error
+the measured complex ratios predict, with its uncertainty; the smaller holds); samples beyond
+``BoundParams.max_error_rad`` (0.05 rad) are marked invalid. A sinusoid or the renderer's default
+grid keeps its mass (their 7th/9th measured at 0.000-0.007 of the fundamental); a sharp grid
+loses it, and its bare plane too where ``N (|r+| + |r-|)`` makes the measured phase go back and
+forth as the true one advances (a measured 0 may then hide a layer); the note says why. Over
+random folded ratios (0.002-0.16) on a mound at 6 and 8 px the largest error of a trusted sample
+was measured at 0.050 rad (the band-pass's own error included).
 """
 
 from __future__ import annotations
@@ -329,12 +335,15 @@ def _erode(mask: np.ndarray, ry: int, rx: int) -> np.ndarray:
                      borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
 
 
-def _dilate(a: np.ndarray, plan: FoldPlan) -> np.ndarray:
-    """Local maximum of ``a`` (float32) over about half a fringe period (the band-pass's reach)."""
+def _dilate(a: np.ndarray, plan: FoldPlan, reach: tuple[float, float] | None = None) -> np.ndarray:
+    """Local maximum of ``a`` (float32) over ``reach`` samples (y, x) each side, by default about half
+    a fringe period (the band-pass's reach)."""
     import cv2
 
-    ry = max(1, int(round(0.5 * plan.carrier.period_px / plan.step[0])))
-    rx = max(1, int(round(0.5 * plan.carrier.period_px / plan.step[1])))
+    if reach is None:
+        reach = (0.5 * plan.carrier.period_px / plan.step[0], 0.5 * plan.carrier.period_px / plan.step[1])
+    ry = max(1, int(round(reach[0])))
+    rx = max(1, int(round(reach[1])))
     return cv2.dilate(np.ascontiguousarray(a, np.float32), np.ones((2 * ry + 1, 2 * rx + 1), np.uint8),
                       borderType=cv2.BORDER_REPLICATE)
 
@@ -1220,10 +1229,12 @@ class FoldBound:
     At 6 and 8 px (N = 6, 8) the folded 5th/7th or 7th/9th harmonics are not removed
     (module doc: their ripple cannot be estimated soundly from the band-passed image). Instead
     the grid's harmonic content is measured from the frames' pixels (:func:`measure_harmonics`),
-    and a sample is trusted only where the worst-case phase error those harmonics can cause
-    (:func:`fold_error_bound`, with upper bounds of the measured ratios) stays within
-    ``params.max_error_rad``: a soft grid keeps everything, a sharp one loses the mass (its
-    error is then not bounded by the pipeline's), the bare plane stays.
+    and a sample is trusted only where the phase error those harmonics can cause
+    (:func:`fold_error_bound` and :func:`predicted_fold_error`, with upper bounds of the measured
+    ratios) stays within ``params.max_error_rad``: a soft grid keeps everything, a sharp one loses
+    the mass and, where the measured phase is not monotonic in the true one, the plane too. Before
+    any frame could be measured (no usable slope yet), a frame without relief is trusted whole
+    and one with relief is taken at the worst case (``params.unknown_ratio``).
 
     ``bound(b, ok=None, prior=None, frame=...) -> (b, good, content)``: ``b`` returned unchanged,
     ``good`` the trust mask (coarse), ``content`` the :class:`HarmonicContent` so far (pass it
@@ -1303,13 +1314,21 @@ class FoldBound:
                               gains, self.gains_ref, upper, plan.order, content, stop=bp.max_error_rad)
         else:
             err = fold_error_bound(dth, gains, self.gains_ref, upper, plan.order)
-        if content is None and np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) < 16:
-            # nothing measured yet, and no relief anywhere (a frame before the release): the frame is
-            # the reference's plane. A layer hidden by a non-monotonic map (a sharp grid) would still
-            # show along its rim, where the true difference rises from 0 through values the measured
-            # one cannot all miss
-            return b, np.ones(b.shape, bool), content
-        return b, err <= bp.max_error_rad, content
+        good = err <= bp.max_error_rad
+        if content is None:
+            # nothing measured yet (no slope steep enough for measure_harmonics: a gentle mass at 6 px
+            # never has one): the grid's sharpness is unknown, the relief is taken at the worst case,
+            # and the plane away from it (2 periods) is trusted - what the frame shows there is the
+            # reference's plane, as a layer's rim would show where its true difference rises from 0.
+            # (Not proof against a thin layer on a sharp grid whose reference sits where the measured
+            # phase hardly follows the true one; once the content is measured, the bound decides.)
+            relief = ok & (np.abs(ds) > 3 * noise + bp.relief_rad)
+            if np.count_nonzero(relief) < 16:  # a frame before the release: the plane, all of it
+                return b, np.ones(b.shape, bool), content
+            r = 2 * plan.carrier.period_px
+            near = _dilate(relief.astype(np.float32), plan, (r / plan.step[0], r / plan.step[1])) > 0
+            good |= ~near
+        return b, good, content
 
 
 def fold_note(carrier: Carrier, estimate: "FoldEstimate | HarmonicContent | None", *, radius_fraction: float = 0.5,

@@ -622,15 +622,17 @@ def process(
             w = np.angle(b * np.conj(b_ref)).astype(np.float32)
             mod = np.abs(b) * inv_amp_ref
             lit = mod >= options.min_modulation
+            lit_unfolded = lit  # (before the folded-harmonic mask: for the sign of a mass, below)
             if fold is not None:
-                lit &= fold_ok
+                lit = lit & fold_ok
             if defects is not None:
                 bad = defects(frame)
                 if bad is not None and np.any(bad):
                     import cv2
 
                     badc = cv2.resize(bad.astype(np.float32), demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
-                    lit &= ~badc
+                    lit = lit & ~badc
+                    lit_unfolded = lit_unfolded & ~badc
             if options.unwrap == "spatial":
                 u, ok = unwrap_spatial(w, lit)
                 rep = TemporalReport()
@@ -657,9 +659,16 @@ def process(
             q &= ~seam_mask(u, q, margin)
             # 0.3 rad: 30x the phase noise, reached by a 2 mm layer already (moire-io: at 1 rad, frames
             # of a thinner first layer were measured with the wrong sign before the orientation)
-            if not oriented and np.count_nonzero(q & (np.abs(u) > 0.3)) >= 16:
+            qo, uo, lim = q, u, 0.3
+            if not oriented and fold is not None and np.count_nonzero(q & (np.abs(u) > lim)) < 16:
+                # the mass may be marked for its folded harmonics (moire.harmonics), whose phase error
+                # (at most 2 asin(|r+| + |r-|), below 1 rad) cannot turn the sign of more than 1.3 rad:
+                # the sign is then taken from the phase without that mask, unwrapped on its own
+                uo, qo = unwrap_spatial(w, lit_unfolded)
+                lim = 1.3
+            if not oriented and np.count_nonzero(qo & (np.abs(uo) > lim)) >= 16:
                 # a geometric calibration learns the projector's side from the first frame with mass
-                calibration = calibration.oriented(np.where(q, u, np.nan), carrier)
+                calibration = calibration.oriented(np.where(qo, uo, np.nan), carrier)
                 oriented = True
                 params["calibration"] = calibration.to_dict()
             uq = np.where(q, u, np.float32(0.0)).astype(np.float32, copy=False)
