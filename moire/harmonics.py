@@ -74,7 +74,11 @@ the measured complex ratios predict, with its uncertainty; the smaller holds); s
 ``BoundParams.max_error_rad`` (0.05 rad) are marked invalid. A sinusoid or the renderer's default
 grid keeps its mass (their 7th/9th measured at 0.000-0.007 of the fundamental); a sharp grid
 loses it, and its bare plane too where ``N (|r+| + |r-|)`` makes the measured phase go back and
-forth as the true one advances (a measured 0 may then hide a layer); the note says why. Over
+forth as the true one advances (a measured 0 may then hide a layer); the note says why. Where
+no frame has a slope steep enough (a gentle mass; and no estimator can help there: where the
+ripple beats as slowly as the relief varies, an exactly coincident period makes a ripple and
+relief look alike in the pixels too), nothing is marked and the note says, for how many frames
+with relief, that the folded error is not bounded. Over
 random folded ratios (0.002-0.16) on a mound at 6 and 8 px the largest error of a trusted sample
 was measured at 0.050 rad (the band-pass's own error included).
 """
@@ -92,7 +96,7 @@ from moire.fringe import Carrier, band_radius, band_window
 
 __all__ = ["FoldParams", "FoldPlan", "FoldEstimate", "plan_folding", "fold_order", "estimate_fold",
            "correct_phase", "FoldCorrector", "BoundParams", "HarmonicContent", "measure_harmonics",
-           "fold_error_bound", "predicted_fold_error", "FoldBound", "fold_note"]
+           "fold_error_bound", "predicted_fold_error", "Unmeasured", "FoldBound", "fold_note"]
 
 
 @dataclass(frozen=True)
@@ -831,9 +835,6 @@ class BoundParams:
         Side of the blocks of the cluster-robust covariance (periods).
     max_pixels : int
         Pixels used per frame at most (a regular subsample beyond).
-    unknown_ratio : float
-        Sum of the folded harmonics' ratios assumed while none was measured (no frame had a
-        usable slope yet): 0.45, above a square wave's 0.25 at 8 px.
     margin : float
         Relative allowance on the measured ratios for what the fit does not model (the band-
         passed phase's own error, which dims the n-th harmonic by ``exp(-n^2 var / 2)``).
@@ -848,7 +849,7 @@ class BoundParams:
         ``fit_gain`` (the bound's allowance for it grows as ``gain / (2 (1 - gain))``).
     relief_rad : float
         A frame shows relief where its smoothed phase difference exceeds this (rad) beyond 3 times
-        its noise; a frame without any, while no content is measured, is trusted whole.
+        its noise (frames with relief kept before any content was measured are counted).
     max_fit_error_rad : float
         Largest phase error (rad) of the highest folded harmonic, ``N + 1`` times the fundamental's
         worst-case error, at the samples of a fit that includes samples where the band-pass passes
@@ -863,7 +864,6 @@ class BoundParams:
     mean_periods: float = 1.0
     block_periods: float = 2.0
     max_pixels: int = 1 << 16
-    unknown_ratio: float = 0.45
     margin: float = 0.2
     memory: float = 0.9
     settled_std: float = 0.002
@@ -888,6 +888,10 @@ class HarmonicContent:
         N of the folding: harmonics ``N - 1`` and ``N + 1`` fold onto the carrier.
     n_pixels : int
         Pixels that took part (all frames so far).
+    gain : float
+        Largest window gain of a folded term at the fit's samples (:meth:`upper`'s allowance).
+    unbounded_frames : int
+        Frames with relief kept before any could be measured (their error not bounded).
     """
 
     ratio: np.ndarray = field(repr=False, compare=False)
@@ -895,6 +899,7 @@ class HarmonicContent:
     order: int = 0
     n_pixels: int = 0
     gain: float = 0.0
+    unbounded_frames: int = 0
 
     def std(self, n: int) -> float:
         """Standard uncertainty of ``|c_n / c_1|`` (root of half the summed variance)."""
@@ -921,6 +926,22 @@ class HarmonicContent:
         n = self.order
         return {"order": n, "harmonics": [n - 1, n + 1], "ratio_abs": [self.folded()[-1], self.folded()[1]],
                 "ratio_std": [self.std(n - 1), self.std(n + 1)], "n_pixels": self.n_pixels}
+
+
+@dataclass(frozen=True)
+class Unmeasured:
+    """:class:`FoldBound`'s state while no frame's harmonic content could be measured.
+
+    Attributes
+    ----------
+    order : int
+        N of the folding.
+    n_frames : int
+        Frames with relief so far: kept, their folded-harmonic error not bounded.
+    """
+
+    order: int = 0
+    n_frames: int = 0
 
 
 def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan: FoldPlan,
@@ -1082,7 +1103,7 @@ def _combine(old: HarmonicContent | None, new: HarmonicContent | None, memory: f
     var[1] = 0.0
     ratio[1] = 1.0
     return HarmonicContent(ratio=ratio, var=var, order=new.order, n_pixels=old.n_pixels + new.n_pixels,
-                           gain=max(old.gain, new.gain))
+                           gain=max(old.gain, new.gain), unbounded_frames=max(old.unbounded_frames, new.unbounded_frames))
 
 
 @njit(cache=True, nogil=True)
@@ -1233,12 +1254,13 @@ class FoldBound:
     (:func:`fold_error_bound` and :func:`predicted_fold_error`, with upper bounds of the measured
     ratios) stays within ``params.max_error_rad``: a soft grid keeps everything, a sharp one loses
     the mass and, where the measured phase is not monotonic in the true one, the plane too. Before
-    any frame could be measured (no usable slope yet), a frame without relief is trusted whole
-    and one with relief is taken at the worst case (``params.unknown_ratio``).
+    any frame could be measured (no usable slope yet) nothing is marked: the movie is, by the
+    note (:func:`fold_note`), with the number of such frames.
 
     ``bound(b, ok=None, prior=None, frame=...) -> (b, good, content)``: ``b`` returned unchanged,
     ``good`` the trust mask (coarse), ``content`` the :class:`HarmonicContent` so far (pass it
-    back as ``prior`` with the next frame), None while no frame had a usable slope.
+    back as ``prior`` with the next frame), or :class:`Unmeasured` while no frame had a usable
+    slope (then nothing is marked, the frames with relief are counted and the note says so).
     """
 
     plan: FoldPlan
@@ -1274,61 +1296,54 @@ class FoldBound:
         return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, theta_ref=theta_ref, unit_ref=unit_ref,
                    min_modulation=float(min_modulation), params=params)
 
-    def __call__(self, b: np.ndarray, ok: np.ndarray | None = None, prior: HarmonicContent | None = None, *,
-                 frame: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, HarmonicContent | None]:
+    def __call__(self, b: np.ndarray, ok: np.ndarray | None = None,
+                 prior: "HarmonicContent | Unmeasured | None" = None, *, frame: np.ndarray | None = None
+                 ) -> "tuple[np.ndarray, np.ndarray, HarmonicContent | Unmeasured]":
         bp, plan = self.params, self.plan
         b = np.asarray(b, np.complex64)
         if ok is None:
             ok = np.abs(b) >= self.min_modulation * np.abs(self.b_ref)
-        content = prior
-        settled = prior is not None and max(prior.std(plan.order - 1), prior.std(plan.order + 1)) <= bp.settled_std
+        known = prior if isinstance(prior, HarmonicContent) else None
+        unmeasured = prior if isinstance(prior, Unmeasured) else None
+        settled = known is not None and max(known.std(plan.order - 1), known.std(plan.order + 1)) <= bp.settled_std
         mag = np.abs(b)
         unit = np.where(mag > 0, b / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)  # exp(i theta)
         offset = _local_offset(plan, _smooth(unit, plan.gain_sigma_samples))
         gains = window_gains(plan, *offset)
+        content = known
         if frame is not None and not settled:
-            content = _combine(prior, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
+            content = _combine(known, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
                                bp.memory)
-        if content is None:
-            upper = {1: bp.unknown_ratio / 2, -1: bp.unknown_ratio / 2}
-        else:
-            upper = content.upper(bp.margin)
+        if content is not None and unmeasured is not None:
+            content = replace(content, unbounded_frames=unmeasured.n_frames)
         cs = bp.chi_smooth_periods * plan.carrier.period_px
         sig = (cs / plan.step[0], cs / plan.step[1])
         bb = unit * np.conj(self.unit_ref)
         d = _smooth2(bb, sig)
-        # the larger of the smoothed and the raw phase difference (its local maximum, less 3 times the
-        # noise's robust deviation about the smoothed one): the smoothing keeps the sensor noise out
-        # of the bound on the bare plane (there the true beat is the reference's whatever the noise),
-        # but alone it would hide the toe of a mass, where the difference rises within its reach
         ds = np.angle(d)
         raw = np.angle(bb)
         dev = np.abs(np.angle(bb * np.conj(d)))
         noise = 1.4826 * float(np.median(dev[ok])) if np.any(ok) else 0.0
-        dth = np.maximum(np.abs(ds), _dilate(np.abs(raw), plan) - 3 * noise)
-        if content is not None:
-            # the worst case, and the error predicted from the measured (complex) ratios: far tighter
-            # when the ratios are small and known; either bound holds, the smaller is taken
-            th = np.angle(_smooth2(unit, sig))
-            err = _bound_call(3, dth, plan.order * th + plan.alpha, plan.order * self.theta_ref + plan.alpha,
-                              gains, self.gains_ref, upper, plan.order, content, stop=bp.max_error_rad)
-        else:
-            err = fold_error_bound(dth, gains, self.gains_ref, upper, plan.order)
-        good = err <= bp.max_error_rad
         if content is None:
-            # nothing measured yet (no slope steep enough for measure_harmonics: a gentle mass at 6 px
-            # never has one): the grid's sharpness is unknown, the relief is taken at the worst case,
-            # and the plane away from it (2 periods) is trusted - what the frame shows there is the
-            # reference's plane, as a layer's rim would show where its true difference rises from 0.
-            # (Not proof against a thin layer on a sharp grid whose reference sits where the measured
-            # phase hardly follows the true one; once the content is measured, the bound decides.)
-            relief = ok & (np.abs(ds) > 3 * noise + bp.relief_rad)
-            if np.count_nonzero(relief) < 16:  # a frame before the release: the plane, all of it
-                return b, np.ones(b.shape, bool), content
-            r = 2 * plan.carrier.period_px
-            near = _dilate(relief.astype(np.float32), plan, (r / plan.step[0], r / plan.step[1])) > 0
-            good |= ~near
-        return b, good, content
+            # nothing measured yet: no slope steep enough for measure_harmonics (a gentle mass at 6 px
+            # never has one; and where the ripple beats as slowly as the relief varies, frames cannot
+            # tell a ripple from relief at all). The samples are kept and the movie is marked instead
+            # (fold_note): the frames with relief so far are counted, their folded error is not bounded
+            relief = np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) >= 16
+            n = (unmeasured.n_frames if unmeasured is not None else 0) + int(relief)
+            return b, np.ones(b.shape, bool), Unmeasured(order=plan.order, n_frames=n)
+        upper = content.upper(bp.margin)
+        # the larger of the smoothed and the raw phase difference (its local maximum, less 3 times the
+        # noise's robust deviation about the smoothed one): the smoothing keeps the sensor noise out
+        # of the bound on the bare plane (there the true beat is the reference's whatever the noise),
+        # but alone it would hide the toe of a mass, where the difference rises within its reach
+        dth = np.maximum(np.abs(ds), _dilate(np.abs(raw), plan) - 3 * noise)
+        # the worst case, and the error predicted from the measured (complex) ratios: far tighter
+        # when the ratios are small and known; either bound holds, the smaller is taken
+        th = np.angle(_smooth2(unit, sig))
+        err = _bound_call(3, dth, plan.order * th + plan.alpha, plan.order * self.theta_ref + plan.alpha,
+                          gains, self.gains_ref, upper, plan.order, content, stop=bp.max_error_rad)
+        return b, err <= bp.max_error_rad, content
 
 
 def fold_note(carrier: Carrier, estimate: "FoldEstimate | HarmonicContent | None", *, radius_fraction: float = 0.5,
@@ -1354,18 +1369,25 @@ def fold_note(carrier: Carrier, estimate: "FoldEstimate | HarmonicContent | None
     if not folded:
         return None
     head = f"fringe period {carrier.period_px:.2f} px: the grid's harmonic(s) {folded} fold into the band"
-    if bounded or isinstance(estimate, HarmonicContent):
-        tail = (f"; not corrected at this order: samples where they can shift the phase by more than "
-                f"{params.max_error_rad:g} rad are marked invalid")
+    if bounded or isinstance(estimate, (HarmonicContent, Unmeasured)):
         if not isinstance(estimate, HarmonicContent):
-            return head + tail + (" (the grid's harmonic content could not be measured from the frames - no slope "
-                                  "where the band-pass removes the folded terms - so every sample whose phase differs "
-                                  "from the reference's was taken at the worst case)")
+            n = getattr(estimate, "n_frames", 0)
+            return head + ("; not corrected at this order, and their content could not be measured from the frames "
+                           "(no slope where the band-pass removes the folded terms): samples were kept, but on the "
+                           f"{n} frame(s) with relief their phase error is not bounded - up to 2 asin(|c(N-1)| + "
+                           "|c(N+1)|) / |c1|, about 0.5 rad for a square wave, a few hundredths of a rad for a "
+                           "defocused grid; defocus the projector or change the period to be sure")
         n = estimate.order
         fo = estimate.folded()
-        return head + tail + (f" (measured from the frames' pixels: |c{n - 1}/c1| = {fo[-1]:.3f} +- "
-                              f"{estimate.std(n - 1):.3f}, |c{n + 1}/c1| = {fo[1]:.3f} +- {estimate.std(n + 1):.3f}"
-                              "; a sharper grid loses more of the mass: defocus the projector or change the period)")
+        tail = (f"; not corrected at this order: samples where they can shift the phase by more than "
+                f"{params.max_error_rad:g} rad are marked invalid (measured from the frames' pixels: |c{n - 1}/c1| = "
+                f"{fo[-1]:.3f} +- {estimate.std(n - 1):.3f}, |c{n + 1}/c1| = {fo[1]:.3f} +- {estimate.std(n + 1):.3f}"
+                "; a sharper grid loses more of the mass, and the plane too where the measured phase goes back and "
+                "forth as the true one advances: defocus the projector or change the period)")
+        if estimate.unbounded_frames:
+            tail += (f"; the first {estimate.unbounded_frames} frame(s) with relief came before any could be measured "
+                     "and were kept unbounded")
+        return head + tail
     if estimate is None:
         return head + ("; a sharp line grid then leaves height-dependent phase errors that the quality mask "
                        "cannot see (not corrected at this order; defocus the projector or change the period)")

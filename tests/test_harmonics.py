@@ -8,7 +8,8 @@ from scipy import ndimage
 
 from moire import synth
 from moire.fringe import Carrier, Demodulator
-from moire.harmonics import FoldBound, FoldCorrector, FoldParams, fold_error_bound, fold_order, plan_folding
+from moire.harmonics import (FoldBound, FoldCorrector, FoldParams, HarmonicContent, Unmeasured, fold_error_bound,
+                             fold_note, fold_order, plan_folding)
 
 N = 256
 
@@ -103,8 +104,8 @@ def test_an_ambiguous_phase_is_marked_invalid():
 
 
 # --------------------------------------------------------------------------- orders not corrected: the bound
-def _bound(period_px, harmonics, noise=0.01):
-    phi = _mound_phase(period_px)
+def _bound(period_px, harmonics, noise=0.01, scale=1.0):
+    phi = _mound_phase(period_px) * scale
     car = Carrier.from_period(period_px)
     d = Demodulator.plan((N, N), car, radius_fraction=0.6)
     ref = _line_grid(0 * phi, period_px, harmonics, noise, seed=1)
@@ -169,3 +170,21 @@ def test_fold_error_bound_holds_against_the_exact_error():
         assert bound.max() <= 2 * np.arcsin(2.5 * size) + 1e-6
         if size * 2.5 * n / (1 - size * 2.5) < 1:
             assert np.all(bound[dpsi == 0] == 0)  # where frame and reference agree, nothing to fear
+
+
+def test_without_a_usable_slope_nothing_is_marked_and_the_note_says_the_error_is_not_bounded():
+    # a mound 5 times lower: its slopes never leave the folded terms' band, so the content cannot be
+    # measured; the samples are kept and the movie's note says the error is not bounded
+    sq = {3: -1 / 3, 5: 1 / 5, 7: -1 / 7, 9: 1 / 9}
+    fb, good, content, mass, _ = _bound(8.0, sq, scale=0.2)
+    assert isinstance(content, Unmeasured) and content.n_frames == 1 and good.all()
+    note = fold_note(fb.plan.carrier, content, radius_fraction=0.6, bounded=True)
+    assert "could not be measured" in note and "not bounded" in note and "1 frame(s)" in note
+    # a later frame with slopes measures it; the earlier frame is counted in the note
+    car = fb.plan.carrier
+    d = Demodulator.plan((N, N), car, radius_fraction=0.6)
+    img = _line_grid(_mound_phase(8.0), 8.0, sq, 0.01, seed=3)
+    _, good2, content2 = fb(d(img), prior=content, frame=img)
+    assert isinstance(content2, HarmonicContent) and content2.unbounded_frames == 1
+    assert "first 1 frame(s) with relief came before any could be measured" in fold_note(
+        car, content2, radius_fraction=0.6, bounded=True)
