@@ -14,9 +14,11 @@ In one run:
   boundaries (every cell moving, so every face carries the full HLL flux and every cell
   the dynamic friction), n x n cells. One step is what the driver (``advance``) does per
   step: ``update`` (static rule and update, one parallel region) in place on the whole
-  grid. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba threads, and the same per second of
-  CPU time used by the process (on a shared machine the wall-clock rate of 2 threads is
-  what the other jobs leave); the NumPy version (``sim.godunov.step_numpy``, the same
+  grid. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba
+  threads, and the same per second of CPU time used by the process (on a shared machine
+  the wall-clock rate of 2 threads is what the other jobs leave), and the best repeat's rate ("best": what the kernel does
+  when the other jobs leave a core free, on a machine that is never quiet; the 1-minute load
+  average is printed on each row); the NumPy version (``sim.godunov.step_numpy``, the same
   scheme and arithmetic with whole-array operations, each face's HLL flux computed once,
   single-threaded) is timed on the same states, and the largest difference between one
   step of each is printed (the two agree to round-off);
@@ -130,7 +132,7 @@ def time_numba(n, repeats, steps):
             step()
         times.append((time.perf_counter() - t0) / steps)
         cpu.append((time.process_time() - c0) / steps)
-    return statistics.median(times), statistics.median(cpu)
+    return statistics.median(times), statistics.median(cpu), min(times)
 
 
 def time_numpy(n, repeats):
@@ -177,8 +179,8 @@ def main(argv=None):
     ct = compile_time()
     print(f"Numba compile time of the kernels (fresh cache): {ct:.1f} s (not included below)")
     print()
-    hdr = (f"{'layer':>10s} {'threads':>7s} {'ms/step':>9s} {'Mcell/s':>9s} {'per CPU s':>9s} "
-           f"{'NumPy ms/step':>14s} {'NumPy Mcell/s':>14s} {'speed-up':>9s}")
+    hdr = (f"{'layer':>10s} {'threads':>7s} {'ms/step':>9s} {'Mcell/s':>9s} {'per CPU s':>9s} {'best':>7s} "
+           f"{'NumPy ms/step':>14s} {'NumPy Mcell/s':>14s} {'speed-up':>9s} {'load':>5s}")
     print(hdr)
     print("-" * len(hdr))
     np_rate = {}
@@ -188,9 +190,10 @@ def main(argv=None):
         np_rate[n] = n * n / tn
         for th in threads:
             numba.set_num_threads(th)
-            t, c = time_numba(n, reps, steps)
+            t, c, tb = time_numba(n, reps, steps)
             print(f"{n:>5d}^2   {th:>7d} {t * 1e3:9.2f} {n * n / t / 1e6:9.1f} {n * n / c / 1e6:9.1f} "
-                  f"{tn * 1e3:14.1f} {n * n / tn / 1e6:14.2f} {tn / t:8.1f}x", flush=True)
+                  f"{n * n / tb / 1e6:7.1f} {tn * 1e3:14.1f} {n * n / tn / 1e6:14.2f} {tn / t:8.1f}x "
+                  f"{os.getloadavg()[0]:5.2f}", flush=True)
     print(f"one step from the {sizes[0]}^2 layer, Numba vs NumPy: largest |difference| {parity(sizes[0]):.1e} "
           f"(h ~ 5e-3 m, hu ~ 1.5e-3 m^2/s)")
     print()
