@@ -61,7 +61,7 @@ pass keeps quadratics only; its reach, a period, grows with the period, and the 
 residual, ~0.03 rad at 8 px, is the size of the ripple looked for). Uncorrected, a square wave at
 8 px was trusted and wrong by up to 0.6 mm (6 px: 0.86 mm).
 
-Bound (:class:`FoldBound`, orders 6 to ``BoundParams.max_order`` = 8). The folded harmonics are
+Bound (:class:`FoldBound`, orders 6 to ``BoundParams.max_order`` = 10). The folded harmonics are
 measured where the band-pass did remove them: on slopes the demodulated phase ``Psi`` is the
 fundamental's, and the pixels there sample the line profile at many phases, so the intensity less
 its local mean, over the fundamental's amplitude, regressed on ``cos n Psi, sin n Psi`` (n = 1,
@@ -816,9 +816,8 @@ class BoundParams:
     Parameters
     ----------
     max_order : int
-        Largest N bounded (6, 8 px: the 5th/7th and 7th/9th harmonics). Beyond it (10 px: the 9th
-        and 11th) a steep young mass leaves too thin a ring of usable slope to measure them in the
-        first frames, which would then be lost whole; not bounded (the note says so).
+        Largest N bounded (6, 8, 10 px: the 5th/7th, 7th/9th, 9th/11th harmonics; ``fold_order``
+        looks no further than ``FoldParams.n_max``, the 9th).
     max_error_rad : float
         Largest worst-case phase error (rad) the uncorrected folded harmonics may cause at a
         trusted sample. 0.05 rad: about twice the measured phase noise of a frame on the mass
@@ -847,6 +846,10 @@ class BoundParams:
     max_fit_gain : float
         Largest window gain of a folded term at the fit's samples when too few samples have
         ``fit_gain`` (the bound's allowance for it grows as ``gain / (2 (1 - gain))``).
+    decide_std : float
+        The content decides (marks samples) once the standard uncertainty of both folded ratios is
+        at most this, or when even its lower bound (2 sigma) exceeds ``max_error_rad``; before, the
+        frames are kept and counted (:class:`Unmeasured`) and the measurements accumulate.
     relief_rad : float
         A frame shows relief where its smoothed phase difference exceeds this (rad) beyond 3 times
         its noise (frames with relief kept before any content was measured are counted).
@@ -857,7 +860,7 @@ class BoundParams:
         ``margin``).
     """
 
-    max_order: int = 8
+    max_order: int = 10
     max_error_rad: float = 0.05
     fit_gain: float = 0.05
     fit_shift: float = 0.25
@@ -871,6 +874,7 @@ class BoundParams:
     max_fit_error_rad: float = 0.8
     max_fit_gain: float = 0.3
     relief_rad: float = 0.05
+    decide_std: float = 0.005
 
 
 @dataclass(frozen=True)
@@ -938,10 +942,13 @@ class Unmeasured:
         N of the folding.
     n_frames : int
         Frames with relief so far: kept, their folded-harmonic error not bounded.
+    partial : HarmonicContent or None
+        What was measured so far, not yet precise enough to decide (``BoundParams.decide_std``).
     """
 
     order: int = 0
     n_frames: int = 0
+    partial: "HarmonicContent | None" = field(default=None, repr=False, compare=False)
 
 
 def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan: FoldPlan,
@@ -1303,8 +1310,8 @@ class FoldBound:
         b = np.asarray(b, np.complex64)
         if ok is None:
             ok = np.abs(b) >= self.min_modulation * np.abs(self.b_ref)
-        known = prior if isinstance(prior, HarmonicContent) else None
         unmeasured = prior if isinstance(prior, Unmeasured) else None
+        known = prior if isinstance(prior, HarmonicContent) else (unmeasured.partial if unmeasured else None)
         settled = known is not None and max(known.std(plan.order - 1), known.std(plan.order + 1)) <= bp.settled_std
         mag = np.abs(b)
         unit = np.where(mag > 0, b / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)  # exp(i theta)
@@ -1314,6 +1321,15 @@ class FoldBound:
         if frame is not None and not settled:
             content = _combine(known, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
                                bp.memory)
+        partial = None
+        if content is not None:
+            n = plan.order
+            f, sd = content.folded(), content.std(n - 1) + content.std(n + 1)
+            # decisive: precise, or clearly too sharp even at its lower bound; a first frame with a
+            # thin ring of slope measures a few hundred pixels, whose 2 sigma alone would mark it all
+            if not (max(content.std(n - 1), content.std(n + 1)) <= bp.decide_std
+                    or f[1] + f[-1] - 2 * sd > bp.max_error_rad):
+                partial, content = content, None
         if content is not None and unmeasured is not None:
             content = replace(content, unbounded_frames=unmeasured.n_frames)
         cs = bp.chi_smooth_periods * plan.carrier.period_px
@@ -1331,7 +1347,7 @@ class FoldBound:
             # (fold_note): the frames with relief so far are counted, their folded error is not bounded
             relief = np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) >= 16
             n = (unmeasured.n_frames if unmeasured is not None else 0) + int(relief)
-            return b, np.ones(b.shape, bool), Unmeasured(order=plan.order, n_frames=n)
+            return b, np.ones(b.shape, bool), Unmeasured(order=plan.order, n_frames=n, partial=partial)
         upper = content.upper(bp.margin)
         # the larger of the smoothed and the raw phase difference (its local maximum, less 3 times the
         # noise's robust deviation about the smoothed one): the smoothing keeps the sensor noise out

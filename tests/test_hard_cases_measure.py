@@ -206,12 +206,15 @@ def test_mass_at_the_image_border_is_not_silently_wrong():
 SHARP_MAX_MM, SHARP_RMS_MM = 0.1, 0.03
 
 
-@pytest.mark.parametrize("period_px, direction_rad", [(8.0, 0.0), (8.0, np.pi / 2), (6.0, 0.0), (6.0, np.pi / 2)])
+@pytest.mark.parametrize("period_px, direction_rad", [(8.0, 0.0), (8.0, np.pi / 2), (6.0, 0.0), (6.0, np.pi / 2),
+                                                       (10.0, 0.0), (2 * np.sqrt(8.0), np.pi / 4)])
 def test_sharp_grid_at_6_and_8_px_is_measured_within_the_bound_or_marked_invalid(period_px, direction_rad):
     # a square wave (15 harmonics, hardly softened): at 8 px the 7th and 9th fold onto the carrier
-    # (|c7/c1| = 0.13, |c9/c1| = 0.09), at 6 px the 5th and 7th; not corrected, so uncorrected they were
-    # trusted and wrong by up to 0.6 mm (8 px) and 0.86 mm (6 px). moire.harmonics.FoldBound measures
-    # them from the frames' pixels and marks the samples whose worst-case error exceeds its bound
+    # (|c7/c1| = 0.13, |c9/c1| = 0.09), at 6 px the 5th and 7th, at 10 px the 9th and 11th, on the
+    # diagonal of 5.66 px (8 k0 = (1, 1)) the 7th and 9th; not corrected, so uncorrected they were
+    # trusted and wrong by up to 0.6 mm (8 px), 0.86 mm (6 px), 0.41 mm (10 px), 0.39 mm (diagonal).
+    # moire.harmonics.FoldBound measures them from the frames' pixels and marks the samples whose
+    # error can exceed its bound
     rms, emax, kept = _four_px(0.05, period_px=period_px, direction_rad=direction_rad, n_harmonics=15,
                                taus=(0.7, 0.85, 1.0), folding=False, min_flat=None)
     # (the plane goes too: with |r+| + |r-| ~ 0.2-0.3 the measured phase goes back and forth as the
@@ -220,5 +223,4 @@ def test_sharp_grid_at_6_and_8_px_is_measured_within_the_bound_or_marked_invalid
     # ... and what is not is marked, with a note that says why
     res_notes = _four_px.last_notes
     assert "marked invalid" in res_notes and "can shift the phase by more than" in res_notes
-    if period_px == 8.0:  # a slope where the band-pass removes the folded terms: the content was measured
-        assert "measured from the frames' pixels: |c7/c1| = " in res_notes
+    assert "measured from the frames' pixels: |c" in res_notes  # the mound's flanks were steep enough
