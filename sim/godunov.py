@@ -574,6 +574,12 @@ def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha
     return cmin, cmax, cor
 
 
+#: Boxes smaller than this (cells) are stepped on one thread: below it a parallel launch costs
+#: more than it saves (and far more on a loaded machine, where a second core is not free).
+#: :func:`update` steps them as one block (sim.run and step_numba give them one thread).
+PARALLEL_MIN_CELLS = 65536
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _deferred(j, ja, jb):
     """Slot (0-3) in update's buffer of row j of the block [ja, jb), or -1 if written directly.
@@ -623,12 +629,14 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
     s0 = math.sqrt(G / k)  # sqrt(g h) = s0 sqrt(k h)
     m = i1 - i0
     nrows = j1 - j0
-    # blocks of >= 64 rows (at least 4 blocks, so that up to 4 threads share a small grid):
+    # blocks of >= 128 rows (at least 4 blocks, so that up to 4 threads share a small grid):
     # a prange's iterations are split statically between the threads, and each block costs
     # its two halo rows of primitives and one row of y-faces again, and four deferred rows to
     # copy out. The count does not depend on the threads (a jitted get_num_threads keeps a
     # kernel out of the cache)
     nblk = min(nrows, max(4, min(nrows // 128, 64)))
+    if nrows * m < PARALLEL_MIN_CELLS:
+        nblk = 1  # stepped on one thread (PARALLEL_MIN_CELLS): no block edges to pay for
     # friction parameters (friction_params layout) as scalars, for the vectorised pass
     coulomb = fp[0] != 0.0
     ft1 = fp[1]
@@ -728,10 +736,6 @@ def copy_box(src_h, src_hu, src_hv, dst_h, dst_hu, dst_hv, j0, j1, i0, i1):
             dst_hu[j, i] = src_hu[j, i]
             dst_hv[j, i] = src_hv[j, i]
 
-
-#: Boxes smaller than this (cells) are stepped on one thread: below it a parallel launch costs
-#: more than it saves (and far more on a loaded machine, where a second core is not free).
-PARALLEL_MIN_CELLS = 65536
 
 ADV_DONE, ADV_REST, ADV_NONFINITE, ADV_NEGATIVE, ADV_CFL, ADV_DT_COLLAPSE = 0, 1, 2, 3, 4, 5
 

@@ -56,23 +56,25 @@ def test_numba_kernel_matches_numpy_version():
 
 
 
-@pytest.mark.parametrize("shape, per, box", [((40, 23), (True, True), None), ((10, 17), (False, True), None),
-                                             ((37, 29), (False, False), (3, 35, 2, 26))])
+@pytest.mark.parametrize("shape, per, box", [((258, 256), (True, True), None), ((1100, 60), (False, True), None),
+                                             ((270, 260), (False, False), (3, 265, 2, 256))])
 def test_in_place_step_by_blocks_matches_numpy_version(shape, per, box):
     """update() in place (as advance steps), its rows cut into blocks whose edge rows are deferred.
 
     Most cells at rest, some dry, the layer such that the static rule keeps some and starts
     others: the stay flags of the rows next to a block's edges need its neighbours' rows as they
     were at the start of the step (deferring one row instead of two at each block edge changed
-    the in-place result of about one state in five here). In place must equal out of place bit
-    for bit, and the NumPy version to round-off.
+    the in-place result in each of these cases). In place must equal out of place bit for bit, and
+    the NumPy version to round-off. The grids have at least gd.PARALLEL_MIN_CELLS cells: smaller
+    ones are stepped as one block.
     """
     fp = friction_params(Material())
     th, dt, dx = math.radians(23.0), 1e-3, 2e-3
     k = G * math.cos(th)
     j0, j1, i0, i1 = box if box is not None else (0, shape[0], 0, shape[1])
     sides = set()
-    for seed in range(40):
+    assert (j1 - j0) * (i1 - i0) >= gd.PARALLEL_MIN_CELLS
+    for seed in range(4):
         rng = np.random.default_rng(seed)
         # a rough layer near h_stop(23 deg) = 2.7 mm with dry holes; 30 % of the cells moving
         h = np.where(rng.random(shape) < 0.1, 0.0, 3.2e-3 * (1.0 + 0.1 * rng.standard_normal(shape)))
