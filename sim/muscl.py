@@ -37,8 +37,9 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
 The static rule of the paper (eq. 3.7) is first order's, decided from the start-of-step
 state by :func:`sim.godunov.static_pass`: a cell at rest stays at velocity 0.0 exactly
 while gravity plus the pressure force is below ``mu_start(h)``; such cells are rigid during
-the step (no velocity slopes, no predictor), and no mass crosses a face whose two cells
-are dry or staying (DESIGN.md, "Known traps"), so a resting pile stays exactly as it is:
+the step (no slopes, no predictor: first order, like fronts), and no mass crosses a face
+whose two cells are dry or staying (DESIGN.md, "Known traps"), so a resting pile stays
+exactly as it is:
 nothing then depends on how the pressure is reconstructed (the plane is flat; the
 hydrostatic-reconstruction problem of a bed slope in the flux does not arise, the slope
 being the source ``g sin(theta) h``). static_pass weighs the force with first-order
@@ -46,12 +47,13 @@ fluxes; a cell it lets start but whose friction impulse ``dt mu_start g cos h`` 
 against the second-order force did not start either: the step is redone with it staying
 (else HLL's diffusion would move mass between two cells at rest, every step, for ever).
 
-Near rest the second order can leave a few cells creeping (~1e-4 m/s, for tens of
-seconds): a cell still moving where ``tan(theta) + K |grad h|`` lies between
+Near rest: a cell still moving where ``tan(theta) + K |grad h|`` lies between
 ``mu_stop(h)`` and ``mu_start(h)`` keeps moving under the law (with gamma = 1e-3,
-``mu(h, Fr) ~ mu_stop(h)`` for any Fr > 1e-10 or so); what stops it is the drag of its
-neighbours at rest through the faces' numerical diffusion, which first order has more of.
-Its time to rest is then a property of the scheme more than of the flow (README).
+``mu(h, Fr) ~ mu_stop(h)`` unless Fr < 1e-10 or so), and what stops it sooner is the drag
+of its neighbours at rest through the faces' numerical diffusion, which first order has
+more of. So on fine grids the second-order deposit drains on slowly for a while after it
+has formed (medium cap at 1 mm: L1 change ~1e-3 after 5 s, rest at 16 s; first order
+4 s): its time to rest is a property of the scheme more than of the flow (README).
 
 **Positivity, a posteriori.** A cell whose corrected thickness is below ``-NEG_TOL`` is
 computed again at first order: it and its four neighbours get zero slopes and no
@@ -168,18 +170,19 @@ def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, g
             he, ue, ve = _prim(h, hu, hv, j, ip)
             hs, us, vs = _prim(h, hu, hv, jm, i)
             hn, un, vn = _prim(h, hu, hv, jp, i)
-            # limited slopes (cell differences); zero at fronts, in films and for first-order cells
+            # limited slopes (cell differences); zero at fronts, in films, for first-order cells and
+            # in cells held at rest: these are not part of the flow this step, and a flowing cell
+            # next to them sees their mean thickness (with their h reconstructed, a few cells next
+            # to a deposit kept creeping at ~1e-4 m/s for ever, the face jump too small to stop them)
             dhx = dux = dvx = dhy = duy = dvy = 0.0
-            if not first and min(min(hw, he), hc) > hthin:
+            if not first and not rigid and min(min(hw, he), hc) > hthin:
                 dhx = _limited(hc - hw, he - hc, th)
-                if not rigid:
-                    dux = _limited(uc - uw, ue - uc, th)
-                    dvx = _limited(vc - vw, ve - vc, th)
-            if not first and min(min(hs, hn), hc) > hthin:
+                dux = _limited(uc - uw, ue - uc, th)
+                dvx = _limited(vc - vw, ve - vc, th)
+            if not first and not rigid and min(min(hs, hn), hc) > hthin:
                 dhy = _limited(hc - hs, hn - hc, th)
-                if not rigid:
-                    duy = _limited(uc - us, un - uc, th)
-                    dvy = _limited(vc - vs, vn - vc, th)
+                duy = _limited(uc - us, un - uc, th)
+                dvy = _limited(vc - vs, vn - vc, th)
             for attempt in range(2):
                 # face values of the primitives, and their momenta
                 h0 = hc - 0.5 * dhx

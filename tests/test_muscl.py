@@ -192,13 +192,20 @@ output_every_s = 1.0
     assert out.exists()
     res1 = simulate(scene_from_dict({**_toml(scene), "numerics": {**_toml(scene)["numerics"], "order": 1}}))
     res2 = simulate(scene_from_dict(_toml(scene)))
-    assert res2.scheme == "godunov"
+    # at rest for good (cells held by friction are first order, without slopes: with their
+    # thickness reconstructed four cells of this deposit kept a velocity of 2e-4 m/s for ever)
+    assert res2.scheme == "godunov" and math.isfinite(fig["time_to_rest_s"]) and fig["time_to_rest_s"] < 6.0
     for key in ("deposit_length_m", "deposit_width_m", "max_thickness_m", "volume_m3"):
         assert fig[key] == pytest.approx(res2.figures[key], rel=1e-6)
         assert fig[key] == pytest.approx(res1.figures[key], rel=0.1), key  # the same deposit, within 10 %
     assert fig["volume_m3"] == pytest.approx(deposit_figures(res2.movie.thickness[0], res2.x, res2.y)["volume_m3"],
                                              rel=1e-6)
-    assert res2.final_h.min() >= 0.0
+    assert res2.final_h.min() >= 0.0 and np.all(res2.final_u == 0.0) and np.all(res2.final_v == 0.0)
+    # the deposit stays exactly as it stopped: 0.5 s more on the whole grid
+    d = _toml(scene)
+    d["numerics"].update(stop_at_rest=False, t_end_s=0.5)
+    again, _ = run(d, h0=res2.final_h, active=False)
+    assert np.array_equal(again["h"], res2.final_h) and np.all(again["u"] == 0.0)
     # the second order is not the first: its deposit differs
     assert not np.array_equal(res1.final_h, res2.final_h)
     # order 3 is refused with a one-line reason
