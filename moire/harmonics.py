@@ -1137,7 +1137,18 @@ def _bound_nb(mode, dth, chi, chi_ref, gp, gm, gpr, gmr, n, up_p, up_m, rp, rm, 
                         dg = up_p * abs(a - ar) + up_m * abs(b - br)
                         best = min(best, (k * abs(dth[i, j]) + dg / (1.0 - big)) / (1.0 - k))
             if mode & 2 and rs < 1.0 and rr < 1.0 and best > stop:
+                # chi from the measured phase carries N times the folded error: one fixed-point step
+                # leaves q = N x / (1 - x) of it, plus N times what the prediction does not know; this
+                # part alone can settle it (a sharp grid: the rest is not worth computing)
                 pred = 0.0
+                for side in range(2):
+                    g1 = a if side == 0 else ar
+                    g2 = b if side == 0 else br
+                    x = rs if side == 0 else rr
+                    slack = ((up_p - arp) * g1 + (up_m - arm) * g2) / (1.0 - x)
+                    q = n * x / (1.0 - x)
+                    pred += x / (1.0 - x) * (q * n * math.asin(min(x, 1.0)) + n * slack)
+            if mode & 2 and rs < 1.0 and rr < 1.0 and best > stop and (stop < 0.0 or pred <= stop):
                 g_f = 1.0 + 0j
                 g_r = 1.0 + 0j
                 tpf = tmf = tpr = tmr = 0j
@@ -1145,15 +1156,9 @@ def _bound_nb(mode, dth, chi, chi_ref, gp, gm, gpr, gmr, n, up_p, up_m, rp, rm, 
                     c = chi[i, j] if side == 0 else chi_ref[i, j]
                     g1 = a if side == 0 else ar
                     g2 = b if side == 0 else br
-                    x = rs if side == 0 else rr
                     e = complex(math.cos(c), math.sin(c))
                     g0 = 1.0 + rp * g1 * e + rm * g2 * e.conjugate()
-                    # chi from the measured phase carries N times the folded error: one fixed-point
-                    # step leaves q = N x / (1 - x) of it, plus N times what the prediction does not know
                     c1 = c - n * math.atan2(g0.imag, g0.real)
-                    slack = ((up_p - arp) * g1 + (up_m - arm) * g2) / (1.0 - x)
-                    q = n * x / (1.0 - x)
-                    pred += x / (1.0 - x) * (q * n * math.asin(min(x, 1.0)) + n * slack)
                     e = complex(math.cos(c1), math.sin(c1))
                     tp, tm = g1 * e, g2 * e.conjugate()
                     gg = 1.0 + rp * tp + rm * tm
@@ -1168,6 +1173,8 @@ def _bound_nb(mode, dth, chi, chi_ref, gp, gm, gpr, gmr, n, up_p, up_m, rp, rm, 
                 sys_ = (up_p - arp - 2 * sp) * (abs(tpf) + abs(tpr)) + (up_m - arm - 2 * sm) * (abs(tmf) + abs(tmr))
                 pred += max(sys_, 0.0)
                 best = min(best, pred)
+            elif mode & 2 and rs < 1.0 and rr < 1.0 and best > stop:
+                best = min(best, pred)  # (its first part: already beyond stop)
             out[i, j] = best
 
 

@@ -188,3 +188,28 @@ def test_without_a_usable_slope_nothing_is_marked_and_the_note_says_the_error_is
     assert isinstance(content2, HarmonicContent) and content2.unbounded_frames == 1
     assert "first 1 frame(s) with relief came before any could be measured" in fold_note(
         car, content2, radius_fraction=0.6, bounded=True)
+
+
+def test_the_bound_with_an_early_stop_decides_as_the_full_one():
+    # the kernel skips the prediction where the worst case already passes, or where its first part
+    # alone fails: the trust decision must be the same as from both bounds in full
+    from moire.harmonics import _bound_call, predicted_fold_error
+
+    rng = np.random.default_rng(5)
+    shape = (60, 70)
+    for size in (0.005, 0.02, 0.08):
+        ratio = np.zeros(10, complex)
+        ratio[1], ratio[7], ratio[9] = 1, size * np.exp(2j * np.pi * rng.random()), 0.7 * size * np.exp(1j)
+        var = np.full(10, np.inf)
+        var[[0, 1]] = 0
+        var[7] = var[9] = (0.2 * size) ** 2
+        hc = HarmonicContent(ratio=ratio, var=var, order=8, n_pixels=1000, gain=0.05)
+        chi, chi_ref = rng.uniform(0, 2 * np.pi, shape), rng.uniform(0, 2 * np.pi, shape)
+        g = {j: rng.random(shape) for j in (1, -1)}
+        g_ref = {j: np.where(rng.random(shape) < 0.5, g[j], rng.random(shape)) for j in (1, -1)}
+        dth = np.abs(rng.normal(0, 0.05, shape))
+        up = hc.upper(0.2)
+        full = np.minimum(fold_error_bound(dth, g, g_ref, up, 8), predicted_fold_error(chi, chi_ref, g, g_ref, hc, 0.2))
+        fast = _bound_call(3, dth, chi, chi_ref, g, g_ref, up, 8, hc, stop=0.05)
+        assert np.array_equal(fast <= 0.05, full <= 0.05)
+        assert np.array_equal(_bound_call(3, dth, chi, chi_ref, g, g_ref, up, 8, hc), full)
