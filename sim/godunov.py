@@ -345,7 +345,7 @@ def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gco
             P[_ST, q] = 1.0 if qx * qx + qy * qy <= lim * lim else 0.0
 
 
-# not inlined: it has four call sites, and inlining each copy (two vectorised loops) doubled
+# not inlined: it has three call sites, and inlining each copy (two vectorised loops) doubled
 # the compile time of the kernels (26 s -> 50 s, benchmarks/sim_speed.py); a call per row costs nothing measurable
 @njit(cache=True, error_model="numpy")
 def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P):
