@@ -528,7 +528,7 @@ def process(
     inv_amp_ref = (1.0 / np.maximum(amp_ref, 1e-12)).astype(np.float32)
     # grid harmonics that the sampling folds onto the carrier (e.g. at 4 px): estimated per frame, removed
     fold = FoldCorrector.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
-    if fold is None:  # an order not corrected (6, 8 px): its worst-case error bounded, samples beyond marked
+    if fold is None:  # an order not corrected (6, 8, 10 px): its error bounded, samples beyond it marked
         fold = FoldBound.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
     fold_est = None
     resample = _Resampler(demod, options.decimate)
