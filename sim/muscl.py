@@ -2,7 +2,7 @@
 
 The equations, fluxes and wave speeds are those of :mod:`sim.godunov` (appendix B of the
 paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One step of
-``dt`` (van Leer 1979; Toro, *Riemann solvers*, sec. 14.4):
+``dt`` (van Leer 1979; as in Toro's book on Riemann solvers, for conservation laws with sources):
 
 1. **Reconstruction.** In each cell the primitive variables ``(h, u, v)`` get a slope
    along x and along y, limited by the generalised minmod ``minmod(th a, (a + b)/2, th b)``
@@ -16,7 +16,7 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
    Slopes are zero along an axis where the cell or a neighbour on that axis is thinner than
    the thin-film threshold (``H_THIN``, 1 um; ``H_THIN_ALPHA`` when alpha > 1), so that the
    scheme is first order at wet/dry fronts and in films, and at open boundaries (the ghost
-   is the edge cell itself: a zero difference).
+   is the edge cell itself: a zero difference); and in cells held at rest (below).
 2. **Hancock predictor.** The face values of each cell advance half a step with the
    physical fluxes of its own face values and half the sources (gravity ``g sin(theta) h``,
    friction with the stop-but-never-reverse rule, regime from the start of the step):
