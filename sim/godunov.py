@@ -489,13 +489,13 @@ def _cell_pass2(Pc, W, m, s0, fbeta, fp):
             W[_WD, q] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k, general):
     """Pass 3 of the cell update of :func:`update` (friction, thin films, output, status, speed).
 
-    Branch-free. ``general`` (a constant at each call site) is False when alpha = 1 (a2 = 0):
-    the call is then compiled with one root per cell for the new wave speed instead of two,
-    where a run-time test of a2 inside the vectorised loop would compute both forms.
+    Branch-free. ``general`` (a constant: :func:`_cell_pass3_a1`, :func:`_cell_pass3_any`) is
+    False when alpha = 1 (a2 = 0): one root per cell for the new wave speed instead of two
+    (a run-time flag is if-converted by LLVM: the vectorised loop then computes both forms).
     The new (h, q_x, q_y, sqrt(k h)) of column i0 + q go to oh[off + q], ohu, ohv, ock (a row
     of the output arrays, or a row of :func:`update`'s buffer of deferred rows).
     Returns (first changed column, last changed column, OR of the status codes); the status
@@ -572,6 +572,20 @@ def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha
                 (alpha * abs(vn) + math.sqrt(a2 * vn * vn + k * hnew))
         W[_WS, q] = s if wet else 0.0
     return cmin, cmax, cor
+
+
+# Pass 3 not inlined into update: inlined, with its output rows chosen at run time, the loop no
+# longer vectorised (too many run-time alias checks for LLVM)
+@njit(cache=True, error_model="numpy")
+def _cell_pass3_a1(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, k):
+    """:func:`_cell_pass3` for alpha = 1."""
+    return _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, 0.0, k, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_pass3_any(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k):
+    """:func:`_cell_pass3` for any alpha."""
+    return _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k, True)
 
 
 #: Boxes smaller than this (cells) are stepped on one thread: below it a parallel launch costs
@@ -690,11 +704,11 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
             else:
                 oh, ohu, ohv, ock, off = hn[j], hun[j], hvn[j], ck[j], i0
             if a2 == 0.0:
-                cmin, cmax, cor = _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha,
-                                              a2, k, False)
+                cmin, cmax, cor = _cell_pass3_a1(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin,
+                                                 alpha, k)
             else:
-                cmin, cmax, cor = _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha,
-                                              a2, k, True)
+                cmin, cmax, cor = _cell_pass3_any(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin,
+                                                  alpha, a2, k)
             # row reductions: max speed (integer max of the bits, vectorised), last bad cell
             bits[0] = _row_max(WSi, m)
             status = 0
