@@ -101,7 +101,7 @@ MINMOD = 1.0
 MC = 2.0
 LIMITER_THETA = MC
 
-# fields of the predicted-state array P[field, j, i]: face values (h, q_x, q_y) at the faces
+# fields of the predicted-state array P[field, j, i] (box grown by one): face values (h, q_x, q_y) at the faces
 # x-, x+, y-, y+ of each cell, then the cell's mid-step state
 _XM, _XP, _YM, _YP, _MID = 0, 3, 6, 9, 12
 _NP = 15
@@ -145,7 +145,10 @@ def _mu(h, q, rest0, fp):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin, th):
-    """Steps 1-2 (reconstruction, Hancock predictor) for rows ja..jb-1, columns ia..ib-1 into P."""
+    """Steps 1-2 (reconstruction, Hancock predictor) for rows ja..jb-1, columns ia..ib-1 into P.
+
+    ``P[:, j - ja, i - ia]`` holds cell (j, i): P covers only the box grown by one.
+    """
     ny, nx = h.shape
     lh = 0.5 * dt / dx
     for j in prange(ja, jb):
@@ -158,9 +161,9 @@ def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, g
             if hc <= H_DRY:
                 # dry: no momentum, nothing to reconstruct
                 for f in range(5):
-                    P[3 * f, j, i] = hc
-                    P[3 * f + 1, j, i] = 0.0
-                    P[3 * f + 2, j, i] = 0.0
+                    P[3 * f, j - ja, i - ia] = hc
+                    P[3 * f + 1, j - ja, i - ia] = 0.0
+                    P[3 * f + 2, j - ja, i - ia] = 0.0
                 continue
             rigid = stay[j, i] == 1  # at rest and staying at rest during this step (static_pass)
             first = fo[j, i] == 1    # a posteriori first order (module doc)
@@ -230,32 +233,32 @@ def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, g
                     break
                 # a face would run dry within the half step: this cell goes first order
                 dhx = dux = dvx = dhy = duy = dvy = 0.0
-            P[_XM, j, i] = h0 + dh
-            P[_XM + 1, j, i] = h0 * u0 + dqx
-            P[_XM + 2, j, i] = h0 * v0 + dqy
-            P[_XP, j, i] = h1 + dh
-            P[_XP + 1, j, i] = h1 * u1 + dqx
-            P[_XP + 2, j, i] = h1 * v1 + dqy
-            P[_YM, j, i] = h2 + dh
-            P[_YM + 1, j, i] = h2 * u2 + dqx
-            P[_YM + 2, j, i] = h2 * v2 + dqy
-            P[_YP, j, i] = h3 + dh
-            P[_YP + 1, j, i] = h3 * u3 + dqx
-            P[_YP + 2, j, i] = h3 * v3 + dqy
-            P[_MID, j, i] = hc + dh
-            P[_MID + 1, j, i] = qxc + dqx
-            P[_MID + 2, j, i] = qyc + dqy
+            P[_XM, j - ja, i - ia] = h0 + dh
+            P[_XM + 1, j - ja, i - ia] = h0 * u0 + dqx
+            P[_XM + 2, j - ja, i - ia] = h0 * v0 + dqy
+            P[_XP, j - ja, i - ia] = h1 + dh
+            P[_XP + 1, j - ja, i - ia] = h1 * u1 + dqx
+            P[_XP + 2, j - ja, i - ia] = h1 * v1 + dqy
+            P[_YM, j - ja, i - ia] = h2 + dh
+            P[_YM + 1, j - ja, i - ia] = h2 * u2 + dqx
+            P[_YM + 2, j - ja, i - ia] = h2 * v2 + dqy
+            P[_YP, j - ja, i - ia] = h3 + dh
+            P[_YP + 1, j - ja, i - ia] = h3 * u3 + dqx
+            P[_YP + 2, j - ja, i - ia] = h3 * v3 + dqy
+            P[_MID, j - ja, i - ia] = hc + dh
+            P[_MID + 1, j - ja, i - ia] = qxc + dqx
+            P[_MID + 2, j - ja, i - ia] = qyc + dqy
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _fluxes(stay, P, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
+def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
     """HLL fluxes between predicted face values: x-faces of rows j0..j1-1, y-face rows j0..j1.
 
-    ``FX[:, j, q]`` is the face west of column i0 + q (q = 0..m); ``GY[:, r, q]`` the face
-    between rows j0 + r - 1 and j0 + r. No mass through a face whose two cells stay (or are dry).
+    ``FX[:, j - j0, q]`` is the face west of column i0 + q (q = 0..m); ``GY[:, r, q]`` the face
+    between rows j0 + r - 1 and j0 + r; cell (j, i) of P is ``P[:, j - oj, i - oi]``. No mass
+    through a face whose two cells stay (or are dry).
     """
-    ny = P.shape[1]
-    nx = P.shape[2]
+    ny, nx = stay.shape
     m = i1 - i0
     for r in prange(j1 - j0 + 1):
         j = j0 + r
@@ -264,8 +267,11 @@ def _fluxes(stay, P, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
         for q in range(m):
             i = i0 + q
             # y-face: normal momentum q_y, tangential q_x -> (mass, y-momentum, x-momentum)
-            f0, f1, f2 = _hll(P[_YP, jl, i], P[_YP + 2, jl, i], P[_YP + 1, jl, i],
-                              P[_YM, jr, i], P[_YM + 2, jr, i], P[_YM + 1, jr, i], alpha, k,
+            a = jl - oj
+            b = jr - oj
+            c = i - oi
+            f0, f1, f2 = _hll(P[_YP, a, c], P[_YP + 2, a, c], P[_YP + 1, a, c],
+                              P[_YM, b, c], P[_YM + 2, b, c], P[_YM + 1, b, c], alpha, k,
                               stay[jl, i] == 1 and stay[jr, i] == 1)
             GY[0, r, q] = f0
             GY[1, r, q] = f1
@@ -274,16 +280,20 @@ def _fluxes(stay, P, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
             for q in range(m + 1):
                 il = _nb(i0 + q - 1, nx, px)
                 ir = _nb(i0 + q, nx, px)
-                f0, f1, f2 = _hll(P[_XP, j, il], P[_XP + 1, j, il], P[_XP + 2, j, il],
-                                  P[_XM, j, ir], P[_XM + 1, j, ir], P[_XM + 2, j, ir], alpha, k,
+                a = j - oj
+                b = il - oi
+                c = ir - oi
+                f0, f1, f2 = _hll(P[_XP, a, b], P[_XP + 1, a, b], P[_XP + 2, a, b],
+                                  P[_XM, a, c], P[_XM + 1, a, c], P[_XM + 2, a, c], alpha, k,
                                   stay[j, il] == 1 and stay[j, ir] == 1)
-                FX[0, j, q] = f0
-                FX[1, j, q] = f1
-                FX[2, j, q] = f2
+                FX[0, r, q] = f0
+                FX[1, r, q] = f1
+                FX[2, r, q] = f2
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _correct(h, hu, hv, stay, P, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp, hthin):
+def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp,
+             hthin):
     """Step 3: conservative update with mid-step sources, friction, thin films, dry cells.
 
     ``info[j - j0]``: first and last changed column (nx, -1 if none), status (1 non-finite),
@@ -310,12 +320,12 @@ def _correct(h, hu, hv, stay, P, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt,
             qxc = hu[j, i]
             qyc = hv[j, i]
             wet0 = hc > H_DRY
-            hnew = hc - lam * (FX[0, j, q + 1] - FX[0, j, q]) - lam * (GY[0, r + 1, q] - GY[0, r, q])
-            qx = qxc - lam * (FX[1, j, q + 1] - FX[1, j, q]) - lam * (GY[2, r + 1, q] - GY[2, r, q])
-            qy = qyc - lam * (FX[2, j, q + 1] - FX[2, j, q]) - lam * (GY[1, r + 1, q] - GY[1, r, q])
+            hnew = hc - lam * (FX[0, r, q + 1] - FX[0, r, q]) - lam * (GY[0, r + 1, q] - GY[0, r, q])
+            qx = qxc - lam * (FX[1, r, q + 1] - FX[1, r, q]) - lam * (GY[2, r + 1, q] - GY[2, r, q])
+            qy = qyc - lam * (FX[2, r, q + 1] - FX[2, r, q]) - lam * (GY[1, r + 1, q] - GY[1, r, q])
             if wet0:
-                hm = P[_MID, j, i]
-                qm = math.sqrt(P[_MID + 1, j, i] ** 2 + P[_MID + 2, j, i] ** 2)
+                hm = P[_MID, j - oj, i - oi]
+                qm = math.sqrt(P[_MID + 1, j - oj, i - oi] ** 2 + P[_MID + 2, j - oj, i - oi] ** 2)
                 rest0 = qxc == 0.0 and qyc == 0.0
                 if not hm > H_DRY:  # (cannot happen with h >= 0 faces; start-of-step state then)
                     hm = hc
@@ -364,7 +374,7 @@ def _correct(h, hu, hv, stay, P, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt,
 
 
 @njit(cache=True, error_model="numpy")
-def _step(h, hu, hv, stay, hn, hun, hvn, fo, P, FX, GY, info, j0, j1, i0, i1, px, py, dt, dx, alpha, k,
+def _step(h, hu, hv, stay, hn, hun, hvn, fo, info, j0, j1, i0, i1, px, py, dt, dx, alpha, k,
           gsin, gcos, fp, th):
     """One MUSCL-Hancock step on the box into (hn, hun, hvn); ``stay`` from static_pass.
 
@@ -387,10 +397,15 @@ def _step(h, hu, hv, stay, hn, hun, hvn, fo, P, FX, GY, info, j0, j1, i0, i1, px
             if (j < j0 or j >= j1 or i < i0 or i >= i1) and hu[j, i] == 0.0 and hv[j, i] == 0.0:
                 stay[j, i] = 1
     nfo = 0
+    # scratch for the active box only (a small mass on a large grid costs what the mass needs)
+    P = np.empty((_NP, jb - ja, ib - ia))
+    FX = np.empty((3, j1 - j0, i1 - i0 + 1))
+    GY = np.empty((3, j1 - j0 + 1, i1 - i0))
     while True:
         _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin, th)
-        _fluxes(stay, P, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
-        _correct(h, hu, hv, stay, P, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp, hthin)
+        _fluxes(stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
+        _correct(h, hu, hv, stay, P, ja, ia, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp,
+                 hthin)
         for r in range(j1 - j0):
             if info[r, _RSTAT] != 0:
                 return 1, j0 + r, int(info[r, _RBAD]), nfo
@@ -430,9 +445,6 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
              fp, px, py, active, margin, dt_min, th):
     """:func:`advance` with the limiter parameter ``th``."""
     ny, nx = h.shape
-    P = np.zeros((_NP, ny, nx))
-    FX = np.zeros((3, ny, nx + 1))
-    GY = np.zeros((3, ny + 1, nx))
     fo = np.zeros((ny, nx), dtype=np.uint8)
     info = np.zeros((ny, _NI))
     n_steps = 0
@@ -452,7 +464,7 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
         if dt > t_stop - t:
             dt = t_stop - t
         static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
-        code, bj, bi, _ = _step(h, hu, hv, stay, hn, hun, hvn, fo, P, FX, GY, info, j0, j1, i0, i1, px, py,
+        code, bj, bi, _ = _step(h, hu, hv, stay, hn, hun, hvn, fo, info, j0, j1, i0, i1, px, py,
                                 dt, dx, alpha, k, gsin, gcos, fp, th)
         n_steps += 1
         cu += (j1 - j0) * (i1 - i0)
@@ -544,8 +556,8 @@ def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), li
         numba.set_num_threads(1)
     try:
         static_pass(h, hu, hv, stay, 0, ny, 0, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp)
-        code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.zeros((ny, nx), np.uint8), np.zeros((_NP, ny, nx)),
-                                np.zeros((3, ny, nx + 1)), np.zeros((3, ny + 1, nx)), np.zeros((ny, _NI)), 0, ny, 0, nx,
+        code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.zeros((ny, nx), np.uint8), np.zeros((ny, _NI)),
+                                0, ny, 0, nx,
                                 px, py, dt, dx, alpha, k, gsin, gcos, fp, float(limiter))
     finally:
         numba.set_num_threads(threads)
