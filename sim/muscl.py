@@ -121,14 +121,17 @@ def _limited(a, b, th):
     return max(max(th * a, c), th * b)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _prim(h, hu, hv, j, i):
-    """(h, u, v) of a cell; 0 velocity in dry cells."""
-    hc = h[j, i]
-    if hc > H_DRY:
-        r = 1.0 / hc
-        return hc, hu[j, i] * r, hv[j, i] * r
-    return hc, 0.0, 0.0
+@njit(cache=True, parallel=True, error_model="numpy")
+def _velocities(h, hu, hv, U, V, ja, jb, ia, ib):
+    """u, v (0 in dry cells) of rows ja..jb-1, columns ia..ib-1: one division per cell, read by
+    the reconstruction of the cell and of its four neighbours (branch-free, vectorised)."""
+    for j in prange(ja, jb):
+        for i in range(ia, ib):
+            hc = h[j, i]
+            wet = hc > H_DRY
+            r = 1.0 / (hc if wet else 1.0)
+            U[j, i] = hu[j, i] * r if wet else 0.0
+            V[j, i] = hv[j, i] * r if wet else 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -144,10 +147,12 @@ def _mu(h, q, rest0, fp):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin, th):
+def _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin,
+             th):
     """Steps 1-2 (reconstruction, Hancock predictor) for rows ja..jb-1, columns ia..ib-1 into P.
 
-    ``P[:, j - ja, i - ia]`` holds cell (j, i): P covers only the box grown by one.
+    ``U, V``: :func:`_velocities` of these cells and their neighbours. ``P[:, j - ja, i - ia]``
+    holds cell (j, i): P covers only the box grown by one.
     """
     ny, nx = h.shape
     lh = 0.5 * dt / dx
@@ -155,7 +160,7 @@ def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, g
         jm = _nb(j - 1, ny, py)
         jp = _nb(j + 1, ny, py)
         for i in range(ia, ib):
-            hc, uc, vc = _prim(h, hu, hv, j, i)
+            hc, uc, vc = h[j, i], U[j, i], V[j, i]
             qxc = hu[j, i]
             qyc = hv[j, i]
             if hc <= H_DRY:
@@ -169,10 +174,10 @@ def _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, g
             first = fo[j, i] == 1    # a posteriori first order (module doc)
             im = _nb(i - 1, nx, px)
             ip = _nb(i + 1, nx, px)
-            hw, uw, vw = _prim(h, hu, hv, j, im)
-            he, ue, ve = _prim(h, hu, hv, j, ip)
-            hs, us, vs = _prim(h, hu, hv, jm, i)
-            hn, un, vn = _prim(h, hu, hv, jp, i)
+            hw, uw, vw = h[j, im], U[j, im], V[j, im]
+            he, ue, ve = h[j, ip], U[j, ip], V[j, ip]
+            hs, us, vs = h[jm, i], U[jm, i], V[jm, i]
+            hn, un, vn = h[jp, i], U[jp, i], V[jp, i]
             # limited slopes (cell differences); zero at fronts, in films, for first-order cells and
             # in cells held at rest: these are not part of the flow this step, and a flowing cell
             # next to them sees their mean thickness (with their h reconstructed, a few cells next
@@ -374,7 +379,7 @@ def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0,
 
 
 @njit(cache=True, error_model="numpy")
-def _step(h, hu, hv, stay, hn, hun, hvn, fo, info, j0, j1, i0, i1, px, py, dt, dx, alpha, k,
+def _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py, dt, dx, alpha, k,
           gsin, gcos, fp, th):
     """One MUSCL-Hancock step on the box into (hn, hun, hvn); ``stay`` from static_pass.
 
@@ -401,8 +406,11 @@ def _step(h, hu, hv, stay, hn, hun, hvn, fo, info, j0, j1, i0, i1, px, py, dt, d
     P = np.empty((_NP, jb - ja, ib - ia))
     FX = np.empty((3, j1 - j0, i1 - i0 + 1))
     GY = np.empty((3, j1 - j0 + 1, i1 - i0))
+    # velocities of the box grown by two (the reconstruction of the ring reads one cell further)
+    _velocities(h, hu, hv, U, V, max(ja - 1, 0), min(jb + 1, ny), max(ia - 1, 0), min(ib + 1, nx))
     while True:
-        _predict(h, hu, hv, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin, th)
+        _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin,
+                 th)
         _fluxes(stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
         _correct(h, hu, hv, stay, P, ja, ia, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp,
                  hthin)
@@ -446,6 +454,8 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
     """:func:`advance` with the limiter parameter ``th``."""
     ny, nx = h.shape
     fo = np.zeros((ny, nx), dtype=np.uint8)
+    U = np.empty((ny, nx))
+    V = np.empty((ny, nx))
     info = np.zeros((ny, _NI))
     n_steps = 0
     cu = 0
@@ -464,7 +474,7 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
         if dt > t_stop - t:
             dt = t_stop - t
         static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
-        code, bj, bi, _ = _step(h, hu, hv, stay, hn, hun, hvn, fo, info, j0, j1, i0, i1, px, py,
+        code, bj, bi, _ = _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py,
                                 dt, dx, alpha, k, gsin, gcos, fp, th)
         n_steps += 1
         cu += (j1 - j0) * (i1 - i0)
@@ -556,7 +566,8 @@ def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), li
         numba.set_num_threads(1)
     try:
         static_pass(h, hu, hv, stay, 0, ny, 0, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp)
-        code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.zeros((ny, nx), np.uint8), np.zeros((ny, _NI)),
+        code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.empty((ny, nx)), np.empty((ny, nx)),
+                                np.zeros((ny, nx), np.uint8), np.zeros((ny, _NI)),
                                 0, ny, 0, nx,
                                 px, py, dt, dx, alpha, k, gsin, gcos, fp, float(limiter))
     finally:
