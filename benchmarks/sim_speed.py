@@ -20,8 +20,9 @@ In one run:
   when the other jobs leave a core free, on a machine that is never quiet; the 1-minute load
   average is printed on each row); the NumPy version (``sim.godunov.step_numpy``, the same
   scheme and arithmetic with whole-array operations, each face's HLL flux computed once,
-  single-threaded) is timed on the same states, and the largest difference between one
-  step of each is printed (the two agree to round-off);
+  single-threaded) is timed on the same states ("speed-up": median against median;
+  "best/best": best repeat against best repeat, the ratio the load disturbs least), and the
+  largest difference between one step of each is printed (the two agree to round-off);
 * **medium cap to rest**: the paper's medium cap at 23 deg, dx = 1.5 mm, Godunov with
   the active box, wall time from release to rest (no output file), with 1 and 2 threads;
   the NumPy version is not run to rest (hours): its wall time is estimated as the run's
@@ -144,7 +145,7 @@ def time_numpy(n, repeats):
         t0 = time.perf_counter()
         gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def medium_cap(repeats):
@@ -180,19 +181,20 @@ def main(argv=None):
     print(f"Numba compile time of the kernels (fresh cache): {ct:.1f} s (not included below)")
     print()
     hdr = (f"{'layer':>10s} {'threads':>7s} {'ms/step':>9s} {'Mcell/s':>9s} {'per CPU s':>9s} {'best':>7s} "
-           f"{'NumPy ms/step':>14s} {'NumPy Mcell/s':>14s} {'speed-up':>9s} {'load':>5s}")
+           f"{'NumPy ms/step':>14s} {'NumPy Mcell/s':>14s} {'speed-up':>9s} {'best/best':>9s} {'load':>5s}")
     print(hdr)
     print("-" * len(hdr))
     np_rate = {}
     for n in sizes:
         steps = max(2, int(4e6 // (n * n)))
-        tn = time_numpy(n, max(1, reps if n <= 512 else 2))
+        tn, tnb = time_numpy(n, max(1, reps if n <= 512 else 2))
         np_rate[n] = n * n / tn
         for th in threads:
             numba.set_num_threads(th)
             t, c, tb = time_numba(n, reps, steps)
             print(f"{n:>5d}^2   {th:>7d} {t * 1e3:9.2f} {n * n / t / 1e6:9.1f} {n * n / c / 1e6:9.1f} "
                   f"{n * n / tb / 1e6:7.1f} {tn * 1e3:14.1f} {n * n / tn / 1e6:14.2f} {tn / t:8.1f}x "
+                  f"{tnb / tb:8.1f}x "
                   f"{os.getloadavg()[0]:5.2f}", flush=True)
     print(f"one step from the {sizes[0]}^2 layer, Numba vs NumPy: largest |difference| {parity(sizes[0]):.1e} "
           f"(h ~ 5e-3 m, hu ~ 1.5e-3 m^2/s)")
