@@ -16,11 +16,11 @@ In one run:
   step: ``update`` (static rule and update, one parallel region) in place on the whole
   grid. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba
   threads, and the same per second of CPU time used by the process (on a shared machine
-  the wall-clock rate of 2 threads is what the other jobs leave), and the best repeat's rate ("best": what the kernel does
-  when the other jobs leave a core free, on a machine that is never quiet; the 1-minute load
-  average is printed on each row); the NumPy version (``sim.godunov.step_numpy``, the same
-  scheme and arithmetic with whole-array operations, each face's HLL flux computed once,
-  single-threaded) is timed on the same states ("speed-up": median against median;
+  the wall-clock rate of 2 threads is what the other jobs leave), and the best repeat's
+  rate ("best": what the kernel does when the other jobs leave a core free, on a machine
+  that is never quiet; the 1-minute load average is printed on each row); the NumPy
+  version (``sim.godunov.step_numpy``, the same scheme and arithmetic with whole-array
+  operations, each face's HLL flux computed once, single-threaded) is timed on the same states ("speed-up": median against median;
   "best/best": best repeat against best repeat, the ratio the load disturbs least), and the
   largest difference between one step of each is printed (the two agree to round-off);
 * **medium cap to rest**: the paper's medium cap at 23 deg, dx = 1.5 mm, Godunov with

@@ -55,7 +55,6 @@ def test_numba_kernel_matches_numpy_version():
             assert np.array_equal(x == 0.0, y == 0.0)
 
 
-
 @pytest.mark.parametrize("shape, per, box", [((258, 256), (True, True), None), ((1100, 60), (False, True), None),
                                              ((270, 260), (False, False), (3, 265, 2, 256))])
 def test_in_place_step_by_blocks_matches_numpy_version(shape, per, box):
@@ -104,6 +103,7 @@ def test_in_place_step_by_blocks_matches_numpy_version(shape, per, box):
             else:  # inside the box (its edge cells see the cells outside as the NumPy version does)
                 assert np.allclose(a[j0:j1, i0:i1], r[j0:j1, i0:i1], rtol=0, atol=1e-15)
     assert sides == {0, 1}  # wet cells at rest that stay and that start
+
 
 def layer(h, angle, t_end, dx=2e-3, n=8, **num):
     return {"plane": {"angle_deg": angle, "x_min_m": 0.0, "x_max_m": n * dx, "y_min_m": 0.0, "y_max_m": n * dx},
