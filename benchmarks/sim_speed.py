@@ -20,9 +20,10 @@ In one run:
   rate ("best": what the kernel does when the other jobs leave a core free, on a machine
   that is never quiet; the 1-minute load average is printed on each row); the NumPy
   version (``sim.godunov.step_numpy``, the same scheme and arithmetic with whole-array
-  operations, each face's HLL flux computed once, single-threaded) is timed on the same states ("speed-up": median against median;
-  "best/best": best repeat against best repeat, the ratio the load disturbs least), and the
-  largest difference between one step of each is printed (the two agree to round-off);
+  operations, each face's HLL flux computed once, single-threaded) is timed on the same
+  states ("speed-up": median against median; "best/best": best repeat against best repeat,
+  the ratio the load disturbs least), and the largest difference between one step of each
+  is printed (the two agree to round-off);
 * **medium cap to rest**: the paper's medium cap at 23 deg, dx = 1.5 mm, Godunov with
   the active box, wall time from release to rest (no output file), with 1 and 2 threads;
   the NumPy version is not run to rest (hours): its wall time is estimated as the run's
