@@ -464,6 +464,31 @@ def _solve_nb(theta, alpha, gy, gx, geo, rp, rm, steps, check, mono_tab, tab_ste
             gm_out[i, j] = gm
 
 
+@njit(cache=True)
+def _max_fold_gain_nb(gy, gx, ok, geo, up_p, up_m):  # pragma: no cover - compiled
+    """Largest ``up_p g_+ + up_m g_-`` over the samples where ``ok`` (the window gains of
+    :func:`window_gains`, from the local offsets ``gy, gx``; ``geo`` as in :func:`_solve_nb`)."""
+    n, kx, ky, dx, dy, radius, taper = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
+    best = 0.0
+    # within the flat top the fundamental passes whole (W(f_1) = 1) and the gains are at most 1:
+    # most samples need no window at all
+    flat2 = ((1.0 - taper) * radius) ** 2
+    ny, nx = gy.shape
+    for i in range(ny):
+        for j in range(nx):
+            if not ok[i, j]:
+                continue
+            ox, oy = gx[i, j], gy[i, j]
+            if ox * ox + oy * oy <= flat2:
+                best = max(best, up_p + up_m)
+                continue
+            w1 = max(_tukey_nb(kx + ox, ky + oy, kx, ky, radius, taper), 1e-3)
+            gp = _tukey_nb(kx + (1 + n) * ox + dx, ky + (1 + n) * oy + dy, kx, ky, radius, taper)
+            gm = _tukey_nb(kx + (1 - n) * ox - dx, ky + (1 - n) * oy - dy, kx, ky, radius, taper)
+            best = max(best, (up_p * gp + up_m * gm) / w1)
+    return best
+
+
 def _geo(plan: FoldPlan) -> np.ndarray:
     c = plan.carrier
     return np.array([plan.order, c.kx, c.ky, plan.detune[1], plan.detune[0], plan.radius, plan.taper], np.float64)
@@ -1284,6 +1309,7 @@ class FoldBound:
     unit_ref: np.ndarray = field(repr=False, compare=False)
     min_modulation: float = 0.5
     params: BoundParams = BoundParams()
+    ref_gain_max: tuple = (math.inf, math.inf)  # largest gains_ref[+1], gains_ref[-1] (the quick test)
 
     @classmethod
     def for_demodulator(cls, demod, b_ref: np.ndarray, *, min_modulation: float = 0.5,
@@ -1308,7 +1334,8 @@ class FoldBound:
         mag = np.abs(b_ref)
         unit_ref = np.where(mag > 0, b_ref / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)
         return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, theta_ref=theta_ref, unit_ref=unit_ref,
-                   min_modulation=float(min_modulation), params=params)
+                   min_modulation=float(min_modulation), params=params,
+                   ref_gain_max=(float(gains_ref[1].max()), float(gains_ref[-1].max())))
 
     def __call__(self, b: np.ndarray, ok: np.ndarray | None = None,
                  prior: "HarmonicContent | Unmeasured | None" = None, *, frame: np.ndarray | None = None
@@ -1323,8 +1350,19 @@ class FoldBound:
         mag = np.abs(b)
         unit = np.where(mag > 0, b / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)  # exp(i theta)
         offset = _local_offset(plan, _smooth(unit, plan.gain_sigma_samples))
-        gains = window_gains(plan, *offset)
         content = known
+        if settled and isinstance(prior, HarmonicContent):
+            # a settled, soft grid (the usual case: a sinusoid or a defocused grid at 10 px): if the
+            # worst case of every lit sample, asin(r_+ g_+ + r_- g_-) for frame and reference
+            # (fold_error_bound without its slope term), is within the budget, every lit sample
+            # passes and the per-sample bound below (as dear as the rest of the frame's analysis)
+            # has nothing to decide
+            upper = content.upper(bp.margin)
+            rs = _max_fold_gain_nb(offset[0], offset[1], ok, _geo(plan), upper[1], upper[-1])
+            rr = upper[1] * self.ref_gain_max[0] + upper[-1] * self.ref_gain_max[1]
+            if rs < 1.0 and rr < 1.0 and math.asin(rs) + math.asin(rr) <= bp.max_error_rad:
+                return b, np.ones(b.shape, bool), content
+        gains = window_gains(plan, *offset)
         if frame is not None and not settled:
             content = _combine(known, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
                                bp.memory)

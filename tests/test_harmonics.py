@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -213,3 +215,24 @@ def test_the_bound_with_an_early_stop_decides_as_the_full_one():
         fast = _bound_call(3, dth, chi, chi_ref, g, g_ref, up, 8, hc, stop=0.05)
         assert np.array_equal(fast <= 0.05, full <= 0.05)
         assert np.array_equal(_bound_call(3, dth, chi, chi_ref, g, g_ref, up, 8, hc), full)
+
+
+@pytest.mark.parametrize("harmonics, quick", [({}, True), ({7: 0.004}, True), ({7: 0.05}, False)])
+def test_a_settled_soft_grid_skips_the_per_sample_bound_only_where_it_would_pass(harmonics, quick):
+    # once the content is settled, a soft grid's frames take the quick test (the worst case over
+    # the lit samples at their largest gains) instead of the per-sample bound: it may only pass
+    # frames the per-sample bound passes, and a grid with a strong folded order never takes it
+    fb, good, content, mass, _ = _bound(8.0, harmonics)
+    settled = replace(content, var=np.where(np.isfinite(content.var), np.minimum(content.var, 1e-8), content.var))
+    car = fb.plan.carrier
+    d = Demodulator.plan((N, N), car, radius_fraction=0.6)
+    img = _line_grid(_mound_phase(8.0, tau=0.8), 8.0, harmonics, 0.01, seed=4)
+    b = d(img)
+    lit = np.abs(b) >= fb.min_modulation * np.abs(fb.b_ref)
+    _, good_quick, _ = fb(b, prior=settled, frame=img)
+    # the same frame through the per-sample bound (the quick test switched off)
+    _, good_full, _ = replace(fb, ref_gain_max=(np.inf, np.inf))(b, prior=settled, frame=img)
+    assert good_quick.all() == quick
+    assert np.array_equal(good_quick[lit], good_full[lit]) if quick else np.array_equal(good_quick, good_full)
+    if quick:
+        assert good_full[lit].all()
