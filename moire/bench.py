@@ -558,15 +558,17 @@ def _run_scene(scene, active: bool = True) -> dict:
 
 def cap_reference(quick: bool = False, cache_dir: str | os.PathLike | None = None,
                   log: Callable[[str], None] | None = None) -> dict:
-    """Fine-grid Godunov reference of the medium cap (0.5 mm, CFL 0.45; quick: the small cap at 3 mm, 0.5 s).
+    """Fine-grid finite-volume reference of the medium cap (quick: the small cap at 3 mm, 0.5 s).
 
-    Finer than every setting the suite measures: against a 1 mm reference the 1.5 and 2 mm
-    finite-volume runs, which share its numerical diffusion, came out closer than the element
-    scheme, whose deposit length the finer grids move towards (L = 44.1, 44.4, 44.65 cm at 1,
-    0.75, 0.5 mm; 35 x 35 elements: 45.0 cm). The suite's 0.75 mm row tells how far the
-    reference itself is from converged (first order: its error is about twice that row's).
+    Second order at 0.75 mm (CFL 0.45) where ``sim.muscl`` is present, else first order at
+    0.5 mm: finer, or of higher order, than every setting the suite measures. A 1 mm first-order
+    reference (used until this version) shares the coarser first-order runs' numerical diffusion
+    and ranked them above the element scheme, whose deposit the refined grids move towards:
+    first order L = 44.1, 44.4, 44.65 cm at 1, 0.75, 0.5 mm, second order 45.3, 45.15, 45.2 cm at
+    3, 1.5, 1 mm, 35 x 35 elements 45.0 cm. The suite's finest rows of each order tell how far
+    the reference itself is from converged.
     Cached as ``cache_dir/cap_reference_*.npz`` (keyed by the settings) since it is the dearest run
-    (about 90 s on one thread).
+    (one and a half to two minutes on one thread).
 
     Returns
     -------
@@ -577,23 +579,26 @@ def cap_reference(quick: bool = False, cache_dir: str | os.PathLike | None = Non
 
     from moire.movie import deposit_figures
 
-    dx = 3e-3 if quick else REFERENCE_DX_M
-    key = f"cap_reference_{'quick' if quick else 'medium'}_godunov_dx{dx * 1e3:g}mm_cfl0.45.npz"
+    order = 2 if _order2_available() and not quick else 1
+    dx = 3e-3 if quick else REFERENCE_DX_M[order]
+    key = f"cap_reference_{'quick' if quick else 'medium'}_godunov{order}_dx{dx * 1e3:g}mm_cfl0.45.npz"
     path = Path(cache_dir) / key if cache_dir is not None else None
     if path is not None and path.exists():
         z = np.load(path)
         return {"h": z["h"], "x": z["x"], "y": z["y"], "figures": json.loads(str(z["figures"])), "dx_m": dx,
-                "wall_s": float(z["wall_s"]), "threads": int(z["threads"]), "cached": True}
-    scene = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", "numerics.cfl=0.45"])
+                "order": order, "wall_s": float(z["wall_s"]), "threads": int(z["threads"]), "cached": True}
+    scene = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", "numerics.cfl=0.45",
+                               f"numerics.order={order}"])
     if log:
-        log(f"simulation: computing the cap reference (Godunov, dx = {dx * 1e3:g} mm); cached in {cache_dir}")
+        log(f"simulation: computing the cap reference (Godunov order {order}, dx = {dx * 1e3:g} mm); "
+            f"cached in {cache_dir}")
     t0 = time.perf_counter()
     out = _run_scene(scene)
     wall = time.perf_counter() - t0
     fig = deposit_figures(out["h"], out["x"], out["y"], time_to_rest_s=out["time_to_rest_s"])
     import numba
 
-    ref = {"h": out["h"], "x": out["x"], "y": out["y"], "figures": fig, "dx_m": dx, "wall_s": wall,
+    ref = {"h": out["h"], "x": out["x"], "y": out["y"], "figures": fig, "dx_m": dx, "order": order, "wall_s": wall,
            "threads": numba.get_num_threads(), "cached": False}
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -623,7 +628,7 @@ def _cap_errors(out: dict, ref: dict) -> dict:
             "hmax_rel_err": rel("max_thickness_m")}
 
 
-REFERENCE_DX_M = 0.5e-3  # the medium cap's reference grid (see cap_reference)
+REFERENCE_DX_M = {1: 0.5e-3, 2: 0.75e-3}  # the medium cap's reference grid by order (see cap_reference)
 
 
 def _order2_available() -> bool:
@@ -716,7 +721,7 @@ def simulation_suite(quick: bool = False, repeats: int | None = None, cache_dir:
             log(f"dam break lagrange n {n} dt {r['dt_s']:.3g}: {r['wall_s']:.3f} s, L1 {r['l1_rel']:.4f}")
     ref = cap_reference(quick, cache_dir, log)
     case = ("small cap, 23 deg, state at 0.5 s" if quick else "medium cap, 23 deg, deposit") + \
-        f" vs Godunov {ref['dx_m'] * 1e3:g} mm"
+        f" vs Godunov-{ref['order']} {ref['dx_m'] * 1e3:g} mm"
     for dx, c, order in cap_g:
         sc = _cap_scene(quick, ["numerics.scheme=godunov", f"numerics.dx_m={dx}", f"numerics.cfl={c}",
                                 f"numerics.order={order}"])
