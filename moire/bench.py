@@ -802,6 +802,10 @@ def cost_suite(quick: bool = False, repeats: int | None = None, dx_m: float | No
             pass
         group = []
         for scheme in schemes:
+            if scheme == "lagrange":
+                # untimed: the first run of a scene's mesh loads its kernels from Numba's cache
+                # (about 0.4 s for a cap), which would land on the first timed row alone
+                _run_scene(replace(scene, numerics=replace(scene.numerics, scheme=scheme)))
             for active in ((True, False) if scheme == "godunov" else (None,)):
                 for stop in (True, False):
                     sc = replace(scene, numerics=replace(scene.numerics, scheme=scheme, stop_at_rest=stop))
