@@ -14,6 +14,19 @@ def scheduler():
     cluster.close()
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """Numba on one thread for a module's tests: the 2-core machine is shared, and on tiny grids
+    parallel kernels wait for a second core far longer than they compute (results do not depend
+    on the thread count). Use with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
+
+
 @pytest.fixture
 def bad_input(capsys):
     """``bad_input(argv, out)``: ``moire argv`` exits 2 with one line on stderr, no traceback,

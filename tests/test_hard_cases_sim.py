@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import pytest
 
@@ -20,14 +19,7 @@ from sim.run import FrameList, simulate, simulate_godunov
 from sim.scene import initial_thickness, scene_from_dict
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # the 2-core machine is shared: parallel kernels wait for a second core far longer than they
-    # compute on these tiny grids (results do not depend on the thread count)
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def sound(w: FrameList, v0: float, dx: float, rel: float = 1e-10):

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import math
 
-import numba
 import numpy as np
 import pytest
 
@@ -22,12 +21,7 @@ from sim.run import FrameList, simulate, simulate_godunov
 from sim.scene import initial_thickness, scene_from_dict
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def run(d, **kw):
