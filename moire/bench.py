@@ -500,9 +500,9 @@ def dam_break_lagrange(n_elements: int, dt: float | None = None, repeats: int = 
                        fraction: float = 0.9) -> dict:
     """The Lagrangian scheme on the same dam break (n elements along x, 2 across, sides symmetric).
 
-    ``dt = None``: ``fraction`` of the initial mesh's stability bound (the scene default's rule,
-    :func:`sim.lagrange.default_dt`). The error is measured on the thickness rasterised onto a
-    ``out_dx`` grid (what a run writes).
+    ``dt = None``: each step ``fraction`` of the mesh's stability bound (the scene default's rule,
+    ``numerics.lagrange_cfl``). The error is measured on the thickness rasterised onto a ``out_dx``
+    grid (what a run writes).
     """
     from sim import lagrange as lg
     from sim.friction import Material, friction_params
@@ -512,18 +512,17 @@ def dam_break_lagrange(n_elements: int, dt: float | None = None, repeats: int = 
     y = np.array([-out_dx / 2, out_dx / 2])  # two square cells across a 2 mm wide strip
     xn0, yn0 = lg.mesh_rectangle(-0.5, 0.0, -out_dx, out_dx, n_elements, 2)
     mesh = lg.LagrangeMesh(xn0, yn0, _DAM["h0"] * lg.element_areas(xn0, yn0), (False, False, True, True))
-    if dt is None:
-        bound, _ = lg.stability_dt(xn0, yn0, mesh.volume, _DAM["theta"], 1.0, symmetric=mesh.symmetric, fric=fric)
-        dt = lg.default_dt(bound, fraction, _DAM["t"])
+    bound, _ = lg.stability_dt(xn0, yn0, mesh.volume, _DAM["theta"], 1.0, symmetric=mesh.symmetric, fric=fric)
 
     def run():
-        r = lg.run_mesh(mesh, angle_rad=_DAM["theta"], K=1.0, fric=fric, dt=dt, t_end=_DAM["t"],
-                        stop_at_rest=False)
+        r = lg.run_mesh(mesh, angle_rad=_DAM["theta"], K=1.0, fric=fric, dt=fraction * bound if dt is None else dt,
+                        t_end=_DAM["t"], stop_at_rest=False, fraction=fraction if dt is None else 0.0)
         h, _, _ = lg.rasterise(r["xn"], r["yn"], r["un"], r["vn"], r["volume"], x, y, mesh.symmetric)
-        return {"h": h, "steps": r["steps"]}
+        return {"h": h, "steps": r["steps"], "t": r["t"]}
 
     wall, out = _median_run(run, repeats)
-    return {"wall_s": wall, "repeats": repeats, "n_steps": out["steps"], "cell_updates": None, "dt_s": dt,
+    return {"wall_s": wall, "repeats": repeats, "n_steps": out["steps"], "cell_updates": None,
+            "dt_s": dt if dt is not None else out["t"] / max(out["steps"], 1),
             "l1_rel": _dam_error(x, out["h"].mean(axis=0))}
 
 

@@ -48,8 +48,10 @@ Discretisation
   here velocity-first: all forces and the friction regime come from the state at the start
   of the step (``x^n, u^n``), then ``u^{n+1} = u^n + dt F^n`` and
   ``x^{n+1} = x^n + dt u^{n+1}``. ``alpha = 1`` (the material derivative has no
-  profile coefficient). Fixed step, by default 0.9 of the initial mesh's stability bound
-  (:func:`default_dt`; appendix A's 5e-4 s is ``numerics.lagrange_dt_s = 5e-4``), checked against the bound
+  profile coefficient). By default each step is 0.9 (``numerics.lagrange_cfl``) of the mesh's
+  stability bound at its start, at most 0.9 of the initial mesh's, and shortened to end on the
+  output times; a fixed step (appendix
+  A's 5e-4 s: ``numerics.lagrange_dt_s = 5e-4``) is checked against the bound
   ``dt <= min_e A_e / (d_e sqrt(K g cos(theta) h_e))`` (``d_e`` the longer diagonal), the
   limit of the symplectic scheme for the element's gravity waves, tightened where the
   viscosity acts to ``4 (w_e dt)^2 + 2 gam dt <= 4`` (``w_e`` the inverse of the bound above,
@@ -133,7 +135,6 @@ __all__ = [
     "element_areas",
     "element_volumes",
     "stability_dt",
-    "default_dt",
     "advance",
     "nodal_mass",
     "reconstruction_thickness",
@@ -527,7 +528,7 @@ def _corner_test(xa, ya, xb, yb, xc, yc):
 
 @njit(cache=True)
 def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_steps, stop_at_rest,
-            visc=VISCOSITY):
+            visc=VISCOSITY, fraction=0.0, t_span=0.0, clock=None):
     """Advance the element mesh by up to ``n_steps`` explicit steps, in place.
 
     Parameters
@@ -555,6 +556,12 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
     visc : float
         Coefficient C of the numerical viscosity ``nu = C c l`` (:data:`VISCOSITY`; 0 for the
         dissipation-free scheme).
+    fraction, t_span : float
+        ``fraction > 0``: an adaptive step, ``fraction`` of the current mesh's stability bound at
+        the start of each step (no larger than ``dt`` and than what is left of ``t_span``), until
+        ``t_span`` seconds have passed; ``dt`` is then only a cap.
+    clock : ndarray (2,), optional
+        Receives the time advanced (s) and the last step (s); needed with ``fraction > 0``.
 
     Returns
     -------
@@ -576,7 +583,11 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
     anode = np.empty((nny, nnx))
     gk = np.empty((nny, nnx))
     wel = np.empty((ney, nex))
+    cap = dt
+    elapsed = 0.0
     for step in range(n_steps):
+        if fraction > 0.0 and t_span - elapsed <= 1e-12 * t_span:
+            return _RUNNING, step, -1, -1
         fx[:, :] = 0.0
         fy[:, :] = 0.0
         anode[:, :] = 0.0
@@ -628,14 +639,21 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
         # --- numerical viscosity (velocities at the start of the step) and the stability bound
         if visc > 0.0:
             _viscous_forces(xn, yn, un, vn, mass, anode, sym, c2, visc, fric, g, fx, fy, gk)
+        bound = np.inf
         for j in range(ney):
             for i in range(nex):
                 gam = 0.0
                 if visc > 0.0:
                     gam = 2.0 * max(max(gk[j, i], gk[j, i + 1]), max(gk[j + 1, i], gk[j + 1, i + 1]))
+                if fraction > 0.0:
+                    bound = min(bound, _element_dt(wel[j, i], gam))
+                    continue
                 w = wel[j, i] * dt
                 if 4.0 * w * w + 2.0 * gam * dt > 4.0:
                     return _UNSTABLE, step, j, i
+        if fraction > 0.0:
+            # within the bound at this step's geometry and velocities by construction
+            dt = min(cap, fraction * bound, t_span - elapsed)
         # --- node pass: gravity + pressure + viscosity, friction (regime from the start of the step)
         moving = 0
         for j in range(nny):
@@ -690,6 +708,10 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
             for i in range(nnx):
                 xn[j, i] += dt * un[j, i]
                 yn[j, i] += dt * vn[j, i]
+        elapsed += dt
+        if clock is not None:
+            clock[0] = elapsed
+            clock[1] = dt
         if stop_at_rest and moving == 0:
             return _AT_REST, step + 1, -1, -1
     return _RUNNING, n_steps, -1, -1
@@ -1101,10 +1123,76 @@ def _call_progress(progress, t, t_end):
         progress(t)
 
 
+def _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, *, angle_rad, K, g, dt_cap, fraction, t_end,
+                  x, y, output_every, stop_at_rest, writer, progress, visc) -> dict:
+    # run_mesh with the adaptive step: output interval by output interval, each ending exactly on
+    # its output time (the last step is shortened to land there)
+    frames = []
+    make_frames = x is not None and y is not None
+    interval = output_every if (make_frames and output_every) else t_end
+    clock = np.zeros(2)
+
+    def emit(t, frame=None):
+        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric) if frame is None else frame
+        if writer is not None:
+            writer.append(t, h, velocity_x=u, velocity_y=v)
+        else:
+            frames.append((t, h, u, v))
+        return h, u, v
+
+    last = emit(0.0) if make_frames else None
+    t, k, steps, rest_t, compile_s, first = 0.0, 0, 0, None, 0.0, True
+    wall0 = _time.perf_counter()
+    while t < t_end * (1 - 1e-12):
+        target = min((k + 1) * interval, t_end)
+        clock[:] = 0.0
+        t0 = _time.perf_counter()
+        status, done, ej, ei = advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt_cap,
+                                       2 ** 62, True, float(visc), float(fraction), target - t, clock)
+        if first:
+            compile_s = _time.perf_counter() - t0
+            first = False
+        if status in _FAIL_WORDS:
+            raise _failure(status, t + clock[0], ej, ei, xn, yn, vol, area0, clock[1], angle_rad, K, visc,
+                           mesh.symmetric, fric)
+        steps += done
+        if status == _AT_REST:
+            # the last step moved nothing: the state is that of its start (as in run_mesh)
+            rest_t = t + clock[0] - clock[1]
+            t = rest_t
+            break
+        t = target
+        k += 1
+        _call_progress(progress, t, t_end)
+        if make_frames:
+            last = emit(t)
+    wall = _time.perf_counter() - wall0
+    if make_frames and rest_t is not None:
+        rest_frame = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
+        if not stop_at_rest:
+            # at rest for good (see run_mesh): the remaining frames are this state
+            k = int(math.floor(rest_t / interval + 1e-9)) + 1
+            while k * interval <= t_end * (1 + 1e-12):
+                emit(k * interval, rest_frame)
+                k += 1
+            t = t_end
+        elif rest_t > k * interval * (1 + 1e-12):  # not already the frame at the last output time
+            emit(rest_t, rest_frame)
+        last = rest_frame
+    if rest_t is not None:
+        _call_progress(progress, t_end, t_end)
+    out = dict(xn=xn, yn=yn, un=un, vn=vn, t=t, time_to_rest_s=rest_t, steps=steps, frames=frames,
+               compile_s=compile_s, wall_s=wall, volume=vol, symmetric=mesh.symmetric,
+               n_frames=len(frames) if writer is None else None)
+    if last is not None:
+        out["h"], out["u"], out["v"] = last
+    return out
+
+
 def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray, dt: float,
              t_end: float, x: np.ndarray | None = None, y: np.ndarray | None = None,
              output_every: float | None = None, stop_at_rest: bool = True, writer=None,
-             progress=None, g: float = G, visc: float = VISCOSITY) -> dict:
+             progress=None, g: float = G, visc: float = VISCOSITY, fraction: float = 0.0) -> dict:
     """Run the element scheme from rest until ``t_end`` or rest.
 
     Parameters
@@ -1118,7 +1206,7 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     fric : ndarray
         ``sim.friction.friction_params(material)``.
     dt : float
-        Time step, s.
+        Time step, s (with ``fraction``: the largest step).
     t_end : float
         End time, s.
     x, y : ndarray, optional
@@ -1137,6 +1225,9 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     visc : float
         Coefficient C of the numerical viscosity ``nu = C c l`` (:data:`VISCOSITY`; 0 for the
         dissipation-free scheme of appendix A).
+    fraction : float
+        ``> 0``: each step is ``fraction`` of the mesh's stability bound at its start (and ends
+        on the output times) instead of ``dt``.
 
     Returns
     -------
@@ -1159,6 +1250,10 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     mass = nodal_mass(vol)
     sym = np.array([1 if s else 0 for s in mesh.symmetric], dtype=np.int64)
     fric = np.ascontiguousarray(fric, dtype=np.float64)
+    if fraction > 0.0:
+        return _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, angle_rad=angle_rad, K=K, g=g,
+                             dt_cap=dt, fraction=fraction, t_end=t_end, x=x, y=y, output_every=output_every,
+                             stop_at_rest=stop_at_rest, writer=writer, progress=progress, visc=visc)
     n_total = int(math.floor(t_end / dt + 1e-9))
     frames = []
     make_frames = x is not None and y is not None
@@ -1361,32 +1456,6 @@ def build_mesh(scene) -> LagrangeMesh:
     return LagrangeMesh(x=xn, y=yn, volume=vol, symmetric=tuple(bool(s) for s in sym))
 
 
-def default_dt(bound: float, fraction: float, interval: float) -> float:
-    """The default time step: ``fraction`` of the stability bound, dividing ``interval``.
-
-    The element scheme's error does not fall with the step below the bound (``moire bench``:
-    the medium cap's deposit is the same from 5e-4 s to 2e-3 s), so the default runs close to
-    it. The bound is that of the initial mesh, at rest with the numerical viscosity on every node
-    (its largest damping); on the paper's caps, 22-30 deg, it only grows as the mass thins, and
-    every step checks it again (a broken bound stops the run with the element named).
-
-    Parameters
-    ----------
-    bound : float
-        Stability bound of the initial mesh, s (:func:`stability_dt`).
-    fraction : float
-        Fraction of the bound, in (0, 1] (``numerics.lagrange_cfl``).
-    interval : float
-        Output interval, s: the step divides it, so frames fall on whole steps.
-
-    Returns
-    -------
-    float
-        Time step, s.
-    """
-    return interval / math.ceil(interval / (fraction * bound) - 1e-9)
-
-
 def simulate_lagrange(scene, writer=None, progress=None):
     """Run a scene with the Lagrangian element scheme.
 
@@ -1424,15 +1493,19 @@ def simulate_lagrange(scene, writer=None, progress=None):
     fric = friction_params(scene.material)
     bound, (bj, bi) = stability_dt(mesh.x, mesh.y, mesh.volume, angle, K, symmetric=mesh.symmetric, fric=fric)
     dt = num.lagrange_dt_s
+    fraction = 0.0
     if dt is None:
-        dt = default_dt(bound, num.lagrange_cfl, num.output_every_s)
+        # at most the fraction of the initial bound: the bound grows as the mass thins, and
+        # steps beyond it start to show in the deposit (2.3x that on a 16 x 16 cap: L -0.7 %)
+        fraction = num.lagrange_cfl
+        dt = fraction * bound
     elif dt > bound:
         raise InputError(f"numerics.lagrange_dt_s = {dt:g} breaks the stability bound of the initial mesh: at most "
                          f"{bound:.3g} s (element row {bj}, column {bi}; {num.n_elements} elements per side)")
     x, y = grid(scene)
     res = run_mesh(mesh, angle_rad=angle, K=K, fric=fric, dt=dt,
                    t_end=num.t_end_s, x=x, y=y, output_every=num.output_every_s,
-                   stop_at_rest=num.stop_at_rest, writer=writer, progress=progress)
+                   stop_at_rest=num.stop_at_rest, writer=writer, progress=progress, fraction=fraction)
     h, u, v = res["h"], res["u"], res["v"]
     rest = res["time_to_rest_s"]
     figures = deposit_figures(h, x, y, time_to_rest_s=rest)
@@ -1464,6 +1537,8 @@ def simulate_lagrange(scene, writer=None, progress=None):
             fields={"velocity_x": stacked(2), "velocity_y": stacked(3)},
             attrs={**figures, "scheme": "lagrange", "scheme_reason": reason})
     stats = {"n_steps": res["steps"], "wall_s": res["wall_s"], "first_call_s": res["compile_s"],
-             "n_elements": int(mesh.volume.size), "dt_s": dt, "stability_dt_s": bound}
+             "n_elements": int(mesh.volume.size), "stability_dt_s": bound,
+             # the adaptive step's mean
+             "dt_s": dt if fraction == 0.0 else res["t"] / max(res["steps"], 1)}
     return SimulationResult(movie=movie, figures=figures, scheme="lagrange", scheme_reason=reason,
                             final_h=h, final_u=u, final_v=v, x=x, y=y, stats=stats)

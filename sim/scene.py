@@ -127,9 +127,10 @@ class Numerics:
     (s the largest HLL wave speed of a cell in each direction); a fixed
     ``dt_s`` is refused when it breaks that condition. ``n_elements`` and
     ``lagrange_dt_s`` are the Lagrangian scheme's (35 x 35 elements as in
-    appendix A). ``lagrange_dt_s = None`` takes ``lagrange_cfl`` (0.9) of the
-    initial mesh's stability bound, rounded down to divide the output interval;
-    a fixed ``lagrange_dt_s`` (the paper's 5e-4 s) is refused above that bound.
+    appendix A). ``lagrange_dt_s = None`` makes each step ``lagrange_cfl`` (0.9)
+    of the mesh's stability bound at its start, at most that of the initial
+    mesh, shortened to end on the output times; a fixed ``lagrange_dt_s`` (the
+    paper's 5e-4 s) is refused above the initial bound.
     The error of the element scheme does not fall with the step below its bound
     (measured in ``moire bench``), so a smaller fixed step only costs time.
     ``order`` is 1 (first-order Godunov, the paper's) or 2 (MUSCL-Hancock, :mod:`sim.muscl`).

@@ -252,23 +252,45 @@ def test_time_step_above_the_stability_bound_is_bad_input():
     assert "\n" not in str(exc.value)
 
 
-def test_default_step_runs_near_the_bound_and_gives_the_papers_fixed_step_deposit():
-    # lagrange_dt_s = None: 0.9 of the initial bound, a whole number of steps per frame; the
-    # deposit is that of appendix A's fixed 5e-4 s (the scheme's error is spatial)
+def test_default_step_follows_the_bound_and_gives_the_papers_fixed_step_deposit():
+    # lagrange_dt_s unset: each step 0.9 of the mesh's bound at its start, ending on the frame
+    # times; the deposit is that of appendix A's fixed 5e-4 s (the scheme's error is spatial)
     scene = _coarse_cap(t_end_s=8.0, output_every_s=0.25)
     mesh = lg.build_mesh(scene)
     bound, _ = lg.stability_dt(mesh.x, mesh.y, mesh.volume, scene.plane.angle_rad, 1.0, symmetric=mesh.symmetric,
                                fric=friction_params(scene.material))
-    auto = lg.simulate_lagrange(scene)
-    dt = auto.stats["dt_s"]
-    assert 0.85 * bound < dt <= 0.9 * bound and abs(0.25 / dt - round(0.25 / dt)) < 1e-9
+    frames = []
+
+    class W:
+        def append(self, t, h, velocity_x, velocity_y):
+            frames.append(t)
+
+    auto = lg.simulate_lagrange(scene, writer=W())
+    assert 0.8 * bound < auto.stats["dt_s"] <= 0.9 * bound  # the mean step (the bound grows as the mass thins)
+    rest = auto.figures["time_to_rest_s"]
+    assert rest is not None and np.allclose(frames[:-1], 0.25 * np.arange(len(frames) - 1), rtol=0, atol=1e-12)
+    assert frames[-1] == pytest.approx(rest) and frames[-2] < rest
     fixed = lg.simulate_lagrange(_coarse_cap(t_end_s=8.0, output_every_s=0.25, lagrange_dt_s=5e-4))
-    assert auto.figures["time_to_rest_s"] is not None and fixed.figures["time_to_rest_s"] is not None
     for key in ("deposit_length_m", "deposit_width_m", "runout_m"):
         assert abs(auto.figures[key] - fixed.figures[key]) <= 3e-3, key  # one output cell
     assert abs(auto.figures["max_thickness_m"] / fixed.figures["max_thickness_m"] - 1) < 0.005
-    assert abs(auto.figures["time_to_rest_s"] - fixed.figures["time_to_rest_s"]) < 0.05
+    assert abs(rest - fixed.figures["time_to_rest_s"]) < 0.05
     assert abs(auto.figures["volume_m3"] / fixed.figures["volume_m3"] - 1) < 1e-9
+
+
+def test_default_step_holds_where_the_bound_falls_at_once():
+    # Coulomb friction below the slope: every node moves from the first step and the rim's bound
+    # falls by ~17 % within it - a step fixed at 0.9 of the initial bound broke it at t = 3 ms
+    def scene(**numerics):
+        return scene_from_dict({"plane": {"x_min_m": -0.12, "x_max_m": 0.6, "y_min_m": -0.15, "y_max_m": 0.15},
+                                "material": {"friction": "coulomb", "coulomb_deg": 20.0},
+                                "numerics": {"scheme": "lagrange", "n_elements": 16, "dx_m": 3e-3,
+                                             "output_every_s": 0.1, "t_end_s": 0.3, **numerics}})
+
+    res = lg.simulate_lagrange(scene())
+    assert res.figures["t_end_s"] == pytest.approx(0.3) and np.isfinite(res.final_h).all()
+    with pytest.raises(lg.LagrangeBlowUp, match="stability bound"):
+        lg.simulate_lagrange(scene(lagrange_dt_s=0.9 * res.stats["stability_dt_s"]))
 
 
 def test_scheme_is_stable_just_below_its_stability_bound():
