@@ -1123,6 +1123,30 @@ def _call_progress(progress, t, t_end):
         progress(t)
 
 
+def _emitter(xn, yn, un, vn, vol, x, y, symmetric, writer, frames):
+    """``emit(t, frame=None)``: rasterise the current nodes (or take ``frame``, an already
+    rasterised (h, u, v) of the current state) and hand the frame to ``writer`` or ``frames``."""
+    def emit(t, frame=None):
+        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, symmetric) if frame is None else frame
+        if writer is not None:
+            writer.append(t, h, velocity_x=u, velocity_y=v)
+        else:
+            frames.append((t, h, u, v))
+        return h, u, v
+
+    return emit
+
+
+def _finish(progress, t_end, rest_t, last, writer, **out) -> dict:
+    """run_mesh's result: ``out`` with the frame count and the last frame's (h, u, v)."""
+    if rest_t is not None:
+        _call_progress(progress, t_end, t_end)
+    out["n_frames"] = len(out["frames"]) if writer is None else None
+    if last is not None:
+        out["h"], out["u"], out["v"] = last
+    return out
+
+
 def _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, *, angle_rad, K, g, dt_cap, fraction, t_end,
                   x, y, output_every, stop_at_rest, writer, progress, visc) -> dict:
     # run_mesh with the adaptive step: output interval by output interval, each ending exactly on
@@ -1131,14 +1155,7 @@ def _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, *, angle_ra
     make_frames = x is not None and y is not None
     interval = output_every if (make_frames and output_every) else t_end
     clock = np.zeros(2)
-
-    def emit(t, frame=None):
-        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric) if frame is None else frame
-        if writer is not None:
-            writer.append(t, h, velocity_x=u, velocity_y=v)
-        else:
-            frames.append((t, h, u, v))
-        return h, u, v
+    emit = _emitter(xn, yn, un, vn, vol, x, y, mesh.symmetric, writer, frames)
 
     last = emit(0.0) if make_frames else None
     t, k, steps, rest_t, compile_s, first = 0.0, 0, 0, None, 0.0, True
@@ -1179,14 +1196,9 @@ def _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, *, angle_ra
         elif rest_t > k * interval * (1 + 1e-12):  # not already the frame at the last output time
             emit(rest_t, rest_frame)
         last = rest_frame
-    if rest_t is not None:
-        _call_progress(progress, t_end, t_end)
-    out = dict(xn=xn, yn=yn, un=un, vn=vn, t=t, time_to_rest_s=rest_t, steps=steps, frames=frames,
-               compile_s=compile_s, wall_s=wall, volume=vol, symmetric=mesh.symmetric,
-               n_frames=len(frames) if writer is None else None)
-    if last is not None:
-        out["h"], out["u"], out["v"] = last
-    return out
+    return _finish(progress, t_end, rest_t, last, writer, xn=xn, yn=yn, un=un, vn=vn, t=t,
+                   time_to_rest_s=rest_t, steps=steps, frames=frames, compile_s=compile_s, wall_s=wall,
+                   volume=vol, symmetric=mesh.symmetric)
 
 
 def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray, dt: float,
@@ -1261,14 +1273,7 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     if make_frames:
         every = max(1, int(round((output_every if output_every else t_end) / dt)))
 
-    def emit(t, frame=None):
-        # ``frame``: an already rasterised (h, u, v) of the current state
-        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric) if frame is None else frame
-        if writer is not None:
-            writer.append(t, h, velocity_x=u, velocity_y=v)
-        else:
-            frames.append((t, h, u, v))
-        return h, u, v
+    emit = _emitter(xn, yn, un, vn, vol, x, y, mesh.symmetric, writer, frames)
 
     last = None
     if make_frames:
@@ -1319,14 +1324,9 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             t = n_total * dt
         elif step % every != 0:
             last = emit(t)
-    if rest_t is not None:
-        _call_progress(progress, t_end, t_end)
-    out = dict(xn=xn, yn=yn, un=un, vn=vn, t=t, time_to_rest_s=rest_t, steps=step, frames=frames,
-               compile_s=compile_s, wall_s=wall, volume=vol, symmetric=mesh.symmetric,
-               n_frames=len(frames) if writer is None else None)
-    if last is not None:
-        out["h"], out["u"], out["v"] = last
-    return out
+    return _finish(progress, t_end, rest_t, last, writer, xn=xn, yn=yn, un=un, vn=vn, t=t,
+                   time_to_rest_s=rest_t, steps=step, frames=frames, compile_s=compile_s, wall_s=wall,
+                   volume=vol, symmetric=mesh.symmetric)
 
 
 # ----------------------------------------------------------------------------- scenes
