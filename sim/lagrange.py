@@ -556,12 +556,14 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
     visc : float
         Coefficient C of the numerical viscosity ``nu = C c l`` (:data:`VISCOSITY`; 0 for the
         dissipation-free scheme).
-    fraction, t_span : float
-        ``fraction > 0``: an adaptive step, ``fraction`` of the current mesh's stability bound at
-        the start of each step (no larger than ``dt`` and than what is left of ``t_span``), until
-        ``t_span`` seconds have passed; ``dt`` is then only a cap.
+    fraction : float
+        ``> 0``: an adaptive step, ``fraction`` of the current mesh's stability bound at the
+        start of each step, no larger than ``dt`` (then only a cap) and than what is left of
+        ``t_span``.
+    t_span : float
+        ``> 0``: stop once ``t_span`` seconds have passed (or after ``n_steps`` steps).
     clock : ndarray (2,), optional
-        Receives the time advanced (s) and the last step (s); needed with ``fraction > 0``.
+        Receives the time advanced (s) and the last step (s).
 
     Returns
     -------
@@ -586,7 +588,7 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
     cap = dt
     elapsed = 0.0
     for step in range(n_steps):
-        if fraction > 0.0 and t_span - elapsed <= 1e-12 * t_span:
+        if t_span > 0.0 and t_span - elapsed <= 1e-12 * t_span:
             return _RUNNING, step, -1, -1
         fx[:, :] = 0.0
         fy[:, :] = 0.0
@@ -1123,84 +1125,6 @@ def _call_progress(progress, t, t_end):
         progress(t)
 
 
-def _emitter(xn, yn, un, vn, vol, x, y, symmetric, writer, frames):
-    """``emit(t, frame=None)``: rasterise the current nodes (or take ``frame``, an already
-    rasterised (h, u, v) of the current state) and hand the frame to ``writer`` or ``frames``."""
-    def emit(t, frame=None):
-        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, symmetric) if frame is None else frame
-        if writer is not None:
-            writer.append(t, h, velocity_x=u, velocity_y=v)
-        else:
-            frames.append((t, h, u, v))
-        return h, u, v
-
-    return emit
-
-
-def _finish(progress, t_end, rest_t, last, writer, **out) -> dict:
-    """run_mesh's result: ``out`` with the frame count and the last frame's (h, u, v)."""
-    if rest_t is not None:
-        _call_progress(progress, t_end, t_end)
-    out["n_frames"] = len(out["frames"]) if writer is None else None
-    if last is not None:
-        out["h"], out["u"], out["v"] = last
-    return out
-
-
-def _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, *, angle_rad, K, g, dt_cap, fraction, t_end,
-                  x, y, output_every, stop_at_rest, writer, progress, visc) -> dict:
-    # run_mesh with the adaptive step: output interval by output interval, each ending exactly on
-    # its output time (the last step is shortened to land there)
-    frames = []
-    make_frames = x is not None and y is not None
-    interval = output_every if (make_frames and output_every) else t_end
-    clock = np.zeros(2)
-    emit = _emitter(xn, yn, un, vn, vol, x, y, mesh.symmetric, writer, frames)
-
-    last = emit(0.0) if make_frames else None
-    t, k, steps, rest_t, compile_s, first = 0.0, 0, 0, None, 0.0, True
-    wall0 = _time.perf_counter()
-    while t < t_end * (1 - 1e-12):
-        target = min((k + 1) * interval, t_end)
-        clock[:] = 0.0
-        t0 = _time.perf_counter()
-        status, done, ej, ei = advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt_cap,
-                                       2 ** 62, True, float(visc), float(fraction), target - t, clock)
-        if first:
-            compile_s = _time.perf_counter() - t0
-            first = False
-        if status in _FAIL_WORDS:
-            raise _failure(status, t + clock[0], ej, ei, xn, yn, vol, area0, clock[1], angle_rad, K, visc,
-                           mesh.symmetric, fric)
-        steps += done
-        if status == _AT_REST:
-            # the last step moved nothing: the state is that of its start (as in run_mesh)
-            rest_t = t + clock[0] - clock[1]
-            t = rest_t
-            break
-        t = target
-        k += 1
-        _call_progress(progress, t, t_end)
-        if make_frames:
-            last = emit(t)
-    wall = _time.perf_counter() - wall0
-    if make_frames and rest_t is not None:
-        rest_frame = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
-        if not stop_at_rest:
-            # at rest for good (see run_mesh): the remaining frames are this state
-            k = int(math.floor(rest_t / interval + 1e-9)) + 1
-            while k * interval <= t_end * (1 + 1e-12):
-                emit(k * interval, rest_frame)
-                k += 1
-            t = t_end
-        elif rest_t > k * interval * (1 + 1e-12):  # not already the frame at the last output time
-            emit(rest_t, rest_frame)
-        last = rest_frame
-    return _finish(progress, t_end, rest_t, last, writer, xn=xn, yn=yn, un=un, vn=vn, t=t,
-                   time_to_rest_s=rest_t, steps=steps, frames=frames, compile_s=compile_s, wall_s=wall,
-                   volume=vol, symmetric=mesh.symmetric)
-
-
 def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray, dt: float,
              t_end: float, x: np.ndarray | None = None, y: np.ndarray | None = None,
              output_every: float | None = None, stop_at_rest: bool = True, writer=None,
@@ -1262,71 +1186,87 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     mass = nodal_mass(vol)
     sym = np.array([1 if s else 0 for s in mesh.symmetric], dtype=np.int64)
     fric = np.ascontiguousarray(fric, dtype=np.float64)
-    if fraction > 0.0:
-        return _run_adaptive(xn, yn, un, vn, vol, area0, mass, sym, fric, mesh, angle_rad=angle_rad, K=K, g=g,
-                             dt_cap=dt, fraction=fraction, t_end=t_end, x=x, y=y, output_every=output_every,
-                             stop_at_rest=stop_at_rest, writer=writer, progress=progress, visc=visc)
-    n_total = int(math.floor(t_end / dt + 1e-9))
     frames = []
     make_frames = x is not None and y is not None
-    every = None
-    if make_frames:
-        every = max(1, int(round((output_every if output_every else t_end) / dt)))
+    fixed = fraction <= 0.0
+    if fixed:
+        # whole steps: frames every ``every`` steps (the nearest count to the output interval),
+        # the run ends after the last whole step before t_end
+        n_total = int(math.floor(t_end / dt + 1e-9))
+        every = (max(1, int(round((output_every if output_every else t_end) / dt))) if make_frames
+                 else max(1, min(n_total, 2000)))
+        interval, t_stop = every * dt, n_total * dt
+    else:
+        # adaptive steps: the last step of each interval is shortened to end on its output time
+        interval = output_every if (make_frames and output_every) else t_end
+        t_stop = t_end
 
-    emit = _emitter(xn, yn, un, vn, vol, x, y, mesh.symmetric, writer, frames)
+    def emit(t, frame=None):
+        # ``frame``: an already rasterised (h, u, v) of the current state
+        h, u, v = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric) if frame is None else frame
+        if writer is not None:
+            writer.append(t, h, velocity_x=u, velocity_y=v)
+        else:
+            frames.append((t, h, u, v))
+        return h, u, v
 
-    last = None
-    if make_frames:
-        last = emit(0.0)
-    step = 0
-    rest_t = None
-    compile_s = 0.0
-    chunk = every if make_frames else max(1, min(n_total, 2000))
-    first = True
+    last = emit(0.0) if make_frames else None
+    clock = np.zeros(2)
+    t, k, steps, rest_t, compile_s = 0.0, 0, 0, None, None
     wall0 = _time.perf_counter()
-    while step < n_total:
-        n = min(chunk - (step % chunk), n_total - step)
+    while t < t_stop * (1 - 1e-12):
+        target = min((k + 1) * interval, t_stop)
+        # whole steps are counted, not summed (a sum of dt drifts from the interval); adaptive
+        # ones run until the interval has passed
+        n, span = (int(round((target - t) / dt)), 0.0) if fixed else (2 ** 62, target - t)
+        clock[:] = 0.0
         t0 = _time.perf_counter()
         status, done, ej, ei = advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt,
-                                       n, True, float(visc))
-        if first:
+                                       n, True, float(visc), float(fraction), span, clock)
+        if compile_s is None:
             compile_s = _time.perf_counter() - t0
-            first = False
         if status in _FAIL_WORDS:
-            raise _failure(status, (step + done) * dt, ej, ei, xn, yn, vol, area0, dt, angle_rad, K, visc,
-                           mesh.symmetric, fric)
-        step += done
+            raise _failure(status, t + clock[0], ej, ei, xn, yn, vol, area0, dt if fixed else clock[1], angle_rad,
+                           K, visc, mesh.symmetric, fric)
+        steps += done
         if status == _AT_REST:
             # the last step moved nothing (every new velocity is 0): the state has not changed
             # since the start of that step, which is the time to rest (as in sim.run)
-            step -= 1
-            rest_t = step * dt
+            steps -= 1
+            rest_t = steps * dt if fixed else t + clock[0] - clock[1]
+            t = rest_t
             break
-        _call_progress(progress, step * dt, t_end)
-        if make_frames and step % every == 0:
-            last = emit(step * dt)
+        t = steps * dt if fixed else target  # (whole steps: the fixed step's times are exact multiples)
+        k += 1
+        _call_progress(progress, t, t_end)
+        if make_frames:
+            last = emit(t)
     wall = _time.perf_counter() - wall0
-    t = step * dt
-    if make_frames:
-        if rest_t is not None and not stop_at_rest:
+    if make_frames and rest_t is not None:
+        rest_frame = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
+        if not stop_at_rest:
             # at rest for good: the remaining frames are this state. The static rule keeps every
             # velocity exactly 0, so the nodes cannot move again: rasterise the resting state
             # once and hand the same arrays to every remaining frame (re-rasterising it for each
             # frame made the same frames at 4x the cost of the run). Not the frame made at the
             # rest time itself: its velocities are those from before the last step.
-            k = step // every + 1
-            rest_frame = rasterise(xn, yn, un, vn, vol, x, y, mesh.symmetric)
-            while k * every <= n_total:
-                last = emit(k * every * dt, rest_frame)
+            k = int(math.floor(rest_t / interval + 1e-9)) + 1
+            while k * interval <= t_stop * (1 + 1e-12):
+                emit(k * every * dt if fixed else k * interval, rest_frame)
                 k += 1
-            # the final state is the resting one even when no frame fell after the rest time
-            last = rest_frame
-            t = n_total * dt
-        elif step % every != 0:
-            last = emit(t)
-    return _finish(progress, t_end, rest_t, last, writer, xn=xn, yn=yn, un=un, vn=vn, t=t,
-                   time_to_rest_s=rest_t, steps=step, frames=frames, compile_s=compile_s, wall_s=wall,
-                   volume=vol, symmetric=mesh.symmetric)
+            t = t_stop
+        elif rest_t > k * interval * (1 + 1e-12):  # not already the frame of the last output time
+            emit(rest_t, rest_frame)
+        # the final state is the resting one even when no frame fell after the rest time
+        last = rest_frame
+    if rest_t is not None:
+        _call_progress(progress, t_end, t_end)
+    out = dict(xn=xn, yn=yn, un=un, vn=vn, t=t, time_to_rest_s=rest_t, steps=steps, frames=frames,
+               compile_s=compile_s or 0.0, wall_s=wall, volume=vol, symmetric=mesh.symmetric,
+               n_frames=len(frames) if writer is None else None)
+    if last is not None:
+        out["h"], out["u"], out["v"] = last
+    return out
 
 
 # ----------------------------------------------------------------------------- scenes
