@@ -396,6 +396,15 @@ def _tukey_nb(fx, fy, kx, ky, radius, taper):  # pragma: no cover - compiled
     return 0.5 * (1.0 + math.cos(math.pi * min(max((rho - flat) / max(taper, 1e-9), 0.0), 1.0)))
 
 
+@njit(cache=True, inline="always")
+def _gains_nb(ox, oy, n, kx, ky, dx, dy, radius, taper):  # pragma: no cover - compiled
+    """:func:`window_gains` at one sample: ``(g_+, g_-)`` at the local offset ``(ox, oy)``."""
+    w1 = max(_tukey_nb(kx + ox, ky + oy, kx, ky, radius, taper), 1e-3)
+    gp = _tukey_nb(kx + (1 + n) * ox + dx, ky + (1 + n) * oy + dy, kx, ky, radius, taper) / w1
+    gm = _tukey_nb(kx + (1 - n) * ox - dx, ky + (1 - n) * oy - dy, kx, ky, radius, taper) / w1
+    return gp, gm
+
+
 @njit(cache=True, parallel=True)
 def _solve_nb(theta, alpha, gy, gx, geo, rp, rm, steps, check, mono_tab, tab_step, psi, G, tp_out, tm_out, slope,
               gp_out, gm_out, monotone, resid):  # pragma: no cover
@@ -408,10 +417,7 @@ def _solve_nb(theta, alpha, gy, gx, geo, rp, rm, steps, check, mono_tab, tab_ste
     ny, nx = theta.shape
     for i in prange(ny):
         for j in range(nx):
-            ox, oy = gx[i, j], gy[i, j]
-            w1 = max(_tukey_nb(kx + ox, ky + oy, kx, ky, radius, taper), 1e-3)
-            gp = _tukey_nb(kx + (1 + n) * ox + dx, ky + (1 + n) * oy + dy, kx, ky, radius, taper) / w1
-            gm = _tukey_nb(kx + (1 - n) * ox - dx, ky + (1 - n) * oy - dy, kx, ky, radius, taper) / w1
+            gp, gm = _gains_nb(gx[i, j], gy[i, j], n, kx, ky, dx, dy, radius, taper)
             # the map psi -> theta must be monotonic at this sample's gains, or a measured theta
             # has several true phases: the smallest d theta / d psi over a cycle of chi
             smin = 1.0
@@ -482,10 +488,8 @@ def _max_fold_gain_nb(gy, gx, ok, geo, up_p, up_m):  # pragma: no cover - compil
             if ox * ox + oy * oy <= flat2:
                 best = max(best, up_p + up_m)
                 continue
-            w1 = max(_tukey_nb(kx + ox, ky + oy, kx, ky, radius, taper), 1e-3)
-            gp = _tukey_nb(kx + (1 + n) * ox + dx, ky + (1 + n) * oy + dy, kx, ky, radius, taper)
-            gm = _tukey_nb(kx + (1 - n) * ox - dx, ky + (1 - n) * oy - dy, kx, ky, radius, taper)
-            best = max(best, (up_p * gp + up_m * gm) / w1)
+            gp, gm = _gains_nb(ox, oy, n, kx, ky, dx, dy, radius, taper)
+            best = max(best, up_p * gp + up_m * gm)
     return best
 
 
