@@ -12,9 +12,9 @@ In one run:
   the compile time, reported apart from every other figure;
 * **flowing layer**: a uniform 5 mm layer flowing down a 25 deg plane with periodic
   boundaries (every cell moving, so every face carries the full HLL flux and every cell
-  the dynamic friction), n x n cells. One step is what the driver (``advance``) does per
-  step: ``update`` (static rule and update, one parallel region) in place on the whole
-  grid. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba
+  the dynamic friction), n x n cells, stepped by the driver (``advance``, a fixed dt, the
+  whole grid): per step ``update`` (static rule and update, one parallel region) in place
+  and the reductions for the next step, no Python between steps. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba
   threads, and the same per second of CPU time used by the process (on a shared machine
   the wall-clock rate of 2 threads is what the other jobs leave), and the best repeat's
   rate ("best": what the kernel does when the other jobs leave a core free, on a machine
@@ -112,28 +112,34 @@ def parity(n):
 
 
 def time_numba(n, repeats, steps):
+    """(median, median CPU, best) seconds per step of the driver on the n x n layer.
+
+    ``advance`` with a fixed dt on the whole periodic grid, ``steps`` steps per repeat: what a
+    run does per step (``update`` in place, one parallel region, and the driver's reductions
+    of the row maxima for the next step), with no Python between the steps.
+    """
     fp = friction_params(Material())
-    h, hu, hv = layer(n)
-    info = np.zeros((n, 5))
     k = G * math.cos(THETA)
-    gs, gc = G * math.sin(THETA), G * math.cos(THETA)
+    gs = G * math.sin(THETA)
     dt = 0.3 * DX / 1.0
-    ck = np.sqrt(k * h)  # sqrt(K g cos h), kept by update (advance fills it once per call)
+    info = np.zeros((n, 5))
+    stay = np.ones((1, 1), np.uint8)  # not used by advance
 
-    def step():
-        # in place, as advance() does (update() defers the rows its neighbours read: no copy back);
-        # update() applies the static rule itself (static_pass is not part of a step)
-        gd.update(h, hu, hv, h, hu, hv, ck, 0, n, 0, n, True, True, dt, DX, 1.0, k, gs, gc, fp, info)
-
-    step()
-    times, cpu = [], []
-    for _ in range(repeats):
+    def run():
+        h, hu, hv = layer(n)
+        ck = np.empty_like(h)
+        box = np.array([0, n, 0, n], dtype=np.int64)
         t0 = time.perf_counter()
         c0 = time.process_time()
-        for _ in range(steps):
-            step()
-        times.append((time.perf_counter() - t0) / steps)
-        cpu.append((time.process_time() - c0) / steps)
+        out = gd.advance(h, hu, hv, ck, hu, hv, stay, info, box, 0.0, steps * dt * (1 - 1e-9), dt, 0.45, 1.0,
+                         DX, 1.0, k, gs, k, fp, True, True, False, 3, 1e-9)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if out[1] != gd.ADV_DONE or out[3] != steps:
+            raise RuntimeError(f"the {n}^2 layer did not run {steps} steps: {out}")
+        return wall / steps, cpu / steps
+
+    run()
+    times, cpu = zip(*(run() for _ in range(repeats)))
     return statistics.median(times), statistics.median(cpu), min(times)
 
 
@@ -187,7 +193,7 @@ def main(argv=None):
     print("-" * len(hdr))
     np_rate = {}
     for n in sizes:
-        steps = max(2, int(4e6 // (n * n)))
+        steps = max(2, int(2e7 // (n * n)))
         tn, tnb = time_numpy(n, max(1, reps if n <= 512 else 2))
         np_rate[n] = n * n / tn
         for th in threads:

@@ -64,20 +64,14 @@ of the Numba kernel).
 from __future__ import annotations
 
 import math
-import os
 
-# GNU OpenMP (Numba's "omp" threading layer) lets idle threads spin for work by default; on a
-# machine whose cores are busy (shared, oversubscribed) a spinning thread takes the core the
-# other needs and a 2-thread step of a 256^2 grid measured 5x slower than a 1-thread one
-# (benchmarks/sim_speed.py). Wait passively unless the user chose otherwise; this must be set
-# before the OpenMP runtime starts (the first parallel launch of the process).
-os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+# how idle OpenMP threads wait between the steps' parallel launches: moire.openmp_wait_defaults
+# (the package sim imports moire first, before the OpenMP runtime starts)
+import numpy as np
+import numba
+from numba import njit, prange
 
-import numpy as np  # noqa: E402
-import numba  # noqa: E402
-from numba import njit, prange  # noqa: E402
-
-from sim.friction import G, mu_dynamic_nb, mu_start_nb  # noqa: E402
+from sim.friction import G, mu_dynamic_nb, mu_start_nb
 
 __all__ = [
     "H_DRY",

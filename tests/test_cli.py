@@ -46,3 +46,18 @@ def test_numba_cache_moves_out_of_a_read_only_package(tmp_path):
     assert r.returncode == 0, r.stderr
     assert 0.4 < float(r.stdout) < 0.6
     assert any((tmp_path / "nbcache").rglob("*.nbi"))
+
+
+def test_openmp_wait_defaults_leave_a_users_choice_alone():
+    from moire import OMP_SPIN_COUNT, openmp_wait_defaults
+
+    assert openmp_wait_defaults({}) == {"GOMP_SPINCOUNT": str(OMP_SPIN_COUNT)}
+    assert openmp_wait_defaults({"OMP_WAIT_POLICY": "active"}) == {}
+    assert openmp_wait_defaults({"GOMP_SPINCOUNT": "0"}) == {}
+    # set in a fresh process by importing the simulator, before any parallel launch
+    code = "import os, sim.godunov; print(os.environ.get('GOMP_SPINCOUNT'))"
+    env = {k: v for k, v in __import__("os").environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(OMP_SPIN_COUNT)
