@@ -14,16 +14,20 @@ In one run:
   boundaries (every cell moving, so every face carries the full HLL flux and every cell
   the dynamic friction), n x n cells, stepped by the driver (``advance``, a fixed dt, the
   whole grid): per step ``update`` (static rule and update, one parallel region) in place
-  and the reductions for the next step, no Python between steps. Cell updates per second = n^2 / (median time per step), with 1 and 2 Numba
-  threads, and the same per second of CPU time used by the process (on a shared machine
-  the wall-clock rate of 2 threads is what the other jobs leave), and the best repeat's
-  rate ("best": what the kernel does when the other jobs leave a core free, on a machine
-  that is never quiet; the 1-minute load average is printed on each row); the NumPy
-  version (``sim.godunov.step_numpy``, the same scheme and arithmetic with whole-array
-  operations, each face's HLL flux computed once, single-threaded) is timed on the same
-  states ("speed-up": median against median; "best/best": best repeat against best repeat,
-  the ratio the load disturbs least), and the largest difference between one step of each
-  is printed (the two agree to round-off);
+  and the reductions for the next step, no Python between steps. Printed: cell updates per
+  second = n^2 / (median time per step) with 1 and 2 Numba threads; the same per second of
+  CPU time used by the process (on a shared machine the wall-clock rate of 2 threads is
+  what the other jobs leave; the CPU time of 2 threads counts the short spin of the idle
+  one, ``moire.openmp_wait_defaults``); the best repeat's rate ("best": what the kernel
+  does when the other jobs leave a core free); the 1-minute load average.
+  The NumPy version (``sim.godunov.step_numpy``, the same scheme and arithmetic with
+  whole-array operations, each face's HLL flux computed once, single-threaded) is timed
+  stepping on from the same layer, 2e6 cell updates per repeat, as a NumPy solver runs:
+  its allocator is then warm (single steps from a fresh start page-faulted their large
+  temporaries, 4300 minor faults per 256^2 step against 500, and ran 1.5x slower, which
+  flattered the kernel before). "speed-up" is median against median, "best/best" best
+  repeat against best repeat (the ratio the load disturbs least). The largest difference
+  between one step of each is printed (the two agree to round-off);
 * **medium cap to rest**: the paper's medium cap at 23 deg, dx = 1.5 mm, Godunov with
   the active box, wall time from release to rest (no output file), with 1 and 2 threads;
   the NumPy version is not run to rest (hours): its wall time is estimated as the run's
@@ -144,14 +148,18 @@ def time_numba(n, repeats, steps):
 
 
 def time_numpy(n, repeats):
+    """(median, best) seconds per step of the NumPy version, stepping on from the layer
+    (2e6 cell updates, at least one step, per repeat)."""
     fp = friction_params(Material())
     h, hu, hv = layer(n)
     dt = 0.3 * DX / 1.0
+    steps = max(1, int(2e6 // (n * n)))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))
-        times.append(time.perf_counter() - t0)
+        for _ in range(steps):
+            h, hu, hv = gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))
+        times.append((time.perf_counter() - t0) / steps)
     return statistics.median(times), min(times)
 
 
