@@ -22,7 +22,8 @@ In one run:
   does when the other jobs leave a core free); the 1-minute load average.
   The NumPy version (``sim.godunov.step_numpy``, the same scheme and arithmetic with
   whole-array operations, each face's HLL flux computed once, single-threaded) is timed
-  stepping on from the same layer, 2e6 cell updates per repeat, as a NumPy solver runs:
+  stepping on from the same layer after one untimed step, 2e6 cell updates per repeat (at
+  least one step; 3 repeats above 512^2), as a NumPy solver runs:
   its allocator is then warm (single steps from a fresh start page-faulted their large
   temporaries, 4300 minor faults per 256^2 step against 500, and ran 1.5x slower, which
   flattered the kernel before). "speed-up" is median against median, "best/best" best
@@ -149,11 +150,12 @@ def time_numba(n, repeats, steps):
 
 def time_numpy(n, repeats):
     """(median, best) seconds per step of the NumPy version, stepping on from the layer
-    (2e6 cell updates, at least one step, per repeat)."""
+    after one untimed step (2e6 cell updates, at least one step, per repeat)."""
     fp = friction_params(Material())
     h, hu, hv = layer(n)
     dt = 0.3 * DX / 1.0
     steps = max(1, int(2e6 // (n * n)))
+    h, hu, hv = gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))  # warm-up, not timed
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -202,7 +204,7 @@ def main(argv=None):
     np_rate = {}
     for n in sizes:
         steps = max(2, int(2e7 // (n * n)))
-        tn, tnb = time_numpy(n, max(1, reps if n <= 512 else 2))
+        tn, tnb = time_numpy(n, reps if n <= 512 else min(reps, 3))
         np_rate[n] = n * n / tn
         for th in threads:
             numba.set_num_threads(th)
