@@ -158,6 +158,18 @@ def _hll(hL, qnL, qtL, hR, qnR, qtR, alpha, k, no_mass):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _row(a, j, i0, m):
+    """Columns i0 .. i0+m-1 of row j as a contiguous view, to be indexed from 0.
+
+    The vectorised loops index these views by their loop counter: an index such as i0 + q,
+    whose sign LLVM cannot prove, keeps Numba's wrap-around of negative indices in the
+    loop, and each load or store then becomes a gather or scatter (4 scatters and 12
+    gathers per row step: one thread did 80 instead of 92 million cell updates per second).
+    """
+    return a[j, i0:i0 + m]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _row_max(v, m):
     """Largest of v[0:m] (all >= +0.0 or NaN), as int64 bits: the order of non-negative doubles
     is that of their bits, and an integer max vectorises where a float one does not."""
@@ -179,13 +191,13 @@ def _speed_rect(h, hu, hv, j0, j1, i0, i1, alpha, k, buf):
     bi = buf.view(np.int64)
     best = 0
     for j in range(j0, j1):
+        hr, ur, vr = _row(h, j, i0, m), _row(hu, j, i0, m), _row(hv, j, i0, m)
         for q in range(m):
-            i = i0 + q
-            hc = h[j, i]
+            hc = hr[q]
             wet = hc > H_DRY
             r = 1.0 / (hc if wet else 1.0)
-            u = hu[j, i] * r
-            v = hv[j, i] * r
+            u = ur[q] * r
+            v = vr[q] * r
             s = (alpha * abs(u) + math.sqrt(a2 * u * u + k * hc)) + (alpha * abs(v) + math.sqrt(a2 * v * v + k * hc))
             buf[q] = s if wet else 0.0
         best = max(best, _row_max(bi, m))
@@ -355,17 +367,17 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
     a2 = alpha * alpha - alpha
     rest = _prim_one(h, hu, hv, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
     rest |= _prim_one(h, hu, hv, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
+    hr, ur, vr, cr = _row(h, j, i0, m), _row(hu, j, i0, m), _row(hv, j, i0, m), _row(ck, j, i0, m)
     if a2 == 0.0:
         # alpha = 1 (the paper's main case): c_x = c_y = sqrt(k h), no root at all (ck holds it),
         # and stored once (field _CK; fewer stores per cell)
         for q in range(m):
-            i = i0 + q
-            hc = h[j, i]
-            a = hu[j, i]
-            b = hv[j, i]
+            hc = hr[q]
+            a = ur[q]
+            b = vr[q]
             wet = hc > H_DRY
             r = 1.0 / (hc if wet else 1.0)
-            c = ck[j, i]
+            c = cr[q]
             P[_H, q + 1] = hc
             P[_QX, q + 1] = a
             P[_QY, q + 1] = b
@@ -376,10 +388,9 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
             rest |= 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
     else:
         for q in range(m):
-            i = i0 + q
-            hc = h[j, i]
-            a = hu[j, i]
-            b = hv[j, i]
+            hc = hr[q]
+            a = ur[q]
+            b = vr[q]
             wet = hc > H_DRY
             r = 1.0 / (hc if wet else 1.0)
             u = a * r if wet else 0.0
@@ -392,7 +403,7 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
             P[_CX, q + 1] = math.sqrt(a2 * u * u + k * hc)
             P[_CY, q + 1] = math.sqrt(a2 * v * v + k * hc)
             P[_ST, q + 1] = 0.0 if wet else 1.0
-            P[_CK, q + 1] = ck[j, i]
+            P[_CK, q + 1] = cr[q]
             rest |= 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
     if rest != 0:
         _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P)
@@ -484,14 +495,14 @@ def _cell_pass2(Pc, W, m, s0, fbeta, fp):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k, general):
+def _cell_pass3(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin, alpha, a2, k, general):
     """Pass 3 of the cell update of :func:`update` (friction, thin films, output, status, speed).
 
     Branch-free. ``general`` (a constant: :func:`_cell_pass3_a1`, :func:`_cell_pass3_any`) is
     False when alpha = 1 (a2 = 0): one root per cell for the new wave speed instead of two
     (a run-time flag is if-converted by LLVM: the vectorised loop then computes both forms).
-    The new (h, q_x, q_y, sqrt(k h)) of column i0 + q go to oh[off + q], ohu, ohv, ock (a row
-    of the output arrays, or a row of :func:`update`'s buffer of deferred rows).
+    The new (h, q_x, q_y, sqrt(k h)) of column i0 + q go to oh[q], ohu[q], ohv[q], ock[q]
+    (views of a row of the output arrays, or a row of :func:`update`'s buffer of deferred rows).
     Returns (first changed column, last changed column, OR of the status codes); the status
     code and the new s_x + s_y of each cell go to W.
     """
@@ -546,9 +557,9 @@ def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha
         W[_WC, q] = code
         cor |= code
         hnew = 0.0 if hnew < 0.0 else hnew  # round-off below 0 (h >= 0 by the CFL condition)
-        oh[off + q] = hnew
-        ohu[off + q] = qx
-        ohv[off + q] = qy
+        oh[q] = hnew
+        ohu[q] = qx
+        ohv[q] = qy
         # the cell changed (it moves now or its thickness changed): the next active box
         ch = (qx != 0.0) | (qy != 0.0) | (hnew != hc)
         cmin = min(cmin, i if ch else nx)
@@ -558,7 +569,7 @@ def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha
         un = qx * r
         vn = qy * r
         c = math.sqrt(k * hnew)
-        ock[off + q] = c
+        ock[q] = c
         if not general:
             s = alpha * (abs(un) + abs(vn)) + 2.0 * c
         else:
@@ -571,15 +582,15 @@ def _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha
 # Pass 3 not inlined into update: inlined, with its output rows chosen at run time, the loop no
 # longer vectorised (too many run-time alias checks for LLVM)
 @njit(cache=True, error_model="numpy")
-def _cell_pass3_a1(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, k):
+def _cell_pass3_a1(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin, alpha, k):
     """:func:`_cell_pass3` for alpha = 1."""
-    return _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, 0.0, k, False)
+    return _cell_pass3(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin, alpha, 0.0, k, False)
 
 
 @njit(cache=True, error_model="numpy")
-def _cell_pass3_any(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k):
+def _cell_pass3_any(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin, alpha, a2, k):
     """:func:`_cell_pass3` for any alpha."""
-    return _cell_pass3(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin, alpha, a2, k, True)
+    return _cell_pass3(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin, alpha, a2, k, True)
 
 
 #: Boxes smaller than this (cells) are stepped on one thread: below it a parallel launch costs
@@ -694,14 +705,13 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
             sl = _deferred(j, ja, jb)
             if sl >= 0:
                 E = dfr[b, sl]
-                oh, ohu, ohv, ock, off = E[0], E[1], E[2], E[3], 0
+                oh, ohu, ohv, ock = E[0, :m], E[1, :m], E[2, :m], E[3, :m]
             else:
-                oh, ohu, ohv, ock, off = hn[j], hun[j], hvn[j], ck[j], i0
+                oh, ohu, ohv, ock = _row(hn, j, i0, m), _row(hun, j, i0, m), _row(hvn, j, i0, m), _row(ck, j, i0, m)
             if a2 == 0.0:
-                cmin, cmax, cor = _cell_pass3_a1(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin,
-                                                 alpha, k)
+                cmin, cmax, cor = _cell_pass3_a1(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin, alpha, k)
             else:
-                cmin, cmax, cor = _cell_pass3_any(Pc, W, oh, ohu, ohv, ock, off, i0, m, nx, dt, gcos, hthin,
+                cmin, cmax, cor = _cell_pass3_any(Pc, W, oh, ohu, ohv, ock, i0, m, nx, dt, gcos, hthin,
                                                   alpha, a2, k)
             # row reductions: max speed (integer max of the bits, vectorised), last bad cell
             bits[0] = _row_max(WSi, m)
@@ -728,11 +738,12 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
         for j in range(ja, jb):
             sl = _deferred(j, ja, jb)
             if sl >= 0:
+                hr, ur, vr, cr = _row(hn, j, i0, m), _row(hun, j, i0, m), _row(hvn, j, i0, m), _row(ck, j, i0, m)
                 for q in range(m):
-                    hn[j, i0 + q] = dfr[b, sl, 0, q]
-                    hun[j, i0 + q] = dfr[b, sl, 1, q]
-                    hvn[j, i0 + q] = dfr[b, sl, 2, q]
-                    ck[j, i0 + q] = dfr[b, sl, 3, q]
+                    hr[q] = dfr[b, sl, 0, q]
+                    ur[q] = dfr[b, sl, 1, q]
+                    vr[q] = dfr[b, sl, 2, q]
+                    cr[q] = dfr[b, sl, 3, q]
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
