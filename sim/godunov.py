@@ -256,10 +256,12 @@ def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin,
         # branch-free first sweep (vectorised): dry cells stay, moving cells do not; a second,
         # scalar sweep only in rows that hold a wet cell at rest (a flowing layer has none)
         rest = 0
-        for i in range(ia, ib):
-            dry = h[j, i] <= H_DRY
-            still = (hu[j, i] == 0.0) & (hv[j, i] == 0.0)
-            stay[j, i] = 1 if dry else 0
+        w = ib - ia
+        hr, ur, vr, sr = _row(h, j, ia, w), _row(hu, j, ia, w), _row(hv, j, ia, w), _row(stay, j, ia, w)
+        for q in range(w):
+            dry = hr[q] <= H_DRY
+            still = (ur[q] == 0.0) & (vr[q] == 0.0)
+            sr[q] = 1 if dry else 0
             rest |= 1 if (still and not dry) else 0
         if rest != 0:
             for i in range(ia, ib):
@@ -749,11 +751,11 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
 @njit(cache=True, parallel=True, error_model="numpy")
 def copy_box(src_h, src_hu, src_hv, dst_h, dst_hu, dst_hv, j0, j1, i0, i1):
     """Copy the box of the new state into the other buffer (both then agree everywhere)."""
+    m = i1 - i0
     for j in prange(j0, j1):
-        for i in range(i0, i1):
-            dst_h[j, i] = src_h[j, i]
-            dst_hu[j, i] = src_hu[j, i]
-            dst_hv[j, i] = src_hv[j, i]
+        _row(dst_h, j, i0, m)[:] = _row(src_h, j, i0, m)
+        _row(dst_hu, j, i0, m)[:] = _row(src_hu, j, i0, m)
+        _row(dst_hv, j, i0, m)[:] = _row(src_hv, j, i0, m)
 
 
 ADV_DONE, ADV_REST, ADV_NONFINITE, ADV_NEGATIVE, ADV_CFL, ADV_DT_COLLAPSE = 0, 1, 2, 3, 4, 5
