@@ -27,8 +27,9 @@ In one run:
   its allocator is then warm (single steps from a fresh start page-faulted their large
   temporaries, 4300 minor faults per 256^2 step against 500, and ran 1.5x slower, which
   flattered the kernel before). "speed-up" is median against median, "best/best" best
-  repeat against best repeat (the ratio the load disturbs least). The largest difference
-  between one step of each is printed (the two agree to round-off);
+  repeat against best repeat (the ratio the load disturbs least). The repeats of NumPy and
+  of each thread count are interleaved, so that a burst of load falls on all alike. The
+  largest difference between one step of each is printed (the two agree to round-off);
 * **medium cap to rest**: the paper's medium cap at 23 deg, dx = 1.5 mm, Godunov with
   the active box, wall time from release to rest (no output file), with 1 and 2 threads;
   the NumPy version is not run to rest (hours): its wall time is estimated as the run's
@@ -116,8 +117,9 @@ def parity(n):
     return max(float(np.abs(x - y).max()) for x, y in zip(a, b))
 
 
-def time_numba(n, repeats, steps):
-    """(median, median CPU, best) seconds per step of the driver on the n x n layer.
+def numba_repeat(n, steps):
+    """A function that runs one repeat of the driver on a fresh n x n layer and returns its
+    (wall, CPU) seconds per step.
 
     ``advance`` with a fixed dt on the whole periodic grid, ``steps`` steps per repeat: what a
     run does per step (``update`` in place, one parallel region, and the driver's reductions
@@ -143,26 +145,36 @@ def time_numba(n, repeats, steps):
             raise RuntimeError(f"the {n}^2 layer did not run {steps} steps: {out}")
         return wall / steps, cpu / steps
 
+    return run
+
+
+def time_numba(n, repeats, steps):
+    """(median, median CPU, best) seconds per step of the driver (:func:`numba_repeat`), after
+    one untimed repeat."""
+    run = numba_repeat(n, steps)
     run()
     times, cpu = zip(*(run() for _ in range(repeats)))
     return statistics.median(times), statistics.median(cpu), min(times)
 
 
-def time_numpy(n, repeats):
-    """(median, best) seconds per step of the NumPy version, stepping on from the layer
-    after one untimed step (2e6 cell updates, at least one step, per repeat)."""
+def numpy_repeat(n):
+    """A function that runs one repeat of the NumPy version and returns its seconds per step:
+    it steps on from the layer (one untimed step first), 2e6 cell updates (at least one step)
+    per repeat."""
     fp = friction_params(Material())
-    h, hu, hv = layer(n)
     dt = 0.3 * DX / 1.0
     steps = max(1, int(2e6 // (n * n)))
-    h, hu, hv = gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))  # warm-up, not timed
-    times = []
-    for _ in range(repeats):
+    state = [gd.step_numpy(*layer(n), dt, DX, THETA, 1.0, 1.0, fp, (True, True))]  # warm-up, not timed
+
+    def run():
+        h, hu, hv = state[0]
         t0 = time.perf_counter()
         for _ in range(steps):
             h, hu, hv = gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))
-        times.append((time.perf_counter() - t0) / steps)
-    return statistics.median(times), min(times)
+        state[0] = (h, hu, hv)
+        return (time.perf_counter() - t0) / steps
+
+    return run
 
 
 def medium_cap(repeats):
@@ -203,12 +215,27 @@ def main(argv=None):
     print("-" * len(hdr))
     np_rate = {}
     for n in sizes:
+        # the repeats of NumPy and of each thread count interleaved, so that a burst of load on
+        # the shared host falls on all of them alike
         steps = max(2, int(2e7 // (n * n)))
-        tn, tnb = time_numpy(n, reps if n <= 512 else min(reps, 3))
-        np_rate[n] = n * n / tn
+        np_run = numpy_repeat(n)
+        nb_run = numba_repeat(n, steps)
+        np_reps = reps if n <= 512 else min(reps, 3)
+        tn_all, tb_all = [], {th: [] for th in threads}
         for th in threads:
             numba.set_num_threads(th)
-            t, c, tb = time_numba(n, reps, steps)
+            nb_run()  # untimed
+        for r in range(reps):
+            if r < np_reps:
+                tn_all.append(np_run())
+            for th in threads:
+                numba.set_num_threads(th)
+                tb_all[th].append(nb_run())
+        tn, tnb = statistics.median(tn_all), min(tn_all)
+        np_rate[n] = n * n / tn
+        for th in threads:
+            walls, cpus = zip(*tb_all[th])
+            t, c, tb = statistics.median(walls), statistics.median(cpus), min(walls)
             print(f"{n:>5d}^2   {th:>7d} {t * 1e3:9.2f} {n * n / t / 1e6:9.1f} {n * n / c / 1e6:9.1f} "
                   f"{n * n / tb / 1e6:7.1f} {tn * 1e3:14.1f} {n * n / tn / 1e6:14.2f} {tn / t:8.1f}x "
                   f"{tnb / tb:8.1f}x "
