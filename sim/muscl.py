@@ -91,7 +91,7 @@ from numba import njit, prange
 
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
 from sim.godunov import (ADV_CFL, ADV_DONE, ADV_DT_COLLAPSE, ADV_NEGATIVE, ADV_NONFINITE, ADV_REST, H_DRY,
-                         H_THIN, H_THIN_ALPHA, NEG_TOL, PARALLEL_MIN_CELLS, _hll, _nb, copy_box, max_speed,
+                         H_THIN, H_THIN_ALPHA, NEG_TOL, PARALLEL_MIN_CELLS, _hll, _nb, _row, copy_box, max_speed,
                          static_pass)
 
 __all__ = ["LIMITER_THETA", "MINMOD", "MC", "advance", "step"]
@@ -125,13 +125,17 @@ def _limited(a, b, th):
 def _velocities(h, hu, hv, U, V, ja, jb, ia, ib):
     """u, v (0 in dry cells) of rows ja..jb-1, columns ia..ib-1: one division per cell, read by
     the reconstruction of the cell and of its four neighbours (branch-free, vectorised)."""
+    m = ib - ia
     for j in prange(ja, jb):
-        for i in range(ia, ib):
-            hc = h[j, i]
+        # row views indexed from 0 (sim.godunov._row: plain vector loads and stores)
+        hr, ur, vr = _row(h, j, ia, m), _row(hu, j, ia, m), _row(hv, j, ia, m)
+        Ur, Vr = _row(U, j, ia, m), _row(V, j, ia, m)
+        for q in range(m):
+            hc = hr[q]
             wet = hc > H_DRY
             r = 1.0 / (hc if wet else 1.0)
-            U[j, i] = hu[j, i] * r if wet else 0.0
-            V[j, i] = hv[j, i] * r if wet else 0.0
+            Ur[q] = ur[q] * r if wet else 0.0
+            Vr[q] = vr[q] * r if wet else 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
