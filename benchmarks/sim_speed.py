@@ -164,14 +164,13 @@ def numpy_repeat(n):
     fp = friction_params(Material())
     dt = 0.3 * DX / 1.0
     steps = max(1, int(2e6 // (n * n)))
-    state = [gd.step_numpy(*layer(n), dt, DX, THETA, 1.0, 1.0, fp, (True, True))]  # warm-up, not timed
+    h, hu, hv = gd.step_numpy(*layer(n), dt, DX, THETA, 1.0, 1.0, fp, (True, True))  # warm-up, not timed
 
     def run():
-        h, hu, hv = state[0]
+        nonlocal h, hu, hv
         t0 = time.perf_counter()
         for _ in range(steps):
             h, hu, hv = gd.step_numpy(h, hu, hv, dt, DX, THETA, 1.0, 1.0, fp, (True, True))
-        state[0] = (h, hu, hv)
         return (time.perf_counter() - t0) / steps
 
     return run

@@ -63,6 +63,7 @@ of the Numba kernel).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 # how idle OpenMP threads wait between the steps' parallel launches: moire.openmp_wait_defaults
@@ -87,6 +88,7 @@ __all__ = [
     "copy_box",
     "advance",
     "PARALLEL_MIN_CELLS",
+    "threads_for",
     "step_numba",
     "step_numpy",
 ]
@@ -740,6 +742,9 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
         for j in range(ja, jb):
             sl = _deferred(j, ja, jb)
             if sl >= 0:
+                # an explicit loop: outside the prange, a slice assignment would be a parallel
+                # launch of its own (Numba turns array expressions of a parallel function into
+                # parfors), four per deferred row
                 hr, ur, vr, cr = _row(hn, j, i0, m), _row(hun, j, i0, m), _row(hvn, j, i0, m), _row(ck, j, i0, m)
                 for q in range(m):
                     hr[q] = dfr[b, sl, 0, q]
@@ -911,11 +916,20 @@ def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     """
     ny, nx = h.shape
     j0, j1, i0, i1 = box if box is not None else (0, ny, 0, nx)
-    threads = numba.get_num_threads()
-    if (j1 - j0) * (i1 - i0) < PARALLEL_MIN_CELLS:
-        numba.set_num_threads(1)  # a parallel launch costs more than a small grid's step
-    try:
+    with threads_for((j1 - j0) * (i1 - i0)):
         return _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, (j0, j1, i0, i1), stay)
+
+
+@contextlib.contextmanager
+def threads_for(cells):
+    """Numba's threads while a box of ``cells`` cells is stepped: one below
+    :data:`PARALLEL_MIN_CELLS` (a parallel launch costs more than a small grid's step), the
+    caller's count otherwise; restored afterwards."""
+    threads = numba.get_num_threads()
+    if cells < PARALLEL_MIN_CELLS:
+        numba.set_num_threads(1)
+    try:
+        yield
     finally:
         numba.set_num_threads(threads)
 

@@ -85,14 +85,13 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
 
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
 from sim.godunov import (ADV_CFL, ADV_DONE, ADV_DT_COLLAPSE, ADV_NEGATIVE, ADV_NONFINITE, ADV_REST, H_DRY,
-                         H_THIN, H_THIN_ALPHA, NEG_TOL, PARALLEL_MIN_CELLS, _hll, _nb, _row, copy_box, max_speed,
-                         static_pass)
+                         H_THIN, H_THIN_ALPHA, NEG_TOL, _hll, _nb, _row, copy_box, max_speed, static_pass,
+                         threads_for)
 
 __all__ = ["LIMITER_THETA", "MINMOD", "MC", "advance", "step"]
 
@@ -565,15 +564,10 @@ def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), li
     px, py = bool(periodic[0]), bool(periodic[1])
     stay = np.ones((ny, nx), dtype=np.uint8)
     hn, hun, hvn = h.copy(), hu.copy(), hv.copy()
-    threads = numba.get_num_threads()
-    if ny * nx < PARALLEL_MIN_CELLS:
-        numba.set_num_threads(1)
-    try:
+    with threads_for(ny * nx):
         static_pass(h, hu, hv, stay, 0, ny, 0, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp)
         code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.empty((ny, nx)), np.empty((ny, nx)),
                                 np.zeros((ny, nx), np.uint8), np.zeros((ny, _NI)),
                                 0, ny, 0, nx,
                                 px, py, dt, dx, alpha, k, gsin, gcos, fp, float(limiter))
-    finally:
-        numba.set_num_threads(threads)
     return hn, hun, hvn, code, nfo

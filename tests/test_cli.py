@@ -1,5 +1,6 @@
 """Command-line conventions: bad input exits 2 with one line, no traceback."""
 
+import os
 import subprocess
 import sys
 
@@ -56,7 +57,7 @@ def test_openmp_wait_defaults_leave_a_users_choice_alone():
     assert openmp_wait_defaults({"GOMP_SPINCOUNT": "0"}) == {}
     # set in a fresh process by importing the simulator, before any parallel launch
     code = "import os, sim.godunov; print(os.environ.get('GOMP_SPINCOUNT'))"
-    env = {k: v for k, v in __import__("os").environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                        cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
     assert r.returncode == 0, r.stderr
