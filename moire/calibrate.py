@@ -52,6 +52,7 @@ so the linear factor's error ``~ h (h - h_plate) / (L - h)`` disappears.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Sequence
 
@@ -606,8 +607,8 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     AmbiguousPlateStep
         (an InputError) The image does not decide the step's whole cycles; the message says what to give.
     """
-    if not thickness_m > 0:
-        raise InputError(f"plate thickness must be positive, got {thickness_m} m")
+    if not 0 < thickness_m < math.inf:
+        raise InputError(f"plate thickness must be finite and positive, got {thickness_m} m")
     ref = np.asarray(reference, dtype=np.float32)
     img = np.asarray(plate_image, dtype=np.float32)
     if img.shape != ref.shape:

@@ -17,7 +17,7 @@ import sys
 import traceback
 from typing import Callable, Sequence
 
-from moire.movie import InputError
+from moire.movie import InputError, check_output_file
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -91,11 +91,9 @@ def _run_process(args: argparse.Namespace) -> int:
     from moire.fringe import Carrier, detect_carrier
     from moire.pipeline import ProcessOptions, process
 
-    if args.pixel_size_mm is None or not args.pixel_size_mm > 0:
-        raise InputError("no pixel size: give --pixel-size-mm > 0")
-    out = Path(args.output)
-    if not out.parent.exists():
-        raise InputError(f"output folder does not exist: {out.parent}")
+    if not 0 < args.pixel_size_mm < math.inf:
+        raise InputError(f"--pixel-size-mm must be finite and > 0, got {args.pixel_size_mm}")
+    out = check_output_file(args.output)
     source = open_frames(args.frames)
     shape = tuple(source.shape)
     roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None
@@ -215,9 +213,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from sim.scene import load_scene
 
     scene = load_scene(args.scene, args.set)
-    out = os.path.abspath(args.output)
-    if not os.path.isdir(os.path.dirname(out)):
-        raise InputError(f"output folder does not exist: {os.path.dirname(out)}")
+    out = os.path.abspath(check_output_file(args.output))
     scheme, reason = choose_scheme(scene)
     print(f"moire simulate: scheme {scheme} ({reason})", file=sys.stderr)
     bar = tqdm(total=scene.numerics.t_end_s, unit="s", desc="simulated time", file=sys.stderr,

@@ -133,6 +133,38 @@ def to_gray(img: np.ndarray, channel_order: str = "rgb") -> np.ndarray:
     raise InputError(f"cannot use an image of shape {a.shape} as a grayscale frame")
 
 
+def _tiff_page(tf, path: str, index: int) -> np.ndarray:
+    """Page ``index`` of the open TIFF ``tf`` (of file ``path``) as its native array.
+
+    tifffile decodes uncompressed, Deflate and PackBits pages itself; for the compressions it
+    leaves to the optional imagecodecs package (LZW, which OpenCV and many camera programs
+    write by default, JPEG, ...) the page is decoded by OpenCV's libtiff instead.
+    """
+    try:
+        arr = tf.pages[index].asarray()
+    except ValueError as exc:
+        if "imagecodecs" not in str(exc):
+            raise
+        import cv2
+
+        ok, mats = cv2.imreadmulti(path, start=index, count=1, flags=cv2.IMREAD_UNCHANGED)
+        if not ok or not mats:
+            raise InputError(f"cannot decode page {index} of {path} ({exc})".splitlines()[0]) from None
+        arr = mats[0]
+        return arr[:, :, 2::-1] if arr.ndim == 3 and arr.shape[2] >= 3 else arr  # BGR(A) -> RGB
+    if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
+        arr = np.moveaxis(arr, 0, -1)  # planar RGB
+    return arr
+
+
+def _png_complete(path: str) -> bool:
+    """Whether a PNG file ends with its IEND chunk (a truncated file does not)."""
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        f.seek(max(0, f.tell() - 4096))
+        return b"IEND" in f.read()
+
+
 def _read_raw(path: str) -> np.ndarray:
     """Decode one still image to its native array (TIFF: first page)."""
     if not os.path.isfile(path):
@@ -145,11 +177,10 @@ def _read_raw(path: str) -> np.ndarray:
             with tifffile.TiffFile(path) as tf:
                 if not tf.pages:
                     raise InputError(f"TIFF file has no pages: {path}")
-                page = tf.pages[0]
-                arr = page.asarray()
-                if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
-                    arr = np.moveaxis(arr, 0, -1)  # planar RGB
-                return arr
+                return _tiff_page(tf, path, 0)
+        if low.endswith(".png") and not _png_complete(path):
+            # a cut-off copy: caught here, before libpng prints its own error on stderr
+            raise InputError(f"cannot decode image (truncated PNG, no IEND chunk): {path}")
         import cv2
 
         arr = cv2.imread(path, cv2.IMREAD_UNCHANGED)
@@ -297,12 +328,11 @@ class FrameSource:
 
         try:
             with tifffile.TiffFile(item.path) as tf:
-                arr = tf.pages[item.page].asarray()
+                return _tiff_page(tf, item.path, item.page)
+        except InputError:
+            raise
         except Exception as exc:
             raise InputError(f"cannot read page {item.page} of {item.path}: {exc}".splitlines()[0]) from None
-        if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
-            arr = np.moveaxis(arr, 0, -1)
-        return arr
 
     # -- reading -----------------------------------------------------------------
     def _check(self, g: np.ndarray, where: str) -> np.ndarray:
@@ -334,13 +364,13 @@ class FrameSource:
                 with tf:
                     for k in range(i, j + 1):
                         try:
-                            arr = tf.pages[items[k].page].asarray()
+                            arr = _tiff_page(tf, it.path, items[k].page)
+                        except InputError:
+                            raise
                         except Exception as exc:
                             raise InputError(
                                 f"cannot read page {items[k].page} of {it.path} (truncated?): {exc}".splitlines()[0]
                             ) from None
-                        if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
-                            arr = np.moveaxis(arr, 0, -1)
                         yield self._check(to_gray(arr), f"{items[k].page} of {os.path.basename(it.path)}")
             i = j + 1
 

@@ -78,6 +78,21 @@ class InputError(ValueError):
     """
 
 
+def check_output_file(path: str | os.PathLike) -> Path:
+    """The path of an output file to be written, checked before any work starts.
+
+    Raises :class:`InputError` when its folder does not exist or the path is a folder
+    (the final rename onto it would fail after the whole run).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"output path is a folder, not a file: {p}")
+    parent = p.absolute().parent
+    if not parent.is_dir():
+        raise InputError(f"output folder does not exist: {parent}")
+    return p
+
+
 @dataclass(frozen=True)
 class FieldSpec:
     dtype: str
@@ -360,8 +375,7 @@ class MovieWriter:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         self.ny, self.nx = y.size, x.size
-        if self.path.parent and not self.path.parent.exists():
-            raise InputError(f"output folder does not exist: {self.path.parent}")
+        check_output_file(self.path)
         self.n_frames = 0
         self._closed = False
         self._error: BaseException | None = None

@@ -46,6 +46,7 @@ does not grow with the movie.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -161,9 +162,18 @@ class ProcessOptions:
     taper: float = 0.5
     unwrap: str = "temporal"
 
-    def check(self) -> None:
-        if self.pixel_size_m is None or not self.pixel_size_m > 0:
-            raise InputError("no pixel size: give --pixel-size-mm > 0")
+    def check(self, n_frames: int | None = None) -> None:
+        """Raise :class:`InputError` for an impossible option (``n_frames``: the movie's, if known)."""
+        if self.pixel_size_m is None or not 0 < self.pixel_size_m < math.inf:
+            raise InputError(f"pixel size must be finite and > 0, got {self.pixel_size_m} m")
+        if not 0.0 <= self.angle_deg < 90.0:
+            raise InputError(f"--angle-deg must be in [0, 90), got {self.angle_deg}")
+        if self.release_frame is not None:
+            if self.release_frame < 0 or (n_frames is not None and self.release_frame >= n_frames):
+                raise InputError(f"--release-frame {self.release_frame} is not a frame of the movie"
+                                 + (f" (0..{n_frames - 1})" if n_frames else ""))
+        if self.origin_px is not None and not all(math.isfinite(v) for v in self.origin_px):
+            raise InputError(f"--origin-px must be finite, got {self.origin_px}")
         if self.downslope not in DOWNSLOPE_CHOICES:
             raise InputError(f"--downslope must be one of {', '.join(DOWNSLOPE_CHOICES)}, got {self.downslope!r}")
         if self.unwrap not in ("temporal", "spatial"):
@@ -173,8 +183,8 @@ class ProcessOptions:
                              f"{self.radius_fraction}, {self.taper}")
         if int(self.decimate) < 1:
             raise InputError(f"--decimate must be >= 1, got {self.decimate}")
-        if self.fps is not None and not self.fps > 0:
-            raise InputError(f"--fps must be > 0, got {self.fps}")
+        if self.fps is not None and not 0 < self.fps < math.inf:
+            raise InputError(f"--fps must be finite and > 0, got {self.fps}")
 
 
 @dataclass
@@ -509,7 +519,7 @@ def process(
     """
     from tqdm import tqdm
 
-    options.check()
+    options.check(n_frames)
     ref = np.asarray(reference, dtype=np.float32)
     if ref.ndim != 2:
         raise InputError(f"reference must be a 2-D grayscale image, got shape {ref.shape}")

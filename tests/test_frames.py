@@ -73,6 +73,22 @@ def test_multipage_tiff_stack_and_list_of_stacks(tmp_path):
     assert float(fs.read(4)[3, 3]) == 401.0
 
 
+def test_lzw_tiffs_from_opencv_are_read_page_for_page(tmp_path):
+    # cv2.imwrite writes LZW by default, which tifffile leaves to the optional imagecodecs
+    pages = [np.arange(7 * 9, dtype=np.uint16).reshape(7, 9) * (k + 3) for k in range(3)]
+    for k, a in enumerate(pages):
+        assert cv2.imwrite(str(tmp_path / f"f_{k}.tif"), a)
+    assert cv2.imwritemulti(str(tmp_path / "stack.tif"), pages)
+    with tifffile.TiffFile(tmp_path / "stack.tif") as tf:
+        assert tf.pages[0].compression == 5  # LZW: the case under test
+    assert np.array_equal(read_image(tmp_path / "f_1.tif"), pages[1])
+    for src in ([str(tmp_path / f"f_{k}.tif") for k in range(3)], [str(tmp_path / "stack.tif")]):
+        fs = open_frames(src)
+        assert fs.n_frames == 3
+        assert all(np.array_equal(f, a) for f, a in zip(fs, pages))
+        assert np.array_equal(fs.read(2), pages[2])
+
+
 def test_colour_png_converted_to_luminance_and_16bit_png(tmp_path):
     bgr = np.zeros((6, 7, 3), np.uint8)
     bgr[..., 0], bgr[..., 1], bgr[..., 2] = 10, 100, 200  # B, G, R
@@ -147,6 +163,10 @@ def test_bad_input(tmp_path):
     (tmp_path / "bad.png").write_bytes(b"\x89PNG garbage")
     with pytest.raises(InputError):
         read_image(tmp_path / "bad.png")
+    ok, png = cv2.imencode(".png", np.arange(40 * 40, dtype=np.uint16).reshape(40, 40))
+    (tmp_path / "cut.png").write_bytes(png.tobytes()[: png.size // 2])
+    with pytest.raises(InputError, match="truncated PNG"):
+        read_image(tmp_path / "cut.png")
 
 
 def test_reference_averaging_lowers_noise_and_index_checks(tmp_path):

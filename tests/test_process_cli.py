@@ -98,6 +98,16 @@ def test_bad_inputs_exit_2_without_output(scene, tmp_path, bad_input):
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"this is not a video" * 100)
     bad_input(_args(d, out, frames=[str(junk)]), out)
+    for flag, value in [("--pixel-size-mm", "inf"), ("--fps", "inf"), ("--angle-deg", "nan"), ("--angle-deg", "95"),
+                        ("--plate-thickness-mm", "inf"), ("--release-frame", "4"), ("--release-frame", "-1")]:
+        e = bad_input(_args(d, out, **{flag: value}), out)
+        assert flag.lstrip("-").split("-")[0] in e, (flag, e)
+    # an output path that is a folder: refused before any work, nothing left beside it
+    folder = tmp_path / "out_folder"
+    folder.mkdir()
+    e = bad_input(_args(d, folder), folder / "nothing")
+    assert "folder" in e
+    assert not (tmp_path / "out_folder.partial").exists()
 
 
 def test_process_reads_an_encoded_video(scene, tmp_path):
