@@ -198,18 +198,20 @@ def find_plate(wrapped: np.ndarray, trusted: np.ndarray, period_px: float, *, to
         Fringe period (sets the edge margin and the smallest plate).
     tolerance_rad : float
         Largest deviation from the plate's phase inside the plate.
+    min_area_px : int, optional
+        Fewest pixels off the plane's zero for a plate to be there at all (default
+        ``(2 period)^2``).
 
     Returns
     -------
     ndarray bool
-        The plate's pixels, one period away from its edges.
+        The plate's pixels, two periods away from its edges (at least one period squared).
 
     Raises
     ------
     InputError
         No region of uniform phase off zero large enough.
     """
-    margin = max(1, int(np.ceil(2 * period_px)))
     min_area = min_area_px if min_area_px is not None else int(max(16, (2 * period_px) ** 2))
     cand = trusted & (np.abs(wrapped) > 2 * tolerance_rad)
     if cand.sum() < min_area:
@@ -225,10 +227,22 @@ def find_plate(wrapped: np.ndarray, trusted: np.ndarray, period_px: float, *, to
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
     plate = labels == int(np.argmax(sizes))
-    plate = ndimage.binary_fill_holes(plate)
-    core = ndimage.binary_erosion(plate, iterations=margin)
-    if core.sum() < min_area:
-        raise InputError("no plate found in the plate image (no uniform region large enough)")
+    return _plate_core(ndimage.binary_fill_holes(plate), period_px)
+
+
+def _plate_core(plate: np.ndarray, period_px: float, trusted: np.ndarray | None = None) -> np.ndarray:
+    """The plate's (``trusted``) pixels 2 periods away from its edges, over which the band-pass
+    spreads the step.
+
+    Raises :class:`InputError` when fewer than one period squared (at least 16 px) are left: the
+    plate is then too small for this grid (it should be about 6 periods across or more).
+    """
+    core = ndimage.binary_erosion(plate, iterations=max(1, int(np.ceil(2 * period_px))))
+    if trusted is not None:
+        core &= trusted
+    if core.sum() < max(16, int(np.ceil(period_px)) ** 2):
+        raise InputError(f"no plate found in the plate image (no uniform region large enough: a plate should be "
+                         f"about 6 fringe periods, {6 * period_px:.0f} px, across or more); give --plate-roi")
     return core
 
 
@@ -245,11 +259,7 @@ def _plate_from_intensity(plate_img: np.ndarray, ref_img: np.ndarray, trusted: n
                          "from the reference); give --plate-roi")
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
-    plate = ndimage.binary_fill_holes(labels == int(np.argmax(sizes)))
-    core = ndimage.binary_erosion(plate, iterations=max(1, int(np.ceil(2 * carrier.period_px)))) & trusted
-    if core.sum() < max(16, (2 * carrier.period_px) ** 2):
-        raise InputError("no plate found in the plate image (no uniform region large enough); give --plate-roi")
-    return core
+    return _plate_core(ndimage.binary_fill_holes(labels == int(np.argmax(sizes))), carrier.period_px, trusted)
 
 
 #: Plate steps considered for the whole number of cycles: up to this many cycles (a shadow up to as

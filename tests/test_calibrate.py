@@ -91,3 +91,23 @@ def test_plate_step_of_almost_whole_cycles_is_found_by_its_brightness():
     cal = calibrate_plate(ref.image, [(pl.image, th)])
     assert cal.plates[0].cycles_from == "shadow"
     assert cal.phase_per_m == pytest.approx(g.phase_per_m, rel=0.005)
+
+
+@pytest.mark.parametrize("th", [0.005, 0.01, 0.02])
+def test_a_plate_seven_periods_across_is_found_at_any_thickness(th):
+    # 70 px plate, 10 px fringes: the uniform part left after the edges' spread is ~6 periods
+    g = synth.FringeGeometry()
+    box = (60, 60, 130, 130)
+    ref, pl = _images(g, th=th, box=box)
+    cal = calibrate_plate(ref.image, [(pl.image, th)])
+    x0, y0, x1, y1 = cal.plates[0].box
+    assert box[0] <= x0 and box[1] <= y0 and x1 <= box[2] and y1 <= box[3]
+    err = abs(cal.phase_per_m / g.phase_per_m - 1)
+    assert err < 0.006 and err < 3 * cal.relative_uncertainty + 1e-3
+
+
+def test_a_plate_too_small_for_the_grid_says_how_large_it_should_be():
+    g = synth.FringeGeometry()
+    ref, pl = _images(g, box=(60, 60, 100, 100))  # 4 periods across
+    with pytest.raises(InputError, match="6 fringe periods, 60 px"):
+        calibrate_plate(ref.image, [(pl.image, 0.01)])
