@@ -430,6 +430,20 @@ def _strip_medians(u, ok, lo, hi):
     return out
 
 
+def _joint(u, ok, m, threshold_rad):
+    """Rows of ``u`` whose phase differs across the x joint by more than the threshold: compared
+    in the bands m..2m in from both borders, and in the outermost m samples (a mass that has only
+    just reached a border shows there alone)."""
+    nx = u.shape[1]
+    a_in, b_in = _strip_medians(u, ok, m, 2 * m), _strip_medians(u, ok, nx - 2 * m, nx - m)
+    a_out, b_out = _strip_medians(u, ok, 0, m), _strip_medians(u, ok, nx - m, nx)
+    # a side with no trusted sample near its border (a thick fresh mass there) hides its joint:
+    # assumed to be one
+    seen_a = np.isfinite(a_in) | np.isfinite(a_out)
+    seen_b = np.isfinite(b_in) | np.isfinite(b_out)
+    return (np.abs(a_in - b_in) > threshold_rad) | (np.abs(a_out - b_out) > threshold_rad) | (seen_a != seen_b)
+
+
 def seam_mask(unwrapped: np.ndarray, ok: np.ndarray, margin: int, *, threshold_rad: float = 0.1) -> np.ndarray:
     """Samples near the image borders spoiled by the FFT's periodic wrap-around.
 
@@ -466,13 +480,8 @@ def seam_mask(unwrapped: np.ndarray, ok: np.ndarray, margin: int, *, threshold_r
     ut, okt = np.ascontiguousarray(u.T), np.ascontiguousarray(okc.T)
     with np.errstate(invalid="ignore"):
         # x joint: per row (median of the trusted samples of the band, NaN if none: no joint seen)
-        a = _strip_medians(u, okc, m, 2 * m)
-        b = _strip_medians(u, okc, nx - 2 * m, nx - m)
-        jx = np.abs(a - b) > threshold_rad
-        # y joint: per column
-        c = _strip_medians(ut, okt, m, 2 * m)
-        d = _strip_medians(ut, okt, ny - 2 * m, ny - m)
-        jy = np.abs(c - d) > threshold_rad
+        jx = _joint(u, okc, m, threshold_rad)
+        jy = _joint(ut, okt, m, threshold_rad)
     if jx.any():
         rows = ndimage.binary_dilation(jx, iterations=m)
         bad[rows, :m] = True

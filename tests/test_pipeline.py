@@ -304,3 +304,29 @@ def test_release_is_the_first_frame_that_moves_not_noise_on_a_resting_cap():
     hs = [cap] * 4 + [synth.spreading_release(x, y, tau) for tau in (0.15, 0.3)]
     res, _, _ = run_case(hs, g)
     assert res.report["release_frame"] == 4
+
+
+def test_a_mass_entering_through_the_frame_edge_is_not_trusted_where_the_fft_joint_spoils_it():
+    # the FFT joins the left and right borders: while the mass enters through the left edge
+    # (first only in the outermost period, then cut there at full height) the step across that
+    # joint rings into both borders' bands. Without the seam's outer-band and unseen-side tests the
+    # outermost period kept errors of 0.5 mm (thin front at the edge) and 0.4 mm (far side)
+    g = synth.FringeGeometry()
+    x = np.arange(N) * g.pixel_size_m
+    y = (np.arange(N) - N / 2) * g.pixel_size_m
+    kw = dict(volume_m3=20e-6, start_radius_m=0.03, end_semi_axes_m=(0.07, 0.045), travel_m=0.03)
+    hs = [np.zeros((N, N))] * 2 + [synth.spreading_release(x + 0.035 - 0.1 * tau, y, tau, **kw)
+                                   for tau in np.linspace(0.0, 1.0, 10)]
+    res, truths, _ = run_case(hs, g)
+    rms, kept = scores(res, truths)
+    assert rms <= 0.03e-3 and kept >= 0.9
+    band = int(np.ceil(g.period_px))
+    worst = 0.0
+    for i, t in enumerate(truths):
+        v = res.movie.fields["valid"][i].astype(bool)
+        e = np.abs(res.movie.thickness[i] - t.thickness)
+        for cols in (slice(0, band), slice(N - band, N)):
+            if v[:, cols].any():
+                worst = max(worst, float(e[:, cols][v[:, cols]].max()))
+    print(f"entering mass: rms {rms * 1e3:.4f} mm, kept {kept:.3f}, worst in the border periods {worst * 1e3:.3f} mm")
+    assert worst < 0.15e-3
