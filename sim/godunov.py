@@ -31,6 +31,12 @@ mass between motionless cells, and a deposit held by friction would keep
 spreading (DESIGN.md, "Known traps"). The momentum flux (the pressure) through
 such faces stays.
 
+Open boundaries let mass out, never in: the ghost beyond an open edge is the edge cell
+itself (zero gradient: outflow leaves with the cell's own flux), except that a normal
+velocity pointing into the domain is mirrored, so that the face carries no mass and acts as
+a wall for flow away from it. A plain copy supplies ``h u`` through the face: a box release
+touching the upslope edge gained 3.5 times its volume.
+
 Positivity: with the Davis bounds each HLL fan has a non-negative intermediate
 depth, so under ``dt (s_x + s_y) / dx <= 1/2`` the update keeps ``h >= 0``;
 round-off below ``-NEG_TOL`` is reported as a blow-up, above it clipped to 0.
@@ -114,6 +120,16 @@ def _nb(i, n, periodic):
     if i >= n:
         return 0 if periodic else n - 1
     return i
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _outflow(P, fq, fu, sign, lo, hi):
+    """Open-boundary ghost (module doc): normal momentum (field fq) and velocity (fu) of columns
+    lo..hi-1 of P set to ``sign * |value|``: -1 beyond a west or north edge, +1 beyond an east
+    or south edge (an inward value is mirrored, an outward one kept)."""
+    for c in range(lo, hi):
+        P[fq, c] = sign * abs(P[fq, c])
+        P[fu, c] = sign * abs(P[fu, c])
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -371,6 +387,10 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
     a2 = alpha * alpha - alpha
     rest = _prim_one(h, hu, hv, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
     rest |= _prim_one(h, hu, hv, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
+    if not px and i0 == 0:
+        _outflow(P, _QX, _U, -1.0, 0, 1)
+    if not px and i0 + m == nx:
+        _outflow(P, _QX, _U, 1.0, m + 1, m + 2)
     hr, ur, vr, cr = _row(h, j, i0, m), _row(hu, j, i0, m), _row(hv, j, i0, m), _row(ck, j, i0, m)
     if a2 == 0.0:
         # alpha = 1 (the paper's main case): c_x = c_y = sqrt(k h), no root at all (ck holds it),
@@ -687,6 +707,8 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
         fbits = bits.view(np.float64)
         _prim_row(h, hu, hv, ck, _nb(ja - 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp,
                   Ps)
+        if not py and ja == 0:
+            _outflow(Ps, _QY, _V, -1.0, 1, m + 1)
         _prim_row(h, hu, hv, ck, ja, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, Pc)
         _yfluxes(Ps, Pc, m, alpha, k, GS, cfy)
         for j in range(ja, jb):
@@ -694,6 +716,8 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
             # before row j is written
             _prim_row(h, hu, hv, ck, _nb(j + 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos,
                       fp, Ps)
+            if not py and j + 1 == ny:
+                _outflow(Ps, _QY, _V, 1.0, 1, m + 1)
             _xfluxes(Pc, m, alpha, k, FX, cfx)
             _yfluxes(Pc, Ps, m, alpha, k, GN, cfy)
             # The cell update in three passes over the row, so that the two heavy ones vectorise:
@@ -952,10 +976,15 @@ def _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, box, stay)
 
 # ----------------------------------------------------------------------------------
 # plain NumPy version of the same scheme (whole grid), for the benchmark baseline and checks
-def _ghost(a, axis, periodic):
+def _ghost(a, axis, periodic, normal=False):
+    """``a`` with a ghost layer on both sides of ``axis``: wrapped, or the edge values (open);
+    ``normal``: ``a`` is the momentum normal to those edges, an inward one mirrored (module doc)."""
     if periodic:
         return np.concatenate([np.take(a, [-1], axis=axis), a, np.take(a, [0], axis=axis)], axis=axis)
-    return np.concatenate([np.take(a, [0], axis=axis), a, np.take(a, [-1], axis=axis)], axis=axis)
+    lo, hi = np.take(a, [0], axis=axis), np.take(a, [-1], axis=axis)
+    if normal:
+        lo, hi = -np.abs(lo), np.abs(hi)
+    return np.concatenate([lo, a, hi], axis=axis)
 
 
 def _hll_np(hL, qnL, qtL, hR, qnR, qtR, alpha, k):
@@ -1021,8 +1050,8 @@ def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
     lam = dt / dx
     px, py = periodic
-    Hx, Ux, Vx = (_ghost(a, 1, px) for a in (h, hu, hv))
-    Hy, Uy, Vy = (_ghost(a, 0, py) for a in (h, hu, hv))
+    Hx, Ux, Vx = _ghost(h, 1, px), _ghost(hu, 1, px, normal=True), _ghost(hv, 1, px)
+    Hy, Uy, Vy = _ghost(h, 0, py), _ghost(hu, 0, py), _ghost(hv, 0, py, normal=True)
     fx0, fx1, fx2 = _hll_np(Hx[:, :-1], Ux[:, :-1], Vx[:, :-1], Hx[:, 1:], Ux[:, 1:], Vx[:, 1:], alpha, k)
     gy0, gy1, gy2 = _hll_np(Hy[:-1], Vy[:-1], Uy[:-1], Hy[1:], Vy[1:], Uy[1:], alpha, k)
     qx = hu - lam * np.diff(fx1, axis=1) - lam * np.diff(gy2, axis=0) + dt * gsin * h

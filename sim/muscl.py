@@ -16,7 +16,8 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
    Slopes are zero along an axis where the cell or a neighbour on that axis is thinner than
    the thin-film threshold (``H_THIN``, 1 um; ``H_THIN_ALPHA`` when alpha > 1), so that the
    scheme is first order at wet/dry fronts and in films, and at open boundaries (the ghost
-   is the edge cell itself: a zero difference); and in cells held at rest (below).
+   is the edge cell itself: a zero difference, with an inward normal momentum mirrored, so
+   that mass leaves but never enters: ``sim.godunov``); and in cells held at rest (below).
 2. **Hancock predictor.** The face values of each cell advance half a step with the
    physical fluxes of its own face values and half the sources (gravity ``g sin(theta) h``,
    friction with the stop-but-never-reverse rule, regime from the start of the step):
@@ -278,8 +279,14 @@ def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
             a = jl - oj
             b = jr - oj
             c = i - oi
-            f0, f1, f2 = _hll(P[_YP, a, c], P[_YP + 2, a, c], P[_YP + 1, a, c],
-                              P[_YM, b, c], P[_YM + 2, b, c], P[_YM + 1, b, c], alpha, k,
+            qnl = P[_YP + 2, a, c]
+            qnr = P[_YM + 2, b, c]
+            if not py and j == 0:
+                qnl = -abs(qnl)  # open edge: outflow only (sim.godunov module doc)
+            if not py and j == ny:
+                qnr = abs(qnr)
+            f0, f1, f2 = _hll(P[_YP, a, c], qnl, P[_YP + 1, a, c],
+                              P[_YM, b, c], qnr, P[_YM + 1, b, c], alpha, k,
                               stay[jl, i] == 1 and stay[jr, i] == 1)
             GY[0, r, q] = f0
             GY[1, r, q] = f1
@@ -291,8 +298,14 @@ def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
                 a = j - oj
                 b = il - oi
                 c = ir - oi
-                f0, f1, f2 = _hll(P[_XP, a, b], P[_XP + 1, a, b], P[_XP + 2, a, b],
-                                  P[_XM, a, c], P[_XM + 1, a, c], P[_XM + 2, a, c], alpha, k,
+                qnl = P[_XP + 1, a, b]
+                qnr = P[_XM + 1, a, c]
+                if not px and i0 + q == 0:
+                    qnl = -abs(qnl)
+                if not px and i0 + q == nx:
+                    qnr = abs(qnr)
+                f0, f1, f2 = _hll(P[_XP, a, b], qnl, P[_XP + 2, a, b],
+                                  P[_XM, a, c], qnr, P[_XM + 2, a, c], alpha, k,
                                   stay[j, il] == 1 and stay[j, ir] == 1)
                 FX[0, r, q] = f0
                 FX[1, r, q] = f1

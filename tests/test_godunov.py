@@ -199,6 +199,32 @@ def test_volume_conserved_with_periodic_boundaries():
         assert abs(hh.sum() - v0) <= 1e-12 * v0
 
 
+def test_open_boundaries_let_mass_out_but_never_in():
+    # a uniform layer moving at (u, v) > 0 on an open grid: through the west and north edges the
+    # flow points into the domain, and nothing may come in; through the east and south edges it
+    # leaves with its own flux h u (h v). A plain copy of the edge cell as ghost supplied h u
+    # through the west edge, and a box release touching the upslope edge gained 3.5x its volume
+    ny, nx, dx, dt = 20, 30, 2e-3, 2e-4
+    h0, u, v = 5e-3, 0.3, 0.1
+    h = np.full((ny, nx), h0)
+    fp = friction_params(Material())
+    for step in (gd.step_numba, gd.step_numpy):
+        hn = step(h, u * h, v * h, dt, dx, math.radians(23), 1.0, 1.0, fp, (False, False))[0]
+        lost = dt * dx * (ny * h0 * u + nx * h0 * v)  # m^3 through the east and south edges
+        assert hn.sum() * dx * dx == pytest.approx(h.sum() * dx * dx - lost, rel=1e-12)
+        # the west column (away from the corners) only loses through its east face
+        assert np.allclose(hn[1:-1, 0], h0 * (1.0 - dt / dx * u), rtol=1e-12, atol=0)
+    for order in (1, 2):
+        d = {"plane": {"angle_deg": 23.0, "x_min_m": -0.1, "x_max_m": 0.3, "y_min_m": -0.1, "y_max_m": 0.1},
+             "release": {"shape": "box", "length_m": 0.1, "thickness_m": 0.01, "width_m": 0.1},
+             "numerics": {"scheme": "godunov", "order": order, "dx_m": 4e-3, "t_end_s": 2.0,
+                          "output_every_s": 0.25, "stop_at_rest": False}}
+        out, w = run(d)
+        v0 = w.h[0].sum()
+        assert max(hh.sum() for hh in w.h) <= v0 * (1 + 1e-12), order
+        assert w.h[-1][:, 0].max() < 0.5 * w.h[0][:, 0].max()  # the rear thins as the mass moves off
+
+
 def test_deposit_stays_exactly_as_it_stopped():
     """The HLL trap: a deposit at rest must not diffuse or leak (DESIGN.md, Known traps)."""
     d = {"plane": {"angle_deg": 23.0, "x_min_m": -0.069, "x_max_m": 0.255, "y_min_m": -0.09, "y_max_m": 0.09},
