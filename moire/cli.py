@@ -82,7 +82,6 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
 
 def _run_process(args: argparse.Namespace) -> int:
     import math
-    from pathlib import Path
 
     import numpy as np
 
@@ -214,6 +213,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene, args.set)
     out = os.path.abspath(check_output_file(args.output))
+    if os.path.exists(out) and os.path.samefile(out, args.scene):
+        raise InputError(f"the output {args.output} is the scene file itself: give another -o")
     scheme, reason = choose_scheme(scene)
     print(f"moire simulate: scheme {scheme} ({reason})", file=sys.stderr)
     bar = tqdm(total=scene.numerics.t_end_s, unit="s", desc="simulated time", file=sys.stderr,

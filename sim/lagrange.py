@@ -1317,6 +1317,36 @@ def check_lagrange_scene(scene) -> None:
                          "Lagrangian mesh cannot wrap across; use numerics.scheme = 'godunov'")
 
 
+def initial_time_step(scene, mesh=None) -> tuple[float, float, float]:
+    """The first step of the scene's run (s), the fraction of the stability bound it is (0 for a
+    fixed step) and that bound (s).
+
+    ``numerics.lagrange_dt_s`` when given (fraction 0: fixed), else ``numerics.lagrange_cfl`` of
+    the initial mesh's bound (:func:`stability_dt`). ``mesh``: :func:`build_mesh` of the scene,
+    built here if not given.
+
+    Raises
+    ------
+    InputError
+        A fixed step above the bound of the initial mesh.
+    """
+    from sim.friction import friction_params
+
+    mesh = build_mesh(scene) if mesh is None else mesh
+    num = scene.numerics
+    bound, (bj, bi) = stability_dt(mesh.x, mesh.y, mesh.volume, scene.plane.angle_rad, scene.model.K,
+                                   symmetric=mesh.symmetric, fric=friction_params(scene.material))
+    dt = num.lagrange_dt_s
+    if dt is None:
+        # at most the fraction of the initial bound: the bound grows as the mass thins, and
+        # steps beyond it start to show in the deposit (2.3x that on a 16 x 16 cap: L -0.7 %)
+        return num.lagrange_cfl * bound, num.lagrange_cfl, bound
+    if dt > bound:
+        raise InputError(f"numerics.lagrange_dt_s = {dt:g} breaks the stability bound of the initial mesh: at most "
+                         f"{bound:.3g} s (element row {bj}, column {bi}; {num.n_elements} elements per side)")
+    return dt, 0.0, bound
+
+
 def _star_radius(scene, cx: float, cy: float, n_rays: int):
     """Radius of a star-shaped file footprint about (cx, cy) as a function of angle."""
     from sim.scene import release_thickness_at
@@ -1431,17 +1461,7 @@ def simulate_lagrange(scene, writer=None, progress=None):
     angle = scene.plane.angle_rad
     K = scene.model.K
     fric = friction_params(scene.material)
-    bound, (bj, bi) = stability_dt(mesh.x, mesh.y, mesh.volume, angle, K, symmetric=mesh.symmetric, fric=fric)
-    dt = num.lagrange_dt_s
-    fraction = 0.0
-    if dt is None:
-        # at most the fraction of the initial bound: the bound grows as the mass thins, and
-        # steps beyond it start to show in the deposit (2.3x that on a 16 x 16 cap: L -0.7 %)
-        fraction = num.lagrange_cfl
-        dt = fraction * bound
-    elif dt > bound:
-        raise InputError(f"numerics.lagrange_dt_s = {dt:g} breaks the stability bound of the initial mesh: at most "
-                         f"{bound:.3g} s (element row {bj}, column {bi}; {num.n_elements} elements per side)")
+    dt, fraction, bound = initial_time_step(scene, mesh)
     x, y = grid(scene)
     res = run_mesh(mesh, angle_rad=angle, K=K, fric=fric, dt=dt,
                    t_end=num.t_end_s, x=x, y=y, output_every=num.output_every_s,

@@ -97,11 +97,12 @@ def _lagrange_available() -> bool:
 def choose_scheme(scene: Scene) -> tuple[str, str]:
     """The scheme for a scene and why.
 
-    ``numerics.scheme = "godunov" | "lagrange"`` is obeyed (a layer refuses the
-    Lagrangian scheme). ``"auto"``: Godunov where there is a layer, a box
+    ``numerics.scheme = "godunov" | "lagrange"`` is obeyed (what the Lagrangian scheme
+    cannot run is refused). ``"auto"``: Godunov where there is a layer, a box
     release with periodic boundaries, a file release covering the domain (it
-    reaches both edges along an axis) or no release; the Lagrangian scheme of
-    the paper's appendix A for a release on an empty plane.
+    reaches both edges along an axis), no release, or a finite-volume option set
+    (``order = 2``, a fixed ``dt_s``), a box or file release; the Lagrangian scheme of the
+    paper's appendix A for a cap on an empty plane.
 
     Returns
     -------
@@ -116,6 +117,12 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
             raise InputError("numerics.scheme = 'lagrange' cannot carry a static layer: use 'godunov' or 'auto'")
         if scene.release.shape == "none":
             raise InputError("numerics.scheme = 'lagrange' needs a release to mesh")
+        if _lagrange_available():
+            # what the element scheme refuses, refused now (before any output), not at its start
+            from sim.lagrange import check_lagrange_scene, initial_time_step
+
+            check_lagrange_scene(scene)
+            initial_time_step(scene)
         return "lagrange", "numerics.scheme = 'lagrange' in the scene"
     if lay > 0:
         return "godunov", (f"auto: a layer of {lay * 1e3:.3g} mm covers the plane; the shock-capturing "
@@ -124,6 +131,10 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
     num = scene.numerics
     if rel.shape == "none":
         return "godunov", "auto: no release to mesh"
+    if num.order == 2 or num.dt_s is not None:
+        # options of the finite-volume scheme only: the element scheme would ignore them
+        what = "numerics.order = 2" if num.order == 2 else f"numerics.dt_s = {num.dt_s:g} s"
+        return "godunov", f"auto: {what} is a finite-volume option"
     if rel.shape == "box" and (num.boundary_x == "periodic" or num.boundary_y == "periodic"):
         return "godunov", "auto: a box release with periodic boundaries"
     if rel.shape == "file":
@@ -132,16 +143,23 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
         tol = 0.5 * num.dx_m
         if (x0 <= p.x_min_m + tol and x1 >= p.x_max_m - tol) or (y0 <= p.y_min_m + tol and y1 >= p.y_max_m - tol):
             return "godunov", "auto: the file release covers the domain from edge to edge"
+    if rel.shape in ("box", "file"):
+        # the element mesh follows a cap's smooth rim; a box's vertical faces and corners (and the
+        # rim of a measured deposit) twisted it within 0.1-0.8 s in every case tried, and each run
+        # was then started again with this scheme
+        return "godunov", f"auto: a {rel.shape} release (the element mesh of appendix A is for caps)"
     if _lagrange_available():
         # whatever else the element scheme refuses (alpha != 1, periodic boundaries the mass
         # would wrap through, a file release touching an edge) goes to the finite-volume scheme
-        from sim.lagrange import check_lagrange_scene
+        from sim.lagrange import check_lagrange_scene, initial_time_step
 
         try:
             check_lagrange_scene(scene)
         except InputError as exc:
             return "godunov", f"auto: not for the Lagrangian scheme: {exc}"
-    return "lagrange", "auto: a release on an empty plane; the Lagrangian element scheme (the paper's appendix A)"
+        if scene.numerics.lagrange_dt_s is not None:
+            initial_time_step(scene)  # a fixed element step above the bound: bad input
+    return "lagrange", "auto: a cap on an empty plane; the Lagrangian element scheme (the paper's appendix A)"
 
 
 def _call_progress(progress, t: float, t_end: float) -> None:
@@ -280,7 +298,7 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
             if code == gd.ADV_CFL:
                 raise SimulationBlowUp(
                     f"fixed numerics.dt_s = {dt:g} s breaks the CFL condition at t = {t:.4f} s "
-                    f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.3g} s)", t)
+                    f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.6g} s)", t)
             if code == gd.ADV_DT_COLLAPSE:
                 raise SimulationBlowUp(
                     f"time step collapsed to {dt:.3g} s at t = {t:.5f} s (wave speed {smax:.3g} m/s)", t)

@@ -390,6 +390,13 @@ def _validate(scene: Scene) -> Scene:
         h = _file_release(scene)  # reads and checks shape
         if not np.any(h > 0):
             raise InputError(f"release file {rel.path} holds no positive thickness")
+        # its extent in cells (an extent spanning the whole domain, a layer, is not a size to resolve)
+        extents = [int(n) for n, full in (((h > 0).any(axis=0).sum(), scene.nx), ((h > 0).any(axis=1).sum(), scene.ny))
+                   if n < full]
+        if extents and min(extents) < MIN_CELLS_ACROSS_RELEASE:
+            raise InputError(
+                f"release file {rel.path} holds a mass {min(extents)} cells across, at least "
+                f"{MIN_CELLS_ACROSS_RELEASE} needed to resolve it (a finer grid, or a larger release)")
 
     lay = scene.layer.thickness
     if isinstance(lay, str):
@@ -411,7 +418,7 @@ def _validate(scene: Scene) -> Scene:
         limit = num.dx_m / (2.0 * c) if c > 0 else math.inf
         if num.dt_s > limit:
             raise InputError(
-                f"numerics.dt_s = {num.dt_s:g} breaks the CFL condition: at most {limit:.3g} s at dx_m = "
+                f"numerics.dt_s = {num.dt_s:g} breaks the CFL condition: at most {limit:.6g} s at dx_m = "
                 f"{num.dx_m:g} for the initial thickness {h0max:.3g} m (use a smaller dt_s or drop it)")
     return scene
 
@@ -495,9 +502,13 @@ def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
     if not p.is_file():
         raise InputError(f"no such scene file: {p}")
     try:
-        d = tomllib.loads(p.read_text())
+        text = p.read_text()
+        d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{p}: not a valid TOML file: {str(exc).splitlines()[0]}") from None
+    if not text.strip():
+        # every key has a default, but an empty file is a mistake more often than a choice
+        raise InputError(f"scene file {p} is empty: give at least one section (a comment line alone runs the defaults)")
     for section, kv in parse_overrides(overrides).items():
         if section not in _SECTIONS:
             raise InputError(f"unknown section [{section}] in --set{_suggest(section, _SECTIONS)}")
@@ -562,6 +573,8 @@ def _file_release(scene: Scene) -> np.ndarray:
             raise InputError(f"release file {path}: not a readable .npy array ({exc})") from None
         if h.shape != (ny, nx):
             raise InputError(f"release file {path} has shape {h.shape}, the scene's grid is {(ny, nx)} [ny, nx]")
+        if h.dtype.kind not in "iuf":
+            raise InputError(f"release file {path} holds {h.dtype} values, not real thicknesses in m")
     else:
         from moire.movie import read_movie
 

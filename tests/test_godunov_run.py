@@ -73,6 +73,35 @@ def test_run_to_file_and_cli(tmp_path, capsys):
     assert not bad.exists() and not Path(str(bad) + ".partial").exists()
 
 
+def test_simulate_refuses_before_it_runs(tmp_path, bad_input):
+    """What would fail after the run (the final rename) or at the start of a scheme is refused
+    up front: one line, nothing written."""
+    f = tmp_path / "s.toml"
+    f.write_text("\n".join(
+        [f"[{sec}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in kv.items()) for sec, kv in SMALL_CAP.items()]))
+    text = f.read_text()
+    folder = tmp_path / "out"
+    folder.mkdir()
+    assert "folder" in bad_input(["simulate", str(f), "-o", str(folder)], folder / "none")
+    assert not (tmp_path / "out.partial").exists()
+    assert "scene file itself" in bad_input(["simulate", str(f), "-o", str(f)], tmp_path / "none")
+    assert f.read_text() == text
+    out = tmp_path / "o.h5"
+    e = bad_input(["simulate", str(f), "--set", "numerics.scheme=lagrange", "--set", "numerics.boundary_x=periodic",
+                   "-o", str(out)], out)
+    assert "periodic" in e
+    e = bad_input(["simulate", str(f), "--set", "numerics.scheme=lagrange", "--set", "numerics.lagrange_dt_s=0.05",
+                   "-o", str(out)], out)
+    assert "stability bound" in e
+
+
+def test_auto_takes_the_finite_volume_scheme_for_its_own_options():
+    for over, why in ((["numerics.dt_s=1e-3"], "dt_s"), (["numerics.order=2"], "order")):
+        scheme, reason = choose_scheme(load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.scheme=auto", *over]))
+        assert scheme == "godunov" and why in reason
+    assert choose_scheme(load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.scheme=auto"]))[0] == "lagrange"
+
+
 def test_blow_up_keeps_partial_file_marked_incomplete(tmp_path, capsys):
     c0 = math.sqrt(9.81 * math.cos(math.radians(30.0)) * 0.02)
     d = {"plane": {"angle_deg": 30.0, "x_min_m": -0.6, "x_max_m": 0.6, "y_min_m": -1e-3, "y_max_m": 1e-3},

@@ -163,3 +163,25 @@ def test_missing_and_bad_files(tmp_path):
     np.save(tmp_path / "wrong.npy", np.zeros((3, 3)))
     with pytest.raises(InputError, match="shape"):
         scene_from_dict(small(release={"shape": "file", "path": "wrong.npy"}), base_dir=tmp_path)
+    # a file release must be resolved like a cap or a box, and hold real thicknesses
+    base = scene_from_dict(small(release={"shape": "none"}))
+    x, y = grid(base)
+    for n, ok in ((9, False), (10, True)):  # cells across (along x; 12 along y)
+        h = np.zeros((y.size, x.size))
+        h[9:21, 10:10 + n] = 0.01
+        np.save(tmp_path / "narrow.npy", h)
+        d = small(release={"shape": "file", "path": "narrow.npy"})
+        if ok:
+            scene_from_dict(d, base_dir=tmp_path)
+        else:
+            with pytest.raises(InputError, match="9 cells across"):
+                scene_from_dict(d, base_dir=tmp_path)
+    np.save(tmp_path / "complex.npy", h.astype(np.complex128))
+    with pytest.raises(InputError, match="complex128"):
+        scene_from_dict(small(release={"shape": "file", "path": "complex.npy"}), base_dir=tmp_path)
+    empty = tmp_path / "empty.toml"
+    empty.write_text("\n  \n")
+    with pytest.raises(InputError, match="empty"):
+        load_scene(empty)
+    empty.write_text("# all defaults\n")
+    assert load_scene(empty).release.preset == "medium"
