@@ -810,6 +810,12 @@ def _raster_element(j, i, xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_
     H = (hnode[j, i], hnode[j, i + 1], hnode[j + 1, i + 1], hnode[j + 1, i])
     U = (un[j, i], un[j, i + 1], un[j + 1, i + 1], un[j + 1, i])
     V = (vn[j, i], vn[j, i + 1], vn[j + 1, i + 1], vn[j + 1, i])
+    # an element off the grid adds nothing (its bilinear image lies in its corners' convex hull):
+    # skipped before it is cut into cell-sized pieces (a cap leaving the domain at 30 deg spent
+    # 90 % of its run cutting up the stretched elements beyond the downslope edge)
+    if (max(max(X[0], X[1]), max(X[2], X[3])) <= xe0 or min(min(X[0], X[1]), min(X[2], X[3])) >= xe0 + nx * dx
+            or max(max(Y[0], Y[1]), max(Y[2], Y[3])) <= ye0 or min(min(Y[0], Y[1]), min(Y[2], Y[3])) >= ye0 + ny * dx):
+        return
     for k in range(4):
         if _corner_test(X[k], Y[k], X[(k + 1) % 4], Y[(k + 1) % 4], X[(k + 3) % 4], Y[(k + 3) % 4]) <= 0.0:
             _raster_dart(X, Y, U, V, k, vol[j, i], xe0, ye0, dx, nx, ny, max_sub, h, mx, my, px, py, ex)

@@ -46,6 +46,12 @@ def test_rasterisation_keeps_volume_to_round_off_on_a_distorted_mesh():
     assert abs(h.sum() * 1e-6 - vol.sum()) <= 1e-13 * vol.sum()
     assert h.min() >= 0.0
     assert np.allclose(uu[h > 0], 0.3, rtol=0, atol=1e-14)  # a uniform velocity stays uniform
+    # a grid that holds part of the mesh gets what the whole grid had there (elements wholly off
+    # it are skipped, those across its edges kept), and only the volume inside it
+    for cols, rows in ((slice(150, 260), slice(0, 200)), (slice(0, 400), slice(100, 130)), (slice(200, 202), slice(99, 101))):
+        hp, up, _ = lg.rasterise(xd, yd, u, 0 * u, vol, x[cols], y[rows])
+        assert np.allclose(hp, h[rows, cols], rtol=1e-12, atol=1e-18)
+        assert np.allclose(up, uu[rows, cols], rtol=0, atol=1e-14)
 
 
 def test_rasterisation_of_dart_elements_keeps_volume_to_round_off():
