@@ -264,7 +264,20 @@ def cap_volume(height_m: float, sphere_radius_m: float) -> float:
     return math.pi * H * H * (3.0 * R - H) / 3.0
 
 
+#: The keys of each release shape; the resolved scene keeps only its shape's (a key of another
+#: shape, left from a file that --set changed, would be stored as if it had been used).
+_RELEASE_KEYS = {"cap": ("preset", "height_m", "sphere_radius_m", "mass_kg", "bulk_density"),
+                 "box": ("length_m", "thickness_m", "width_m"), "file": ("path", "frame"), "none": ()}
+
+
+def _only_its_keys(rel: Release) -> Release:
+    keep = _RELEASE_KEYS[rel.shape]
+    return replace(rel, **{k: None for ks in _RELEASE_KEYS.values() for k in ks if k not in keep})
+
+
 def _resolve_release(rel: Release, plane: Plane) -> Release:
+    if rel.shape in RELEASE_SHAPES:
+        rel = _only_its_keys(rel)
     if rel.shape not in RELEASE_SHAPES:
         raise InputError(f"release.shape must be one of {RELEASE_SHAPES}, got {rel.shape!r}"
                          f"{_suggest(str(rel.shape), RELEASE_SHAPES)}")
@@ -311,12 +324,10 @@ def _resolve_release(rel: Release, plane: Plane) -> Release:
         width = rel.width_m if rel.width_m is not None else plane.y_max_m - plane.y_min_m
         if width <= 0:
             raise InputError(f"release.width_m must be > 0, got {width:g}")
-        return replace(rel, preset=None, width_m=width)
-    if rel.shape == "file":
-        if not rel.path:
-            raise InputError("release.shape = 'file' needs release.path (.npy array or thickness movie .h5)")
-        return replace(rel, preset=None)
-    return replace(rel, preset=None)
+        return replace(rel, width_m=width)
+    if rel.shape == "file" and not rel.path:
+        raise InputError("release.shape = 'file' needs release.path (.npy array or thickness movie .h5)")
+    return rel
 
 
 def _validate(scene: Scene) -> Scene:

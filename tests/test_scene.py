@@ -185,3 +185,13 @@ def test_missing_and_bad_files(tmp_path):
         load_scene(empty)
     empty.write_text("# all defaults\n")
     assert load_scene(empty).release.preset == "medium"
+
+
+def test_resolved_release_keeps_only_the_keys_of_its_shape():
+    box = small(release={"shape": "box", "length_m": 0.05, "thickness_m": 0.01, "width_m": 0.045})
+    cap = scene_from_dict({**box, "release": {**box["release"], "shape": "cap"}})
+    assert cap.release.preset == "medium" and cap.release.height_m > 0
+    assert cap.release.length_m is None and cap.release.thickness_m is None and cap.release.width_m is None
+    rel = scene_from_dict(box).release
+    assert (rel.length_m, rel.thickness_m, rel.width_m) == (0.05, 0.01, 0.045)
+    assert rel.preset is None and rel.height_m is None and rel.path is None
