@@ -82,6 +82,7 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
 
 def _run_process(args: argparse.Namespace) -> int:
     import math
+    from pathlib import Path
 
     import numpy as np
 
@@ -93,6 +94,9 @@ def _run_process(args: argparse.Namespace) -> int:
     if not 0 < args.pixel_size_mm < math.inf:
         raise InputError(f"--pixel-size-mm must be finite and > 0, got {args.pixel_size_mm}")
     out = check_output_file(args.output)
+    for given in [*args.frames, args.reference, *(args.plate or [])]:
+        if given and out.exists() and Path(given).exists() and out.samefile(given):
+            raise InputError(f"the output {args.output} is one of the inputs: give another -o")
     source = open_frames(args.frames)
     shape = tuple(source.shape)
     roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None

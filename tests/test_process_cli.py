@@ -107,6 +107,9 @@ def test_bad_inputs_exit_2_without_output(scene, tmp_path, bad_input):
     folder.mkdir()
     e = bad_input(_args(d, folder), folder / "nothing")
     assert "folder" in e
+    ref = (d / "ref.png").read_bytes()
+    assert "one of the inputs" in bad_input(_args(d, d / "ref.png"), tmp_path / "nothing")
+    assert (d / "ref.png").read_bytes() == ref
     assert not (tmp_path / "out_folder.partial").exists()
 
 
