@@ -34,6 +34,7 @@ The transform is applied to the model and reported (:class:`Alignment`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -199,8 +200,8 @@ def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
     Raises
     ------
     InputError
-        An empty movie, a movie with no known thickness, irregular grids,
-        plane angles that differ by more than :data:`ANGLE_TOLERANCE_DEG`,
+        An empty movie, a movie with no known thickness, irregular grids, times that
+        do not increase, plane angles that differ by more than :data:`ANGLE_TOLERANCE_DEG`,
         grids that do not overlap, or time ranges that do not overlap.
     """
     for name, m in (("experiment", exp), ("model", model)):
@@ -210,6 +211,11 @@ def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
             raise InputError(f"{name} movie has no valid thickness values")
         _check_regular(f"{name} x", m.x)
         _check_regular(f"{name} y", m.y)
+        back = np.flatnonzero(~(np.diff(m.time) > 0))
+        if back.size:
+            k = int(back[0]) + 1
+            raise InputError(f"{name} movie's time does not increase: frame {k} at {m.time[k]:g} s after "
+                             f"{m.time[k - 1]:g} s")
     if abs(float(exp.angle_deg) - float(model.angle_deg)) > ANGLE_TOLERANCE_DEG:
         raise InputError(
             f"plane angles differ: experiment {exp.angle_deg:g} deg, model {model.angle_deg:g} deg"
@@ -674,10 +680,16 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         raise InputError(f"grid must be 'experiment' or 'model', got {opt.grid!r}")
     if opt.align_on not in ("release", "deposit", "none"):
         raise InputError(f"align_on must be 'release', 'deposit' or 'none', got {opt.align_on!r}")
+    search = opt.time_offset_search_s
+    if search is not None and not 0.0 <= search < math.inf:
+        raise InputError(f"the time offset search must be finite and >= 0 s, got {search}")
     exp, model = ascending(exp), ascending(model)
     check_compatible(exp, model)
+    if search is not None:
+        # beyond both movies' spans together no offset overlaps them
+        search = min(float(search), float(np.ptp(exp.time) + np.ptp(model.time)))
     ie, im = match_times(exp.time, model.time, 0.0, opt.time_tolerance_s)
-    if ie.size == 0 and opt.time_offset_search_s is None:
+    if ie.size == 0 and search is None:
         raise InputError(
             f"movies do not overlap in time: experiment {exp.time.min():g}..{exp.time.max():g} s, "
             f"model {model.time.min():g}..{model.time.max():g} s"
@@ -707,24 +719,37 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             h_dep = np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan)
             _, _, rot = estimate_transform(dep, np.isfinite(dep), x, y, h_dep, model.x, model.y,
                                            rotation=True, **common)
-        h_model = np.where(_frame_valid(model, model_index), model.thickness[model_index], np.nan)
-        ref = exp_f[ref_index]
-        sx, sy, rot = estimate_transform(
-            ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
-            rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot, **common,
-        )
+
+        def shift_at(ref_index, model_index, rot):
+            h_model = np.where(_frame_valid(model, model_index), model.thickness[model_index], np.nan)
+            ref = exp_f[ref_index]
+            return estimate_transform(ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
+                                      rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot,
+                                      **common)
+
+        sx, sy, rot = shift_at(ref_index, model_index, rot)
     model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     offset = 0.0
-    if opt.time_offset_search_s is not None:
-        exp_f.resize(None)
-        model_f.resize(None)
-        offset = _offset_search(exp_f, exp.time, model_f, model.time,
-                                float(opt.time_offset_search_s), opt.time_tolerance_s)
-        exp_f.resize(4)
-        model_f.resize(4)
-        ie, im = match_times(exp.time, model.time, offset, opt.time_tolerance_s)
-        if ie.size == 0:
-            raise InputError("movies do not overlap in time for any offset searched")
+    if search is not None:
+        # the translation read on the release pairs frames by the offset, and the offset is
+        # searched with the model moved by it: alternate until neither changes (a copy of a movie
+        # delayed by 0.5 s kept a 16 mm shift read between two moments of the flow at offset 0)
+        for _ in range(4):
+            exp_f.resize(None)
+            model_f.resize(None)
+            new = _offset_search(exp_f, exp.time, model_f, model.time, search, opt.time_tolerance_s)
+            exp_f.resize(4)
+            model_f.resize(4)
+            ie, im = match_times(exp.time, model.time, new, opt.time_tolerance_s)
+            if ie.size == 0:
+                raise InputError("movies do not overlap in time for any offset searched")
+            if opt.align_on != "release" or (new == offset and int(ie[0]) == ref_index):
+                offset = new
+                break
+            offset = new
+            ref_index, model_index = int(ie[0]), int(im[0])
+            sx, sy, rot = shift_at(ref_index, model_index, rot)
+            model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     exp_dep = exp_f[exp.time.size - 1]
     model_dep = model_f[model.time.size - 1]
     dep_valid = np.isfinite(exp_dep) & np.isfinite(model_dep)

@@ -83,9 +83,29 @@ def _split_options(opts: dict) -> tuple[AlignOptions, dict]:
 def _rest_time(m: ThicknessMovie) -> float | None:
     v = m.attrs.get("time_to_rest_s")
     try:
-        return float(v)
+        v = float(v)
     except (TypeError, ValueError):
         return None
+    return v if math.isfinite(v) else None
+
+
+def caveats(exp: ThicknessMovie, model: ThicknessMovie, pair: AlignedPair) -> list[str]:
+    """What a reader of the deposit scores should know: a model that had not come to rest by its
+    last frame, or an experiment whose last frame (its "deposit") comes before the model came to
+    rest (a single frame at the release, a movie cut short)."""
+    notes = []
+    rest = _rest_time(model)
+    if model.kind == "simulation" and rest is None:
+        notes.append(f"the model had not come to rest by its last frame (t = {float(model.time[-1]):g} s): "
+                     "its deposit is the state then")
+    te = float(exp.time[-1])
+    steps = [float(np.median(np.diff(m.time))) for m in (exp, model) if m.time.size > 1]
+    if rest is not None:
+        rest += pair.alignment.time_offset_s  # on the experiment's clock
+        if te + 2.0 * max(steps, default=0.0) < rest:
+            notes.append(f"the experiment's last frame (t = {te:g} s), scored as its deposit, comes before the "
+                         f"model came to rest (t = {rest:g} s)")
+    return notes
 
 
 def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
@@ -157,7 +177,9 @@ def compare_movies(exp: ThicknessMovie, model: ThicknessMovie, **opts: Any) -> d
     """
     align, score_opts = _split_options(opts)
     pair = align_movies(exp, model, align)
-    return compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
+    scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
+    scores["notes"] = caveats(exp, model, pair)
+    return scores
 
 
 def summary(scores: dict) -> dict:
@@ -272,6 +294,7 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
         f"{exp.shape[2]}&times;{exp.shape[1]} cells)<br>Model: <code>{html.escape(str(model_path))}</code> "
         f"({model.kind}, {model.shape[0]} frames, {model.shape[2]}&times;{model.shape[1]} cells)<br>"
         f"Plane angle {exp.angle_deg:g} deg. Scores: <a href='scores.json'>scores.json</a>.</p>",
+        *(f"<p><b>Note:</b> {html.escape(n)}.</p>" for n in scores.get("notes", [])),
         "<h2>Alignment (applied to the model)</h2>",
         _table(["shift x", "shift y", "rotation", "time offset", "measured on t", "grid",
                 "largest time between paired frames"],
@@ -410,6 +433,7 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         pair = align_movies(exp, model, align)
         scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align,
                                  **score_opts)
+        scores["notes"] = caveats(exp, model, pair)
         names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
         scores["inputs"] = json_ready({
             side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],

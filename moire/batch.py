@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from moire.frames import open_frames
 from moire.movie import InputError
 from moire.sweep import (
     FIGURE_KEYS,
@@ -209,6 +210,11 @@ def _experiment(folder: Path, defaults: Mapping, index: int) -> Experiment:
         for p in _as_list(opts.get(key, [])):
             if not Path(p).exists():
                 raise InputError(f"{where}: {key} not found: {p}")
+    try:
+        # the frames open (an empty frames/ folder, a file that is no video): refused before any run
+        open_frames(_as_list(opts["frames"]))
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
     return Experiment(index=index, name=_safe(folder.name), folder=str(folder.resolve()), options=opts)
 
 
@@ -225,7 +231,8 @@ def find_experiments(roots: Sequence[str | os.PathLike]) -> list[Experiment]:
     for root in roots:
         r = Path(root)
         if not r.is_dir():
-            raise InputError(f"no such experiment folder: {r}")
+            raise InputError(f"not a folder: {r} (give experiment folders, or a folder that holds them)" if r.exists()
+                             else f"no such experiment folder: {r}")
         subs = sorted(p for p in r.iterdir() if p.is_dir() and (p / EXPERIMENT_FILE).is_file())
         if subs:
             defaults = _read_options(r / EXPERIMENT_FILE) if (r / EXPERIMENT_FILE).is_file() else {}

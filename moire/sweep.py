@@ -387,7 +387,9 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
             raise InputError(f"sweep {where}: [vary] {key!r} must be a list of values, got {vals!r}")
         if not vals:
             raise InputError(f"sweep {where}: [vary] {key!r} is an empty list")
-        seen = [json.dumps(v, sort_keys=True) for v in vals]
+        # numbers compared as numbers: 23 and 23.0 are the same angle (bools stay apart from 1 and 0)
+        seen = [json.dumps(float(v) if isinstance(v, int) and not isinstance(v, bool) else v, sort_keys=True)
+                for v in vals]
         dup = next((v for v, s in zip(vals, seen) if seen.count(s) > 1), None)
         if dup is not None:
             raise InputError(f"sweep {where}: [vary] {key!r} lists {dup!r} twice")

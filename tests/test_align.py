@@ -147,6 +147,26 @@ def test_time_offset_search_recovers_a_late_model():
     assert search_time_offset(exp, np.ones(exp.shape, bool), te, exp, te, max_offset_s=0.5) == 0.0
 
 
+def test_a_searched_time_offset_takes_the_shift_from_the_frames_it_pairs():
+    # the same flow, its clock 0.5 s late: the translation read at offset 0 paired two different
+    # moments of the flow (a 16 mm shift); read again after the search it is zero
+    x, y = grid(-20, 160, 20)
+    X, Y = np.meshgrid(x, y)
+    t = np.arange(0, 2.0, 0.1)
+    frames = np.stack([tear(X, Y, cx=0.05 * tt * tt) for tt in t])
+    exp = movie(frames, t, x, y)
+    late = movie(frames, t + 0.5, x, y, "simulation")
+    for opts in (AlignOptions(time_offset_search_s=1.0), AlignOptions(time_offset_search_s=1.0, align_on="deposit")):
+        a = align_movies(exp, late, opts).alignment
+        assert a.time_offset_s == pytest.approx(-0.5, abs=1e-9)
+        assert abs(a.shift_x_m) < 0.1 * DX and abs(a.shift_y_m) < 0.1 * DX, a
+    for bad in (float("nan"), float("inf"), -1.0):
+        with pytest.raises(InputError, match="time offset search"):
+            align_movies(exp, late, AlignOptions(time_offset_search_s=bad))
+    a = align_movies(exp, late, AlignOptions(time_offset_search_s=1e9)).alignment  # bounded by the spans
+    assert a.time_offset_s == pytest.approx(-0.5, abs=1e-9)
+
+
 def test_refusals_are_one_line_input_errors():
     x, y = grid(-10, 10, 5)
     h = np.ones((2, y.size, x.size)) * 1e-3
@@ -161,6 +181,9 @@ def test_refusals_are_one_line_input_errors():
         align_movies(e, movie(h, [5.0, 6.0], x, y, "simulation"))
     with pytest.raises(InputError, match="grid must be"):
         align_movies(e, movie(h, [0, 1], x, y, "simulation"), AlignOptions(grid="camera"))
+    h3 = np.ones((3, y.size, x.size)) * 1e-3
+    with pytest.raises(InputError, match="time does not increase: frame 2 at 0.5 s"):
+        check_compatible(movie(h3, [0, 0.5, 0.5], x, y), movie(h3, [0, 1, 2], x, y, "simulation"))
 
 
 def test_movies_with_decreasing_image_rows_are_aligned_like_increasing_ones():

@@ -117,6 +117,7 @@ def test_one_experiment_folder_serially(lab, tmp_path, capsys):
     ('plate = "plate.png"\npixel_size_mm = 0.5\n', "exactly one of reference"),
     ('reference = "reference.png"\npixel_size_mm = 0.5\n', "one calibration"),
     ('reference = "reference.png"\nplate = "plate.png"\npixel_size_mm = 0.5\nno_defects = 1\n', "true or false"),
+    ('reference = "reference.png"\nplate = "plate.png"\npixel_size_mm = 0.5\n', "no images"),  # frames/ empty
 ])
 def test_bad_experiment_folder_exits_2_before_any_runs(toml, reason, lab, tmp_path, capsys):
     root, _ = lab
@@ -136,6 +137,9 @@ def test_a_root_without_experiments_is_bad_input(tmp_path, capsys):
     rc, _, err = _batch([tmp_path, "--serial", "-o", tmp_path / "out"], capsys)
     assert rc == 2 and "no experiment.toml" in err
     assert not (tmp_path / "out").exists()
+    (tmp_path / "notes.txt").write_text("a file, not a folder")
+    rc, _, err = _batch([tmp_path / "notes.txt", "--serial", "-o", tmp_path / "out"], capsys)
+    assert rc == 2 and "not a folder" in err
 
 
 def test_argv_spells_every_option_as_moire_process_flags(tmp_path):

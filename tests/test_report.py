@@ -56,6 +56,19 @@ def test_identical_movies_score_perfectly():
         assert t["front_x_m"]["experiment"] == t["front_x_m"]["model"]
 
 
+def test_notes_say_when_the_deposits_are_not_deposits():
+    def at_rest(m, t_rest):
+        m.attrs["time_to_rest_s"] = t_rest
+        return m
+
+    assert compare_movies(make(), at_rest(make("simulation"), 2.0))["notes"] == []
+    notes = compare_movies(make(), make("simulation"))["notes"]  # no time_to_rest_s: never at rest
+    assert len(notes) == 1 and "had not come to rest by its last frame (t = 2 s)" in notes[0]
+    single = make(t=T[:1])  # the experiment's only frame is the release
+    notes = compare_movies(single, at_rest(make("simulation"), 2.0))["notes"]
+    assert len(notes) == 1 and "last frame (t = 0 s)" in notes[0] and "(t = 2 s)" in notes[0]
+
+
 def test_scores_follow_the_contract_and_see_a_longer_runout():
     s = compare_movies(make(), make("simulation", speed=0.06))
     assert {"shift_x_m", "shift_y_m", "time_offset_s"} <= set(s["alignment"])

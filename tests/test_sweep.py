@@ -149,6 +149,7 @@ BAD_SWEEPS = {
     "bad value": ('[vary]\n"plane.angle_deg" = [22.0, 95.0]\n', "plane.angle_deg must be in [0, 90)"),
     "top-level typo": ('[vari]\n"plane.angle_deg" = [22.0]\n', "did you mean 'vary'?"),
     "duplicate value": ('[vary]\n"plane.angle_deg" = [22.0, 22.0]\n', "twice"),
+    "duplicate int and float": ('[vary]\n"plane.angle_deg" = [22, 22.0]\n', "twice"),
     "missing experiment": ('experiment = "exp_{plane.angle_deg}.h5"\n[vary]\n"plane.angle_deg" = [22.0]\n',
                            "experiment movie not found"),
     "empty cases": ("cases = []\n", "cases is an empty list"),
