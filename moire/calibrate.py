@@ -846,11 +846,16 @@ def pending_sign_calibration(refusal: AmbiguousPlateStep, carrier: Carrier) -> S
     ------
     AmbiguousPlateStep
         ``refusal`` itself when its candidates do not differ in sign (whole cycles of one sign:
-        only ``plate_cycles`` can tell them) or it holds no measurement.
+        only ``plate_cycles`` can tell them), were not scored against the image (its edges not in
+        view) or it holds no measurement.
     """
     m = refusal.measurement
     top = [phase for phase, _ in refusal.candidates[:2]]  # best first
-    if m is None or len(top) < 2 or top[0] * top[1] >= 0:
+    scored = all(np.isfinite(sse) for _, sse in refusal.candidates[:2])
+    if m is None or len(top) < 2 or top[0] * top[1] >= 0 or not scored:
+        # unscored candidates (the plate's edges not in view) are the smallest steps, not contenders:
+        # the true step may have more whole cycles than either (a 60 px plate at 10 px periods,
+        # 11.0 rad, was offered as +4.72 or -1.56 rad, and the movie's sign took 4.72)
         raise refusal
     pos, neg = (_calibration_from((replace(m, phase_rad=float(ph), cycles_from="movie"),), carrier)
                 for ph in sorted(top, reverse=True))

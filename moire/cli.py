@@ -181,7 +181,8 @@ def _run_process(args: argparse.Namespace) -> int:
                                                 DefectParams(margin_periods=0.0))
 
     options = ProcessOptions(
-        pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps or source.fps, angle_deg=args.angle_deg,
+        pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps if args.fps is not None else source.fps,
+        angle_deg=args.angle_deg,
         downslope=args.downslope, origin_px=origin, release_frame=args.release_frame, decimate=args.decimate,
         offset_px=(x0, y0),
     )
@@ -217,8 +218,12 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene, args.set)
     out = os.path.abspath(check_output_file(args.output))
-    if os.path.exists(out) and os.path.samefile(out, args.scene):
-        raise InputError(f"the output {args.output} is the scene file itself: give another -o")
+    inputs = [args.scene]
+    if scene.release.shape == "file":
+        inputs.append(os.path.join(scene.base_dir or "", scene.release.path))
+    if os.path.exists(out) and any(os.path.exists(p) and os.path.samefile(out, p) for p in inputs):
+        raise InputError(f"the output {args.output} is one of the inputs (the scene or its release file): "
+                         "give another -o")
     scheme, reason = choose_scheme(scene)
     print(f"moire simulate: scheme {scheme} ({reason})", file=sys.stderr)
     bar = tqdm(total=scene.numerics.t_end_s, unit="s", desc="simulated time", file=sys.stderr,

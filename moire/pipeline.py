@@ -757,6 +757,9 @@ def process(
         folded = fold_note(carrier, fold_est, radius_fraction=radius_fraction, bounded=isinstance(fold, FoldBound))
         if folded:
             notes.append(folded)
+        if options.release_frame is not None and options.release_frame > i:
+            # a source that does not know its length (a video) is checked once read
+            raise InputError(f"--release-frame {options.release_frame} is not a frame of the movie (0..{i})")
         if isinstance(calibration, SignPendingCalibration):
             # a plate calibration waiting for the movie to tell its sign, and no frame showed a mass
             raise InputError(f"{calibration.reason}; and no frame of the movie shows a mass to tell the sign by")

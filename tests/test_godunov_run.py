@@ -84,8 +84,18 @@ def test_simulate_refuses_before_it_runs(tmp_path, bad_input):
     folder.mkdir()
     assert "folder" in bad_input(["simulate", str(f), "-o", str(folder)], folder / "none")
     assert not (tmp_path / "out.partial").exists()
-    assert "scene file itself" in bad_input(["simulate", str(f), "-o", str(f)], tmp_path / "none")
+    assert "one of the inputs" in bad_input(["simulate", str(f), "-o", str(f)], tmp_path / "none")
     assert f.read_text() == text
+    # nor the release file of a file release
+    sc = scene_from_dict(SMALL_CAP)
+    from sim.scene import initial_thickness
+
+    np.save(tmp_path / "h0.npy", initial_thickness(sc))
+    g = tmp_path / "file.toml"
+    g.write_text(text.replace('shape = "cap"', 'shape = "file"\npath = "h0.npy"').replace('preset = "small"\n', ""))
+    h0 = (tmp_path / "h0.npy").read_bytes()
+    assert "one of the inputs" in bad_input(["simulate", str(g), "-o", str(tmp_path / "h0.npy")], tmp_path / "none")
+    assert (tmp_path / "h0.npy").read_bytes() == h0
     out = tmp_path / "o.h5"
     e = bad_input(["simulate", str(f), "--set", "numerics.scheme=lagrange", "--set", "numerics.boundary_x=periodic",
                    "-o", str(out)], out)

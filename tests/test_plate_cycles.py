@@ -17,7 +17,7 @@ import pytest
 from moire import synth
 from moire.calibrate import AmbiguousPlateStep, PlateMeasurement, _settle_by_other_plates, calibrate_plate
 from moire.cli import main
-from moire.fringe import Carrier, aliased_harmonics
+from moire.fringe import Carrier, aliased_harmonics, detect_carrier
 from moire.movie import InputError
 
 N = 224
@@ -223,3 +223,23 @@ def test_a_sign_the_plate_leaves_open_is_taken_from_the_movies_mass(tmp_path):
     e = (m.thickness[-1] - truths[-1].thickness)[v]
     print(f"sign from the movie: rms {np.sqrt(np.mean(e ** 2)) * 1e3:.4f} mm, h max {truths[-1].thickness.max() * 1e3:.2f} mm")
     assert truths[-1].thickness.max() > 2e-3 and np.sqrt(np.mean(e ** 2)) < 0.05e-3  # right sign, right factor
+
+
+def test_a_plate_whose_edges_are_not_in_view_is_never_given_a_sign_from_the_movie():
+    # 60 px plate at 10 px periods, 11.0 rad (two whole cycles): too small for its edges to be
+    # scored, so the candidates offered are merely the smallest steps (+4.72 and -1.56 rad); taking
+    # the movie's sign between them measured every thickness 2.3x too large (QA)
+    from moire.calibrate import pending_sign_calibration
+
+    shape = (256, 384)
+    g = synth.FringeGeometry(period_px=10.0, direction_rad=np.radians(5.0), pixel_size_m=0.8e-3,
+                             projector_angle_rad=float(np.arctan(0.7)))
+    th = 0.02
+    ref = synth.render(None, g, shape=shape, seed=11).image
+    img = synth.render(synth.plate_profile(shape, (240, 30, 300, 90), th), g, seed=11, frame_seed=88).image
+    with pytest.raises(AmbiguousPlateStep) as refusal:
+        calibrate_plate(ref, [(img, th)])
+    assert "not in view" in str(refusal.value)
+    assert all(abs(phase - g.phase_per_m * th) > 1.0 for phase, _ in refusal.value.candidates[:2])
+    with pytest.raises(AmbiguousPlateStep):
+        pending_sign_calibration(refusal.value, detect_carrier(ref))

@@ -130,6 +130,10 @@ def test_process_reads_an_encoded_video(scene, tmp_path):
     err = (m.thickness - np.stack([t.thickness for t in truths]))[v]
     assert v[-1].mean() > 0.9
     assert np.sqrt(np.mean(err**2)) < 0.1e-3  # JPEG artefacts, still well inside the paper's 0.3 mm
+    # a release frame beyond the video's end: known only once the video is read, still no output
+    late = tmp_path / "late.h5"
+    code = main(_args(d, late, frames=[str(path)], **{"--fps": None, "--release-frame": "25"}))
+    assert code == 2 and not late.exists() and not (tmp_path / "late.h5.partial").exists()
 
 
 def test_process_reads_an_hdf5_stack_like_the_same_frames_as_images(scene, tmp_path):
