@@ -40,6 +40,7 @@ frame.
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from contextlib import contextmanager
@@ -133,6 +134,48 @@ def to_gray(img: np.ndarray, channel_order: str = "rgb") -> np.ndarray:
     raise InputError(f"cannot use an image of shape {a.shape} as a grayscale frame")
 
 
+class _TiffWarnings(logging.Handler):
+    """Collects what tifffile logs (it warns, on stderr, of a page chain cut off by a truncated
+    file, and reads on with the pages before it)."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+@contextmanager
+def _open_tiff(path: str):
+    """``tifffile.TiffFile(path)`` with all its pages found, or :class:`InputError` (one line, no
+    warning printed) when the file is cut off or unreadable."""
+    import tifffile
+
+    log = logging.getLogger("tifffile")
+    catch = _TiffWarnings()
+    log.addHandler(catch)
+    propagate, log.propagate = log.propagate, False
+    try:
+        try:
+            tf = tifffile.TiffFile(path)
+            n = len(tf.pages)
+        except Exception as exc:
+            raise InputError(f"cannot read TIFF file {path}: {exc}".splitlines()[0]) from None
+    finally:
+        log.removeHandler(catch)
+        log.propagate = propagate
+    with tf:
+        size = os.path.getsize(path)
+        if catch.messages or any(max((o + c for o, c in zip(tf.pages[k].dataoffsets, tf.pages[k].databytecounts)),
+                                     default=0) > size for k in range(n)):
+            why = catch.messages[0] if catch.messages else "page data past the end of the file"
+            raise InputError(f"TIFF file {path} is cut off after {n} page(s) (truncated? {why})".splitlines()[0])
+        if not n:
+            raise InputError(f"TIFF file has no pages: {path}")
+        yield tf
+
+
 def _tiff_page(tf, path: str, index: int) -> np.ndarray:
     """Page ``index`` of the open TIFF ``tf`` (of file ``path``) as its native array.
 
@@ -172,11 +215,7 @@ def _read_raw(path: str) -> np.ndarray:
     low = path.lower()
     try:
         if low.endswith(_TIFF_SUFFIXES):
-            import tifffile
-
-            with tifffile.TiffFile(path) as tf:
-                if not tf.pages:
-                    raise InputError(f"TIFF file has no pages: {path}")
+            with _open_tiff(path) as tf:
                 return _tiff_page(tf, path, 0)
         if low.endswith(".png") and not _png_complete(path):
             # a cut-off copy: caught here, before libpng prints its own error on stderr
@@ -324,10 +363,8 @@ class FrameSource:
     def _page_raw(self, item: _Item) -> np.ndarray:
         if item.page == 0:
             return _read_raw(item.path)
-        import tifffile
-
         try:
-            with tifffile.TiffFile(item.path) as tf:
+            with _open_tiff(item.path) as tf:
                 return _tiff_page(tf, item.path, item.page)
         except InputError:
             raise
@@ -345,8 +382,6 @@ class FrameSource:
 
     def _iter_images(self) -> Iterator[np.ndarray]:
         # Pages of one TIFF are read through one open file handle, in order.
-        import tifffile
-
         i = 0
         items = self._items
         while i < len(items):
@@ -357,11 +392,7 @@ class FrameSource:
             if j == i:
                 yield self._check(to_gray(self._page_raw(it)), f"{os.path.basename(it.path)}")
             else:
-                try:
-                    tf = tifffile.TiffFile(it.path)
-                except Exception as exc:
-                    raise InputError(f"cannot read TIFF stack {it.path}: {exc}".splitlines()[0]) from None
-                with tf:
+                with _open_tiff(it.path) as tf:
                     for k in range(i, j + 1):
                         try:
                             arr = _tiff_page(tf, it.path, items[k].page)
@@ -565,13 +596,8 @@ def _split_stack(p: str) -> tuple[str, str | None] | None:
 
 
 def _tiff_pages(path: str) -> int:
-    import tifffile
-
-    try:
-        with tifffile.TiffFile(path) as tf:
-            return len(tf.pages)
-    except Exception as exc:
-        raise InputError(f"cannot read TIFF file {path}: {exc}".splitlines()[0]) from None
+    with _open_tiff(path) as tf:
+        return len(tf.pages)
 
 
 def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit_depth: int | None = None,

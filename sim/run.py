@@ -117,6 +117,11 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
             raise InputError("numerics.scheme = 'lagrange' cannot carry a static layer: use 'godunov' or 'auto'")
         if scene.release.shape == "none":
             raise InputError("numerics.scheme = 'lagrange' needs a release to mesh")
+        num = scene.numerics
+        if num.order == 2 or num.dt_s is not None:
+            what = "numerics.order = 2" if num.order == 2 else f"numerics.dt_s = {num.dt_s:g} s"
+            raise InputError(f"{what} is a finite-volume option, which the Lagrangian scheme would ignore: use "
+                             "numerics.scheme = 'godunov' (or lagrange_dt_s for a fixed element step)")
         if _lagrange_available():
             # what the element scheme refuses, refused now (before any output), not at its start
             from sim.lagrange import check_lagrange_scene, initial_time_step

@@ -167,6 +167,14 @@ def test_bad_input(tmp_path):
     (tmp_path / "cut.png").write_bytes(png.tobytes()[: png.size // 2])
     with pytest.raises(InputError, match="truncated PNG"):
         read_image(tmp_path / "cut.png")
+    # a TIFF stack cut off: its page chain ends early, and tifffile would read on with the pages before
+    pages = [np.full((16, 20), 100 * k, np.uint16) for k in range(8)]
+    assert cv2.imwritemulti(str(tmp_path / "stack.tif"), pages)
+    data = (tmp_path / "stack.tif").read_bytes()
+    (tmp_path / "stack_cut.tif").write_bytes(data[: 2 * len(data) // 3])
+    assert open_frames([str(tmp_path / "stack.tif")]).n_frames == 8
+    with pytest.raises(InputError, match="cut off"):
+        open_frames([str(tmp_path / "stack_cut.tif")])
 
 
 def test_reference_averaging_lowers_noise_and_index_checks(tmp_path):

@@ -105,6 +105,12 @@ def test_simulate_refuses_before_it_runs(tmp_path, bad_input):
     assert "stability bound" in e
 
 
+def test_the_lagrangian_scheme_refuses_finite_volume_options():
+    for over in ("numerics.dt_s=1e-3", "numerics.order=2"):
+        with pytest.raises(InputError, match="finite-volume option"):
+            choose_scheme(load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.scheme=lagrange", over]))
+
+
 def test_auto_takes_the_finite_volume_scheme_for_its_own_options():
     for over, why in ((["numerics.dt_s=1e-3"], "dt_s"), (["numerics.order=2"], "order")):
         scheme, reason = choose_scheme(load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.scheme=auto", *over]))
