@@ -252,6 +252,26 @@ def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tupl
     return (oy - rows_px[::-1]) * pix, (cols_px - ox) * pix  # "-y"
 
 
+def _on_the_joint(b_ref: np.ndarray, drop: float = 0.25) -> np.ndarray:
+    """Coarse samples of the first row and column that the FFT's periodic joint spoils.
+
+    Coarse sample 0 lies on pixel 0, half a pixel from the joint between the image's last and
+    first pixels (the other borders' samples lie a coarse step in). Where the grid does not
+    continue across the joint (a whole number of fringes does not fit the image) the analytic
+    signal is a blend of both sides there: its reference modulation drops, and where it nearly
+    vanishes its phase is noise (a 12 px, 10 deg grid on 384 px: modulation 0.01-0.35 of the
+    sample two in, and a first column that read up to 0.33 rad, 0.64 mm, on a bare plane; rows
+    above 0.35 erred by 0.013 rad at most, as did the 0.4 of a 10 px, 0 deg grid on 256 px).
+    Marked where it falls below ``drop`` of the sample two in.
+    """
+    a = np.abs(b_ref)
+    out = np.zeros(a.shape, dtype=bool)
+    if min(a.shape) > 2:
+        out[:, 0] = a[:, 0] < drop * a[:, 2]
+        out[0, :] |= a[0, :] < drop * a[2, :]
+    return out
+
+
 class _Resampler:
     """Coarse demodulator grid -> output pixel grid (bilinear, cv2.warpAffine).
 
@@ -553,6 +573,7 @@ def process(
     sy, sx = demod.step
     step_px = float(np.sqrt(sy * sx))
     rad_per_sample = 2 * np.pi * carrier.frequency * step_px
+    joint = _on_the_joint(b_ref)
     margin = max(1, int(np.ceil(carrier.period_px / step_px)))
     # lateral correction of a geometric calibration works on the camera's pixel grid
     to_plane = getattr(calibration, "to_plane", None) if int(options.decimate) == 1 else None
@@ -667,6 +688,7 @@ def process(
                              margin=margin) & ok
             # the FFT joins opposite borders: a mass near one of them spoils both (about a period deep)
             q &= ~seam_mask(u, q, margin)
+            q &= ~joint
             # 0.3 rad: 30x the phase noise, reached by a 2 mm layer already (moire-io: at 1 rad, frames
             # of a thinner first layer were measured with the wrong sign before the orientation)
             qo, uo, lim = q, u, 0.3

@@ -330,3 +330,21 @@ def test_a_mass_entering_through_the_frame_edge_is_not_trusted_where_the_fft_joi
                 worst = max(worst, float(e[:, cols][v[:, cols]].max()))
     print(f"entering mass: rms {rms * 1e3:.4f} mm, kept {kept:.3f}, worst in the border periods {worst * 1e3:.3f} mm")
     assert worst < 0.15e-3
+
+
+def test_the_first_column_on_the_ffts_joint_is_not_trusted_where_its_modulation_vanishes():
+    # 12 px fringes at 10 deg on 384 x 256 px: 31.3 periods across, so the grid jumps at the
+    # joint between the last and the first column, and the first coarse column (on pixel 0) read
+    # up to 0.33 rad (0.64 mm) on a bare plane, trusted
+    shape = (256, 384)
+    g = synth.FringeGeometry(period_px=12.0, direction_rad=np.radians(10.0), pixel_size_m=0.8e-3,
+                             projector_angle_rad=float(np.arctan(0.7)))
+    ref = synth.render(None, g, shape=shape, seed=11)
+    plate = synth.render(synth.plate_profile(shape, (216, 30, 300, 114), 0.01), g, seed=11, frame_seed=88)
+    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
+    frames = [synth.render(np.zeros(shape), g, seed=11, frame_seed=100 + k).image for k in range(2)]
+    res = process(frames, ref.image, cal, ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0), progress=False)
+    h, v = res.movie.thickness, res.movie.fields["valid"].astype(bool)
+    worst = float(np.abs(h[:, :, :8][v[:, :, :8]]).max())
+    print(f"bare plane, first 8 columns: worst trusted {worst * 1e3:.3f} mm, kept {v.mean():.3f}")
+    assert worst < 0.1e-3 and v.mean() > 0.97
