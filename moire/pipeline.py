@@ -59,7 +59,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from moire.calibrate import SignPendingCalibration
+from moire.calibrate import PlateCalibration, SignPendingCalibration
 from moire.fringe import Carrier, Demodulator, default_radius_fraction, detect_carrier, local_frequency
 from moire.harmonics import FoldBound, FoldCorrector, fold_note
 from moire.movie import InputError, MovieWriter, ThicknessMovie
@@ -545,6 +545,11 @@ def process(
         raise InputError(f"reference must be a 2-D grayscale image, got shape {ref.shape}")
     carrier = carrier or detect_carrier(ref)
     radius_fraction = options.radius_fraction or default_radius_fraction(carrier)
+    dec = int(options.decimate)
+    if min(ref.shape) // dec < 16:
+        # a release, an origin and a deposit need some samples to be told apart
+        raise InputError(f"--decimate {dec} leaves {ref.shape[1] // dec} x {ref.shape[0] // dec} output samples of the "
+                         f"{ref.shape[1]} x {ref.shape[0]} px frames: at most {max(1, min(ref.shape) // 16)}")
     demod = Demodulator.plan(ref.shape, carrier, radius_fraction=radius_fraction, taper=options.taper,
                              oversample=options.oversample, workers=options.workers,
                              keep_frequency=_LOWPASS_FRACTION * carrier.frequency)
@@ -578,6 +583,10 @@ def process(
     # lateral correction of a geometric calibration works on the camera's pixel grid
     to_plane = getattr(calibration, "to_plane", None) if int(options.decimate) == 1 else None
     oriented = not hasattr(calibration, "oriented")
+    # a plate calibration's sign (decided by the plate image, or by --projector-side / --plate-cycles)
+    # is checked on the first frame with a mass, which is thicker than the plane: a wrongly stated
+    # side read -31 mm, with exit 0
+    check_sign = isinstance(calibration, PlateCalibration)
 
     prev_u = np.zeros(demod.coarse_shape, dtype=np.float32)
     prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
@@ -703,6 +712,15 @@ def process(
                 calibration = calibration.oriented(np.where(qo, uo, np.nan), carrier)
                 oriented = True
                 params["calibration"] = calibration.to_dict()
+            if check_sign and np.count_nonzero(q & (np.abs(u) > 0.3)) >= 16:
+                from moire.geometry import mass_phase_sign
+
+                if mass_phase_sign(np.where(q, u, np.nan), "plate calibration") * np.sign(calibration.phase_per_m) < 0:
+                    raise InputError(
+                        f"the plate calibration makes the mass of frame {i} thinner than the plane: its step has the "
+                        "wrong sign (if --projector-side or --plate-cycles was given, the projector shines from the "
+                        "other side or the cycles are wrong)")
+                check_sign = False
             uq = np.where(q, u, np.float32(0.0)).astype(np.float32, copy=False)
             if freq_norm is not None:
                 uq = uq * freq_norm

@@ -192,7 +192,7 @@ def test_loose_or_tight_plate_roi(roi):
     assert cal.phase_per_m == pytest.approx(g.phase_per_m, rel=0.005)
 
 
-def test_a_sign_the_plate_leaves_open_is_taken_from_the_movies_mass(tmp_path):
+def test_a_sign_the_plate_leaves_open_is_taken_from_the_movies_mass(tmp_path, bad_input, capsys):
     # the refused near-pi plate of the test above, now with a movie in which a mass is released: a mass
     # is thicker than the plane, so its phase tells the factor's sign and the run goes on without asking
     g, ref, img, th, sign = _render(6, 0.0, 3.0, 0.35)
@@ -223,6 +223,17 @@ def test_a_sign_the_plate_leaves_open_is_taken_from_the_movies_mass(tmp_path):
     e = (m.thickness[-1] - truths[-1].thickness)[v]
     print(f"sign from the movie: rms {np.sqrt(np.mean(e ** 2)) * 1e3:.4f} mm, h max {truths[-1].thickness.max() * 1e3:.2f} mm")
     assert truths[-1].thickness.max() > 2e-3 and np.sqrt(np.mean(e ** 2)) < 0.05e-3  # right sign, right factor
+    # the side stated, rightly and wrongly: a wrong one made the mass thinner than the plane (-3 mm)
+    wrong = tmp_path / "wrong.h5"
+    argv = [a for a in argv if not a.startswith("-o=")]
+    stated = {s_: main(argv + [f"-o={tmp_path / (s_ + '.h5')}", f"--projector-side={s_}"]) for s_ in ("+x", "-x")}
+    assert sorted(stated.values()) == [0, 2], stated
+    bad = next(s_ for s_, rc in stated.items() if rc == 2)
+    capsys.readouterr()
+    assert "thinner than the plane" in bad_input(argv + [f"-o={wrong}", f"--projector-side={bad}"], wrong)
+    good = next(s_ for s_, rc in stated.items() if rc == 0)
+    assert read_movie(tmp_path / f"{good}.h5").parameters["calibration"]["plates"][0]["phase_rad"] == pytest.approx(
+        cal["plates"][0]["phase_rad"])
 
 
 def test_a_plate_whose_edges_are_not_in_view_is_never_given_a_sign_from_the_movie():

@@ -99,7 +99,8 @@ def test_bad_inputs_exit_2_without_output(scene, tmp_path, bad_input):
     junk.write_bytes(b"this is not a video" * 100)
     bad_input(_args(d, out, frames=[str(junk)]), out)
     for flag, value in [("--pixel-size-mm", "inf"), ("--fps", "inf"), ("--angle-deg", "nan"), ("--angle-deg", "95"),
-                        ("--plate-thickness-mm", "inf"), ("--release-frame", "4"), ("--release-frame", "-1")]:
+                        ("--plate-thickness-mm", "inf"), ("--release-frame", "4"), ("--release-frame", "-1"),
+                        ("--decimate", "13")]:
         e = bad_input(_args(d, out, **{flag: value}), out)
         assert flag.lstrip("-").split("-")[0] in e, (flag, e)
     # an output path that is a folder: refused before any work, nothing left beside it
