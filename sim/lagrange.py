@@ -125,6 +125,7 @@ from numba import njit
 
 from moire.movie import InputError
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
+from sim.godunov import H_DRY
 
 __all__ = [
     "G",
@@ -981,9 +982,14 @@ def _rasterise(xn, yn, un, vn, vol, hnode, xe0, ye0, dx, nx, ny, max_sub):
     cell = dx * dx
     for jj in range(ny):
         for ii in range(nx):
-            if h[jj, ii] > 0.0:
+            # velocity only where the cell is wet (the finite-volume scheme's H_DRY): slivers of
+            # 1e-20 m left by the overlaps carried element velocities, with no mirror partner
+            if h[jj, ii] > H_DRY * cell:
                 mx[jj, ii] /= h[jj, ii]
                 my[jj, ii] /= h[jj, ii]
+            else:
+                mx[jj, ii] = 0.0
+                my[jj, ii] = 0.0
             h[jj, ii] /= cell
     return h, mx, my
 

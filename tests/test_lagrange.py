@@ -12,6 +12,7 @@ from moire.movie import InputError
 from sim import lagrange as lg
 from sim.analytic import DamBreak
 from sim.friction import Material, friction_params
+from sim.godunov import H_DRY
 from sim.scene import scene_from_dict
 
 G = 9.81
@@ -45,7 +46,8 @@ def test_rasterisation_keeps_volume_to_round_off_on_a_distorted_mesh():
     h, uu, vv = lg.rasterise(xd, yd, u, 0 * u, vol, x, y)
     assert abs(h.sum() * 1e-6 - vol.sum()) <= 1e-13 * vol.sum()
     assert h.min() >= 0.0
-    assert np.allclose(uu[h > 0], 0.3, rtol=0, atol=1e-14)  # a uniform velocity stays uniform
+    assert np.allclose(uu[h > H_DRY], 0.3, rtol=0, atol=1e-14)  # a uniform velocity stays uniform
+    assert np.all(uu[h <= H_DRY] == 0.0)  # and none in slivers thinner than dry
     # a grid that holds part of the mesh gets what the whole grid had there (elements wholly off
     # it are skipped, those across its edges kept), and only the volume inside it
     for cols, rows in ((slice(150, 260), slice(0, 200)), (slice(0, 400), slice(100, 130)), (slice(200, 202), slice(99, 101))):
@@ -74,7 +76,8 @@ def test_rasterisation_of_dart_elements_keeps_volume_to_round_off():
             h, uu, _ = lg.rasterise(xn, yn, u, 0 * u, vol, x, x, symmetric=sym)
             assert abs(h.sum() * dx * dx - vol.sum()) <= 1e-13 * vol.sum()
             assert h.min() >= 0.0
-            assert np.allclose(uu[h > 0], 0.3, rtol=0, atol=1e-14)
+            assert np.allclose(uu[h > H_DRY], 0.3, rtol=0, atol=1e-14)
+            assert np.all(uu[h <= H_DRY] == 0.0)
     # the dart alone: its constant thickness over its own (straight-edged) footprint
     one = np.zeros_like(vol)
     one[2, 2] = vol[2, 2]
