@@ -147,9 +147,10 @@ class _TiffWarnings(logging.Handler):
 
 
 @contextmanager
-def _open_tiff(path: str):
-    """``tifffile.TiffFile(path)`` with all its pages found, or :class:`InputError` (one line, no
-    warning printed) when the file is cut off or unreadable."""
+def _open_tiff(path: str, check: bool = True):
+    """``tifffile.TiffFile(path)``, or :class:`InputError` (one line, no warning printed) when the
+    file is unreadable or, with ``check``, cut off (all its pages are then read once: a
+    :class:`FrameSource` checks a stack when it is opened, not at every page it reads)."""
     import tifffile
 
     log = logging.getLogger("tifffile")
@@ -159,20 +160,21 @@ def _open_tiff(path: str):
     try:
         try:
             tf = tifffile.TiffFile(path)
-            n = len(tf.pages)
+            n = len(tf.pages) if check else -1
         except Exception as exc:
             raise InputError(f"cannot read TIFF file {path}: {exc}".splitlines()[0]) from None
     finally:
         log.removeHandler(catch)
         log.propagate = propagate
     with tf:
-        size = os.path.getsize(path)
-        if catch.messages or any(max((o + c for o, c in zip(tf.pages[k].dataoffsets, tf.pages[k].databytecounts)),
-                                     default=0) > size for k in range(n)):
-            why = catch.messages[0] if catch.messages else "page data past the end of the file"
-            raise InputError(f"TIFF file {path} is cut off after {n} page(s) (truncated? {why})".splitlines()[0])
-        if not n:
-            raise InputError(f"TIFF file has no pages: {path}")
+        if check:
+            size = os.path.getsize(path)
+            if catch.messages or any(max((o + c for o, c in zip(tf.pages[k].dataoffsets, tf.pages[k].databytecounts)),
+                                         default=0) > size for k in range(n)):
+                why = catch.messages[0] if catch.messages else "page data past the end of the file"
+                raise InputError(f"TIFF file {path} is cut off after {n} page(s) (truncated? {why})".splitlines()[0])
+            if not n:
+                raise InputError(f"TIFF file has no pages: {path}")
         yield tf
 
 
@@ -361,10 +363,10 @@ class FrameSource:
             cap.release()
 
     def _page_raw(self, item: _Item) -> np.ndarray:
-        if item.page == 0:
+        if not item.path.lower().endswith(_TIFF_SUFFIXES):
             return _read_raw(item.path)
         try:
-            with _open_tiff(item.path) as tf:
+            with _open_tiff(item.path, check=False) as tf:  # checked by open_frames (_tiff_pages)
                 return _tiff_page(tf, item.path, item.page)
         except InputError:
             raise
@@ -392,7 +394,7 @@ class FrameSource:
             if j == i:
                 yield self._check(to_gray(self._page_raw(it)), f"{os.path.basename(it.path)}")
             else:
-                with _open_tiff(it.path) as tf:
+                with _open_tiff(it.path, check=False) as tf:
                     for k in range(i, j + 1):
                         try:
                             arr = _tiff_page(tf, it.path, items[k].page)
