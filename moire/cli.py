@@ -82,7 +82,6 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
 
 def _run_process(args: argparse.Namespace) -> int:
     import math
-    from pathlib import Path
 
     import numpy as np
 
@@ -93,10 +92,7 @@ def _run_process(args: argparse.Namespace) -> int:
 
     if not 0 < args.pixel_size_mm < math.inf:
         raise InputError(f"--pixel-size-mm must be finite and > 0, got {args.pixel_size_mm}")
-    out = check_output_file(args.output)
-    for given in [*args.frames, args.reference, *(args.plate or [])]:
-        if given and out.exists() and Path(given).exists() and out.samefile(given):
-            raise InputError(f"the output {args.output} is one of the inputs: give another -o")
+    out = check_output_file(args.output, [*args.frames, args.reference, *(args.plate or [])])
     source = open_frames(args.frames)
     shape = tuple(source.shape)
     roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None
@@ -217,13 +213,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from sim.scene import load_scene
 
     scene = load_scene(args.scene, args.set)
-    out = os.path.abspath(check_output_file(args.output))
-    inputs = [args.scene]
-    if scene.release.shape == "file":
-        inputs.append(os.path.join(scene.base_dir or "", scene.release.path))
-    if os.path.exists(out) and any(os.path.exists(p) and os.path.samefile(out, p) for p in inputs):
-        raise InputError(f"the output {args.output} is one of the inputs (the scene or its release file): "
-                         "give another -o")
+    release = [os.path.join(scene.base_dir or "", scene.release.path)] if scene.release.shape == "file" else []
+    out = os.path.abspath(check_output_file(args.output, [args.scene, *release]))
     scheme, reason = choose_scheme(scene)
     print(f"moire simulate: scheme {scheme} ({reason})", file=sys.stderr)
     bar = tqdm(total=scene.numerics.t_end_s, unit="s", desc="simulated time", file=sys.stderr,

@@ -38,7 +38,7 @@ import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 import h5py
 import numpy as np
@@ -78,11 +78,12 @@ class InputError(ValueError):
     """
 
 
-def check_output_file(path: str | os.PathLike) -> Path:
+def check_output_file(path: str | os.PathLike, inputs: Sequence[str | os.PathLike] = ()) -> Path:
     """The path of an output file to be written, checked before any work starts.
 
-    Raises :class:`InputError` when its folder does not exist or the path is a folder
-    (the final rename onto it would fail after the whole run).
+    Raises :class:`InputError` when its folder does not exist, the path is a folder (the
+    final rename onto it would fail after the whole run) or it is one of ``inputs`` (the
+    rename would replace that file).
     """
     p = Path(path)
     if p.is_dir():
@@ -90,6 +91,8 @@ def check_output_file(path: str | os.PathLike) -> Path:
     parent = p.absolute().parent
     if not parent.is_dir():
         raise InputError(f"output folder does not exist: {parent}")
+    if p.exists() and any(q and Path(q).exists() and p.samefile(q) for q in inputs):
+        raise InputError(f"the output {p} is one of the inputs: give another -o")
     return p
 
 
