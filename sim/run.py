@@ -94,6 +94,15 @@ def _lagrange_available() -> bool:
     return hasattr(lg, "simulate_lagrange")
 
 
+def _finite_volume_option(num) -> str | None:
+    """The set option of the finite-volume scheme only (the element scheme would ignore it), named."""
+    if num.order == 2:
+        return "numerics.order = 2"
+    if num.dt_s is not None:
+        return f"numerics.dt_s = {num.dt_s:g} s"
+    return None
+
+
 def choose_scheme(scene: Scene) -> tuple[str, str]:
     """The scheme for a scene and why.
 
@@ -117,9 +126,8 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
             raise InputError("numerics.scheme = 'lagrange' cannot carry a static layer: use 'godunov' or 'auto'")
         if scene.release.shape == "none":
             raise InputError("numerics.scheme = 'lagrange' needs a release to mesh")
-        num = scene.numerics
-        if num.order == 2 or num.dt_s is not None:
-            what = "numerics.order = 2" if num.order == 2 else f"numerics.dt_s = {num.dt_s:g} s"
+        what = _finite_volume_option(scene.numerics)
+        if what:
             raise InputError(f"{what} is a finite-volume option, which the Lagrangian scheme would ignore: use "
                              "numerics.scheme = 'godunov' (or lagrange_dt_s for a fixed element step)")
         if _lagrange_available():
@@ -136,9 +144,8 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
     num = scene.numerics
     if rel.shape == "none":
         return "godunov", "auto: no release to mesh"
-    if num.order == 2 or num.dt_s is not None:
-        # options of the finite-volume scheme only: the element scheme would ignore them
-        what = "numerics.order = 2" if num.order == 2 else f"numerics.dt_s = {num.dt_s:g} s"
+    what = _finite_volume_option(num)
+    if what:
         return "godunov", f"auto: {what} is a finite-volume option"
     if rel.shape == "box" and (num.boundary_x == "periodic" or num.boundary_y == "periodic"):
         return "godunov", "auto: a box release with periodic boundaries"

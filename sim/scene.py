@@ -276,11 +276,10 @@ def _only_its_keys(rel: Release) -> Release:
 
 
 def _resolve_release(rel: Release, plane: Plane) -> Release:
-    if rel.shape in RELEASE_SHAPES:
-        rel = _only_its_keys(rel)
     if rel.shape not in RELEASE_SHAPES:
         raise InputError(f"release.shape must be one of {RELEASE_SHAPES}, got {rel.shape!r}"
                          f"{_suggest(str(rel.shape), RELEASE_SHAPES)}")
+    rel = _only_its_keys(rel)
     if rel.shape == "cap":
         vals = {}
         if rel.preset is not None:
