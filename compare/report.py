@@ -98,9 +98,9 @@ def caveats(exp: ThicknessMovie, model: ThicknessMovie, pair: AlignedPair) -> li
     if model.kind == "simulation" and rest is None:
         notes.append(f"the model had not come to rest by its last frame (t = {float(model.time[-1]):g} s): "
                      "its deposit is the state then")
-    te = float(exp.time[-1])
-    steps = [float(np.median(np.diff(m.time))) for m in (exp, model) if m.time.size > 1]
     if rest is not None:
+        te = float(exp.time[-1])
+        steps = [float(np.median(np.diff(m.time))) for m in (exp, model) if m.time.size > 1]
         rest += pair.alignment.time_offset_s  # on the experiment's clock
         if te + 2.0 * max(steps, default=0.0) < rest:
             notes.append(f"the experiment's last frame (t = {te:g} s), scored as its deposit, comes before the "
@@ -175,11 +175,17 @@ def compare_movies(exp: ThicknessMovie, model: ThicknessMovie, **opts: Any) -> d
     InputError
         Movies that cannot be compared (different angles, no overlap, empty).
     """
+    return _aligned_scores(exp, model, opts)[1]
+
+
+def _aligned_scores(exp: ThicknessMovie, model: ThicknessMovie, opts: dict) -> tuple[AlignedPair, dict, dict]:
+    """:func:`compare_movies`'s work: the aligned pair, the scores (with their notes) and the
+    scoring options."""
     align, score_opts = _split_options(opts)
     pair = align_movies(exp, model, align)
     scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
     scores["notes"] = caveats(exp, model, pair)
-    return scores
+    return pair, scores, score_opts
 
 
 def summary(scores: dict) -> dict:
@@ -429,11 +435,7 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
     with staged_folder(out_dir, marker="scores.json") as tmp:
         exp = read_movie(exp_path)
         model = read_movie(model_path)
-        align, score_opts = _split_options(opts)
-        pair = align_movies(exp, model, align)
-        scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align,
-                                 **score_opts)
-        scores["notes"] = caveats(exp, model, pair)
+        pair, scores, score_opts = _aligned_scores(exp, model, opts)
         names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
         scores["inputs"] = json_ready({
             side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
