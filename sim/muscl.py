@@ -62,9 +62,11 @@ predictor, so its update is exactly first order's (the fallback of "MOOD", Clain
 Loubere 2011); repeated until no such cell is left. Round-off above ``-NEG_TOL`` is clipped
 to 0 as in first order; a first-order cell still below it is a blow-up. Dry cells stay 0.0.
 
-**CFL condition.** ``dt = cfl dx / max(s_x + s_y)``, the measure of first order (s the
-largest Davis wave speed of a cell per direction), with the scene's ``cfl`` (default 0.45,
-at most 1). The sum of the two directions' Courant numbers is then at most ``cfl``: each
+**CFL condition.** ``dt (max(s_x + s_y) + g sin(theta) dt / 2) = cfl dx``: first order's
+measure (s the largest Davis wave speed of a cell per direction) with the speed that gravity
+adds by mid-step, whose states give the corrector's fluxes (on a thin film at rest-like
+speeds ``cfl dx / max(s_x + s_y)`` alone allowed 0.1 s steps at 28 deg that crossed five
+cells), and the scene's ``cfl`` (default 0.45, at most 1). The sum of the two directions' Courant numbers is then at most ``cfl``: each
 direction stays within the 1-D MUSCL-Hancock limit (Courant 1), and a flow that is equally
 fast along both stays within the 1/2 per direction usually quoted for the unsplit 2-D
 scheme (no corner-transport terms). First order's positivity bound
@@ -453,15 +455,39 @@ def _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py,
                     continue
                 im = _nb(i - 1, nx, px)
                 ip = _nb(i + 1, nx, px)
-                if fo[j, i] + fo[j, im] + fo[j, ip] + fo[jm, i] + fo[jp, i] == 5:
+                # a blow-up only if this value was computed at first order: by the flags of the
+                # pass that computed it (1), not by those this check sets (2) for the next pass. At
+                # an edge a cell is its own neighbour, and the flags its neighbours' checks had
+                # just set made a second-order value look first order (a false blow-up)
+                if fo[j, i] == 1 and fo[j, im] == 1 and fo[j, ip] == 1 and fo[jm, i] == 1 and fo[jp, i] == 1:
                     return 2, j, i, nfo  # negative at first order: a blow-up
                 for jj, ii in ((j, i), (j, im), (j, ip), (jm, i), (jp, i)):
                     if fo[jj, ii] == 0:
-                        fo[jj, ii] = 1
+                        fo[jj, ii] = 2
                         nfo += 1
                 redo = True
         if not redo:
             return 0, -1, -1, nfo
+        for j in range(ja, jb):
+            for i in range(ia, ib):
+                if fo[j, i] == 2:
+                    fo[j, i] = 1
+
+
+@njit(cache=True, error_model="numpy")
+def _cfl_step(smax, gsin, cfl, dx, dt_max):
+    """The time step (s) whose Courant number, with the wave speeds of the mid-step states, is cfl.
+
+    The corrector's fluxes are those of the predicted mid-step states, and gravity adds up to
+    ``g sin(theta) dt / 2`` to their speed (friction only slows them): ``(smax + gsin dt / 2) dt
+    = cfl dx``. The start-of-step speeds alone allowed steps of 0.1 s on a thin, slow film
+    at 28 deg, whose predicted speeds then crossed five cells a step (module doc, "CFL
+    condition"). ``dt_max`` when neither bounds the step.
+    """
+    if smax <= 0.0:
+        return dt_max  # every cell of the box dry: nothing moves
+    c = cfl * dx
+    return 2.0 * c / (smax + math.sqrt(smax * smax + 2.0 * gsin * c))
 
 
 @njit(cache=True)
@@ -484,7 +510,7 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
             if dt * smax / dx > 1.0:
                 return t, ADV_CFL, smax, n_steps, cu, -1, -1, dt
         else:
-            dt = cfl * dx / smax if smax > 0.0 else t_stop - t
+            dt = _cfl_step(smax, gsin, cfl, dx, t_stop - t)
             if dt < dt_min:
                 return t, ADV_DT_COLLAPSE, smax, n_steps, cu, -1, -1, dt
         if dt > t_stop - t:

@@ -244,3 +244,67 @@ def test_rough_fields_stay_positive_and_conservative():
         assert abs(H.sum() - h.sum()) <= 1e-12 * h.sum()
         assert np.all(U[H <= 1e-9] == 0.0) and np.all(V[H <= 1e-9] == 0.0)
         assert np.any(H != h)
+
+
+def _film(n=40, rear=3, rows=4):
+    """A y-uniform film of 0.5-0.7 um creeping at a few mm/s towards the open east edge (the last
+    state before a false blow-up that QA found: a full-width box, Coulomb 19 deg at 28 deg)."""
+    c = np.arange(n)
+    h = (6.8e-7 - 2.1e-7 * (c - rear) / (n - rear)) * np.clip((c - rear) / 5.0, 0.0, 1.0) ** 2
+    h[-2:] *= (0.9, 0.47)
+    u = 7.7e-3 * (h / 6.7e-7) ** 3
+    h = np.repeat(h[None], rows, 0)
+    return h, h * np.repeat(u[None], rows, 0), np.zeros_like(h)
+
+
+def test_first_order_fallback_judges_a_cell_by_the_flags_it_was_computed_with():
+    """A 0.1 s step (its start-of-step Courant number 0.43, as the first-order CFL rule allows): the
+    predictor's half step of gravity makes the second-order fluxes cross several cells and the
+    fallback must make every wet cell first order. Judged by the flags its neighbours' checks had
+    just set, an edge cell (its own east and south neighbour) looked first order while its value
+    was still second order's: a false blow-up (status 2). The fallback's result is first order's."""
+    from sim import godunov as gd
+
+    fp = friction_params(Material(friction="coulomb", coulomb_deg=19.0))
+    h, hu, hv = _film()
+    k = 9.81 * math.cos(math.radians(28.0))
+    u = hu / np.where(h > 0, h, 1.0)
+    assert 0.1 * np.max(u + 2 * np.sqrt(k * h)) / 3e-3 < 0.45
+    H, U, V, code, nfo = muscl.step(h, hu, hv, 0.1, 3e-3, math.radians(28.0), 1.0, 1.0, fp)
+    assert code == 0 and np.all(H >= 0.0)
+    assert nfo >= np.count_nonzero(h)
+    H1, U1, V1 = gd.step_numba(h, hu, hv, 0.1, 3e-3, math.radians(28.0), 1.0, 1.0, fp)[:3]
+    assert np.abs(H - H1).max() <= 1e-14 * h.max() and np.abs(U - U1).max() <= 1e-14 * np.abs(U1).max()
+
+
+@pytest.mark.parametrize("smax", [0.0, 1e-4, 0.013, 0.3, 3.0])
+def test_second_order_time_step_counts_the_speed_gravity_adds_by_mid_step(smax):
+    gsin, cfl, dx = 9.81 * math.sin(math.radians(28.0)), 0.45, 3e-3
+    dt = muscl._cfl_step(smax, gsin, cfl, dx, 0.1)
+    if smax == 0.0:
+        assert dt == 0.1  # nothing wet in the box
+        return
+    assert (smax + 0.5 * gsin * dt) * dt == pytest.approx(cfl * dx, rel=1e-12)
+    # fast flows: first order's cfl dx / smax within 1 %; a nearly still film: far below it
+    assert dt <= cfl * dx / smax
+    if smax >= 3.0:
+        assert dt > 0.99 * cfl * dx / smax
+    assert muscl._cfl_step(smax, 0.0, cfl, dx, 0.1) == pytest.approx(cfl * dx / smax, rel=1e-14)
+
+
+def test_full_width_box_sliding_out_through_the_downslope_corner():
+    """QA's case, smaller: a full-width box, Coulomb 19 deg at 28 deg, open boundaries, order 2, default
+    CFL 0.45. Its thin film reached the downslope edges and the run stopped at 2.4 s with a
+    "negative thickness" at the corner (both defects above). It now runs to the end: h >= 0,
+    and the volume only ever falls (mass leaves through the open edges, never enters)."""
+    W = 0.09
+    d = {"plane": {"angle_deg": 28.0, "x_min_m": -0.06, "x_max_m": 0.24, "y_min_m": -W / 2, "y_max_m": W / 2},
+         "material": {"friction": "coulomb", "coulomb_deg": 19.0},
+         "release": {"shape": "box", "length_m": 0.03, "thickness_m": 0.012, "width_m": W},
+         "numerics": {"scheme": "godunov", "order": 2, "dx_m": 3e-3, "t_end_s": 3.0, "output_every_s": 0.1}}
+    out, w = run(d)
+    assert out["t_s"] == pytest.approx(3.0)
+    vols = [hh.sum() for hh in w.h]
+    assert all(np.all(hh >= 0.0) and np.all(np.isfinite(hh)) for hh in w.h)
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(vols, vols[1:]))
+    assert vols[-1] < 1e-3 * vols[0]  # the box has slid out (Coulomb 19 deg cannot hold it at 28 deg)
