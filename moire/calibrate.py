@@ -48,6 +48,10 @@ optical-axes relation ``h = L dphi / (dphi - 2 pi f0 d)`` (camera and
 projector pupils at height L, distance d apart; the sign of dphi depends on
 the side of the projector) with ``k = -2 pi f0 d / L`` and ``c = 1 / L``,
 so the linear factor's error ``~ h (h - h_plate) / (L - h)`` disappears.
+Plates that contradict each other are refused: steps of both signs, a fit with
+``|c| h_max > MAX_CURVATURE`` (pupils fewer than 10 plate thicknesses up, or
+below the plane: a step off by a whole cycle bends the fit so), or a plate
+more than ``MAX_PLATE_MISFIT`` off the fitted relation.
 """
 
 from __future__ import annotations
@@ -97,6 +101,9 @@ class PlateMeasurement:
         Width of the cast shadow the chosen step implies (as fitted to the image), px.
     frequency_cycles_per_px : float
         Mean local fringe frequency of the reference under the plate.
+    image_phase_rad : float
+        With ``cycles_from == "given"``: the step the plate image decides by itself where that is
+        another one (rad; the given step is used), else NaN.
     """
 
     thickness_m: float
@@ -107,6 +114,7 @@ class PlateMeasurement:
     cycles_from: str
     shadow_width_px: float
     frequency_cycles_per_px: float = float("nan")
+    image_phase_rad: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -173,6 +181,7 @@ class PlateCalibration:
                     "cycles_from": p.cycles_from,
                     "shadow_width_px": p.shadow_width_px,
                     "frequency_cycles_per_px": p.frequency_cycles_per_px,
+                    **({"image_phase_rad": p.image_phase_rad} if np.isfinite(p.image_phase_rad) else {}),
                 }
                 for p in self.plates
             ],
@@ -272,6 +281,12 @@ CYCLES_MIN_EVIDENCE = 0.35
 
 #: Shadows on either side of the plate that are both narrower than this are not told apart (px).
 CYCLES_MIN_SHADOW_PX = 3.5
+
+#: Largest |c| h_max of a crossed-axes fit (c = 1 / L): pupils at least 10 plate thicknesses up.
+MAX_CURVATURE = 0.1
+
+#: Largest relative misfit of one plate's thickness against the relation fitted to all of them.
+MAX_PLATE_MISFIT = 0.1
 
 _SIDES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
 
@@ -479,7 +494,7 @@ def _side_name(vec: tuple[float, float]) -> str:
 
 def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.ndarray, carrier: Carrier,
                    wrapped: float, period_px: float, *, projector_side: str | None = None,
-                   plate_cycles: int | None = None) -> tuple[float, str, float]:
+                   plate_cycles: int | None = None) -> tuple[float, str, float, float]:
     """The plate's full step from its wrapped value (module doc, item 3).
 
     Returns
@@ -489,6 +504,9 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
         ``"shadow"`` (decided by the image), ``"given"`` (by ``projector_side`` and ``plate_cycles``).
     shadow_width_px : float
         Width of the shadow the chosen step casts (as fitted), px.
+    image_step_rad : float
+        With a step given: the step the image decides by itself where that is another one
+        (the given step is still used; the pipeline notes the disagreement), else NaN.
 
     Raises
     ------
@@ -498,8 +516,9 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
         ``projector_side`` across the carrier, or no step fits what was given.
     """
     ux, uy = np.cos(carrier.direction_rad), np.sin(carrier.direction_rad)
-    cands = [n for n in range(-MAX_PLATE_CYCLES - 1, MAX_PLATE_CYCLES + 2)
+    every = [n for n in range(-MAX_PLATE_CYCLES - 1, MAX_PLATE_CYCLES + 2)
              if 0.15 < abs(wrapped + TWO_PI * n) <= TWO_PI * MAX_PLATE_CYCLES]
+    cands = every
     if projector_side is not None:
         if projector_side not in _SIDES:
             raise InputError(f"projector side must be one of {', '.join(_SIDES)}, got {projector_side!r}")
@@ -516,10 +535,26 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
         cands = [n for n in cands if int(np.floor(abs(wrapped + TWO_PI * n) / TWO_PI + 0.5)) == int(plate_cycles)]
     if not cands:
         raise InputError(f"no plate step fits the given projector side / plate cycles (wrapped step {wrapped:+.2f} rad)")
-    shifts = {n: (wrapped + TWO_PI * n) * period_px / TWO_PI for n in cands}
     if len(cands) == 1 and (projector_side is not None or plate_cycles is not None):
+        # what the user states is obeyed; the image is still asked, so that a count or side off by
+        # one (a factor 2.3x off, QA) does not pass unremarked
         n = cands[0]
-        return wrapped + TWO_PI * n, "given", abs(shifts[n])
+        try:
+            m, _ = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, every)
+        except AmbiguousPlateStep:
+            m = n
+        return (wrapped + TWO_PI * n, "given", abs((wrapped + TWO_PI * n) * period_px / TWO_PI),
+                float("nan") if m == n else wrapped + TWO_PI * m)
+    n, width = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, cands)
+    return wrapped + TWO_PI * n, "shadow", width, float("nan")
+
+
+def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.ndarray, carrier: Carrier,
+                  wrapped: float, period_px: float, cands: list[int]) -> tuple[int, float]:
+    """The whole cycles ``n`` (of ``cands``, step ``wrapped + 2 pi n``) that the plate image's edges
+    single out, and the width of the shadow it casts (px); AmbiguousPlateStep if they do not."""
+    ux, uy = np.cos(carrier.direction_rad), np.sin(carrier.direction_rad)
+    shifts = {n: (wrapped + TWO_PI * n) * period_px / TWO_PI for n in cands}
 
     def describe(n, width):
         d = wrapped + TWO_PI * n
@@ -561,7 +596,7 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
         raise AmbiguousPlateStep(
             f"plate step ambiguous: no step explains the plate's edges well (best {describe(a, scores[a][2])}, misfit "
             f"{misfit:.0f}x the noise; blurred or bevelled edge?); " + hint(a, b), cand_list)
-    return wrapped + TWO_PI * a, "shadow", float(scores[a][2])
+    return a, float(scores[a][2])
 
 
 def correlation_area_px(carrier: Carrier, *, radius_fraction: float = 0.5, taper: float = PLATE_TAPER) -> float:
@@ -679,8 +714,9 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     # the shadow's width is the rays' lateral shift: a phase of 2 pi is one local period
     period_local = 1.0 / freq if freq > 0 else carrier.period_px
     try:
-        step, cycles_from, width = _choose_cycles(img, ref, plate, ring, carrier, wrapped_step, period_local,
-                                                  projector_side=projector_side, plate_cycles=plate_cycles)
+        step, cycles_from, width, image_step = _choose_cycles(img, ref, plate, ring, carrier, wrapped_step,
+                                                              period_local, projector_side=projector_side,
+                                                              plate_cycles=plate_cycles)
     except AmbiguousPlateStep as exc:
         # all but the whole cycles, for calibrate_plate to settle them from other plates
         exc.measurement = PlateMeasurement(thickness_m=float(thickness_m), phase_rad=float(wrapped_step),
@@ -690,7 +726,8 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
         raise
     return PlateMeasurement(thickness_m=float(thickness_m), phase_rad=float(step), phase_std_rad=std,
                             box=_box_of(plate), n_pixels=int(plate.sum()), cycles_from=cycles_from,
-                            shadow_width_px=float(width), frequency_cycles_per_px=freq)
+                            shadow_width_px=float(width), frequency_cycles_per_px=freq,
+                            image_phase_rad=float(image_step))
 
 
 def _settle_by_other_plates(meas: list, carrier: Carrier) -> list[PlateMeasurement]:
@@ -783,6 +820,11 @@ def _calibration_from(meas: tuple[PlateMeasurement, ...], carrier: Carrier) -> P
     s = np.array([max(m.phase_std_rad, 1e-9) for m in meas]) * norm
     if np.any(np.abs(d) < 1e-6):
         raise InputError("no plate found: the plate causes no phase shift")
+    steps = ", ".join(f"{m.phase_rad:+.2f} rad at {m.thickness_m * 1e3:g} mm" for m in meas)
+    wrong = "a plate's thickness, --plate-cycles or --projector-side is wrong"
+    if len(meas) > 1 and np.unique(np.sign(d)).size > 1:
+        # a thicker plane shifts the fringes one way, whatever the thickness
+        raise InputError(f"plate calibration inconsistent: the plates' steps have opposite signs ({steps}): {wrong}")
     if np.unique(np.round(h, 9)).size >= 2:
         # dphi_i = k h_i + c h_i dphi_i, weighted least squares
         A = np.stack([h, h * d], axis=1) / s[:, None]
@@ -790,6 +832,13 @@ def _calibration_from(meas: tuple[PlateMeasurement, ...], carrier: Carrier) -> P
         k, c = float(coef[0]), float(coef[1])
         cov = np.linalg.pinv(A.T @ A)
         k_std = float(np.sqrt(max(cov[0, 0], 0.0)))
+        if abs(c) * h.max() > MAX_CURVATURE:
+            # c = 1 / L, L the pupils' height (module doc): a step off by a whole cycle bends the fit
+            # into pupils a few plate thicknesses above the plane, or below it
+            where = f"{100 / c:.3g} cm above" if c > 0 else f"{-100 / c:.3g} cm below"
+            raise InputError(f"plate calibration inconsistent: the plates' steps ({steps}) fit only with the "
+                             f"camera and projector {where} the plane (1/c of the crossed-axes relation; a "
+                             f"set-up has them {1 / MAX_CURVATURE:g}+ plate thicknesses up): {wrong}")
     else:
         # one thickness (possibly repeated): k = mean(dphi / h)
         ratios = d / h
@@ -797,6 +846,14 @@ def _calibration_from(meas: tuple[PlateMeasurement, ...], carrier: Carrier) -> P
         k = float(np.sum(w * ratios) / np.sum(w))
         k_std = float(1.0 / np.sqrt(np.sum(w)))
         c = 0.0
+    # every plate within MAX_PLATE_MISFIT of the relation fitted to all (a whole cycle off is 2 pi /
+    # step: 60 % and more for steps below 10 rad; the grid's curvature is what c takes up)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        misfit = np.abs(d / (k + c * d) / h - 1.0)
+    if len(meas) > 1 and not np.all(misfit <= MAX_PLATE_MISFIT):
+        i = int(np.argmax(np.where(np.isfinite(misfit), misfit, np.inf)))
+        raise InputError(f"plate calibration inconsistent: the plate of {h[i] * 1e3:g} mm is "
+                         f"{100 * misfit[i]:.0f} % off the relation fitted to all the plates ({steps}): {wrong}")
     return PlateCalibration(phase_per_m=k, phase_per_m_std=k_std, curvature_per_m=c, plates=meas, carrier=carrier,
                             frequency_normalised=True)
 

@@ -808,6 +808,12 @@ def process(
             if pm.get("cycles_from") == "plates":  # the image could not decide; the other plates did
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: its whole cycles were taken "
                              "from the other plates' factor (its own image could not tell them)")
+            elif pm.get("cycles_from") == "given" and "image_phase_rad" in pm:
+                # obeyed, but the image's edges decide another step: a count or side off by one?
+                notes.append(f"plate of {pm['thickness_m'] * 1e3:g} mm: the step given by --plate-cycles / "
+                             f"--projector-side, {pm['phase_rad']:+.2f} rad, was used, but the plate image's edges "
+                             f"show {pm['image_phase_rad']:+.2f} rad (thicknesses {pm['image_phase_rad'] / pm['phase_rad']:.2f} times "
+                             "what the image implies)")
             elif pm.get("cycles_from") == "movie":
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: the sign of its step "
                              f"({pm.get('phase_rad', float('nan')):+.2f} rad) was taken from the first frame with a mass")

@@ -128,6 +128,75 @@ def test_stated_cycles_pick_among_equal_signs():
         assert cal.plates[0].phase_rad == pytest.approx(want, abs=0.3)
 
 
+def test_a_stated_count_the_image_contradicts_is_obeyed_and_noted():
+    # 9.5 rad: the image decides 1 whole cycle (rounded: 2); a count off by one either way is still
+    # obeyed (test above), but the image's own step is kept beside it for the run's notes
+    g, ref, img, th, sign = _render(10, 0.0, 9.5, 0.35)
+    for cycles, noted in ((2, False), (1, True), (3, True)):
+        p = calibrate_plate(ref, [(img, th)], projector_side="-x", plate_cycles=[cycles]).plates[0]
+        assert p.cycles_from == "given"
+        if noted:
+            assert p.image_phase_rad == pytest.approx(9.5, abs=0.3)
+            assert p.phase_rad == pytest.approx(9.5 + (cycles - 2) * 2 * np.pi, abs=0.3)
+        else:
+            assert np.isnan(p.image_phase_rad)
+    # an image that cannot decide by itself (the near-pi plate) adds no note
+    g, ref, img, th, sign = _render(6, 0.0, 3.0, 0.35)
+    assert np.isnan(calibrate_plate(ref, [(img, th)], projector_side="-x").plates[0].image_phase_rad)
+
+
+def test_process_notes_a_stated_count_the_image_contradicts(tmp_path):
+    g, ref, img, th, sign = _render(10, 0.0, 9.5, 0.35)
+    cv2.imwrite(str(tmp_path / "ref.png"), ref)
+    cv2.imwrite(str(tmp_path / "plate.png"), img)
+    (tmp_path / "movie").mkdir()
+    for i in range(2):
+        fr = synth.render(None, g, synth.CameraModel(line_softness=0.35), shape=(N, N), seed=7, frame_seed=200 + i)
+        cv2.imwrite(str(tmp_path / "movie" / f"f{i}.png"), fr.image)
+    from moire.movie import read_movie
+
+    for cycles in (2, 1):
+        out = tmp_path / f"c{cycles}.h5"
+        assert main(["process", "--quiet", str(tmp_path / "movie"), f"--reference={tmp_path / 'ref.png'}",
+                     f"--plate={tmp_path / 'plate.png'}", f"--plate-thickness-mm={th * 1e3}", "--pixel-size-mm=0.8",
+                     "--fps=25", "--projector-side=-x", f"--plate-cycles={cycles}", f"-o={out}"]) == 0
+        notes = str(read_movie(out).attrs["notes"])
+        assert ("the plate image's edges show +9.5" in notes) == (cycles == 1), notes
+        if cycles == 1:
+            assert "2.95 times" in notes  # 9.5 / (9.5 - 2 pi): the thicknesses it implies are 3x too large
+
+
+def _two_plates(steps=(3.3, 6.6), period=10):
+    """A reference and plates of 2 and 4 'units' whose true steps are ``steps`` (rad), linear law."""
+    g = synth.FringeGeometry(period_px=period, direction_rad=0.0)
+    cam = synth.CameraModel(line_softness=0.35)
+    ref = synth.render(None, g, cam, shape=(N, N), seed=7)
+    plates = []
+    for i, st in enumerate(steps):
+        th = st / g.phase_per_m
+        plates.append((synth.render(synth.plate_profile((N, N), BOX, th), g, cam, seed=7, frame_seed=90 + i).image,
+                       th))
+    return g, ref.image, plates
+
+
+def test_plates_that_contradict_each_other_are_refused():
+    g, ref, plates = _two_plates()
+    cal = calibrate_plate(ref, plates)
+    assert cal.phase_per_m == pytest.approx(g.phase_per_m, rel=0.01)
+    # the truth is 1 whole cycle (rounded) on each; one plate stated a cycle off: before, fitted with
+    # the pupils a few plate thicknesses up (or below the plane) and exit 0
+    for cycles in ([1, 2], [2, 1]):
+        with pytest.raises(InputError, match="plate calibration inconsistent") as e:
+            calibrate_plate(ref, plates, projector_side="-x", plate_cycles=cycles)
+        assert "\n" not in str(e.value) and "--plate-cycles" in str(e.value)
+    # a wrong thickness: the thinner plate's factor 40 % off the thicker one's
+    with pytest.raises(InputError, match="inconsistent"):
+        calibrate_plate(ref, [plates[0], (plates[1][0], plates[1][1] * 0.5)])
+    # plates of one thickness whose steps disagree (the second twice the first)
+    with pytest.raises(InputError, match="off the relation"):
+        calibrate_plate(ref, [plates[0], (plates[1][0], plates[0][1])])
+
+
 def test_bad_statements_are_bad_input():
     g, ref, img, th, sign = _render(10, 0.0, 3.3, 0.35)
     with pytest.raises(InputError, match="along the fringe lines"):
