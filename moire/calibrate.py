@@ -461,7 +461,6 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
         for sg in sigmas:
             # the edge without a shadow: the plate meets the plane
             plain = "near" if s > 0 else "far"
-            shaded = "far" if s > 0 else "near"
             e_plain = fit(plain, B[plain], sg, 0.0, 0.0, plain == "near")
             for ds in width_slack:
                 wd = abs(s) + ds
