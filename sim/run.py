@@ -17,6 +17,18 @@ mass on a large plane then costs what the mass needs, and a static layer
 costs nothing until the avalanche reaches it. When no cell changes, the
 whole field is at rest for good: the run stops (``stop_at_rest``) or the
 frames left are the same state.
+
+Rarely the first-order update lands on a fixed point short of rest: a few cells
+creep at a few um/s (the drive equals mu(h, Fr) on the law's low-Froude branch,
+Fr ~ 1e-5) while HLL's diffusion cancels their mass flux to round-off (their
+thickness changes by 1e-19 m, one unit in the last place, back and forth), so
+the deposit is frozen but the cells never stop (the large cap at 24 deg, dx
+1.5 mm). Two outputs in a row whose thickness differs by at most
+``H_FROZEN_REL`` of the deepest cell, with every cell slower than ``U_CREEP``,
+count as rest from the first of them: a steady flow of the law runs on the
+branch Fr >= beta (eq. 3.5), at 4 mm/s or more even 0.1 mm deep, and a mass flux
+of even 1e-7 m/s would change a thickness by 1e-8 of itself per output interval.
+The creeping cells keep their velocity in the output.
 """
 
 from __future__ import annotations
@@ -40,6 +52,11 @@ __all__ = ["FrameList", "SimulationResult", "SimulationBlowUp", "choose_scheme",
 ACTIVE_MARGIN = 3
 #: A CFL step below this (s) is a time-step collapse: reported as a blow-up.
 DT_MIN_S = 1e-7
+#: Speed (m/s) below which a frozen thickness counts as rest (module doc: fixed points).
+U_CREEP = 1e-3
+#: Largest change of thickness over an output interval, relative to the deepest cell, of a frozen
+#: deposit (module doc: fixed points): some 500 units in the last place.
+H_FROZEN_REL = 1e-13
 
 
 class SimulationBlowUp(RuntimeError):
@@ -271,6 +288,9 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
         u, v = _velocities(h, hu, hv)
         writer.append(tt, h, velocity_x=u, velocity_y=v)
         frames += 1
+        return max(float(np.abs(u).max(initial=0.0)), float(np.abs(v).max(initial=0.0)))
+
+    creep = None  # (t, h) of the last output slower than U_CREEP (module doc: fixed points)
 
     emit(0.0)
     n_out = 1
@@ -323,9 +343,15 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
                 at_rest = True
                 time_to_rest = t
                 break
-            emit(t)
+            speed = emit(t)
             n_out += 1
             _call_progress(progress, t, t_end)
+            if speed < U_CREEP:
+                if creep is not None and np.max(np.abs(h - creep[1])) <= H_FROZEN_REL * np.max(h):
+                    at_rest = True
+                    time_to_rest = creep[0]
+                    break
+                creep = (t, h.copy())
     finally:
         numba.set_num_threads(nthreads)
     wall = _time.perf_counter() - wall0

@@ -145,14 +145,19 @@ def test_a_stated_count_the_image_contradicts_is_obeyed_and_noted():
     assert np.isnan(calibrate_plate(ref, [(img, th)], projector_side="-x").plates[0].image_phase_rad)
 
 
-def test_process_notes_a_stated_count_the_image_contradicts(tmp_path):
-    g, ref, img, th, sign = _render(10, 0.0, 9.5, 0.35)
+def _bare_movie_files(tmp_path, g, ref, img):
+    """ref.png, plate.png and a movie/ of two frames of the bare plane under grid ``g``."""
     cv2.imwrite(str(tmp_path / "ref.png"), ref)
     cv2.imwrite(str(tmp_path / "plate.png"), img)
     (tmp_path / "movie").mkdir()
     for i in range(2):
         fr = synth.render(None, g, synth.CameraModel(line_softness=0.35), shape=(N, N), seed=7, frame_seed=200 + i)
         cv2.imwrite(str(tmp_path / "movie" / f"f{i}.png"), fr.image)
+
+
+def test_process_notes_a_stated_count_the_image_contradicts(tmp_path):
+    g, ref, img, th, sign = _render(10, 0.0, 9.5, 0.35)
+    _bare_movie_files(tmp_path, g, ref, img)
     from moire.movie import read_movie
 
     for cycles in (2, 1):
@@ -232,12 +237,7 @@ def test_other_plates_settle_an_undecided_one():
 
 def test_process_cli_refuses_then_takes_the_projector_side(tmp_path, bad_input, capsys):
     g, ref, img, th, sign = _render(6, 0.0, 3.0, 0.35)
-    cv2.imwrite(str(tmp_path / "ref.png"), ref)
-    cv2.imwrite(str(tmp_path / "plate.png"), img)
-    (tmp_path / "movie").mkdir()
-    for i in range(2):
-        fr = synth.render(None, g, synth.CameraModel(line_softness=0.35), shape=(N, N), seed=7, frame_seed=200 + i)
-        cv2.imwrite(str(tmp_path / "movie" / f"f{i}.png"), fr.image)
+    _bare_movie_files(tmp_path, g, ref, img)
     out = tmp_path / "out.h5"
     argv = ["process", "--quiet", str(tmp_path / "movie"), f"--reference={tmp_path / 'ref.png'}",
             f"--plate={tmp_path / 'plate.png'}", f"--plate-thickness-mm={th * 1e3}", "--pixel-size-mm=0.8",
