@@ -14,15 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import math
 import os
 import sys
 import time
 from pathlib import Path
 
 import numba
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -78,43 +75,31 @@ def _cap(order, dx, cfl):
                                     f"numerics.order={order}"])
 
 
-def cap_ref(out_dir: Path, dx: float) -> None:
-    """Second-order fine-grid reference of the medium cap (saved), and first order's (bench cache)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+def cap_ref(out_dir: Path) -> None:
+    """The fine-grid reference of the medium cap (moire.bench's: second order at 0.75 mm), cached."""
     t0 = time.perf_counter()
-    out = bench._run_scene(_cap(2, dx, 0.45))
-    wall = time.perf_counter() - t0
-    fig = deposit_figures(out["h"], out["x"], out["y"], time_to_rest_s=out["time_to_rest_s"])
-    np.savez(out_dir / f"cap_ref_order2_dx{dx * 1e3:g}mm.npz", h=out["h"], x=out["x"], y=out["y"],
-             figures=json.dumps(fig, default=float), wall_s=wall)
-    print(f"order 2 reference dx {dx * 1e3:g} mm: {wall:.1f} s, steps {out['n_steps']}, {fig}")
-    t0 = time.perf_counter()
-    ref1 = bench.cap_reference(False, out_dir / "cache")
-    print(f"order 1 reference (moire.bench, {ref1['dx_m'] * 1e3:g} mm): cached {ref1['cached']}, "
-          f"{time.perf_counter() - t0:.1f} s, {ref1['figures']}")
+    ref = bench.cap_reference(False, out_dir / "cache")
+    print(f"reference (moire.bench, order {ref['order']}, {ref['dx_m'] * 1e3:g} mm): cached {ref['cached']}, "
+          f"{time.perf_counter() - t0:.1f} s, {ref['figures']}")
 
 
-def cap(out_dir: Path, dx_ref: float, repeats: int, dxs, cfls) -> None:
-    z = np.load(out_dir / f"cap_ref_order2_dx{dx_ref * 1e3:g}mm.npz")
-    ref2 = {"h": z["h"], "x": z["x"], "y": z["y"], "figures": json.loads(str(z["figures"]))}
-    ref1 = bench.cap_reference(False, out_dir / "cache")
-    print(f"# references: order 2 at {dx_ref * 1e3:g} mm {ref2['figures']}")
-    print(f"#             order 1 at {ref1['dx_m'] * 1e3:g} mm {ref1['figures']}")
-    print("| order | dx mm | cfl | steps | cell updates | wall s | L1 vs ref2 | L1 vs ref1 | L mm | W mm | h max mm "
+def cap(out_dir: Path, repeats: int, dxs, cfls) -> None:
+    ref = bench.cap_reference(False, out_dir / "cache")
+    print(f"# reference: order {ref['order']} at {ref['dx_m'] * 1e3:g} mm {ref['figures']}")
+    print("| order | dx mm | cfl | steps | cell updates | wall s | L1 vs ref | L mm | W mm | h max mm "
           "| t rest s | t end s | volume change | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for dx in dxs:
         for cfl in cfls:
             for order in (1, 2):
                 sc = _cap(order, dx, cfl)
                 wall, out = bench._median_run(lambda: bench._run_scene(sc), repeats)
-                e2 = bench._cap_errors(out, ref2)["l1_rel"]
-                e1 = bench._cap_errors(out, ref1)["l1_rel"]
+                e = bench._cap_errors(out, ref)["l1_rel"]
                 f = deposit_figures(out["h"], out["x"], out["y"])
                 v0 = float(initial_thickness(sc).sum())
                 dv = (float(out["h"].sum()) - v0) / v0
                 print(f"| {order} | {dx * 1e3:g} | {cfl} | {out['n_steps']} | {out['cell_updates']:.3g} | {wall:.2f} | "
-                      f"{e2:.4f} | {e1:.4f} | {f['deposit_length_m'] * 1e3:.1f} | {f['deposit_width_m'] * 1e3:.1f} | "
+                      f"{e:.4f} | {f['deposit_length_m'] * 1e3:.1f} | {f['deposit_width_m'] * 1e3:.1f} | "
                       f"{f['max_thickness_m'] * 1e3:.3f} | {out['time_to_rest_s']:.3g} | {out['t_s']:.3g} | {dv:.1e} | "
                       f"{_load()[0]:.2f} |", flush=True)
 
@@ -125,7 +110,6 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="/tmp/muscl_bench")
-    p.add_argument("--ref-dx-mm", type=float, default=0.75)
     p.add_argument("--dx-mm", default="3,1.5,1")
     p.add_argument("--cfl", default="0.45")
     a = p.parse_args()
@@ -135,9 +119,9 @@ def main() -> None:
     if a.case == "dam":
         dam(a.repeats)
     elif a.case == "cap-ref":
-        cap_ref(Path(a.out), a.ref_dx_mm * 1e-3)
+        cap_ref(Path(a.out))
     else:
-        cap(Path(a.out), a.ref_dx_mm * 1e-3, a.repeats, [float(v) * 1e-3 for v in a.dx_mm.split(",")],
+        cap(Path(a.out), a.repeats, [float(v) * 1e-3 for v in a.dx_mm.split(",")],
             [float(v) for v in a.cfl.split(",")])
     print(f"# end: load {_load()}")
 
