@@ -24,11 +24,14 @@ Fr ~ 1e-5) while HLL's diffusion cancels their mass flux to round-off (their
 thickness changes by 1e-19 m, one unit in the last place, back and forth), so
 the deposit is frozen but the cells never stop (the large cap at 24 deg, dx
 1.5 mm). Two outputs in a row whose thickness differs by at most
-``H_FROZEN_REL`` of the deepest cell, with every cell slower than ``U_CREEP``,
-count as rest from the first of them: a steady flow of the law runs on the
-branch Fr >= beta (eq. 3.5), at 4 mm/s or more even 0.1 mm deep, and a mass flux
-of even 1e-7 m/s would change a thickness by 1e-8 of itself per output interval.
-The creeping cells keep their velocity in the output.
+``H_FROZEN_REL`` of the deepest cell and whose momentum by at most
+``Q_FROZEN_REL`` of the largest, with every cell slower than ``U_CREEP``, count
+as rest from the first of them: a steady flow of the law runs on the branch
+Fr >= beta (eq. 3.5), at 4 mm/s or more even 0.1 mm deep; a mass flux of even
+1e-7 m/s would change a thickness by 1e-8 of itself per output interval; and a
+mass that is speeding up (a uniform periodic layer just past its friction
+threshold keeps its thickness exactly) changes its momentum. The creeping cells
+keep their velocity in the output.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ U_CREEP = 1e-3
 #: Largest change of thickness over an output interval, relative to the deepest cell, of a frozen
 #: deposit (module doc: fixed points): some 500 units in the last place.
 H_FROZEN_REL = 1e-13
+#: The same for the momentum, relative to the largest (a creeping fixed point's varies by ~1e-12).
+Q_FROZEN_REL = 1e-9
 
 
 class SimulationBlowUp(RuntimeError):
@@ -290,7 +295,12 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
         frames += 1
         return max(float(np.abs(u).max(initial=0.0)), float(np.abs(v).max(initial=0.0)))
 
-    creep = None  # (t, h) of the last output slower than U_CREEP (module doc: fixed points)
+    creep = None  # (t, h, hu, hv) of the last output slower than U_CREEP (module doc: fixed points)
+
+    def frozen():
+        dq = max(np.max(np.abs(hu - creep[2])), np.max(np.abs(hv - creep[3])))
+        return (np.max(np.abs(h - creep[1])) <= H_FROZEN_REL * np.max(h)
+                and dq <= Q_FROZEN_REL * max(np.max(np.abs(hu)), np.max(np.abs(hv))))
 
     emit(0.0)
     n_out = 1
@@ -347,11 +357,11 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
             n_out += 1
             _call_progress(progress, t, t_end)
             if speed < U_CREEP:
-                if creep is not None and np.max(np.abs(h - creep[1])) <= H_FROZEN_REL * np.max(h):
+                if creep is not None and frozen():
                     at_rest = True
                     time_to_rest = creep[0]
                     break
-                creep = (t, h.copy())
+                creep = (t, h.copy(), hu.copy(), hv.copy())
     finally:
         numba.set_num_threads(nthreads)
     wall = _time.perf_counter() - wall0

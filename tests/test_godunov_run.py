@@ -169,3 +169,18 @@ def test_a_creeping_fixed_point_counts_as_rest(monkeypatch, speed, changing, res
         assert np.max(np.abs(out["u"])) == pytest.approx(speed)  # the creep is kept in the output
     else:
         assert math.isnan(out["time_to_rest_s"]) and w.t[-1] == pytest.approx(1.0)
+
+
+def test_a_layer_speeding_up_from_rest_is_not_taken_for_a_frozen_deposit():
+    """A uniform periodic layer just past its Coulomb threshold (24.9 deg at 25 deg) keeps its
+    thickness exactly while it speeds up below 1 mm/s for the first outputs: the fixed-point rule
+    must not stop it. Its velocity is the analytic g (sin theta - cos theta tan delta) t."""
+    d = {"plane": {"angle_deg": 25.0, "x_min_m": 0.0, "x_max_m": 0.03, "y_min_m": 0.0, "y_max_m": 0.03},
+         "material": {"friction": "coulomb", "coulomb_deg": 24.9},
+         "release": {"shape": "none"}, "layer": {"thickness": 0.005},
+         "numerics": {"scheme": "godunov", "dx_m": 3e-3, "t_end_s": 0.2, "output_every_s": 0.01,
+                      "boundary_x": "periodic", "boundary_y": "periodic"}}
+    out = simulate(scene_from_dict(d))
+    a = 9.81 * (math.sin(math.radians(25.0)) - math.cos(math.radians(25.0)) * math.tan(math.radians(24.9)))
+    assert math.isnan(out.figures["time_to_rest_s"])
+    assert out.figures["t_end_s"] == pytest.approx(0.2) and np.allclose(out.final_u, a * 0.2, rtol=1e-9)
