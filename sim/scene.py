@@ -56,7 +56,11 @@ CAP_PRESETS: dict[str, dict[str, float]] = {
 #: A release narrower than this many cells is refused (not resolved).
 MIN_CELLS_ACROSS_RELEASE = 10
 
-RELEASE_SHAPES = ("cap", "box", "file", "none")
+#: The keys of each release shape; the resolved scene keeps only its shape's (a key of another
+#: shape, left from a file that --set changed, would be stored as if it had been used).
+_RELEASE_KEYS = {"cap": ("preset", "height_m", "sphere_radius_m", "mass_kg", "bulk_density"),
+                 "box": ("length_m", "thickness_m", "width_m"), "file": ("path", "frame"), "none": ()}
+RELEASE_SHAPES = tuple(_RELEASE_KEYS)
 SCHEMES = ("auto", "godunov", "lagrange")
 BOUNDARIES = ("open", "periodic")
 
@@ -262,12 +266,6 @@ def cap_volume(height_m: float, sphere_radius_m: float) -> float:
     """Volume of a spherical cap, m^3: pi H^2 (3R - H) / 3."""
     H, R = height_m, sphere_radius_m
     return math.pi * H * H * (3.0 * R - H) / 3.0
-
-
-#: The keys of each release shape; the resolved scene keeps only its shape's (a key of another
-#: shape, left from a file that --set changed, would be stored as if it had been used).
-_RELEASE_KEYS = {"cap": ("preset", "height_m", "sphere_radius_m", "mass_kg", "bulk_density"),
-                 "box": ("length_m", "thickness_m", "width_m"), "file": ("path", "frame"), "none": ()}
 
 
 def _only_its_keys(rel: Release) -> Release:
