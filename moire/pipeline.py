@@ -252,6 +252,11 @@ def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tupl
     return (oy - rows_px[::-1]) * pix, (cols_px - ox) * pix  # "-y"
 
 
+def _shows_mass(trusted: np.ndarray, dphi: np.ndarray, lim_rad: float) -> bool:
+    """A frame shows a mass to orient or check a calibration by: 16 trusted samples beyond lim_rad."""
+    return int(np.count_nonzero(trusted & (np.abs(dphi) > lim_rad))) >= 16
+
+
 def _on_the_joint(b_ref: np.ndarray, drop: float = 0.25) -> np.ndarray:
     """Coarse samples of the first row and column that the FFT's periodic joint spoils.
 
@@ -701,18 +706,18 @@ def process(
             # 0.3 rad: 30x the phase noise, reached by a 2 mm layer already (moire-io: at 1 rad, frames
             # of a thinner first layer were measured with the wrong sign before the orientation)
             qo, uo, lim = q, u, 0.3
-            if not oriented and fold is not None and np.count_nonzero(q & (np.abs(u) > lim)) < 16:
+            if not oriented and fold is not None and not _shows_mass(q, u, lim):
                 # the mass may be marked for its folded harmonics (moire.harmonics), whose phase error
                 # (at most 2 asin(|r+| + |r-|), below 1 rad) cannot turn the sign of more than 1.3 rad:
                 # the sign is then taken from the phase without that mask, unwrapped on its own
                 uo, qo = unwrap_spatial(w, lit_unfolded)
                 lim = 1.3
-            if not oriented and np.count_nonzero(qo & (np.abs(uo) > lim)) >= 16:
+            if not oriented and _shows_mass(qo, uo, lim):
                 # a geometric calibration learns the projector's side from the first frame with mass
                 calibration = calibration.oriented(np.where(qo, uo, np.nan), carrier)
                 oriented = True
                 params["calibration"] = calibration.to_dict()
-            if check_sign and np.count_nonzero(q & (np.abs(u) > 0.3)) >= 16:
+            if check_sign and _shows_mass(q, u, 0.3):
                 from moire.geometry import mass_phase_sign
 
                 if mass_phase_sign(np.where(q, u, np.nan), "plate calibration") * np.sign(calibration.phase_per_m) < 0:
