@@ -282,6 +282,11 @@ CYCLES_MIN_EVIDENCE = 0.35
 #: Shadows on either side of the plate that are both narrower than this are not told apart (px).
 CYCLES_MIN_SHADOW_PX = 3.5
 
+#: Slack (cycles) of a stated --plate-cycles count at the rounding boundary: steps within it (0.06 rad,
+#: the wrapped step's bias with sharp lines) of a half cycle past whole cycles admit both counts, and
+#: the image decides between the two.
+COUNT_SLACK = 0.01
+
 #: Largest |c| h_max of a crossed-axes fit (c = 1 / L): pupils at least 10 plate thicknesses up.
 MAX_CURVATURE = 0.1
 
@@ -531,7 +536,9 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
     if plate_cycles is not None:
         if int(plate_cycles) != plate_cycles or plate_cycles < 0:
             raise InputError(f"plate cycles must be a whole number >= 0, got {plate_cycles}")
-        cands = [n for n in cands if int(np.floor(abs(wrapped + TWO_PI * n) / TWO_PI + 0.5)) == int(plate_cycles)]
+        # round(|step| / 2 pi) == count, with slack: a step near pi (2m + 1) rounds either way within the
+        # wrapped step's bias, and a true 3.145 rad measured 3.140 took the stated 1 for 9.42 rad
+        cands = [n for n in cands if abs(abs(wrapped + TWO_PI * n) / TWO_PI - plate_cycles) <= 0.5 + COUNT_SLACK]
     if not cands:
         raise InputError(f"no plate step fits the given projector side / plate cycles (wrapped step {wrapped:+.2f} rad)")
     if len(cands) == 1 and (projector_side is not None or plate_cycles is not None):
@@ -544,7 +551,16 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
             m = n
         return (wrapped + TWO_PI * n, "given", abs((wrapped + TWO_PI * n) * period_px / TWO_PI),
                 float("nan") if m == n else wrapped + TWO_PI * m)
-    n, width = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, cands)
+    try:
+        n, width = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, cands)
+    except AmbiguousPlateStep as exc:
+        if plate_cycles is None or len({np.sign(wrapped + TWO_PI * n) for n in cands}) > 1:
+            raise  # its hint (--projector-side, --plate-cycles) is what is missing
+        steps = " and ".join(f"{wrapped + TWO_PI * n:+.2f}" for n in cands)
+        raise AmbiguousPlateStep(
+            f"plate step ambiguous: the stated --plate-cycles {plate_cycles} fits both {steps} rad (the step lies "
+            "within 0.06 rad of half a cycle past whole cycles, where the count rounds either way) and the plate "
+            "image does not tell them apart; calibrate with a plate of another thickness", exc.candidates) from None
     return wrapped + TWO_PI * n, "shadow", width, float("nan")
 
 

@@ -356,11 +356,13 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
             speed = emit(t)
             n_out += 1
             _call_progress(progress, t, t_end)
-            if speed < U_CREEP:
-                if creep is not None and frozen():
-                    at_rest = True
-                    time_to_rest = creep[0]
-                    break
+            if speed >= U_CREEP:
+                creep = None  # two slow outputs in a row, not any two
+            elif creep is not None and frozen():
+                at_rest = True
+                time_to_rest = creep[0]
+                break
+            else:
                 creep = (t, h.copy(), hu.copy(), hv.copy())
     finally:
         numba.set_num_threads(nthreads)

@@ -140,6 +140,32 @@ def test_blow_up_keeps_partial_file_marked_incomplete(tmp_path, capsys):
     assert "Traceback" not in err and "t = " in err
 
 
+def _run_with_stepper(monkeypatch, stepper):
+    """A 5 mm box at 24 deg, 0.1 s frames to 1 s, stepped by ``stepper`` instead of sim.godunov.advance."""
+    from sim import godunov as gd
+    from sim import run as run_mod
+
+    monkeypatch.setattr(gd, "advance", stepper)
+    d = {"plane": {"angle_deg": 24.0, "x_min_m": -0.06, "x_max_m": 0.06, "y_min_m": -0.03, "y_max_m": 0.03},
+         "release": {"shape": "box", "length_m": 0.03, "thickness_m": 0.005, "width_m": 0.03},
+         "numerics": {"scheme": "godunov", "dx_m": 2e-3, "t_end_s": 1.0, "output_every_s": 0.1}}
+    w = run_mod.FrameList(np.float64)
+    return w, run_mod.simulate_godunov(scene_from_dict(d), writer=w)
+
+
+def test_the_frozen_deposit_rule_wants_two_slow_outputs_in_a_row(monkeypatch):
+    # slow, fast, slow, fast...: the slow outputs are alike, but the mass ran in between
+    from sim import godunov as gd
+
+    def stepper(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, *rest_):
+        wet = h > 0
+        hu[wet] = h[wet] * (4e-6 if round(t_stop / 0.1) % 2 else 0.02)
+        return t_stop, gd.ADV_DONE, 1.0, 1, int(h.size), -1, -1, t_stop - t
+
+    w, out = _run_with_stepper(monkeypatch, stepper)
+    assert math.isnan(out["time_to_rest_s"]) and w.t[-1] == pytest.approx(1.0)
+
+
 @pytest.mark.parametrize("speed,changing,rest", [(4e-6, 0.0, True), (4e-6, 2e-16, True), (0.02, 0.0, False),
                                                  (4e-6, 1e-9, False)])
 def test_a_creeping_fixed_point_counts_as_rest(monkeypatch, speed, changing, rest):
@@ -149,7 +175,6 @@ def test_a_creeping_fixed_point_counts_as_rest(monkeypatch, speed, changing, res
     24 deg did): at rest from the first of the two outputs found alike. A steady flow (2 cm/s)
     and a slow change (1e-9 a step) are not."""
     from sim import godunov as gd
-    from sim import run as run_mod
 
     def stepper(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, *rest_):
         wet = h > 0
@@ -157,12 +182,7 @@ def test_a_creeping_fixed_point_counts_as_rest(monkeypatch, speed, changing, res
         h[wet] *= 1.0 + changing * (-1) ** round(t_stop / 0.1)
         return t_stop, gd.ADV_DONE, 1.0, 1, int(h.size), -1, -1, t_stop - t
 
-    monkeypatch.setattr(gd, "advance", stepper)
-    d = {"plane": {"angle_deg": 24.0, "x_min_m": -0.06, "x_max_m": 0.06, "y_min_m": -0.03, "y_max_m": 0.03},
-         "release": {"shape": "box", "length_m": 0.03, "thickness_m": 0.005, "width_m": 0.03},
-         "numerics": {"scheme": "godunov", "dx_m": 2e-3, "t_end_s": 1.0, "output_every_s": 0.1}}
-    w = run_mod.FrameList(np.float64)
-    out = run_mod.simulate_godunov(scene_from_dict(d), writer=w)
+    w, out = _run_with_stepper(monkeypatch, stepper)
     if rest:
         # outputs 0.1 and 0.2 s identical: at rest from 0.1 s, the run stopped (stop_at_rest)
         assert out["time_to_rest_s"] == pytest.approx(0.1) and w.t[-1] == pytest.approx(0.2)

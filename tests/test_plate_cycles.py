@@ -155,6 +155,21 @@ def _bare_movie_files(tmp_path, g, ref, img):
         cv2.imwrite(str(tmp_path / "movie" / f"f{i}.png"), fr.image)
 
 
+@pytest.mark.parametrize("period,step", [(10, 3.145), (16, 9.43), (12, 3.135)])
+def test_a_right_count_for_a_step_near_half_a_cycle_is_not_taken_a_cycle_off(period, step):
+    # round(|step| / 2 pi) of 3.145 rad is 1; measured 3.140 it rounds to 0, and the stated 1 was
+    # taken for 9.42 rad (factor 3x off, QA). Within 0.06 rad of the boundary both counts are
+    # admitted and the image decides between them
+    g = synth.FringeGeometry(period_px=period, direction_rad=0.0)
+    cam = synth.CameraModel(line_softness=0.35, read_noise=0.006, shot_noise=0.01)
+    th = step / g.phase_per_m
+    ref = synth.render(None, g, cam, shape=(N, N), seed=3).image
+    img = synth.render(synth.plate_profile((N, N), (40, 40, 190, 190), th), g, cam, seed=3, frame_seed=50).image
+    cal = calibrate_plate(ref, [(img, th)], projector_side="-x", plate_cycles=[int(np.floor(step / (2 * np.pi) + 0.5))])
+    assert cal.phase_per_m == pytest.approx(g.phase_per_m, rel=0.01)
+    assert np.isnan(cal.plates[0].image_phase_rad)
+
+
 def test_process_notes_a_stated_count_the_image_contradicts(tmp_path):
     g, ref, img, th, sign = _render(10, 0.0, 9.5, 0.35)
     _bare_movie_files(tmp_path, g, ref, img)
