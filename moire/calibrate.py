@@ -402,6 +402,14 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
     # the core lies ~2 periods inside the plate, but may reach the edge (a plate found by its brightness)
     inside = float(np.clip(0.5 * np.median(length[ok]) - pad - 1, 0.0, 2 * P))
     ok &= length >= 2 * (inside + pad)
+    # both edges in view: the plate's edge lies ~2 periods past the core's end; a ray whose edge falls
+    # outside the image has no edge to score (a strip across the whole image along the carrier was
+    # decided 'from the shadow' at -1.28 instead of +5.0 rad)
+    ny, nx = img.shape
+    rr = np.arange(ca.size) + r0
+    for t_end in (np.where(ok, ca, 0.0) - (2 * P + 2), np.where(ok, cb, 0.0) + (2 * P + 2)):
+        x, y = t_end * ux - rr * uy, t_end * uy + rr * ux
+        ok &= (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
     idx = np.nonzero(ok)[0]
     if idx.size < 3:
         return {}, 0

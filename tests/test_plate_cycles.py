@@ -170,6 +170,19 @@ def test_a_right_count_for_a_step_near_half_a_cycle_is_not_taken_a_cycle_off(per
     assert np.isnan(cal.plates[0].image_phase_rad)
 
 
+@pytest.mark.parametrize("step", [2.0, 5.0, 8.0])
+def test_a_plate_strip_across_the_whole_image_along_the_carrier_is_not_decided(step):
+    # its two edges across the rays lie outside the image: no edge, no shadow to score. Before, it was
+    # decided 'from the shadow' at -1.28 rad for a true +5.0 (factor -0.26x)
+    g = synth.FringeGeometry(period_px=10, direction_rad=0.0)
+    cam = synth.CameraModel()
+    th = step / g.phase_per_m
+    ref = synth.render(None, g, cam, shape=(N, N), seed=3).image
+    img = synth.render(synth.plate_profile((N, N), (0, 50, N, 180), th), g, cam, seed=3, frame_seed=50).image
+    with pytest.raises(AmbiguousPlateStep, match="not in view"):
+        calibrate_plate(ref, [(img, th)])
+
+
 def test_process_notes_a_stated_count_the_image_contradicts(tmp_path):
     g, ref, img, th, sign = _render(10, 0.0, 9.5, 0.35)
     _bare_movie_files(tmp_path, g, ref, img)
