@@ -202,12 +202,33 @@ def _tiff_page(tf, path: str, index: int) -> np.ndarray:
     return arr
 
 
-def _png_complete(path: str) -> bool:
-    """Whether a PNG file ends with its IEND chunk (a truncated file does not)."""
-    with open(path, "rb") as f:
-        f.seek(0, os.SEEK_END)
-        f.seek(max(0, f.tell() - 4096))
-        return b"IEND" in f.read()
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_damage(data: bytes) -> str | None:
+    """Why the bytes of a PNG file are not a whole, intact PNG (None if they are).
+
+    Walks the chunks up to IEND and checks each one's CRC-32 (zlib's), so that a cut-off or
+    corrupted file is refused with one line before libpng decodes it and prints its own error on
+    stderr. About a millisecond per megabyte.
+    """
+    import zlib
+
+    if not data.startswith(_PNG_SIGNATURE):
+        return "not a PNG signature"
+    pos = len(_PNG_SIGNATURE)
+    while pos + 12 <= len(data):
+        n = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 8 + n
+        if end + 4 > len(data):
+            break
+        if zlib.crc32(data[pos + 4:end]) != int.from_bytes(data[end:end + 4], "big"):
+            return f"CRC error in its {kind.decode('latin-1')!r} chunk at byte {pos}"
+        if kind == b"IEND":
+            return None
+        pos = end + 4
+    return "truncated PNG, no IEND chunk"
 
 
 def _read_raw(path: str) -> np.ndarray:
@@ -219,12 +240,18 @@ def _read_raw(path: str) -> np.ndarray:
         if low.endswith(_TIFF_SUFFIXES):
             with _open_tiff(path) as tf:
                 return _tiff_page(tf, path, 0)
-        if low.endswith(".png") and not _png_complete(path):
-            # a cut-off copy: caught here, before libpng prints its own error on stderr
-            raise InputError(f"cannot decode image (truncated PNG, no IEND chunk): {path}")
         import cv2
 
-        arr = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+        if low.endswith(".png"):
+            with open(path, "rb") as f:
+                data = f.read()
+            damage = _png_damage(data)
+            if damage:
+                # caught here, before libpng prints its own error on stderr
+                raise InputError(f"cannot decode image ({damage}): {path}")
+            arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        else:
+            arr = cv2.imread(path, cv2.IMREAD_UNCHANGED)
         if arr is None:
             raise InputError(f"cannot decode image: {path}")
         if arr.ndim == 3:

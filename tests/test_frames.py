@@ -284,3 +284,19 @@ def test_hdf5_stack_bad_input(tmp_path):
         open_frames(tmp_path / "junk.h5")
     with pytest.raises(InputError, match="alone"):
         open_frames([tmp_path / "two.h5", tmp_path / "junk.h5"])
+
+
+def test_a_png_corrupted_in_its_middle_is_refused_in_one_line(tmp_path, capfd):
+    # one flipped byte inside the image data: its CRC no longer matches. Refused before libpng,
+    # which printed "libpng error: IDAT: CRC error" on stderr beside our line
+    img = (np.random.default_rng(1).random((200, 300)) * 65535).astype(np.uint16)
+    ok, png = cv2.imencode(".png", img)
+    data = bytearray(png.tobytes())
+    (tmp_path / "ok.png").write_bytes(bytes(data))
+    np.testing.assert_array_equal(read_image(tmp_path / "ok.png"), img.astype(np.float32))
+    data[len(data) // 2] ^= 0x55
+    (tmp_path / "mid.png").write_bytes(bytes(data))
+    capfd.readouterr()
+    with pytest.raises(InputError, match="CRC error in its 'IDAT' chunk"):
+        read_image(tmp_path / "mid.png")
+    assert "libpng" not in capfd.readouterr().err
