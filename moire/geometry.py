@@ -478,6 +478,10 @@ class GeometryCalibration:
         return d
 
 
+#: Largest diagonal of the frame on the plane, in units of L, that --geometry-mm accepts (a 127 deg lens).
+MAX_FIELD_OVER_L = 4.0
+
+
 def geometry_from_mm(text: str, pixel_size_mm: float, frame_shape: tuple[int, int],
                      axis_px: tuple[float, float] | None = None) -> GeometryCalibration:
     """Build a :class:`GeometryCalibration` from the CLI's ``--geometry-mm L,D``.
@@ -496,7 +500,8 @@ def geometry_from_mm(text: str, pixel_size_mm: float, frame_shape: tuple[int, in
     Raises
     ------
     InputError
-        Malformed text, D <= 0, L <= 0, pixel size <= 0.
+        Malformed text, D <= 0, L <= 0, pixel size <= 0, or a field of view more than
+        ``MAX_FIELD_OVER_L`` times L across (L and D not in millimetres).
     """
     try:
         parts = [float(v) for v in str(text).split(",")]
@@ -507,6 +512,13 @@ def geometry_from_mm(text: str, pixel_size_mm: float, frame_shape: tuple[int, in
     if pixel_size_mm is None:
         raise InputError("--geometry-mm needs --pixel-size-mm")
     ny, nx = frame_shape
+    # the frame's diagonal on the plane against L: a camera L above a field more than 4 L across would
+    # need a lens of over 127 deg; L and D given in metres or centimetres land there
+    field_mm = math.hypot(nx, ny) * float(pixel_size_mm)
+    if parts[0] > 0 and field_mm > MAX_FIELD_OVER_L * parts[0]:
+        raise InputError(f"--geometry-mm L = {parts[0]:g} mm puts the pupils {parts[0]:g} mm above a field "
+                         f"{field_mm:.0f} mm across (a lens of {2 * math.degrees(math.atan(field_mm / 2 / parts[0])):.0f}"
+                         " deg): L and D are in millimetres")
     ax = axis_px if axis_px is not None else ((nx - 1) / 2.0, (ny - 1) / 2.0)
     return GeometryCalibration(L_m=parts[0] * 1e-3, D_m=parts[1] * 1e-3, pixel_size_m=float(pixel_size_mm) * 1e-3,
                                axis_x_px=float(ax[0]), axis_y_px=float(ax[1]))

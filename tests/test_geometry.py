@@ -139,6 +139,12 @@ def test_bad_geometry_is_bad_input():
     for text in ("800", "800,x", "800,120,3", "800,0", "-5,120"):
         with pytest.raises(InputError):
             geometry_from_mm(text, 0.4, (100, 100))
+    # L and D in metres or centimetres: a 566 mm field under pupils 1.2 or 120 mm up (lenses of 180 and
+    # 134 deg); the true 1200 mm (27 deg) is taken
+    for text in ("1.2,0.3", "120,30"):
+        with pytest.raises(InputError, match="in millimetres"):
+            geometry_from_mm(text, 0.4, (1000, 1000))
+    assert geometry_from_mm("1200,300", 0.4, (1000, 1000)).L_m == pytest.approx(1.2)
     g = geometry_from_mm("800,120", 0.4, (100, 200))
     assert (g.L_m, g.D_m, g.pixel_size_m, g.axis_x_px, g.axis_y_px) == (0.8, 0.12, 0.4e-3, 99.5, 49.5)
     car = _carrier(0.0)

@@ -257,8 +257,9 @@ def test_bad_input_exits_2(recording, tmp_path, bad_input):
     bad_input(base + ref + ["--geometry-mm", "800,-120"], out)
     bad_input(base + ref + ["--geometry-mm", "800"], out)
     bad_input(base + ref + ["--geometry-mm", "eight,120"], out)
-    # L and D given in metres instead of mm: L is below the measured heights
-    assert "below" in bad_input(base + ref + ["--geometry-mm", "0.8,0.12"], out)
+    # L and D given in metres instead of mm: refused before any frame is read (the field is 110 L
+    # across), no longer only once the measured heights exceed L
+    assert "in millimetres" in bad_input(base + ref + ["--geometry-mm", "0.8,0.12"], out)
     assert "outside" in bad_input(base + ref + ["--geometry-mm", "800,120", "--roi", "0,0,161,100"], out)
     bad_input(base + ref + ["--geometry-mm", "800,120", "--roi", "50,50,40,60"], out)
     assert "beyond" in bad_input(base + ["--reference-frame", "5", "--geometry-mm", "800,120"], out)
