@@ -252,6 +252,10 @@ def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tupl
     return (oy - rows_px[::-1]) * pix, (cols_px - ox) * pix  # "-y"
 
 
+#: A crossed-axes fit with c h_max below minus this gets a note (the pupils below the plane).
+NEGATIVE_CURVATURE_NOTE = 0.015
+
+
 def _shows_mass(trusted: np.ndarray, dphi: np.ndarray, lim_rad: float) -> bool:
     """A frame shows a mass to orient or check a calibration by: 16 trusted samples beyond lim_rad."""
     return int(np.count_nonzero(trusted & (np.abs(dphi) > lim_rad))) >= 16
@@ -822,6 +826,15 @@ def process(
             elif pm.get("cycles_from") == "movie":
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: the sign of its step "
                              f"({pm.get('phase_rad', float('nan')):+.2f} rad) was taken from the first frame with a mass")
+        c = final.get("curvature_per_m", 0.0) if isinstance(final, dict) else 0.0
+        h_max = max((pm.get("thickness_m", 0.0) for pm in final.get("plates", [])), default=0.0) \
+            if isinstance(final, dict) else 0.0
+        if c < 0 and -c * h_max > NEGATIVE_CURVATURE_NOTE:
+            # c = 1 / L: a fit with the pupils below the plane is not a set-up; within the refusal's
+            # bound it still fits, but a plate's thickness label or harmonics bias its steps (QA:
+            # labels 10 % off gave 1/c of -0.25 to -0.35 m and thickness errors of 3-7 %)
+            notes.append(f"the plates' crossed-axes fit puts the pupils {-1 / c:.2f} m below the plane (1/c): a "
+                         "plate's thickness may be a few per cent off, or harmonics of the grid bias its steps")
         if getattr(calibration, "to_plane", None) is not None and to_plane is None:
             notes.append("lateral correction of the geometric calibration skipped (decimated grid)")
         if release is None:

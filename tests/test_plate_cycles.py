@@ -351,3 +351,21 @@ def test_a_plate_whose_edges_are_not_in_view_is_never_given_a_sign_from_the_movi
     assert all(abs(phase - g.phase_per_m * th) > 1.0 for phase, _ in refusal.value.candidates[:2])
     with pytest.raises(AmbiguousPlateStep):
         pending_sign_calibration(refusal.value, detect_carrier(ref))
+
+
+def test_a_fit_with_the_pupils_below_the_plane_is_noted(tmp_path):
+    # the 12 mm plate labelled 3 % thick: the two-plate fit then needs c < 0 (pupils ~0.2 m below the
+    # plane), within the refusal's bound; the run goes on, and its notes say so. The true labels: no note
+    from moire.movie import read_movie
+
+    g, ref, plates = _two_plates()
+    _bare_movie_files(tmp_path, g, ref, plates[0][0])
+    cv2.imwrite(str(tmp_path / "plate2.png"), plates[1][0])
+    for f, noted in ((1.0, False), (1.03, True)):
+        out = tmp_path / f"p{f}.h5"
+        assert main(["process", "--quiet", str(tmp_path / "movie"), f"--reference={tmp_path / 'ref.png'}",
+                     f"--plate={tmp_path / 'plate.png'}", f"--plate-thickness-mm={plates[0][1] * 1e3}",
+                     f"--plate={tmp_path / 'plate2.png'}", f"--plate-thickness-mm={plates[1][1] * 1e3 * f}",
+                     "--pixel-size-mm=0.8", "--fps=25", f"-o={out}"]) == 0
+        m = read_movie(out)
+        assert ("below the plane" in str(m.attrs["notes"])) == noted, (f, m.parameters["calibration"]["curvature_per_m"])
