@@ -221,10 +221,13 @@ def _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha
                     ay2 = h2 * v2
                     ay3 = h3 * v3
                     dh = -lh * ((ax1 - ax0) + (ay3 - ay2))
-                    dqx = -lh * ((alpha * ax1 * u1 + 0.5 * k * h1 * h1 - alpha * ax0 * u0 - 0.5 * k * h0 * h0)
+                    dqx = -lh * (((alpha * ax1 * u1 + 0.5 * k * h1 * h1) - (alpha * ax0 * u0 + 0.5 * k * h0 * h0))
                                  + (alpha * ay3 * u3 - alpha * ay2 * u2))
+                    # each face's flux summed before the difference: the mirror cell (y -> -y) then
+                    # computes the exact negation (with the terms in sequence, round-off broke the
+                    # symmetry of a centred release by up to 1e-6 of h max in films, at CFL 0.9)
                     dqy = -lh * ((alpha * ax1 * v1 - alpha * ax0 * v0)
-                                 + (alpha * ay3 * v3 + 0.5 * k * h3 * h3 - alpha * ay2 * v2 - 0.5 * k * h2 * h2))
+                                 + ((alpha * ay3 * v3 + 0.5 * k * h3 * h3) - (alpha * ay2 * v2 + 0.5 * k * h2 * h2)))
                     # half the sources: gravity, then friction (stops, never reverses; start-of-step regime)
                     qx = qxc + dqx + 0.5 * dt * gsin * hc
                     qy = qyc + dqy

@@ -110,6 +110,21 @@ def test_centred_cap_on_incline_keeps_y_symmetry():
     assert np.abs(v + v[::-1, :]).max() <= 1e-12 * np.abs(u).max()
 
 
+def test_mirror_symmetry_is_exact_in_films_at_cfl_0_9():
+    """A small cap sliding off under Coulomb 19 deg at 30 deg leaves micrometre films at 1 s: there the
+    predictor's y-momentum, summed term by term, broke the mirror symmetry by 1e-6 of h max (QA).
+    With each face's flux summed first, the mirror cell computes the exact negation: 0.0."""
+    d = {"plane": {"angle_deg": 30.0, "x_min_m": -0.06, "x_max_m": 0.24, "y_min_m": -0.09, "y_max_m": 0.09},
+         "material": {"friction": "coulomb", "coulomb_deg": 19.0},
+         "release": {"shape": "cap", "preset": "small"},
+         "numerics": {"scheme": "godunov", "dx_m": 3e-3, "t_end_s": 1.0, "output_every_s": 0.5, "order": 2,
+                      "cfl": 0.9, "stop_at_rest": False}}
+    out, w = run(d)
+    assert out["h"].max() < 1e-5  # films
+    for h, u, v in zip(w.h, w.u, w.v):
+        assert np.array_equal(h, h[::-1]) and np.array_equal(u, u[::-1]) and np.array_equal(v, -v[::-1])
+
+
 def test_hysteresis_layer_stays_exactly_at_rest_and_pile_below_threshold_never_moves():
     th = math.radians(23.0)
     mat = Material()
