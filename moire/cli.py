@@ -90,13 +90,25 @@ def _run_process(args: argparse.Namespace) -> int:
     from moire.fringe import Carrier, detect_carrier
     from moire.pipeline import ProcessOptions, process
 
-    if not 0 < args.pixel_size_mm < math.inf:
-        raise InputError(f"--pixel-size-mm must be finite and > 0, got {args.pixel_size_mm}")
     out = check_output_file(args.output, [*args.frames, args.reference, *(args.plate or [])])
     source = open_frames(args.frames)
     shape = tuple(source.shape)
     roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None
     x0, y0 = (roi.x0, roi.y0) if roi else (0, 0)
+    origin = None
+    if args.origin_px:
+        try:
+            ox, oy = (float(v) for v in args.origin_px.split(","))
+        except ValueError:
+            raise InputError(f"--origin-px expects X,Y in pixels, got {args.origin_px!r}") from None
+        origin = (ox - x0, oy - y0)
+    options = ProcessOptions(
+        pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps if args.fps is not None else source.fps,
+        angle_deg=args.angle_deg,
+        downslope=args.downslope, origin_px=origin, release_frame=args.release_frame, decimate=args.decimate,
+        offset_px=(x0, y0),
+    )
+    options.check(source.n_frames)  # before the reference and the calibration are read
 
     def crop(img: np.ndarray) -> np.ndarray:
         return img if roi is None else roi.crop(img)
@@ -160,13 +172,6 @@ def _run_process(args: argparse.Namespace) -> int:
         from moire.geometry import geometry_from_mm
 
         calibration = geometry_from_mm(args.geometry_mm, args.pixel_size_mm, shape)
-    origin = None
-    if args.origin_px:
-        try:
-            ox, oy = (float(v) for v in args.origin_px.split(","))
-        except ValueError:
-            raise InputError(f"--origin-px expects X,Y in pixels, got {args.origin_px!r}") from None
-        origin = (ox - x0, oy - y0)
     defects = None
     if not args.no_defects:
         from moire.defects import DefectDetector, DefectParams
@@ -176,12 +181,6 @@ def _run_process(args: argparse.Namespace) -> int:
         defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px,
                                                 DefectParams(margin_periods=0.0))
 
-    options = ProcessOptions(
-        pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps if args.fps is not None else source.fps,
-        angle_deg=args.angle_deg,
-        downslope=args.downslope, origin_px=origin, release_frame=args.release_frame, decimate=args.decimate,
-        offset_px=(x0, y0),
-    )
     frames = (crop(f) for f in source)
     res = process(frames, ref, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
                   n_frames=source.n_frames, defects=defects,
