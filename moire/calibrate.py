@@ -869,16 +869,16 @@ def _calibration_from(meas: tuple[PlateMeasurement, ...], carrier: Carrier) -> P
         k = float(np.sum(w * ratios) / np.sum(w))
         k_std = float(1.0 / np.sqrt(np.sum(w)))
         c = 0.0
+    cal = PlateCalibration(phase_per_m=k, phase_per_m_std=k_std, curvature_per_m=c, plates=meas, carrier=carrier,
+                           frequency_normalised=True)
     # every plate within MAX_PLATE_MISFIT of the relation fitted to all (a whole cycle off is 2 pi /
     # step: 60 % and more for steps below 10 rad; the grid's curvature is what c takes up)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        misfit = np.abs(d / (k + c * d) / h - 1.0)
+    misfit = np.abs(cal.thickness(d).astype(np.float64) / h - 1.0)
     if len(meas) > 1 and not np.all(misfit <= MAX_PLATE_MISFIT):
         i = int(np.argmax(np.where(np.isfinite(misfit), misfit, np.inf)))
         raise InputError(f"plate calibration inconsistent: the plate of {h[i] * 1e3:g} mm is "
                          f"{100 * misfit[i]:.0f} % off the relation fitted to all the plates ({steps}): {wrong}")
-    return PlateCalibration(phase_per_m=k, phase_per_m_std=k_std, curvature_per_m=c, plates=meas, carrier=carrier,
-                            frequency_normalised=True)
+    return cal
 
 
 @dataclass(frozen=True)
