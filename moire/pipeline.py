@@ -813,7 +813,7 @@ def process(
             # a plate calibration waiting for the movie to tell its sign, and no frame showed a mass
             raise InputError(f"{calibration.reason}; and no frame of the movie shows a mass to tell the sign by")
         final = calibration.to_dict() if hasattr(calibration, "to_dict") else {}
-        for pm in final.get("plates", []) if isinstance(final, dict) else []:
+        for pm in final.get("plates", []):
             if pm.get("cycles_from") == "plates":  # the image could not decide; the other plates did
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: its whole cycles were taken "
                              "from the other plates' factor (its own image could not tell them)")
@@ -826,9 +826,8 @@ def process(
             elif pm.get("cycles_from") == "movie":
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: the sign of its step "
                              f"({pm.get('phase_rad', float('nan')):+.2f} rad) was taken from the first frame with a mass")
-        c = final.get("curvature_per_m", 0.0) if isinstance(final, dict) else 0.0
-        h_max = max((pm.get("thickness_m", 0.0) for pm in final.get("plates", [])), default=0.0) \
-            if isinstance(final, dict) else 0.0
+        c = final.get("curvature_per_m", 0.0)
+        h_max = max((pm.get("thickness_m", 0.0) for pm in final.get("plates", [])), default=0.0)
         if c < 0 and -c * h_max > NEGATIVE_CURVATURE_NOTE:
             # c = 1 / L: a fit with the pupils below the plane is not a set-up; within the refusal's
             # bound it still fits, but a plate's thickness label or harmonics bias its steps (QA:

@@ -485,7 +485,7 @@ def _cfl_step(smax, gsin, cfl, dx, dt_max):
     ``g sin(theta) dt / 2`` to their speed (friction only slows them): ``(smax + gsin dt / 2) dt
     = cfl dx``. The start-of-step speeds alone allowed steps of 0.1 s on a thin, slow film
     at 28 deg, whose predicted speeds then crossed five cells a step (module doc, "CFL
-    condition"). ``dt_max`` when neither bounds the step.
+    condition"). ``dt_max`` when every cell of the box is dry.
     """
     if smax <= 0.0:
         return dt_max  # every cell of the box dry: nothing moves
