@@ -49,6 +49,7 @@ __all__ = [
     "FrameSeq",
     "ascending",
     "check_compatible",
+    "check_kind",
     "resample_field",
     "transform_field",
     "estimate_translation",
@@ -194,6 +195,25 @@ def ascending(m: ThicknessMovie) -> ThicknessMovie:
     )
 
 
+def check_kind(kind: object, expected: str, what: str) -> None:
+    """Refuse a movie of the wrong ``kind`` (InputError naming ``what``, e.g. the side and file).
+
+    The one check of a movie's role, used by ``moire compare`` (experiment
+    first, simulation second) and by ``moire sweep`` (its experiment movies).
+
+    Parameters
+    ----------
+    kind : object
+        The movie's root attribute ``kind``.
+    expected : {"experiment", "simulation"}
+    what : str
+        How the message names the movie.
+    """
+    if kind != expected:
+        article = "an" if expected[:1] in "aeiou" else "a"
+        raise InputError(f"{what} is a {kind!r} movie, not {article} {expected}")
+
+
 def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
     """Refuse movies that cannot be compared (InputError with a one-line reason).
 
@@ -216,6 +236,14 @@ def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
             k = int(back[0]) + 1
             raise InputError(f"{name} movie's time does not increase: frame {k} at {m.time[k]:g} s after "
                              f"{m.time[k - 1]:g} s")
+    for name, m in (("experiment", exp), ("model", model)):
+        try:
+            angle = float(m.angle_deg)
+        except (TypeError, ValueError):
+            angle = math.nan
+        if not math.isfinite(angle):
+            raise InputError(f"{name} movie's plane angle is not a finite number: angle_deg = {m.angle_deg!r}")
+    # (a NaN angle would pass the tolerance test below: every comparison with NaN is False)
     if abs(float(exp.angle_deg) - float(model.angle_deg)) > ANGLE_TOLERANCE_DEG:
         raise InputError(
             f"plane angles differ: experiment {exp.angle_deg:g} deg, model {model.angle_deg:g} deg"

@@ -34,7 +34,7 @@ import numpy as np
 
 from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, read_movie
 
-from compare.align import AlignedPair, AlignOptions, align_movies
+from compare.align import AlignedPair, AlignOptions, align_movies, check_kind
 from compare.metrics import (
     DEFAULT_LEVEL_STEP_M,
     centreline_profile,
@@ -173,15 +173,19 @@ def compare_movies(exp: ThicknessMovie, model: ThicknessMovie, **opts: Any) -> d
     Raises
     ------
     InputError
-        Movies that cannot be compared (different angles, no overlap, empty).
+        Movies that cannot be compared (an experiment that is not of kind "experiment" or a model
+        not of kind "simulation", different or non-finite angles, no overlap, empty).
     """
     return _aligned_scores(exp, model, opts)[1]
 
 
-def _aligned_scores(exp: ThicknessMovie, model: ThicknessMovie, opts: dict) -> tuple[AlignedPair, dict, dict]:
+def _aligned_scores(exp: ThicknessMovie, model: ThicknessMovie, opts: dict,
+                    names: tuple[str, str] = ("the experiment", "the model")) -> tuple[AlignedPair, dict, dict]:
     """:func:`compare_movies`'s work: the aligned pair, the scores (with their notes) and the
-    scoring options."""
+    scoring options. ``names``: how a refusal names the two movies."""
     align, score_opts = _split_options(opts)
+    for m, expected, what in ((exp, "experiment", names[0]), (model, "simulation", names[1])):
+        check_kind(m.kind, expected, what)
     pair = align_movies(exp, model, align)
     scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
     scores["notes"] = caveats(exp, model, pair)
@@ -435,7 +439,8 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
     with staged_folder(out_dir, marker="scores.json") as tmp:
         exp = read_movie(exp_path)
         model = read_movie(model_path)
-        pair, scores, score_opts = _aligned_scores(exp, model, opts)
+        pair, scores, score_opts = _aligned_scores(exp, model, opts,
+                                                   names=(f"the experiment {exp_path}", f"the model {model_path}"))
         names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
         scores["inputs"] = json_ready({
             side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],

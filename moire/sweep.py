@@ -288,6 +288,7 @@ def _render_template(template: str, values: Mapping[str, Any], where: str) -> st
 
 
 def _check_experiment(path: Path, where: str) -> str:
+    from compare.align import check_kind
     from moire.movie import movie_info
 
     if not path.is_file():
@@ -295,8 +296,7 @@ def _check_experiment(path: Path, where: str) -> str:
     info = movie_info(path)  # InputError when not a thickness movie
     if int(info.get("complete", 1)) != 1:
         raise InputError(f"{where}: experiment movie is incomplete: {path}")
-    if info.get("kind") != "experiment":
-        raise InputError(f"{where}: {path} is a {info.get('kind')!r} movie, not an experiment")
+    check_kind(info.get("kind"), "experiment", f"{where}: {path}")
     return str(path.resolve())
 
 
