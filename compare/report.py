@@ -403,6 +403,17 @@ def staged_folder(out_dir: str | os.PathLike, *, marker: str, what: str = "repor
         raise
 
 
+def _read(path: Path, side: str) -> ThicknessMovie:
+    """:func:`moire.movie.read_movie`, its refusals naming the file (some, such as coordinates
+    that do not match the thickness, name only the arrays)."""
+    try:
+        return read_movie(path)
+    except InputError as exc:
+        if str(path) in str(exc):
+            raise
+        raise InputError(f"{side} {path}: {exc}") from None
+
+
 def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out_dir: str | os.PathLike,
                  *, labels: tuple[str, str] | None = None, **opts: Any) -> dict:
     """Compare two movie files and write the report folder.
@@ -437,8 +448,8 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
     """
     exp_path, model_path = Path(exp_path), Path(model_path)
     with staged_folder(out_dir, marker="scores.json") as tmp:
-        exp = read_movie(exp_path)
-        model = read_movie(model_path)
+        exp = _read(exp_path, "experiment")
+        model = _read(model_path, "model")
         pair, scores, score_opts = _aligned_scores(exp, model, opts,
                                                    names=(f"the experiment {exp_path}", f"the model {model_path}"))
         names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))

@@ -48,3 +48,16 @@ def test_a_non_finite_angle_is_refused(tmp_path, capsys, side):
     assert err.count("\n") == 1 and "not a finite number" in err
     # a finite angle 0.04 deg away is still accepted (within the tolerance)
     assert compare_movies(make("experiment", 23.0), make("simulation", 23.04))["alignment"]["time_offset_s"] == 0.0
+
+
+def test_a_refusal_while_reading_names_the_file(tmp_path, capsys):
+    import h5py
+
+    make("experiment").save(tmp_path / "e.h5")
+    make("simulation").save(tmp_path / "short_time.h5")
+    with h5py.File(tmp_path / "short_time.h5", "a") as f:
+        f["time"].resize((3,))  # 3 times for 5 frames
+    assert main(["compare", str(tmp_path / "e.h5"), str(tmp_path / "short_time.h5"), "-o", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"model {tmp_path / 'short_time.h5'}: coordinates do not match" in err
+    assert "time (3,)" in err and not (tmp_path / "r").exists()
