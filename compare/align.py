@@ -50,6 +50,7 @@ __all__ = [
     "ascending",
     "check_compatible",
     "check_kind",
+    "check_angles",
     "resample_field",
     "transform_field",
     "estimate_translation",
@@ -214,6 +215,38 @@ def check_kind(kind: object, expected: str, what: str) -> None:
         raise InputError(f"{what} is a {kind!r} movie, not {article} {expected}")
 
 
+def check_angles(exp_angle_deg: object, model_angle_deg: object, where: str = "") -> None:
+    """Refuse plane angles that are not finite or differ by more than :data:`ANGLE_TOLERANCE_DEG`.
+
+    The one angle check of a comparison, used by :func:`check_compatible` and by ``moire sweep``
+    before any case runs.
+
+    Parameters
+    ----------
+    exp_angle_deg, model_angle_deg : object
+        The movies' (or the scene's) ``angle_deg``, degrees.
+    where : str
+        Prefix of the message (e.g. the sweep case), empty for none.
+
+    Raises
+    ------
+    InputError
+    """
+    pre = f"{where}: " if where else ""
+    angles = []
+    for name, a in (("experiment", exp_angle_deg), ("model", model_angle_deg)):
+        try:
+            v = float(a)
+        except (TypeError, ValueError):
+            v = math.nan
+        # a NaN angle would pass the tolerance test below: every comparison with NaN is False
+        if not math.isfinite(v):
+            raise InputError(f"{pre}{name} movie's plane angle is not a finite number: angle_deg = {a!r}")
+        angles.append(v)
+    if abs(angles[0] - angles[1]) > ANGLE_TOLERANCE_DEG:
+        raise InputError(f"{pre}plane angles differ: experiment {angles[0]:g} deg, model {angles[1]:g} deg")
+
+
 def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
     """Refuse movies that cannot be compared (InputError with a one-line reason).
 
@@ -236,18 +269,7 @@ def check_compatible(exp: ThicknessMovie, model: ThicknessMovie) -> None:
             k = int(back[0]) + 1
             raise InputError(f"{name} movie's time does not increase: frame {k} at {m.time[k]:g} s after "
                              f"{m.time[k - 1]:g} s")
-    for name, m in (("experiment", exp), ("model", model)):
-        try:
-            angle = float(m.angle_deg)
-        except (TypeError, ValueError):
-            angle = math.nan
-        if not math.isfinite(angle):
-            raise InputError(f"{name} movie's plane angle is not a finite number: angle_deg = {m.angle_deg!r}")
-    # (a NaN angle would pass the tolerance test below: every comparison with NaN is False)
-    if abs(float(exp.angle_deg) - float(model.angle_deg)) > ANGLE_TOLERANCE_DEG:
-        raise InputError(
-            f"plane angles differ: experiment {exp.angle_deg:g} deg, model {model.angle_deg:g} deg"
-        )
+    check_angles(exp.angle_deg, model.angle_deg)
     ex0, ex1 = _extent(exp.x)
     mx0, mx1 = _extent(model.x)
     ey0, ey1 = _extent(exp.y)

@@ -287,8 +287,10 @@ def _render_template(template: str, values: Mapping[str, Any], where: str) -> st
     return re.sub(r"\{([A-Za-z0-9_.]+)(?::([^}]*))?\}", repl, template)
 
 
-def _check_experiment(path: Path, where: str) -> str:
-    from compare.align import check_kind
+def _check_experiment(path: Path, where: str, angle_deg: Any = None) -> str:
+    """The experiment movie of a case, checked as ``moire compare`` would (kind, plane angle
+    against the case's ``angle_deg``) before any case runs; its absolute path."""
+    from compare.align import check_angles, check_kind
     from moire.movie import movie_info
 
     if not path.is_file():
@@ -297,6 +299,8 @@ def _check_experiment(path: Path, where: str) -> str:
     if int(info.get("complete", 1)) != 1:
         raise InputError(f"{where}: experiment movie is incomplete: {path}")
     check_kind(info.get("kind"), "experiment", f"{where}: {path}")
+    if angle_deg is not None:
+        check_angles(info.get("angle_deg"), angle_deg, f"{where}: {path.name}")
     return str(path.resolve())
 
 
@@ -463,7 +467,7 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
         exp = meta.get("experiment") or (
             _render_template(template, dict(values), cwhere) if template is not None else None
         )
-        exp_path = _check_experiment((base_dir / exp), cwhere) if exp else None
+        exp_path = _check_experiment((base_dir / exp), cwhere, _maybe(resolved, "plane.angle_deg")) if exp else None
         cases.append(Case(index=index, name=stem, values=values, resolved=resolved, experiment=exp_path))
     if len({c.name for c in cases}) != len(cases):  # a [[cases]] name equal to a generated one
         raise InputError(f"sweep {where}: two cases share an output name; give them distinct name = ...")

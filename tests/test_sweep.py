@@ -431,3 +431,28 @@ def test_a_case_is_the_run_moire_simulate_makes_with_the_same_overrides(tmp_path
     case = tmp_path / "out" / "angle_deg=25__preset=medium.h5"
     assert movie_info(case)["parameters"] == movie_info(direct)["parameters"]
     np.testing.assert_array_equal(read_movie(case).thickness, read_movie(direct).thickness)
+
+
+@pytest.mark.parametrize("label_deg, reason", [
+    (25.0, "plane angles differ: experiment 25 deg, model 23 deg"),
+    (float("nan"), "experiment movie's plane angle is not a finite number"),
+])
+def test_an_experiment_at_another_angle_is_refused_before_any_case_runs(tmp_path, capsys, label_deg, reason):
+    from moire.movie import ThicknessMovie
+
+    x = (np.arange(20) + 0.5) * 6e-3
+    h = np.zeros((2, 10, 20), np.float32)
+    h[:, 4:6, 2:5] = 2e-3
+    ThicknessMovie(h, np.array([0.0, 0.1]), x, x[:10] - 0.03, "experiment", label_deg,
+                   fields={"valid": np.ones(h.shape, np.uint8)}).save(tmp_path / "exp_23.h5")
+    path = write_sweep(tmp_path, 'experiment = "exp_{plane.angle_deg:g}.h5"\n[vary]\n"plane.angle_deg" = [23.0]\n')
+    with pytest.raises(InputError, match=reason):
+        sw.load_sweep(path)
+    out = tmp_path / "out"
+    rc, summary, err = run_cli([path, "--serial", "-o", out], capsys)
+    assert rc == 2 and summary is None and err.count("\n") == 1 and "case angle_deg=23" in err and reason in err
+    assert not out.exists()  # checked before any case ran: no movie, no folder
+    # the same experiment labelled at the case's angle is accepted
+    ThicknessMovie(h, np.array([0.0, 0.1]), x, x[:10] - 0.03, "experiment", 23.02,
+                   fields={"valid": np.ones(h.shape, np.uint8)}).save(tmp_path / "exp_23.h5")
+    assert sw.load_sweep(path).cases[0].experiment.endswith("exp_23.h5")
