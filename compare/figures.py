@@ -229,13 +229,14 @@ def figure_time_evolution(
     step_m: float = 0.5e-3,
     release_radius_m: float | None = None,
     profile: Callable[[np.ndarray], np.ndarray] | None = None,
+    model_times_s: Sequence[float] | None = None,
 ) -> Figure:
     """The paper's fig. 5: experiment contours, model contours, y = 0 profiles.
 
     Parameters
     ----------
     times_s : sequence of float
-        Times of the columns, s (five in the paper).
+        Experiment times of the columns, s (five in the paper).
     exp_frames, model_frames : sequence of ndarray (ny, nx)
         Thickness on the common grid, m.
     x, y : ndarray
@@ -246,13 +247,18 @@ def figure_time_evolution(
         Draw the cap's footprint on the first model panel.
     profile : callable, optional
         Field -> thickness along y = 0 (default: the row nearest y = 0).
+    model_times_s : sequence of float, optional
+        The model frames' own times, s (default: ``times_s``). Model panels are
+        titled with them: a model frame paired with the nearest experiment
+        frame, or moved by a time offset, is at another time of its own clock.
 
     Returns
     -------
     Figure
     """
     n = len(times_s)
-    if n == 0 or len(exp_frames) != n or len(model_frames) != n:
+    model_times_s = list(times_s) if model_times_s is None else list(model_times_s)
+    if n == 0 or len(exp_frames) != n or len(model_frames) != n or len(model_times_s) != n:
         raise InputError("figure_time_evolution needs as many experiment and model frames as times")
     if profile is None:
         j = int(np.argmin(np.abs(np.asarray(y))))
@@ -264,13 +270,14 @@ def figure_time_evolution(
     hc = float(np.clip(w * (yl[1] - yl[0]) / max(xl[1] - xl[0], 1e-9), 0.8, 2 * w))
     fig = Figure(figsize=(w * n + 0.8, 2 * hc + 2.2 + 1.2), layout="constrained")
     axes = fig.subplots(3, n, squeeze=False, sharex=True, gridspec_kw={"height_ratios": [hc, hc, 2.0]})
-    for k, t in enumerate(times_s):
+    for k, (t, tm) in enumerate(zip(times_s, model_times_s)):
         cs = draw_contours(axes[0, k], *_crop(exp_frames[k], x, y, xl, yl), step_m=step_m, vmax_m=vmax,
                            title=f"experiment, t = {t:.2f} s")
         draw_contours(axes[1, k], *_crop(model_frames[k], x, y, xl, yl), step_m=step_m, vmax_m=vmax,
-                      title=f"model, t = {t:.2f} s")
+                      title=f"model, t = {tm:.2f} s")
         pe, pm = profile(exp_frames[k]), profile(model_frames[k])
-        draw_profiles(axes[2, k], x, pe, pm, title=f"y = 0, t = {t:.2f} s", legend=(k == 0))
+        both = f"t = {t:.2f} s" if f"{t:.2f}" == f"{tm:.2f}" else f"t = {t:.2f} s (model {tm:.2f} s)"
+        draw_profiles(axes[2, k], x, pe, pm, title=f"y = 0, {both}", legend=(k == 0))
         # each column its own thickness scale: a 3 cm cap would flatten a 3 mm deposit
         hmax_mm = float(np.nanmax(np.r_[pe, pm, 0.0])) * MM
         axes[2, k].set_ylim(0, hmax_mm * 1.15 + 1e-3)

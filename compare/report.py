@@ -244,8 +244,9 @@ def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: Thickn
     fig = F.figure_time_evolution([float(pair.time_s[i]) for i in idx], [pair.exp[i] for i in idx],
                                   [pair.model[i] for i in idx], pair.x, pair.y,
                                   step_m=level_step_m, release_radius_m=_release_radius(model.parameters),
-                                  profile=prof)
-    out.append(("time_evolution", "Time evolution: experiment contours (top), model contours (middle), "
+                                  profile=prof, model_times_s=[float(pair.model_time_s[i]) for i in idx])
+    out.append(("time_evolution", "Time evolution: experiment contours (top), model contours (middle, "
+                "titled with the model's own time), "
                 "thickness along y = 0 (bottom; solid experiment, dotted model), contours every "
                 f"{level_step_m * 1e3:g} mm (paper fig. 5 layout).", F.save_figure(fig, folder, "time_evolution")))
     # figures show the whole model; only the scores leave out what the experiment did not see

@@ -135,3 +135,13 @@ def test_scores_through_time():
     fig = F.figure_scores_vs_time(times)
     front, jac = fig.axes
     assert np.isnan(front.lines[1].get_ydata()).all() and jac.lines[0].get_ydata()[-1] == pytest.approx(0.8)
+
+
+def test_model_panels_are_titled_with_the_model_time():
+    times, model_times = [0.0, 0.48, 0.96], [0.0, 0.5, 1.0]  # nearest model frames of a 0.1 s model
+    ex = [mound(0.01 * k) for k in range(3)]
+    fig = F.figure_time_evolution(times, ex, ex, X, Y, model_times_s=model_times)
+    titles = [a.get_title() for a in fig.axes if a.get_label() != "<colorbar>"]
+    assert titles[3:6] == ["model, t = 0.00 s", "model, t = 0.50 s", "model, t = 1.00 s"]
+    assert titles[0:3] == ["experiment, t = 0.00 s", "experiment, t = 0.48 s", "experiment, t = 0.96 s"]
+    assert titles[6:9] == ["y = 0, t = 0.00 s", "y = 0, t = 0.48 s (model 0.50 s)", "y = 0, t = 0.96 s (model 1.00 s)"]
