@@ -588,13 +588,22 @@ def search_time_offset(
     model : ndarray (nt_m, ny, nx)
         Model thickness on the same grid, already moved in space, m.
     max_offset_s : float
-        Offsets in [-max, +max] are tried on a grid of step the finer frame
-        interval (matching is to the nearest frame, so finer steps gain nothing).
+        Offsets in [-max, +max] are searched. The misfit of an offset compares
+        each experiment frame with the model interpolated linearly in time
+        between its two frames around it (so that it varies continuously with
+        the offset, not by whole frames); it is evaluated on a grid of step the
+        finer frame interval, and the best grid value is refined by a bounded
+        scalar minimisation within one step either side of it.
+    tolerance_s : float, optional
+        Experiment frames up to this far outside the model's span (after the
+        offset) are compared with the model's first or last frame (default:
+        half the larger frame interval).
 
     Returns
     -------
     float
-        The best offset, s (0 wins ties, so a search never moves a movie for nothing).
+        The best offset, s (0 wins ties, so a search never moves a movie for
+        nothing, and a grid value wins over a refined one that is not better).
     """
     e = np.where(np.asarray(exp_valid, bool), exp, np.nan)
     return _offset_search(e, np.asarray(t_exp, float), model, np.asarray(t_model, float), max_offset_s, tolerance_s)
@@ -682,27 +691,58 @@ class FrameSeq:
         return a if dtype is None else a.astype(dtype)
 
 
+def _offset_cost(exp_f, t_exp, model_f, t_model, offset_s: float, tol: float) -> float:
+    """Mean squared misfit (m^2) of the experiment frames against the model interpolated in time at
+    ``t - offset_s``; inf when no experiment frame lies within ``tol`` of the model's span."""
+    tm = np.asarray(t_model, dtype=np.float64) + offset_s
+    sq, cnt = 0.0, 0
+    for i in np.flatnonzero((t_exp >= tm[0] - tol) & (t_exp <= tm[-1] + tol)):
+        if tm.size == 1:
+            k, w = 0, 0.0
+        else:
+            k = int(np.clip(np.searchsorted(tm, t_exp[i]) - 1, 0, tm.size - 2))
+            w = float(np.clip((t_exp[i] - tm[k]) / (tm[k + 1] - tm[k]), 0.0, 1.0))
+        if w <= 1e-9:
+            b = np.asarray(model_f[k], dtype=np.float64)
+        elif w >= 1 - 1e-9:
+            b = np.asarray(model_f[k + 1], dtype=np.float64)
+        else:  # linear in time between the model's frames (eq. of nothing: the model's own sampling)
+            b = (1 - w) * np.asarray(model_f[k], dtype=np.float64) + w * np.asarray(model_f[k + 1], dtype=np.float64)
+        d = np.asarray(exp_f[i], dtype=np.float64) - b
+        ok = np.isfinite(d)
+        sq += float(np.sum(d[ok] ** 2))
+        cnt += int(ok.sum())
+    return sq / cnt if cnt else math.inf
+
+
 def _offset_search(exp_f, t_exp, model_f, t_model, max_offset_s, tol) -> float:
     """See :func:`search_time_offset`; frames come one at a time from arrays or caches."""
+    t_exp = np.asarray(t_exp, dtype=np.float64)
+    t_model = np.asarray(t_model, dtype=np.float64)
+    tol = _default_tolerance(t_exp, t_model) if tol is None else float(tol)
     steps = [float(np.median(np.diff(t))) for t in (t_exp, t_model) if np.size(t) > 1]
     step = min(steps) if steps else max_offset_s
     n = int(np.floor(max_offset_s / step + 1e-9)) if step > 0 else 0
     offsets = np.arange(-n, n + 1) * step
     offsets = offsets[np.argsort(np.abs(offsets), kind="stable")]
-    best, best_cost = 0.0, np.inf
+
+    def cost(off: float) -> float:
+        return _offset_cost(exp_f, t_exp, model_f, t_model, float(off), tol)
+
+    best, best_cost = 0.0, math.inf
     for off in offsets:
-        ie, im = match_times(t_exp, t_model, off, tol)
-        sq, cnt = 0.0, 0
-        for a, b in zip(ie, im):
-            d = exp_f[a].astype(np.float64) - model_f[b]
-            ok = np.isfinite(d)
-            sq += float(np.sum(d[ok] ** 2))
-            cnt += int(ok.sum())
-        if cnt == 0:
-            continue
-        cost = sq / cnt
-        if cost < best_cost * (1 - 1e-12):
-            best, best_cost = float(off), cost
+        c = cost(off)
+        if c < best_cost * (1 - 1e-12):
+            best, best_cost = float(off), c
+    if not math.isfinite(best_cost) or max_offset_s <= 0:
+        return best
+    # between grid values the misfit varies continuously: refine within a step of the best one
+    lo, hi = max(best - step, -max_offset_s), min(best + step, max_offset_s)
+    if hi > lo:
+        res = optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 1e-4 * step})
+        if res.fun < best_cost * (1 - 1e-9):
+            best = float(res.x)
     return best
 
 

@@ -147,6 +147,24 @@ def test_time_offset_search_recovers_a_late_model():
     assert search_time_offset(exp, np.ones(exp.shape, bool), te, exp, te, max_offset_s=0.5) == 0.0
 
 
+def test_time_offset_between_grid_values_is_refined():
+    # the QA case: a model released 0.30 s late, experiment frames every 0.04 s, model every 0.1 s.
+    # The grid of offsets (step 0.04 s) holds -0.28 and -0.32 but not -0.30: the refinement finds it.
+    x, y = grid(-40, 100, 20)
+    X, Y = np.meshgrid(x, y)
+    front = lambda t: 0.03 * np.clip(t, 0, None)  # noqa: E731  (m; 3 mm per model frame)
+    te = np.round(np.arange(0, 51) * 0.04, 10)
+    tm = np.round(np.arange(0, 21) * 0.1, 10)
+    exp = np.stack([tear(X, Y, cx=front(t)) for t in te])
+    model = np.stack([tear(X, Y, cx=front(t - 0.3)) for t in tm])
+    off = search_time_offset(exp, np.ones(exp.shape, bool), te, model, tm, max_offset_s=0.5)
+    assert off == pytest.approx(-0.30, abs=0.004)  # the grid alone gave -0.32
+    # a search narrower than a frame interval is refined too (the grid held only 0)
+    model2 = np.stack([tear(X, Y, cx=front(t - 0.013)) for t in te])
+    assert search_time_offset(exp, np.ones(exp.shape, bool), te, model2, te, max_offset_s=0.03) == pytest.approx(
+        -0.013, abs=0.002)
+
+
 def test_a_searched_time_offset_takes_the_shift_from_the_frames_it_pairs():
     # the same flow, its clock 0.5 s late: the translation read at offset 0 paired two different
     # moments of the flow (a 16 mm shift); read again after the search it is zero
