@@ -37,6 +37,8 @@ __all__ = [
     "load_scene",
     "scene_from_dict",
     "parse_overrides",
+    "apply_overrides",
+    "CAP_SIZE_KEYS",
     "grid",
     "initial_thickness",
     "release_thickness_at",
@@ -492,6 +494,46 @@ def parse_overrides(overrides: Sequence[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
+#: The keys that give a cap its size (and mass); a preset set over a scene replaces them.
+CAP_SIZE_KEYS = ("height_m", "sphere_radius_m", "mass_kg", "bulk_density")
+
+
+def apply_overrides(table: Mapping[str, Any], overrides: Mapping[str, Any], where: str = "--set") -> dict:
+    """A scene table with dotted-key overrides applied (the rule of --set and of sweeps).
+
+    Parameters
+    ----------
+    table : mapping
+        Scene table ``{section: {key: value}}`` (not modified).
+    overrides : mapping
+        ``{"section.key": value}``, all applied together.
+    where : str
+        Where the overrides come from, for the one-line reason of a bad key.
+
+    Returns
+    -------
+    dict
+        A new table. Setting ``release.preset`` replaces the cap of ``table``,
+        not only its name: the table's ``height_m``, ``sphere_radius_m``,
+        ``mass_kg`` and ``bulk_density`` are dropped (whether or not the table
+        names a preset), except those that ``overrides`` sets itself.
+    """
+    out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in table.items()}
+    if "release.preset" in overrides and isinstance(out.get("release"), dict):
+        for k in CAP_SIZE_KEYS:
+            out["release"].pop(k, None)
+    for key, value in overrides.items():
+        parts = key.split(".")
+        if len(parts) != 2 or not all(p.strip() for p in parts):
+            raise InputError(f"{where}: key {key!r} is not section.key (e.g. plane.angle_deg)")
+        section, name = parts
+        node = out.setdefault(section, {})
+        if not isinstance(node, dict):
+            raise InputError(f"{where}: key {key!r}: {section!r} is a value in the scene, not a section")
+        node[name] = value
+    return out
+
+
 def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
     """Read a TOML scene file, apply ``section.key=value`` overrides, validate.
 
@@ -517,16 +559,12 @@ def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
     if not text.strip():
         # every key has a default, but an empty file is a mistake more often than a choice
         raise InputError(f"scene file {p} is empty: give at least one section (a comment line alone runs the defaults)")
+    dotted = {}
     for section, kv in parse_overrides(overrides).items():
         if section not in _SECTIONS:
             raise InputError(f"unknown section [{section}] in --set{_suggest(section, _SECTIONS)}")
-        d.setdefault(section, {})
-        if section == "release" and "preset" in kv and "preset" in d[section]:
-            # a new preset replaces the cap of the file, not only its name
-            for k in ("height_m", "sphere_radius_m", "mass_kg", "bulk_density"):
-                d[section].pop(k, None)
-        d[section].update(kv)
-    return scene_from_dict(d, base_dir=p.parent)
+        dotted.update({f"{section}.{k}": v for k, v in kv.items()})
+    return scene_from_dict(apply_overrides(d, dotted), base_dir=p.parent)
 
 
 # ----------------------------------------------------------------------------------
