@@ -46,15 +46,13 @@ import numpy as np
 from moire.movie import InputError, MovieWriter, ThicknessMovie, deposit_figures
 from sim import godunov as gd
 from sim.friction import G, friction_params
-from sim.scene import Scene, grid, initial_thickness, layer_thickness, release_bbox
+from sim.scene import DT_MIN_S, Scene, grid, initial_thickness, layer_thickness, release_bbox
 
 __all__ = ["FrameList", "SimulationResult", "SimulationBlowUp", "choose_scheme", "simulate", "run_to_file",
            "ACTIVE_MARGIN", "DT_MIN_S"]
 
 #: Cells added around the changed cells to form the next active box (3 suffices: see module doc).
 ACTIVE_MARGIN = 3
-#: A CFL step below this (s) is a time-step collapse: reported as a blow-up.
-DT_MIN_S = 1e-7
 #: Speed (m/s) below which a frozen thickness counts as rest (module doc: fixed points).
 U_CREEP = 1e-3
 #: Largest change of thickness over an output interval, relative to the deepest cell, of a frozen

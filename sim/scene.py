@@ -46,6 +46,8 @@ __all__ = [
     "layer_thickness",
     "cap_volume",
     "MIN_CELLS_ACROSS_RELEASE",
+    "DT_MIN_S",
+    "MAX_FIXED_STEPS",
 ]
 
 #: The paper's caps (sec. 2.1): cap height, sphere radius (m), mass of beads (kg).
@@ -57,6 +59,12 @@ CAP_PRESETS: dict[str, dict[str, float]] = {
 
 #: A release narrower than this many cells is refused (not resolved).
 MIN_CELLS_ACROSS_RELEASE = 10
+
+#: A CFL step below this (s) is a time-step collapse (sim.run reports it as a blow-up); a fixed
+#: step below it is refused: near t ~ 1 s, t + 1e-14 s == t in float64, and such a run never ends.
+DT_MIN_S = 1e-7
+#: A fixed step that needs more steps than this to reach t_end_s is refused (days of run time).
+MAX_FIXED_STEPS = 1e8
 
 #: The keys of each release shape; the resolved scene keeps only its shape's (a key of another
 #: shape, left from a file that --set changed, would be stored as if it had been used).
@@ -365,8 +373,17 @@ def _validate(scene: Scene) -> Scene:
     if not (0.0 < num.cfl <= 1.0):
         raise InputError(f"numerics.cfl must be in (0, 1], got {num.cfl:g}")
     for key in ("dt_s", "lagrange_dt_s"):
-        if getattr(num, key) is not None and getattr(num, key) <= 0:
-            raise InputError(f"numerics.{key} must be > 0, got {getattr(num, key):g}")
+        dt = getattr(num, key)
+        if dt is None:
+            continue
+        if dt <= 0:
+            raise InputError(f"numerics.{key} must be > 0, got {dt:g}")
+        if dt < DT_MIN_S:
+            raise InputError(f"numerics.{key} = {dt:g} s is below the smallest step {DT_MIN_S:g} s "
+                             f"(the adaptive step's collapse limit): use a larger {key} or drop it")
+        if num.t_end_s / dt > MAX_FIXED_STEPS:
+            raise InputError(f"numerics.{key} = {dt:g} s needs {num.t_end_s / dt:.3g} steps to reach t_end_s = "
+                             f"{num.t_end_s:g} s, more than {MAX_FIXED_STEPS:.0e}: use a larger {key} or drop it")
     if not (0.0 < num.lagrange_cfl <= 1.0):
         raise InputError(f"numerics.lagrange_cfl must be in (0, 1], got {num.lagrange_cfl:g}")
     if num.n_elements < 2:

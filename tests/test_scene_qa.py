@@ -51,3 +51,17 @@ def test_apply_overrides_is_the_one_rule_and_leaves_its_input_alone():
     assert apply_overrides(base, {"release.height_m": 0.02})["release"]["sphere_radius_m"] == 0.03
     with pytest.raises(InputError, match="'plane' is a value"):
         apply_overrides({"plane": 3}, {"plane.angle_deg": 20}, where="sweep x")
+
+
+@pytest.mark.parametrize("key", ["dt_s", "lagrange_dt_s"])
+def test_tiny_fixed_step_is_refused_naming_the_numbers(tmp_path, key):
+    f = _write(tmp_path, HEMI)
+    for dt in ("1e-9", "1e-30"):
+        with pytest.raises(InputError, match=rf"numerics.{key} = {float(dt):g} s is below the smallest step 1e-07 s") as exc:
+            load_scene(f, [f"numerics.{key}={dt}"])
+        assert "\n" not in str(exc.value)
+    # above the collapse limit but too many steps to reach t_end_s
+    with pytest.raises(InputError, match=rf"numerics.{key} = 1e-06 s needs 1e\+09 steps to reach t_end_s = "
+                                         r"1000 s, more than 1e\+08"):
+        load_scene(f, [f"numerics.{key}=1e-6", "numerics.t_end_s=1000"])
+    assert getattr(load_scene(f, [f"numerics.{key}=1e-6", "numerics.t_end_s=10"]).numerics, key) == 1e-6
