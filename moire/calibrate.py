@@ -344,17 +344,22 @@ def _ray_samples(image: np.ndarray, rows: np.ndarray, t: np.ndarray, frame: tupl
         R = rows[:, None] + float(o)
         T = t + shift
         acc += ndimage.map_coordinates(image, [T * uy + R * vy, T * ux + R * vx], order=1, mode="nearest")
+    return acc / (2 * smooth + 1), _in_view(t, rows, frame, image.shape)
+
+
+def _in_view(t: np.ndarray, rows: np.ndarray, frame: tuple[float, float, float, float], shape) -> np.ndarray:
+    """Whether position ``t`` along the rays ``rows`` (as in :func:`_ray_samples`) lies inside an image."""
+    ux, uy, vx, vy = frame
     x = t * ux + rows[:, None] * vx
     y = t * uy + rows[:, None] * vy
-    ny, nx = image.shape
-    inside = (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
-    return acc / (2 * smooth + 1), inside
+    return (x >= 0) & (x <= shape[1] - 1) & (y >= 0) & (y <= shape[0] - 1)
 
 
 def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.ndarray, carrier: Carrier,
                   shifts: dict[int, float], period_px: float, *, max_rows: int = 24,
                   sigmas: tuple[float, ...] = (0.5, 1.1),
-                  width_slack: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5), step_px: float = 0.5) -> tuple[dict, float]:
+                  width_slack: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5), step_px: float = 0.5,
+                  drop_rows: frozenset = frozenset()) -> tuple[dict, float, tuple]:
     """How well each candidate step explains the plate image along the projector's rays.
 
     Along a ray (a line along the carrier, the direction the light travels in the image), a plate
@@ -370,16 +375,21 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
     have penumbrae; rendered ones end on pixel centres), and the shadow's level by least squares (0 to
     the darkest fringe: a shadow is never brighter than unlit lines). Every candidate is scored on the
     same samples: the rays' windows around both edges, wide enough for the widest candidate shadow.
+    Only rays with both plate edges in view are scored, but for those in ``drop_rows``.
     The sums of squares are expanded into products of (rays x samples) data by (edges x samples)
     masks, with einsum rather than BLAS (whose threads crawl on a shared machine).
 
     Returns
     -------
-    scores : dict n -> (sse, sse_per_ray, width_px)
-        Empty when fewer than 3 rays cross the plate's core with room for both edges' windows.
+    scores : dict n -> (sse, sse_per_ray, width_px, near_edge, far_edge)
+        Empty when fewer than 3 rays cross the plate's core with room for both edges' windows. The
+        edges: the fitted positions along each ray (px along the carrier).
     noise_floor : float
         The SSE pure noise would leave on those samples (the plane's and the plate top's residual
         variance, px values squared, times the number of samples).
+    rays : (rows, frame)
+        The scored rays' rows (px across the carrier) and the frame that maps (along, across) to
+        image (x, y): ``x = t ux + r fx``, ``y = t uy + r fy`` with ``frame = (ux, uy, fx, fy)``.
     """
     P = float(period_px)
     smax = max(abs(s) for s in shifts.values())
@@ -398,7 +408,7 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
     pad = P / 2 + 3
     ok = length > 0
     if not ok.any():
-        return {}, 0
+        return {}, 0, ()
     # the core lies ~2 periods inside the plate, but may reach the edge (a plate found by its brightness)
     inside = float(np.clip(0.5 * np.median(length[ok]) - pad - 1, 0.0, 2 * P))
     ok &= length >= 2 * (inside + pad)
@@ -410,9 +420,11 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
     for t_end in (np.where(ok, ca, 0.0) - (2 * P + 2), np.where(ok, cb, 0.0) + (2 * P + 2)):
         x, y = t_end * ux - rr * uy, t_end * uy + rr * ux
         ok &= (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
+    if drop_rows:
+        ok[np.array(sorted(drop_rows), dtype=int) - r0] = False
     idx = np.nonzero(ok)[0]
     if idx.size < 3:
-        return {}, 0
+        return {}, 0, ()
     if idx.size > max_rows:
         idx = idx[np.linspace(0, idx.size - 1, max_rows).round().astype(int)]
     rows = (idx + r0).astype(np.float64)
@@ -464,34 +476,44 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
         den = mm(w, g_dk * g_dk)
         gam = np.clip(num / np.maximum(den, 1e-12), 0.0, gmax[:, None])
         sse = sse0 - 2 * gam * num + gam * gam * den
-        return sse.min(axis=1)
+        best = sse.argmin(axis=1)
+        return sse[np.arange(sse.shape[0]), best], origin[side] + edges[side][best]
 
     scores = {}
+    # the plate top's pattern: the plane's shifted by s. Where t + s lies past the image border, the
+    # same pattern (the candidates differ by whole periods) at the smallest such shift, s_top: clamped
+    # to the border's values, a wide shift lost against the narrow ones (QA: a plate cut by the border
+    # on its shadow side, 0.31 rad taken for 6.6)
+    s_top = s_any - P * round(s_any / P)
+    B_top = {side: _ray_samples(ref, rows, data[side][0], frame, shift=s_top, smooth=2)[0] for side in data}
     for n, s in shifts.items():
-        B = {side: beta[:, None] * _ray_samples(ref, rows, data[side][0], frame, shift=s, smooth=2)[0]
-             for side in ("near", "far")}
+        B = {}
+        for side in data:
+            t = data[side][0]
+            Bs = _ray_samples(ref, rows, t, frame, shift=s, smooth=2)[0]
+            B[side] = beta[:, None] * np.where(_in_view(t + s, rows, frame, img.shape), Bs, B_top[side])
         best = None
         for sg in sigmas:
             # the edge without a shadow: the plate meets the plane
             plain = "near" if s > 0 else "far"
-            e_plain = fit(plain, B[plain], sg, 0.0, 0.0, plain == "near")
+            e_plain, t_plain = fit(plain, B[plain], sg, 0.0, 0.0, plain == "near")
             for ds in width_slack:
                 wd = abs(s) + ds
                 if wd < 0:
                     continue
                 if s > 0:   # shadow past the far edge, [b, b + wd]
-                    e_sh = fit("far", B["far"], sg, 0.0, wd, False)
+                    e_sh, t_sh = fit("far", B["far"], sg, 0.0, wd, False)
                 else:       # shadow before the near edge, [a - wd, a]
-                    e_sh = fit("near", B["near"], sg, -wd, 0.0, True)
+                    e_sh, t_sh = fit("near", B["near"], sg, -wd, 0.0, True)
                 per_ray = e_plain + e_sh
                 tot = float(per_ray.sum())
                 if best is None or tot < best[0]:
-                    best = (tot, per_ray, wd)
+                    best = (tot, per_ray, wd) + ((t_plain, t_sh) if s > 0 else (t_sh, t_plain))
         scores[n] = best
     n_samples = int(sum(data[k][3].sum() for k in data))
     var_plane = float(np.var(img[ring] - alpha * ref[ring]))
     var_plate = float(np.sum(mid * (Im - beta[:, None] * Qm) ** 2) / max(mid.sum(), 1))
-    return scores, n_samples * 0.5 * (var_plane + var_plate)
+    return scores, n_samples * 0.5 * (var_plane + var_plate), (rows, frame)
 
 
 #: Largest misfit of the best explanation (its SSE over the noise floor of the plane and the plate's
@@ -589,15 +611,41 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
             return "give --projector-side (the image side the projector shines from, opposite the plate's shadow)"
         return "give --plate-cycles N (the step's whole fringe periods, rounded)"
 
-    scores, floor = _cycle_scores(np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64), plate, ring,
-                                  carrier, shifts, period_px)
-    if len(scores) < 2:
-        ranked = sorted(cands, key=lambda n: abs(wrapped + TWO_PI * n))
-        raise AmbiguousPlateStep(
-            "plate step ambiguous: its edges are not in view (plate too small or at the image border) to tell "
-            f"{describe(ranked[0], abs(shifts[ranked[0]]))} from {describe(ranked[1], abs(shifts[ranked[1]]))}; "
-            + hint(ranked[0], ranked[1]), [(wrapped + TWO_PI * n, float("nan")) for n in ranked])
-    ranked = sorted(scores, key=lambda n: scores[n][0])
+    def view_needed(a, b):
+        """px in view past the (near, far) edge where the shadows of steps a and b differ: the narrower
+        one's width (0 where one casts none there) and half a period more (at most the wider's)."""
+        need = [0.0, 0.0]
+        for side, sgn in ((0, -1.0), (1, 1.0)):
+            lo, hi = sorted(abs(shifts[n]) if np.sign(shifts[n]) == sgn else 0.0 for n in (a, b))
+            need[side] = lo + min(hi - lo, 0.5 * period_px)
+        return need
+
+    # Scored on the rays that show where the two best steps differ, past the edges the best one
+    # fits: a shadow beyond the image border costs no candidate anything (a plate cut there on its
+    # shadow side took 0.31 rad for 6.6, QA). Rays are only dropped, so the loop ends.
+    ny, nx = np.shape(img)
+    ranked = sorted(cands, key=lambda n: abs(wrapped + TWO_PI * n))
+    drop = frozenset()
+    while True:
+        scores, floor, rays = _cycle_scores(np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64),
+                                            plate, ring, carrier, shifts, period_px, drop_rows=drop)
+        if len(scores) < 2:
+            raise AmbiguousPlateStep(
+                "plate step ambiguous: its edges and shadow are not in view (plate too small or at the image "
+                f"border) to tell {describe(ranked[0], abs(shifts[ranked[0]]))} from "
+                f"{describe(ranked[1], abs(shifts[ranked[1]]))}; give --projector-side (the image side the "
+                "projector shines from) and --plate-cycles N (the step's whole fringe periods, rounded)",
+                [(wrapped + TWO_PI * n, float("nan")) for n in ranked])
+        ranked = sorted(scores, key=lambda n: scores[n][0])
+        need = view_needed(ranked[0], ranked[1])
+        rows, (fu, fv, fx, fy) = rays
+        seen = np.ones(rows.size, dtype=bool)
+        for t in (scores[ranked[0]][3] - 2 - need[0], scores[ranked[0]][4] + 2 + need[1]):
+            x, y = t * fu + rows * fx, t * fv + rows * fy
+            seen &= (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
+        if seen.all():
+            break
+        drop = drop | {int(r) for r in np.rint(rows[~seen])}
     a, b = ranked[0], ranked[1]
     s1, s2 = scores[a][0], scores[b][0]
     lead = (s2 - s1) / max(s1, 1e-12)
@@ -721,6 +769,7 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     n_eff_r = max(1.0, ring.sum() / area)
     dev_p = np.angle(np.exp(1j * w[plate]) * np.conj(zp))
     dev_r = np.angle(np.exp(1j * w[ring]) * np.conj(zr))
+    _check_flat(plate, dev_p, ring, dev_r, wrapped_step)
     # plus a systematic part: the edge's ringing shows as a difference between the plate's centre
     # and its rim; half of it (beyond its noise), in quadrature
     centre = ndimage.binary_erosion(plate, iterations=max(1, margin // 2))
@@ -751,6 +800,30 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
                             box=_box_of(plate), n_pixels=int(plate.sum()), cycles_from=cycles_from,
                             shadow_width_px=float(width), frequency_cycles_per_px=freq,
                             image_phase_rad=float(image_step))
+
+
+#: Largest phase spread over a plate's top (rad RMS, a plane fit removed) ...
+PLATE_MAX_SPREAD_RAD = 0.03
+#: ... unless it is within this factor of the bare plane's around it (as noisy as the recording)
+PLATE_SPREAD_OVER_PLANE = 5.0
+
+
+def _check_flat(plate: np.ndarray, dev_p: np.ndarray, ring: np.ndarray, dev_r: np.ndarray, step: float) -> None:
+    """Refuse a 'plate' whose top is not flat: a plate parallel to the plane shifts the phase evenly
+    (a tilt or the crossed axes' frequency drift only linearly), so its spread, a plane fit removed,
+    is the noise's: 0.003-0.019 rad in QA's 14 recordings, within 4.2x the plane's. A frame showing a
+    cap given as the plate spread 0.27 rad and gave thicknesses 2.4x too large (QA); a dome as flat as
+    the noise is not caught.
+    """
+    def spread(mask, dev):
+        ys, xs = np.nonzero(mask)
+        A = np.column_stack([np.ones(xs.size), xs, ys]).astype(np.float64)
+        return float(np.std(dev - A @ np.linalg.lstsq(A, dev, rcond=None)[0]))
+
+    sp, sr = spread(plate, dev_p), spread(ring, dev_r)
+    if sp > PLATE_MAX_SPREAD_RAD and sp > PLATE_SPREAD_OVER_PLANE * sr:
+        raise InputError(f"the plate image's plate is not flat: its phase varies by {sp:.2f} rad RMS over its top "
+                         f"(step {step:+.2f} rad) against {sr:.3f} on the plane around it; is it an image of a plate?")
 
 
 def _settle_by_other_plates(meas: list, carrier: Carrier) -> list[PlateMeasurement]:

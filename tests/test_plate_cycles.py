@@ -369,3 +369,42 @@ def test_a_fit_with_the_pupils_below_the_plane_is_noted(tmp_path):
                      "--pixel-size-mm=0.8", "--fps=25", f"-o={out}"]) == 0
         m = read_movie(out)
         assert ("below the plane" in str(m.attrs["notes"])) == noted, (f, m.parameters["calibration"]["curvature_per_m"])
+
+
+@pytest.mark.parametrize("inset", [0, 3])
+def test_a_plate_at_the_border_on_its_shadow_side_is_refused_not_taken_for_a_small_step(inset):
+    # QA: the plate's shadow-side edge at the image border (carrier at 20 deg, 12 px, 6.6 rad): its
+    # shadow lies outside the image, and the reference shifted by a wide candidate's s was read past
+    # the border (clamped), so the candidate without a shadow won: 0.31 rad taken for 6.6, every
+    # thickness 21x too large. Now refused, naming both counts and what to give
+    n = 224
+    g = synth.FringeGeometry(period_px=12.0, direction_rad=0.35)
+    cam = synth.CameraModel()
+    th = 6.6 / g.phase_per_m
+    ref = synth.render(None, g, cam, shape=(n, n), seed=5).image
+    img = synth.render(synth.plate_profile((n, n), (120, 40, n - inset, 180), th), g, cam, seed=5,
+                       frame_seed=51).image
+    with pytest.raises(AmbiguousPlateStep, match="not in view") as refusal:
+        calibrate_plate(ref, [(img, th)])
+    assert "--plate-cycles" in str(refusal.value) and "+6.60 rad" in str(refusal.value)
+    # told the count and the side, it takes the true step
+    cal = calibrate_plate(ref, [(img, th)], projector_side="-x", plate_cycles=[1])
+    assert cal.plates[0].phase_rad == pytest.approx(6.6, abs=0.1)
+
+
+def test_a_plate_image_that_shows_no_flat_plate_is_refused():
+    # QA: a movie frame (a cap) given as the plate image was taken for a plate (its top spread 0.27
+    # rad RMS; a plate's 0.003-0.02): every thickness 2.4x too large. The phase over a plate's top
+    # is flat (a tilt aside); a cap's is not
+    g = synth.FringeGeometry(period_px=12.0)
+    cam = synth.CameraModel()
+    n = 256
+    ref = synth.render(None, g, cam, shape=(n, n), seed=2).image
+    x = (np.arange(n) - n / 2) * g.pixel_size_m
+    cap = synth.cap_profile(x, x, 2e-3, 0.3)  # its top spreads 0.039 rad RMS, the plane 0.001
+    img = synth.render(cap, g, cam, seed=2, frame_seed=9).image
+    with pytest.raises(InputError, match="not flat"):
+        calibrate_plate(ref, [(img, 10e-3)])
+    # a true plate of the same set-up passes the check
+    plate = synth.render(synth.plate_profile((n, n), (60, 60, 200, 200), 4e-3), g, cam, seed=2, frame_seed=9).image
+    assert calibrate_plate(ref, [(plate, 4e-3)]).phase_per_m == pytest.approx(g.phase_per_m, rel=0.01)
