@@ -210,8 +210,11 @@ _DERIVED_KEYS = {"layer": {"thickness_m"}}
 
 
 def _suggest(word: str, options) -> str:
-    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
+    """`` (did you mean 'x'?)`` for the nearest option, compared without case ("Periodic"), or ""."""
+    options = list(options)
+    lower = {o.lower(): o for o in options}
+    close = difflib.get_close_matches(word.lower(), list(lower), n=1, cutoff=0.6)
+    return f" (did you mean {lower[close[0]]!r}?)" if close else ""
 
 
 def _as_float(section: str, key: str, value: Any) -> float:
@@ -366,7 +369,8 @@ def _validate(scene: Scene) -> Scene:
                          f"{_suggest(str(num.scheme), SCHEMES)}")
     for key in ("boundary_x", "boundary_y"):
         if getattr(num, key) not in BOUNDARIES:
-            raise InputError(f"numerics.{key} must be one of {BOUNDARIES}, got {getattr(num, key)!r}")
+            raise InputError(f"numerics.{key} must be one of {BOUNDARIES}, got {getattr(num, key)!r}"
+                             f"{_suggest(str(getattr(num, key)), BOUNDARIES)}")
     for key in ("dx_m", "t_end_s", "output_every_s"):
         if getattr(num, key) <= 0:
             raise InputError(f"numerics.{key} must be > 0, got {getattr(num, key):g}")

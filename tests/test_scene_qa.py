@@ -65,3 +65,21 @@ def test_tiny_fixed_step_is_refused_naming_the_numbers(tmp_path, key):
                                          r"1000 s, more than 1e\+08"):
         load_scene(f, [f"numerics.{key}=1e-6", "numerics.t_end_s=1000"])
     assert getattr(load_scene(f, [f"numerics.{key}=1e-6", "numerics.t_end_s=10"]).numerics, key) == 1e-6
+
+
+@pytest.mark.parametrize("key", ["boundary_x", "boundary_y"])
+@pytest.mark.parametrize("typo", ["perodic", "Periodic", "PERIODIC"])
+def test_boundary_typo_gets_the_near_miss(tmp_path, key, typo):
+    f = _write(tmp_path, HEMI)
+    with pytest.raises(InputError) as exc:
+        load_scene(f, [f"numerics.{key}={typo}"])
+    assert str(exc.value) == (f"numerics.{key} must be one of ('open', 'periodic'), got {typo!r} "
+                              "(did you mean 'periodic'?)")
+
+
+def test_suggestion_ignores_case_for_every_enumeration(tmp_path):
+    f = _write(tmp_path, HEMI)
+    with pytest.raises(InputError, match=r"did you mean 'godunov'\?"):
+        load_scene(f, ["numerics.scheme=Godunov"])
+    with pytest.raises(InputError, match=r"did you mean 'small'\?"):
+        load_scene(f, ["release.preset=Small"])
