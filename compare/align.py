@@ -149,6 +149,17 @@ class AlignedPair:
     exp_deposit, model_deposit, deposit_valid : ndarray (ny, nx)
         Last frame of each movie on the common grid (model transformed).
     alignment : Alignment
+    exp_time_all_s, exp_all : ndarray (nt_e,), FrameSeq (nt_e, ny, nx)
+        Every experiment frame on the common grid, on the experiment's clock (s).
+    model_time_all_s : ndarray (nt_m,)
+        Every model frame's time on the model's own clock, s.
+    x_full, y_full : ndarray
+        The common grid extended by whole cells to hold the moved model's
+        whole grid (the same as ``x``, ``y`` when the model lies inside it).
+    model_all : FrameSeq (nt_m, ny_full, nx_full)
+        Every model frame, moved, on the extended grid.
+    field : (slice, slice)
+        Rows and columns of the common grid inside the extended grid.
     """
 
     x: np.ndarray
@@ -162,6 +173,13 @@ class AlignedPair:
     model_deposit: np.ndarray
     deposit_valid: np.ndarray
     alignment: Alignment
+    exp_time_all_s: np.ndarray | None = None
+    exp_all: "FrameSeq | None" = None
+    model_time_all_s: np.ndarray | None = None
+    x_full: np.ndarray | None = None
+    y_full: np.ndarray | None = None
+    model_all: "FrameSeq | None" = None
+    field: tuple[slice, slice] = (slice(None), slice(None))
 
 
 # --- checks -----------------------------------------------------------------------
@@ -846,6 +864,11 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     if not dep_valid.any():
         raise InputError("movies do not overlap in space (no pixel known on both sides)")
     shape2d = (y.size, x.size)
+    x_full, y_full, field = _extended_grid(x, y, model, sx, sy, rot)
+    if x_full.size == x.size and y_full.size == y.size:
+        model_full_f = model_f
+    else:
+        model_full_f = _FrameCache(model, x_full, y_full, sx, sy, rot)
     e = FrameSeq(lambda k: exp_f[ie[k]], ie.size, shape2d)
     m = FrameSeq(lambda k: model_f[im[k]], im.size, shape2d)
     valid = FrameSeq(lambda k: np.isfinite(exp_f[ie[k]]) & np.isfinite(model_f[im[k]]), ie.size, shape2d)
@@ -856,4 +879,38 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         time_s=exp.time[ie].copy(), model_time_s=model.time[im].copy(),
         exp_deposit=exp_dep, model_deposit=model_dep, deposit_valid=dep_valid,
         alignment=alignment,
+        exp_time_all_s=np.asarray(exp.time, dtype=np.float64).copy(),
+        exp_all=FrameSeq(lambda k: exp_f[k], exp.time.size, shape2d),
+        model_time_all_s=np.asarray(model.time, dtype=np.float64).copy(),
+        x_full=x_full, y_full=y_full, field=field,
+        model_all=FrameSeq(lambda k: model_full_f[k], model.time.size, (y_full.size, x_full.size)),
     )
+
+
+def _extended_grid(x: np.ndarray, y: np.ndarray, model: ThicknessMovie, sx: float, sy: float,
+                   rot: float) -> tuple[np.ndarray, np.ndarray, tuple[slice, slice]]:
+    """The common grid (x, y) extended by whole cells to hold the model's grid moved by the
+    alignment, and the rows/columns of (x, y) inside it.
+
+    The model's figures are taken on it, so that what the model puts beyond the experiment's field
+    of view still counts in its own runout and length (the cells inside the field are those of the
+    common grid, so there nothing changes).
+    """
+    dx, dy = float(x[1] - x[0]), float(y[1] - y[0])
+    mx0, mx1 = _extent(model.x)
+    my0, my1 = _extent(model.y)
+    c, s = math.cos(rot), math.sin(rot)
+    corners = np.array([[mx0, my0], [mx0, my1], [mx1, my0], [mx1, my1]])
+    X = c * corners[:, 0] - s * corners[:, 1] + sx
+    Y = s * corners[:, 0] + c * corners[:, 1] + sy
+    # cell centres x[0] + k dx whose cells overlap the moved model grid
+    k0 = min(0, int(math.floor((X.min() - x[0]) / dx + 0.5 + 1e-9)))
+    k1 = max(x.size - 1, int(math.ceil((X.max() - x[0]) / dx - 0.5 - 1e-9)))
+    j0 = min(0, int(math.floor((Y.min() - y[0]) / dy + 0.5 + 1e-9)))
+    j1 = max(y.size - 1, int(math.ceil((Y.max() - y[0]) / dy - 0.5 - 1e-9)))
+    # the cells of the common grid keep their exact coordinates (same samples of the model there)
+    x_full = np.concatenate([x[0] + np.arange(k0, 0) * dx, np.asarray(x, dtype=np.float64),
+                             x[-1] + np.arange(1, k1 - x.size + 2) * dx])
+    y_full = np.concatenate([y[0] + np.arange(j0, 0) * dy, np.asarray(y, dtype=np.float64),
+                             y[-1] + np.arange(1, j1 - y.size + 2) * dy])
+    return x_full, y_full, (slice(-j0, -j0 + y.size), slice(-k0, -k0 + x.size))

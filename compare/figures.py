@@ -565,6 +565,12 @@ def draw_scores_vs_time(ax_front: Axes, ax_j: Axes, times: Sequence[Mapping]) ->
     jac = np.array([val(r["jaccard"]) for r in times])
     ax_front.plot(t, fe * CM, label="experiment", marker="o", markersize=3, **EXPERIMENT_STYLE)
     ax_front.plot(t, fm * CM, label="model", **MODEL_STYLE)
+    # fronts at the edge of the compared region are lower bounds: open markers
+    for side, f, style in (("experiment", fe, EXPERIMENT_STYLE), ("model", fm, MODEL_STYLE)):
+        cut = np.array([bool((r.get("front_at_edge") or {}).get(side)) for r in times], dtype=bool)
+        if cut.any():
+            ax_front.plot(t[cut], f[cut] * CM, linestyle="none", marker="o", markersize=6, markerfacecolor="none",
+                          color=style.get("color", "k"), label=f"{side} at the edge (lower bound)")
     ax_front.set_xlabel("t (s)")
     ax_front.set_ylabel("front x (cm)")
     ax_front.legend(fontsize=8, frameon=False)

@@ -35,7 +35,21 @@ __all__ = [
     "deposit_comparison",
     "frame_scores",
     "front_stop_time",
+    "deposit_edges",
+    "truncated_figures",
+    "EDGE_FIGURES",
 ]
+
+#: Figures that a deposit reaching an edge of the region it is measured in may truncate, by
+#: edge ("lower": the true value may be larger, "upper": smaller). Along the other axis the
+#: figures are taken as measured. ``peak``: the thickest cell lies on the edge.
+EDGE_FIGURES = {
+    "x_max": {"runout_m": "lower", "deposit_length_m": "lower", "volume_m3": "lower", "front_stop_s": "lower"},
+    "x_min": {"rear_m": "upper", "deposit_length_m": "lower", "volume_m3": "lower"},
+    "y_min": {"deposit_width_m": "lower", "volume_m3": "lower"},
+    "y_max": {"deposit_width_m": "lower", "volume_m3": "lower"},
+    "peak": {"max_thickness_m": "lower"},
+}
 
 #: Spacing of contour levels, m (the paper's figures: every 0.5 mm).
 DEFAULT_LEVEL_STEP_M = 0.5e-3
@@ -281,7 +295,12 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     """Time from which the front stays within ``tolerance_m`` of its last position, s.
 
     One definition for both sides (the simulator's own time to rest counts
-    velocities, which a measurement does not have).
+    velocities, which a measurement does not have), applied to each movie's
+    own frames on its own clock. Between the last frame where the front is
+    farther than the tolerance and the next, the distance is interpolated
+    linearly in time, so that the result does not depend on the sampling
+    (a front that arrives at 0.995 s gives 0.995 s from frames every 0.04 s or
+    every 0.1 s, not 1.00 and 1.0 or the time of whichever frame was paired).
 
     Parameters
     ----------
@@ -300,8 +319,88 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     f = np.asarray(front_m, dtype=np.float64)
     if t.size == 0 or not np.isfinite(f[-1]):
         return float("nan")
-    off = ~(np.abs(f - f[-1]) <= tolerance_m)  # NaN counts as away
+    dist = np.abs(f - f[-1])
+    off = ~(dist <= tolerance_m)  # NaN counts as away
     if not off.any():
         return float(t[0])
-    last_off = int(np.flatnonzero(off)[-1])
-    return float(t[min(last_off + 1, t.size - 1)])
+    k = int(np.flatnonzero(off)[-1])
+    if k + 1 >= t.size:
+        return float(t[-1])
+    if not np.isfinite(dist[k]):  # no front in that frame: nothing to interpolate
+        return float(t[k + 1])
+    # dist falls from dist[k] > tol to dist[k+1] <= tol: where it crosses the tolerance
+    w = (dist[k] - tolerance_m) / (dist[k] - dist[k + 1])
+    return float(t[k] + w * (t[k + 1] - t[k]))
+
+
+def _deposit_region(h: np.ndarray, valid: np.ndarray, contour_m: float) -> np.ndarray | None:
+    """The deposit as :func:`moire.movie.deposit_figures` outlines it: the largest 8-connected region
+    of known cells above ``contour_m`` (None when there is none)."""
+    from scipy import ndimage
+
+    above = valid & (np.where(valid, h, 0.0) > contour_m)
+    labels, n = ndimage.label(above, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return None
+    return labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+
+
+def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
+                  contour_m: float = DEFAULT_CONTOUR_M) -> list[str]:
+    """Edges of the region it is measured in that a deposit reaches (and may be cut by).
+
+    The region is the grid's known cells (``valid`` and finite); its edge is the
+    grid's border or an unknown cell. The deposit reaches the downslope edge
+    (``x_max``) when one of its cells in its furthest downslope column has its
+    downslope neighbour off the grid or unknown (it may go on there), and
+    likewise ``x_min``, ``y_min``, ``y_max``; ``peak`` when its thickest cell
+    has an off-grid or unknown neighbour. A hole inside the deposit, away
+    from its extremes, is no edge.
+
+    Parameters
+    ----------
+    h : ndarray (ny, nx)
+        Thickness, m, on a grid with x and y increasing.
+    valid : ndarray bool, optional
+        Known cells (default: where h is finite).
+    contour_m : float
+        Outline of the deposit, m.
+
+    Returns
+    -------
+    list of str
+        Among ``x_min``, ``x_max``, ``y_min``, ``y_max``, ``peak``.
+    """
+    h = np.asarray(h, dtype=np.float64)
+    known = _mask(valid, h.shape) & np.isfinite(h)
+    region = _deposit_region(h, known, contour_m)
+    if region is None:
+        return []
+    # known padded with False: off the grid is unknown
+    kp = np.pad(known, 1, constant_values=False)
+    rows = np.flatnonzero(region.any(axis=1))
+    cols = np.flatnonzero(region.any(axis=0))
+    out = []
+    for name, line, step in (("x_min", region[:, cols[0]], (0, -1)), ("x_max", region[:, cols[-1]], (0, 1))):
+        c = cols[0] if step[1] < 0 else cols[-1]
+        r = np.flatnonzero(line)
+        if not kp[r + 1, c + 1 + step[1]].all():
+            out.append(name)
+    for name, line, r0 in (("y_min", region[rows[0]], rows[0] - 1), ("y_max", region[rows[-1]], rows[-1] + 1)):
+        c = np.flatnonzero(line)
+        if not kp[r0 + 1, c + 1].all():
+            out.append(name)
+    hr = np.where(region, h, -np.inf)
+    r, c = np.unravel_index(int(np.argmax(hr)), hr.shape)
+    if not all(kp[r + 1 + a, c + 1 + b] for a, b in ((0, 1), (0, -1), (1, 0), (-1, 0))):
+        out.append("peak")
+    return out
+
+
+def truncated_figures(edges: list[str]) -> dict:
+    """Figures that the edges a deposit reaches may truncate: ``{figure: "lower" | "upper"}``
+    (see :data:`EDGE_FIGURES`)."""
+    out: dict[str, str] = {}
+    for e in edges:
+        out.update(EDGE_FIGURES.get(e, {}))
+    return out

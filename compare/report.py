@@ -32,7 +32,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, read_movie
+from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, deposit_figures, read_movie
 
 from compare.align import AlignedPair, AlignOptions, align_movies, check_kind
 from compare.metrics import (
@@ -40,11 +40,13 @@ from compare.metrics import (
     centreline_profile,
     contour_levels,
     deposit_comparison,
+    deposit_edges,
     frame_scores,
     front_stop_time,
     relative_errors,
     level_scores,
     profile_errors,
+    truncated_figures,
 )
 
 __all__ = ["compare_movies", "compare_aligned", "write_report", "summary", "json_ready", "N_SNAPSHOTS"]
@@ -108,11 +110,56 @@ def caveats(exp: ThicknessMovie, model: ThicknessMovie, pair: AlignedPair) -> li
     return notes
 
 
+#: Deposit figures that are times (s): each movie's on its own clock; compared after adding the
+#: time offset to the model's.
+_TIME_FIGURES = ("time_to_rest_s", "front_stop_s")
+
+_EDGE_WORDS = {"x_max": "downslope", "x_min": "upslope", "y_min": "y_min", "y_max": "y_max", "peak": "thickest cell"}
+
+
+def _same_figures(a: dict, b: dict) -> bool:
+    def same(u, v):
+        return u == v or (isinstance(u, float) and isinstance(v, float) and math.isnan(u) and math.isnan(v))
+
+    return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+
+
+def _fronts(frames, x: np.ndarray, y: np.ndarray, contour_m: float, field=None) -> np.ndarray:
+    """Front (runout, m) of every frame of a movie."""
+    out = []
+    for h in frames:
+        if field is not None:
+            h = h[field]
+        out.append(deposit_figures(h, x, y, contour_m=contour_m)["runout_m"])
+    return np.array(out, dtype=np.float64)
+
+
+def _edge_note(side: str, edges: list[str], fig: dict, bounds: dict) -> str:
+    where = ", ".join(_EDGE_WORDS[e] for e in edges)
+    at = f", front at x = {fig['runout_m']:.4g} m" if "x_max" in edges and fig.get("runout_m") is not None else ""
+    kinds = sorted(set(bounds.values()))
+    what = " / ".join(f"{b} bounds" for b in kinds)
+    return (f"the {side}'s deposit reaches the edge of the compared region ({where}{at}): its "
+            f"{', '.join(sorted(bounds))} are {what}, not scored (relative_error null; deposit.bounds)")
+
+
 def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
                     level_step_m: float = DEFAULT_LEVEL_STEP_M,
                     time_to_rest_s: tuple[float | None, float | None] = (None, None),
                     options: AlignOptions | None = None) -> dict:
-    """Scores of an already aligned pair (see :func:`compare_movies`)."""
+    """Scores of an already aligned pair (see :func:`compare_movies`).
+
+    Where a deposit reaches the edge of the region compared (the common grid, or pixels unknown on
+    either side, at the deposit's extremes) the figures that edge may cut are flagged in
+    ``deposit.bounds`` (``{side: {figure: "lower" | "upper"}}``; the edges in ``deposit.edges``),
+    their relative errors are null and a note says so. ``deposit.model`` holds the model's figures
+    on its whole grid (the common grid extended to hold it; inside the experiment's field the
+    pixels the experiment lacks are left out, as everywhere): a model that runs out of the
+    experiment's field of view keeps its own runout and length. When it does, ``deposit.model_in_field``
+    holds its figures within the compared region, and the relative errors of figures the
+    experiment's edge does not cut compare it, like for like. Times in the deposit figures are on
+    each movie's own clock; relative errors of times add ``alignment.time_offset_s`` to the model's.
+    """
     x, y = pair.x, pair.y
     dep = deposit_comparison(pair.exp_deposit, pair.model_deposit, x, y, pair.deposit_valid,
                              contour_m=contour_m, time_to_rest_s=time_to_rest_s)
@@ -121,19 +168,74 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     contours = level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m))
     prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
     times = []
+    first_at_edge = {"experiment": None, "model": None}
     for k, t in enumerate(pair.time_s):
-        s = frame_scores(pair.exp[k], pair.model[k], x, y, pair.valid[k], contour_m=contour_m,
-                         level_step_m=level_step_m)
-        times.append({"time_s": float(t), "model_time_s": float(pair.model_time_s[k]), **s})
-    # the same arrest criterion for both sides, from the matched frames
-    if times:
-        cell = max(abs(float(x[1] - x[0])), abs(float(y[1] - y[0])))
-        ts = np.array([r["time_s"] for r in times])
-        for side in ("experiment", "model"):
-            fr = np.array([np.nan if r["front_x_m"][side] is None else r["front_x_m"][side] for r in times],
-                          dtype=np.float64)
-            dep[side]["front_stop_s"] = front_stop_time(ts, fr, cell)
-        dep["relative_error"] = relative_errors(dep["experiment"], dep["model"])
+        ek, mk, vk = pair.exp[k], pair.model[k], pair.valid[k]
+        s = frame_scores(ek, mk, x, y, vk, contour_m=contour_m, level_step_m=level_step_m)
+        # a front at the edge of the compared region is where the region ends, not where the mass does
+        at_edge = {side: "x_max" in deposit_edges(h, vk, contour_m=contour_m)
+                   for side, h in (("experiment", ek), ("model", mk))}
+        for side, v in at_edge.items():
+            if v and first_at_edge[side] is None:
+                first_at_edge[side] = float(t)
+        times.append({"time_s": float(t), "model_time_s": float(pair.model_time_s[k]), **s,
+                      "front_at_edge": at_edge})
+
+    # the model on its whole grid; inside the field what the experiment lacks is left out
+    x_full = x if pair.x_full is None else pair.x_full
+    y_full = y if pair.y_full is None else pair.y_full
+    in_field = dep["model"]
+    model_last = pair.model_all[len(pair.model_all) - 1] if pair.model_all is not None else pair.model_deposit
+    full_valid = np.isfinite(model_last)
+    full_valid[pair.field] &= pair.deposit_valid
+    full = deposit_figures(np.where(full_valid, model_last, np.nan), x_full, y_full, contour_m=contour_m,
+                           time_to_rest_s=time_to_rest_s[1])
+    edges = {"experiment": deposit_edges(pair.exp_deposit, pair.deposit_valid, contour_m=contour_m),
+             "model": deposit_edges(model_last, full_valid, contour_m=contour_m)}
+    edges_in_field = deposit_edges(pair.model_deposit, pair.deposit_valid, contour_m=contour_m)
+
+    # the front's arrest on each movie's own clock, from all its frames (not the paired ones)
+    cell = max(abs(float(x[1] - x[0])), abs(float(y[1] - y[0])))
+    if pair.exp_all is not None:
+        dep["experiment"]["front_stop_s"] = front_stop_time(pair.exp_time_all_s,
+                                                            _fronts(pair.exp_all, x, y, contour_m), cell)
+        full["front_stop_s"] = front_stop_time(pair.model_time_all_s,
+                                               _fronts(pair.model_all, x_full, y_full, contour_m), cell)
+        in_field["front_stop_s"] = front_stop_time(pair.model_time_all_s,
+                                                   _fronts(pair.model_all, x, y, contour_m, pair.field), cell)
+    beyond = not _same_figures(full, in_field)
+    dep["model"] = full
+    if beyond:
+        dep["model_in_field"] = in_field
+    bounds = {side: truncated_figures(e) for side, e in edges.items()}
+    # like for like: an experiment cut by an edge is compared with the model cut by the same region
+    if edges["experiment"] and beyond:
+        other, other_bounds = in_field, truncated_figures(edges_in_field)
+    else:
+        other, other_bounds = full, bounds["model"]
+    off = pair.alignment.time_offset_s
+    other = {k: (v + off if k in _TIME_FIGURES and isinstance(v, float) else v) for k, v in other.items()}
+    rel = relative_errors(dep["experiment"], other)
+    for k in set(bounds["experiment"]) | set(other_bounds):
+        if k in rel:
+            rel[k] = float("nan")
+    dep["relative_error"] = rel
+    dep["edges"] = edges
+    dep["bounds"] = bounds
+    notes = []
+    if edges["experiment"]:
+        notes.append(_edge_note("experiment", edges["experiment"], dep["experiment"], bounds["experiment"]))
+    if edges["model"]:
+        notes.append(_edge_note("model", edges["model"], full, bounds["model"]))
+    if beyond:
+        notes.append(f"the model's mass extends beyond the compared region (its front at x = {full['runout_m']:.4g} m, "
+                     f"{in_field['runout_m']:.4g} m within it): deposit.model holds its figures on its whole grid, "
+                     "deposit.model_in_field within the region")
+    for side, t0 in first_at_edge.items():
+        if t0 is not None:
+            notes.append(f"the {side}'s front within the compared region is at its downslope edge from t = {t0:g} s "
+                         "(experiment clock) on: those fronts are lower bounds (times[].front_at_edge)")
+
     alignment = pair.alignment.to_dict()
     # frames are paired with the nearest model frame: say how far apart they may be
     mismatch = np.abs(pair.time_s - (pair.model_time_s + pair.alignment.time_offset_s))
@@ -147,6 +249,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         "profile": prof,
         "times": times,
         "settings": {"contour_m": contour_m, "level_step_m": level_step_m},
+        "notes": notes,
     })
 
 
@@ -188,7 +291,7 @@ def _aligned_scores(exp: ThicknessMovie, model: ThicknessMovie, opts: dict,
         check_kind(m.kind, expected, what)
     pair = align_movies(exp, model, align)
     scores = compare_aligned(pair, time_to_rest_s=(_rest_time(exp), _rest_time(model)), options=align, **score_opts)
-    scores["notes"] = caveats(exp, model, pair)
+    scores["notes"] = caveats(exp, model, pair) + scores.get("notes", [])
     return pair, scores, score_opts
 
 
@@ -257,7 +360,8 @@ def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: Thickn
                 f"{level_step_m * 1e3:g} mm (paper fig. 6 layout).", F.save_figure(fig, folder, "deposit")))
     if scores["times"]:
         fig = F.figure_scores_vs_time(scores["times"])
-        out.append(("scores_vs_time", "Front position of both sides and Jaccard index of the outline "
+        out.append(("scores_vs_time", "Front position of both sides (open circles: at the downslope edge of "
+                    "the compared region, a lower bound) and Jaccard index of the outline "
                     f"(h > {scores['settings']['contour_m'] * 1e3:g} mm) through time.",
                     F.save_figure(fig, folder, "scores_vs_time")))
     mat = model.parameters.get("material") if isinstance(model.parameters, dict) else None
@@ -319,12 +423,28 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
              "rear_m": (1e2, "cm"), "max_thickness_m": (1e3, "mm"), "volume_m3": (1e6, "cm3"),
              "time_to_rest_s": (1, "s"), "front_stop_s": (1, "s")}
     rows = []
+    bounds = dep.get("bounds", {})
+    in_field = dep.get("model_in_field")
+    sign = {"lower": "&ge; ", "upper": "&le; "}
+
+    def cell(side: str, fig: dict, k: str, sc: float, un: str) -> str:
+        v = _fmt(fig.get(k), sc, un)
+        b = bounds.get(side, {}).get(k)
+        return sign[b] + v if b and fig.get(k) is not None else v
+
     for k in dep["experiment"]:
         sc, un = units.get(k, (1, ""))
         re = dep["relative_error"].get(k)
-        rows.append([html.escape(k), _fmt(dep["experiment"][k], sc, un), _fmt(dep["model"].get(k), sc, un),
-                     _fmt(None if re is None else 100 * re, 1, "%", 3)])
-    parts.append(_table(["figure", "experiment", "model", "relative error"], rows))
+        name = html.escape(k) + (" (own clock)" if k in _TIME_FIGURES else "")
+        row = [name, cell("experiment", dep["experiment"], k, sc, un), cell("model", dep["model"], k, sc, un)]
+        if in_field is not None:
+            row.append(_fmt(in_field.get(k), sc, un))
+        rows.append(row + [_fmt(None if re is None else 100 * re, 1, "%", 3)])
+    parts.append(_table(["figure", "experiment", "model"] + (["model within the compared region"] if in_field else [])
+                        + ["relative error"], rows))
+    if bounds.get("experiment") or bounds.get("model"):
+        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there, so the figure is a "
+                     "lower / upper bound and its relative error is not given.</p>")
     p = scores["profile"]
     parts.append(f"<p>Centre line y = 0: RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "
                  f"{_fmt(p['max_error_m'], 1e3, 'mm')}.</p>")

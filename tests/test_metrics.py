@@ -120,7 +120,14 @@ def test_front_stop_time():
     from compare.metrics import front_stop_time
 
     t = np.arange(6) * 0.5
-    assert front_stop_time(t, np.array([0.0, 0.1, 0.2, 0.3, 0.3005, 0.3]), 1e-3) == 1.5
+    # between the last frame away (0.1 m off at 1.0 s) and the next (at rest): where 1 mm is crossed
+    assert front_stop_time(t, np.array([0.0, 0.1, 0.2, 0.3, 0.3005, 0.3]), 1e-3) == pytest.approx(1.495, abs=1e-12)
     assert front_stop_time(t, np.full(6, 0.2), 1e-3) == 0.0
     assert math.isnan(front_stop_time(t, np.r_[np.zeros(5), np.nan], 1e-3))
-    assert front_stop_time(t, np.array([0.3, np.nan, 0.1, 0.3, 0.3, 0.3]), 1e-3) == 1.5
+    assert front_stop_time(t, np.array([0.3, np.nan, 0.1, 0.3, 0.3, 0.3]), 1e-3) == pytest.approx(1.4975, abs=1e-12)
+    assert front_stop_time(t, np.array([0.3, 0.3, 0.3, np.nan, 0.3, 0.3]), 1e-3) == 2.0  # no front: next frame
+    # a front arriving linearly at 0.995238 s (within 1 mm of its rest position): the same from any sampling
+    front = lambda tt: 0.04 + 0.21 * np.clip(tt, 0, 1)  # noqa: E731
+    for dt in (0.04, 0.1, 0.25):
+        tt = np.round(np.arange(0, int(round(2 / dt)) + 1) * dt, 10)
+        assert front_stop_time(tt, front(tt), 1e-3) == pytest.approx(1 - 1e-3 / 0.21, abs=1e-9)

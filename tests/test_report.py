@@ -72,7 +72,8 @@ def test_notes_say_when_the_deposits_are_not_deposits():
 def test_scores_follow_the_contract_and_see_a_longer_runout():
     s = compare_movies(make(), make("simulation", speed=0.06))
     assert {"shift_x_m", "shift_y_m", "time_offset_s"} <= set(s["alignment"])
-    assert set(s["deposit"]) == {"experiment", "model", "relative_error"}
+    assert set(s["deposit"]) == {"experiment", "model", "relative_error", "edges", "bounds"}  # nothing cut
+    assert s["deposit"]["edges"] == {"experiment": [], "model": []} and s["deposit"]["bounds"]["experiment"] == {}
     assert {"level_m", "jaccard", "mean_distance_m", "hausdorff_m"} <= set(s["contours"][0])
     assert set(s["profile"]) == {"rmse_m", "max_error_m"}
     assert {"time_s", "jaccard", "profile_rmse_m", "front_x_m"} <= set(s["times"][0])
