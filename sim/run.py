@@ -370,9 +370,11 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
             time_to_rest = 0.0
         # the state no longer changes: the frames left are this state
         if not num.stop_at_rest:
-            while n_out * out_every <= t_end + eps_t:
+            while n_out * out_every < t_end - eps_t:
                 emit(n_out * out_every)
                 n_out += 1
+            if (n_out - 1) * out_every < t_end - eps_t:
+                emit(t_end)  # the last state at t_end, also when output_every_s does not divide it
             t = t_end
         elif frames == 0 or (n_out - 1) * out_every < t - eps_t:
             emit(t)

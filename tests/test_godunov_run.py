@@ -204,3 +204,21 @@ def test_a_layer_speeding_up_from_rest_is_not_taken_for_a_frozen_deposit():
     a = 9.81 * (math.sin(math.radians(25.0)) - math.cos(math.radians(25.0)) * math.tan(math.radians(24.9)))
     assert math.isnan(out.figures["time_to_rest_s"])
     assert out.figures["t_end_s"] == pytest.approx(0.2) and np.allclose(out.final_u, a * 0.2, rtol=1e-9)
+
+
+@pytest.mark.parametrize("angle_deg, release, rest_s", [(23.0, {"shape": "cap", "preset": "small"}, (1.4, 2.0)),
+                                                     (20.0, {"shape": "cap", "preset": "small"}, (0.0, 0.7)),
+                                                     (23.0, {"shape": "none"}, (0.0, 0.0))])
+def test_last_frame_at_t_end_when_output_interval_does_not_divide_it(angle_deg, release, rest_s):
+    """stop_at_rest = false: the run's last state is written at t_end also after rest (QA: frames
+    0, 0.7, 1.4 for t_end 2.0), and a moving run ends on t_end as well."""
+    d = {**SMALL_CAP, "plane": {**SMALL_CAP["plane"], "angle_deg": angle_deg}, "release": release,
+         "numerics": {**SMALL_CAP["numerics"], "output_every_s": 0.7, "t_end_s": 2.0, "stop_at_rest": False}}
+    res = simulate(scene_from_dict(d))
+    assert rest_s[0] <= res.figures["time_to_rest_s"] <= rest_s[1]  # rest in the interval meant
+    assert np.allclose(res.movie.time, [0.0, 0.7, 1.4, 2.0])
+    assert np.array_equal(res.movie.thickness[-1], res.final_h.astype(res.movie.thickness.dtype))
+    if rest_s[1] <= 1.4:
+        assert np.array_equal(res.movie.thickness[-1], res.movie.thickness[-2])  # at rest: the same state
+    moving = simulate(scene_from_dict({**d, "numerics": {**d["numerics"], "t_end_s": 0.3, "output_every_s": 0.2}}))
+    assert np.allclose(moving.movie.time, [0.0, 0.2, 0.3])
