@@ -60,7 +60,9 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plate-roi", type=_pixel_box, action="append", help="X0,Y0,X1,Y1 of the plate in pixels (per --plate)")
     p.add_argument("--projector-side", choices=("+x", "-x", "+y", "-y"),
                    help="image side the projector shines from (the plate's shadow lies on the other side); "
-                        "needed when the plate image cannot tell the sign of the plate's phase step")
+                        "needed when the plate image cannot tell the sign of the plate's phase step; with "
+                        "--geometry-mm it fixes the sign of the thicknesses (else learned from the first frame "
+                        "whose mass shifts the phase by 0.3 rad)")
     p.add_argument("--plate-cycles", type=int, action="append",
                    help="whole fringe periods of the plate's phase step, round(|step| / 2 pi) (per --plate); "
                         "needed when the plate image cannot tell them")
@@ -135,8 +137,8 @@ def _run_process(args: argparse.Namespace) -> int:
         carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
     else:
         carrier = detect_carrier(ref)
-    if not args.plate and (args.plate_roi or args.plate_thickness_mm or args.projector_side or args.plate_cycles):
-        raise InputError("--plate-roi, --plate-thickness-mm, --projector-side and --plate-cycles belong to --plate "
+    if not args.plate and (args.plate_roi or args.plate_thickness_mm or args.plate_cycles):
+        raise InputError("--plate-roi, --plate-thickness-mm and --plate-cycles belong to --plate "
                          "(not to --geometry-mm)")
     if args.plate:
         th = args.plate_thickness_mm or [10.0]
@@ -172,6 +174,8 @@ def _run_process(args: argparse.Namespace) -> int:
         from moire.geometry import geometry_from_mm
 
         calibration = geometry_from_mm(args.geometry_mm, args.pixel_size_mm, shape)
+        if args.projector_side is not None:
+            calibration = calibration.with_projector_side(args.projector_side, carrier)
     defects = None
     if not args.no_defects:
         from moire.defects import DefectDetector, DefectParams

@@ -182,6 +182,9 @@ class GeometryCalibration:
     side : {+1, -1}
         +1 if the projector is displaced by +D along the carrier's direction,
         -1 if by -D (see :meth:`oriented`).
+    side_from : {"image", "given"}
+        "image": ``side`` is learned from the first frame with mass (:meth:`oriented`);
+        "given": stated (:meth:`with_projector_side`), and kept.
 
     Notes
     -----
@@ -197,6 +200,7 @@ class GeometryCalibration:
     axis_x_px: float
     axis_y_px: float
     side: int = 1
+    side_from: str = "image"
 
     kind = "geometry"
 
@@ -213,6 +217,8 @@ class GeometryCalibration:
             raise InputError(f"geometry: pixel size must be > 0, got {self.pixel_size_m * 1e3:g} mm")
         if self.side not in (1, -1):
             raise InputError(f"geometry: side must be +1 or -1, got {self.side!r}")
+        if self.side_from not in ("image", "given"):
+            raise InputError(f"geometry: side_from must be 'image' or 'given', got {self.side_from!r}")
 
     # -- phase <-> height ----------------------------------------------------------
     def w0(self, carrier: CarrierLike) -> float:
@@ -294,6 +300,23 @@ class GeometryCalibration:
         """
         # the mass's phase has the sign of -side (eq. 1)
         return replace(self, side=-mass_phase_sign(dphi, "geometry"))
+
+    def with_projector_side(self, projector_side: str, carrier: CarrierLike) -> "GeometryCalibration":
+        """Copy with ``side`` stated: the image side (``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``) the
+        projector shines from, which must lie along the carrier (the fringes shift along it).
+
+        A thin mass never reaches the phase that :meth:`oriented` needs (0.3 rad); before it does,
+        frames are converted with the default side (QA: a 0.8 mm mass measured -0.56 mm throughout).
+        """
+        sides = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
+        if projector_side not in sides:
+            raise InputError(f"projector side must be one of {', '.join(sides)}, got {projector_side!r}")
+        qx, qy = sides[projector_side]
+        along = qx * math.cos(carrier.direction_rad) + qy * math.sin(carrier.direction_rad)
+        if abs(along) < 0.3:
+            raise InputError(f"projector side {projector_side} lies along the fringe lines (carrier at "
+                             f"{math.degrees(carrier.direction_rad):.0f} deg): give the side the lines shift towards")
+        return replace(self, side=1 if along > 0 else -1, side_from="given")
 
     # -- lateral displacement ------------------------------------------------------------
     def _rel(self, shape: tuple[int, int], offset_px: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -472,7 +495,7 @@ class GeometryCalibration:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description (SI units), for the movie's ``parameters``."""
-        d = {k: (float(v) if k != "side" else int(v)) for k, v in asdict(self).items()}
+        d = {k: (v if k == "side_from" else int(v) if k == "side" else float(v)) for k, v in asdict(self).items()}
         d["kind"] = self.kind
         d["relation"] = "parallel axes, h = L dphi / (dphi - w0 D) (Takeda & Mutoh 1983)"
         return d

@@ -591,7 +591,9 @@ def process(
     margin = max(1, int(np.ceil(carrier.period_px / step_px)))
     # lateral correction of a geometric calibration works on the camera's pixel grid
     to_plane = getattr(calibration, "to_plane", None) if int(options.decimate) == 1 else None
-    oriented = not hasattr(calibration, "oriented")
+    # a geometric calibration learns the projector's side from the first frame with mass, unless given
+    oriented = not hasattr(calibration, "oriented") or getattr(calibration, "side_from", "") == "given"
+    oriented_at = None  # the frame it was learned from
     # a plate calibration's sign (decided by the plate image, or by --projector-side / --plate-cycles)
     # is checked on the first frame with a mass, which is thicker than the plane: a wrongly stated
     # side read -31 mm, with exit 0
@@ -720,6 +722,7 @@ def process(
                 # a geometric calibration learns the projector's side from the first frame with mass
                 calibration = calibration.oriented(np.where(qo, uo, np.nan), carrier)
                 oriented = True
+                oriented_at = i
                 params["calibration"] = calibration.to_dict()
             if check_sign and _shows_mass(q, u, 0.3):
                 from moire.geometry import mass_phase_sign
@@ -834,6 +837,17 @@ def process(
             # labels 10 % off gave 1/c of -0.25 to -0.35 m and thickness errors of 3-7 %)
             notes.append(f"the plates' crossed-axes fit puts the pupils {-1 / c:.2f} m below the plane (1/c): a "
                          "plate's thickness may be a few per cent off, or harmonics of the grid bias its steps")
+        if getattr(calibration, "side_from", "") == "image":
+            ux, uy = np.cos(carrier.direction_rad) * calibration.side, np.sin(carrier.direction_rad) * calibration.side
+            side = ("+x" if ux > 0 else "-x") if abs(ux) >= abs(uy) else ("+y" if uy > 0 else "-y")
+            if oriented_at is None:
+                # QA: a 0.8 mm mass never reached 0.3 rad and was measured -0.56 mm throughout
+                notes.append(f"the projector's side was not learned (no frame's phase change reached 0.3 rad): the "
+                             f"thicknesses assume --projector-side {side}; give the right one if the mass reads negative")
+            elif calibration.side != 1 and oriented_at > (release or 0):
+                notes.append(f"frames {release or 0}-{oriented_at - 1} were converted before frame "
+                             f"{oriented_at} showed the projector's side: their thicknesses have the wrong sign; "
+                             f"rerun with --projector-side {side}")
         if getattr(calibration, "to_plane", None) is not None and to_plane is None:
             notes.append("lateral correction of the geometric calibration skipped (decimated grid)")
         if release is None:

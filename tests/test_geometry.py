@@ -215,3 +215,48 @@ def test_rendered_lines_in_any_direction_recover_heights(direction):
     # the bump's top is recovered, not just the flat part
     top = h_plane[inner] > 4e-3
     assert abs(float(np.nanmean(err[top]))) < 0.03e-3
+
+
+def test_with_projector_side_states_the_side_along_the_carrier():
+    car = _carrier(0.0)
+    assert _cal().with_projector_side("-x", car).side == -1
+    given = _cal().with_projector_side("+x", car)
+    assert given.side == 1 and given.side_from == "given" and given.to_dict()["side_from"] == "given"
+    with pytest.raises(InputError, match="along the fringe lines"):
+        _cal().with_projector_side("+y", car)
+
+
+def test_process_a_thin_mass_with_a_geometric_calibration(tmp_path):
+    # QA: a 0.8 mm mass never reached the 0.3 rad the side is learned from, and was measured -0.56 mm
+    # with exit 0 and no note (--projector-side was refused with --geometry-mm). Now it is noted, and
+    # --projector-side gives the right sign
+    import cv2
+
+    from moire.cli import main
+    from moire.movie import read_movie
+
+    shape = (160, 160)
+    ny, nx = shape
+    cal_true = _cal(0.0, side=-1, shape=shape)  # moire.synth: the projector on the -carrier side (-x here)
+    fg = FringeGeometry(period_px=8.0, direction_rad=0.0, pixel_size_m=PIX, projector_angle_rad=math.atan(D / L))
+    car_true = _carrier(0.0)
+    cam = CameraModel(bits=16, read_noise=0.002, shot_noise=0.002)
+    kw = dict(phase_of_height=cal_true.phase_model(car_true), lateral_shift=cal_true.lateral_shift)
+    Xg = (np.arange(nx) - cal_true.axis_x_px) * PIX
+    h = 0.6e-3 * np.exp(-(Xg[None, :] ** 2 + Xg[:, None] ** 2) / (2 * 0.008**2))
+    assert float(np.abs(cal_true.phase_of_height(h, car_true)).max()) < 0.3
+    cv2.imwrite(str(tmp_path / "ref.png"), render(None, fg, cam, shape=shape, seed=5, **kw).image)
+    (tmp_path / "movie").mkdir()
+    for i, hh in enumerate((0 * h, h, h)):
+        cv2.imwrite(str(tmp_path / "movie" / f"f{i}.png"), render(hh, fg, cam, seed=5, frame_seed=i, **kw).image)
+    base = ["process", "--quiet", str(tmp_path / "movie"), f"--reference={tmp_path / 'ref.png'}",
+            "--geometry-mm=800,120", f"--pixel-size-mm={PIX * 1e3}", "--fps=25", "--release-frame=1"]
+    centre = (slice(70, 90), slice(70, 90))
+    assert main(base + [f"-o={tmp_path / 'a.h5'}"]) == 0
+    m = read_movie(tmp_path / "a.h5")
+    assert "the projector's side was not learned" in str(m.attrs["notes"])
+    assert np.nanmean(m.thickness[-1][centre]) < 0  # the default side: the wrong sign, said so
+    assert main(base + ["--projector-side=-x", f"-o={tmp_path / 'b.h5'}"]) == 0
+    m = read_movie(tmp_path / "b.h5")
+    assert "not learned" not in str(m.attrs["notes"])
+    assert np.nanmean(m.thickness[-1][centre]) == pytest.approx(np.mean(h[centre]), rel=0.15)
