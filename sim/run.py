@@ -237,6 +237,15 @@ def _grow(lo, hi, n, margin, periodic):
     return max(lo - margin, 0), min(hi + margin, n)
 
 
+def _fastest_cell(h, hu, hv, box, alpha, k) -> tuple[int, int]:
+    """(row, column) of the largest wave speed s_x + s_y in the box, with the stepper's own speeds."""
+    j0, j1, i0, i1 = (int(b) for b in box)
+    rows = [gd.max_speed(h, hu, hv, j, j + 1, i0, i1, alpha, k) for j in range(j0, j1)]
+    j = j0 + int(np.argmax(rows))
+    cols = [gd.max_speed(h, hu, hv, j, j + 1, i, i + 1, alpha, k) for i in range(i0, i1)]
+    return j, i0 + int(np.argmax(cols))
+
+
 def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | None = None,
                      active: bool = True) -> dict:
     """The finite-volume time loop (module doc). Returns a dict of the final state and statistics.
@@ -335,13 +344,16 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
                 gsin, gcos, fp, px, py, active, ACTIVE_MARGIN, DT_MIN_S)
             n_steps += steps
             cell_updates += cu
-            if code == gd.ADV_CFL:
+            if code in (gd.ADV_CFL, gd.ADV_DT_COLLAPSE):
+                bj, bi = _fastest_cell(h, hu, hv, boxa, alpha, k)
+                where = f"in cell (row {bj}, column {bi}) at x = {x[bi]:.4f} m, y = {y[bj]:.4f} m"
+                if code == gd.ADV_CFL:
+                    raise SimulationBlowUp(
+                        f"fixed numerics.dt_s = {dt:g} s breaks the CFL condition at t = {t:.4f} s {where} "
+                        f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.6g} s)", t, (bj, bi))
                 raise SimulationBlowUp(
-                    f"fixed numerics.dt_s = {dt:g} s breaks the CFL condition at t = {t:.4f} s "
-                    f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.6g} s)", t)
-            if code == gd.ADV_DT_COLLAPSE:
-                raise SimulationBlowUp(
-                    f"time step collapsed to {dt:.3g} s at t = {t:.5f} s (wave speed {smax:.3g} m/s)", t)
+                    f"time step collapsed to {dt:.3g} s at t = {t:.5f} s {where} (wave speed {smax:.3g} m/s)",
+                    t, (bj, bi))
             if code in (gd.ADV_NONFINITE, gd.ADV_NEGATIVE):
                 what = "non-finite thickness or velocity" if code == gd.ADV_NONFINITE else "negative thickness"
                 raise SimulationBlowUp(

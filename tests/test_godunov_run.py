@@ -222,3 +222,32 @@ def test_last_frame_at_t_end_when_output_interval_does_not_divide_it(angle_deg, 
         assert np.array_equal(res.movie.thickness[-1], res.movie.thickness[-2])  # at rest: the same state
     moving = simulate(scene_from_dict({**d, "numerics": {**d["numerics"], "t_end_s": 0.3, "output_every_s": 0.2}}))
     assert np.allclose(moving.movie.time, [0.0, 0.2, 0.3])
+
+
+def test_fixed_dt_cfl_and_dt_collapse_failures_name_the_cell(monkeypatch):
+    """The fixed-dt CFL failure and the step collapse say where, as the other blow-ups do (QA)."""
+    import sim.run as run
+
+    # the fastest cell: an analytic wave speed alpha |u| + sqrt((alpha^2 - alpha) u^2 + K g cos h) + sqrt(K g cos h)
+    h = np.full((6, 7), 0.01)
+    hu = np.zeros_like(h)
+    hu[4, 2] = 0.01 * 0.8
+    assert run._fastest_cell(h, hu, np.zeros_like(h), np.array([0, 6, 0, 7]), 1.0, 9.81) == (4, 2)
+    assert run._fastest_cell(h, hu, np.zeros_like(h), np.array([0, 6, 3, 7]), 1.0, 9.81)[0] == 0  # in the box
+
+    d = {**SMALL_CAP, "plane": {**SMALL_CAP["plane"], "angle_deg": 35.0},
+         "numerics": {**SMALL_CAP["numerics"], "dt_s": 3.3e-3, "t_end_s": 2.0}}
+    scene = scene_from_dict(d)
+    with pytest.raises(SimulationBlowUp) as exc:
+        simulate(scene)
+    msg, (bj, bi) = str(exc.value), exc.value.cell
+    x, y = run.grid(scene)
+    assert (f"breaks the CFL condition at t = {exc.value.time_s:.4f} s in cell (row {bj}, column {bi}) at "
+            f"x = {x[bi]:.4f} m, y = {y[bj]:.4f} m (wave speed") in msg
+    assert 0.0 < exc.value.time_s < 0.2 and abs(y[bj]) < 0.03 and 0.0 < x[bi] < 0.1  # in the sliding cap
+
+    # a collapse at the first step (limit raised): the fastest cell is the cap's top, next to the origin
+    monkeypatch.setattr(run, "DT_MIN_S", 1.0)
+    with pytest.raises(SimulationBlowUp, match=r"time step collapsed to .* at t = 0\.00000 s in cell "
+                                               r"\(row \d+, column \d+\) at x = -?0\.0015 m, y = -?0\.0015 m"):
+        simulate(scene_from_dict(SMALL_CAP))
