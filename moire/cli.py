@@ -76,6 +76,11 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--decimate", type=int, default=1, help="output every N-th pixel (default 1: the camera's grid)")
     p.add_argument("--carrier", help="PERIOD_PX[,DIRECTION_DEG]: fringe carrier instead of detecting it")
     p.add_argument("--release-frame", type=int, help="frame index at t = 0 (default: first frame with a thickness change)")
+    p.add_argument("--release-threshold-mm", type=float, default=0.5,
+                   help="thickness change that marks the release (mm, default 0.5; lower it for thin flows)")
+    p.add_argument("--max-frequency-shift", type=float, default=0.25,
+                   help="largest trusted local shift of the fringe frequency, fraction of the carrier's (default "
+                        "0.25, the band-pass's flat top; up to 0.5 trusts steeper flanks, with larger errors)")
     p.add_argument("--no-defects", action="store_true", help="do not mask saturated/dead pixels")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("-o", "--output", required=True, help="output thickness movie (.h5)")
@@ -108,7 +113,8 @@ def _run_process(args: argparse.Namespace) -> int:
         pixel_size_m=args.pixel_size_mm * 1e-3, fps=args.fps if args.fps is not None else source.fps,
         angle_deg=args.angle_deg,
         downslope=args.downslope, origin_px=origin, release_frame=args.release_frame, decimate=args.decimate,
-        offset_px=(x0, y0),
+        offset_px=(x0, y0), max_frequency_shift=args.max_frequency_shift,
+        release_threshold_m=args.release_threshold_mm * 1e-3,
     )
     options.check(source.n_frames)  # before the reference and the calibration are read
 

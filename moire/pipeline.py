@@ -185,6 +185,11 @@ class ProcessOptions:
             raise InputError(f"--decimate must be >= 1, got {self.decimate}")
         if self.fps is not None and not 0 < self.fps < math.inf:
             raise InputError(f"--fps must be finite and > 0, got {self.fps}")
+        if not 0 < self.max_frequency_shift <= 0.5:
+            raise InputError(f"--max-frequency-shift must be in (0, 0.5] (the band-pass radius), got "
+                             f"{self.max_frequency_shift}")
+        if not 0 < self.release_threshold_m < math.inf:
+            raise InputError(f"--release-threshold-mm must be finite and > 0, got {self.release_threshold_m * 1e3} mm")
 
 
 @dataclass
@@ -254,6 +259,33 @@ def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tupl
 
 #: A crossed-axes fit with c h_max below minus this gets a note (the pupils below the plane).
 NEGATIVE_CURVATURE_NOTE = 0.015
+
+
+#: Fraction of the last frame's mass outline left unmeasured above which the notes say so.
+UNMEASURED_OUTLINE_NOTE = 0.2
+
+
+def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptions) -> list[str]:
+    """Notes on the last frame's mass: much of it unmeasured, or reaching the image border.
+
+    Both make the deposit figures (from the measured thickness) describe part of the mass only; QA
+    found them silent: an 8 mm cap's steep flanks masked (length 37 of 73 mm), and a mass leaving
+    the field measured 27 % short.
+    """
+    notes = []
+    n = int(outline.sum())
+    if n < options.release_min_px:
+        return notes
+    lost = float((outline & ~valid).sum()) / n
+    if lost > UNMEASURED_OUTLINE_NOTE:
+        notes.append(f"{100 * lost:.0f} % of the last frame's mass outline is not measured (steep flanks, shadows or "
+                     "glints): the deposit figures cover the measured part; the 'outline' field shows the whole mass "
+                     f"(steep flanks: --max-frequency-shift above {options.max_frequency_shift:g} trusts them, with "
+                     "larger errors)")
+    if outline[:2].any() or outline[-2:].any() or outline[:, :2].any() or outline[:, -2:].any():
+        notes.append("the mass reaches the image border in the last frame: it may go on beyond the field of view "
+                     "(its length, width and runout are then lower bounds)")
+    return notes
 
 
 def _shows_mass(trusted: np.ndarray, dphi: np.ndarray, lim_rad: float) -> bool:
@@ -612,6 +644,7 @@ def process(
     writer = None
     x = y = None
     n_written = 0
+    last_written = None  # (valid, outline) of the last frame written, for the notes
     kept_num = kept_den = 0
     fps = options.fps or getattr(frames, "fps", None)
     cal_dict = calibration.to_dict() if hasattr(calibration, "to_dict") else {}
@@ -636,7 +669,8 @@ def process(
             writer = MovieWriter(output, x, y, background=options.background_write, **kw)
 
     def emit(i, h, valid, outline):
-        nonlocal n_written
+        nonlocal n_written, last_written
+        last_written = (valid, outline)
         if fps is None:
             t = 0.0
         else:
@@ -852,14 +886,18 @@ def process(
             notes.append("lateral correction of the geometric calibration skipped (decimated grid)")
         if release is None:
             release = 0
-            notes.append("no release detected: t = 0 at the first frame")
+            notes.append(f"no release detected (no change of {options.release_threshold_m * 1e3:g} mm over "
+                         f"{options.release_min_px} px): t = 0 at the first frame; --release-frame states it, "
+                         "--release-threshold-mm lowers the threshold for thin flows")
         if origin is None:
             origin = ((demod.shape[1] - 1) / 2.0, (demod.shape[0] - 1) / 2.0)
-            notes.append("no mass detected: origin at the image centre")
+            notes.append(f"no mass detected (nothing above the {options.contour_m * 1e3:g} mm contour): origin at "
+                         "the image centre; --origin-px states it")
         if writer is None:
             start_writer()
         while pending:
             emit(*_unspill(pending.popleft()))
+        notes += _deposit_notes(*last_written, options) if last_written is not None else []
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,

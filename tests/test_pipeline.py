@@ -185,7 +185,8 @@ def test_frame_without_mass():
     print(f"no mass: rms {np.sqrt(np.nanmean(h[v] ** 2)) * 1e3:.4f} mm, kept {v.mean():.3f}")
     assert np.sqrt(np.nanmean(h[v] ** 2)) < 0.01e-3
     assert res.movie.fields["outline"].sum() == 0
-    assert "no release detected: t = 0 at the first frame" in res.report["notes"]
+    assert any(n.startswith("no release detected (no change of 0.5 mm over 50 px): t = 0 at the first frame")
+               for n in res.report["notes"])
 
 
 def test_16_bit_input():
@@ -348,3 +349,40 @@ def test_the_first_column_on_the_ffts_joint_is_not_trusted_where_its_modulation_
     worst = float(np.abs(h[:, :, :8][v[:, :, :8]]).max())
     print(f"bare plane, first 8 columns: worst trusted {worst * 1e3:.3f} mm, kept {v.mean():.3f}")
     assert worst < 0.1e-3 and v.mean() > 0.97
+
+
+def test_deposit_notes_say_when_the_mass_is_unmeasured_or_at_the_border():
+    # QA: an 8 mm cap's steep flanks untrusted (deposit length 37 of 73 mm) and a mass leaving the
+    # field (27 % short), both silent. The notes come from the last frame's outline and valid samples
+    from moire.pipeline import ProcessOptions, _deposit_notes
+
+    opts = ProcessOptions(pixel_size_m=1e-3)
+    outline = np.zeros((100, 100), bool)
+    outline[30:70, 20:60] = True  # 1600 samples, inside the field
+    valid = outline.copy()
+    assert _deposit_notes(valid, outline, opts) == []
+    valid[30:70, 20:32] = False  # 30 % of the outline unmeasured
+    (note,) = _deposit_notes(valid, outline, opts)
+    assert note.startswith("30 % of the last frame's mass outline is not measured")
+    valid[30:70, 20:32] = True
+    valid[30:70, 20:26] = False  # 15 %: below the 20 % that is noted
+    assert _deposit_notes(valid, outline, opts) == []
+    outline[30:70, 60:] = True  # reaches the downslope border
+    notes = _deposit_notes(outline.copy(), outline, opts)
+    assert len(notes) == 1 and "reaches the image border" in notes[0]
+    # a mass smaller than the release's pixel count is not judged
+    small = np.zeros((100, 100), bool)
+    small[0:5, 0:5] = True
+    assert _deposit_notes(small & False, small, opts) == []
+
+
+@pytest.mark.parametrize("flag", ["--max-frequency-shift=0", "--max-frequency-shift=0.6", "--release-threshold-mm=-1",
+                                  "--release-threshold-mm=nan"])
+def test_measurement_thresholds_out_of_range_are_refused(flag):
+    from moire.movie import InputError
+
+    name, value = flag[2:].split("=")
+    kw = {"max_frequency_shift": float(value)} if name == "max-frequency-shift" else {
+        "release_threshold_m": float(value) * 1e-3}
+    with pytest.raises(InputError, match=name):
+        ProcessOptions(pixel_size_m=1e-3, **kw).check()
