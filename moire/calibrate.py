@@ -769,7 +769,7 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     n_eff_r = max(1.0, ring.sum() / area)
     dev_p = np.angle(np.exp(1j * w[plate]) * np.conj(zp))
     dev_r = np.angle(np.exp(1j * w[ring]) * np.conj(zr))
-    _check_flat(plate, dev_p, ring, dev_r, wrapped_step)
+    _check_flat(plate, dev_p, ring, dev_r, wrapped_step, carrier.period_px)
     # plus a systematic part: the edge's ringing shows as a difference between the plate's centre
     # and its rim; half of it (beyond its noise), in quadrature
     centre = ndimage.binary_erosion(plate, iterations=max(1, margin // 2))
@@ -808,19 +808,24 @@ PLATE_MAX_SPREAD_RAD = 0.03
 PLATE_SPREAD_OVER_PLANE = 5.0
 
 
-def _check_flat(plate: np.ndarray, dev_p: np.ndarray, ring: np.ndarray, dev_r: np.ndarray, step: float) -> None:
+def _check_flat(plate: np.ndarray, dev_p: np.ndarray, ring: np.ndarray, dev_r: np.ndarray, step: float,
+                period_px: float) -> None:
     """Refuse a 'plate' whose top is not flat: a plate parallel to the plane shifts the phase evenly
     (a tilt or the crossed axes' frequency drift only linearly), so its spread, a plane fit removed,
-    is the noise's: 0.003-0.019 rad in QA's 14 recordings, within 4.2x the plane's. A frame showing a
-    cap given as the plate spread 0.27 rad and gave thicknesses 2.4x too large (QA); a dome as flat as
-    the noise is not caught.
+    is the noise's: 0.001-0.019 rad in QA's and the tests' recordings, away from the plate's rim
+    (a plate found by its brightness may reach into its edge's ringing: 0.03 there). A frame
+    showing a cap given as the plate spread 0.04-0.27 rad and gave thicknesses 2.4x too large (QA);
+    a dome as flat as the noise is not caught.
     """
-    def spread(mask, dev):
+    def spread(mask, dev, inner=None):
         ys, xs = np.nonzero(mask)
         A = np.column_stack([np.ones(xs.size), xs, ys]).astype(np.float64)
-        return float(np.std(dev - A @ np.linalg.lstsq(A, dev, rcond=None)[0]))
+        r = dev - A @ np.linalg.lstsq(A, dev, rcond=None)[0]
+        return float(np.std(r if inner is None else r[inner[mask]]))
 
-    sp, sr = spread(plate, dev_p), spread(ring, dev_r)
+    centre = ndimage.binary_erosion(plate, iterations=max(1, int(np.ceil(period_px))))
+    sp = spread(plate, dev_p, centre if centre.sum() >= max(50, period_px**2) else None)
+    sr = spread(ring, dev_r)
     if sp > PLATE_MAX_SPREAD_RAD and sp > PLATE_SPREAD_OVER_PLANE * sr:
         raise InputError(f"the plate image's plate is not flat: its phase varies by {sp:.2f} rad RMS over its top "
                          f"(step {step:+.2f} rad) against {sr:.3f} on the plane around it; is it an image of a plate?")
