@@ -209,24 +209,6 @@ def _short_keys(keys: Sequence[str]) -> dict[str, str]:
     return {k: (s if last.count(s) == 1 else k) for k, s in zip(keys, last)}
 
 
-def _set_dotted(table: dict, key: str, value: Any, where: str) -> None:
-    parts = key.split(".")
-    if len(parts) < 2 or not all(parts):
-        raise InputError(f"{where}: key {key!r} is not SECTION.KEY (a dotted scene key such as 'plane.angle_deg')")
-    node = table
-    for part in parts[:-1]:
-        child = node.setdefault(part, {})
-        if not isinstance(child, dict):
-            raise InputError(f"{where}: key {key!r}: {part!r} is a value in the base scene, not a section")
-        node = child
-    if key == "release.preset":
-        # as sim.scene.load_scene does for --set: a new preset replaces the cap of the base
-        # scene, not only its name
-        for k in ("height_m", "sphere_radius_m", "mass_kg", "bulk_density"):
-            node.pop(k, None)
-    node[parts[-1]] = value
-
-
 def _flatten(table: Mapping, prefix: str = "") -> dict:
     """``{"plane": {"angle_deg": v}}`` -> ``{"plane.angle_deg": v}``.
 
@@ -353,7 +335,7 @@ def load_sweep(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Sweep:
 
 def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str = "sweep") -> Sweep:
     """Validate a sweep given as a mapping (the parsed TOML); see :func:`load_sweep`."""
-    from sim.scene import scene_from_dict
+    from sim.scene import apply_overrides, scene_from_dict
 
     where = Path(name).name
     base_dir = Path(base_dir).resolve()
@@ -437,11 +419,9 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
     for index, (meta, values) in enumerate(entries):
         label = meta.get("name") or case_name(values, shorts)
         cwhere = f"sweep {where}, case {label}"
-        table = copy.deepcopy(base_table)
-        for key, value in common.items():
-            _set_dotted(table, key, value, f"sweep {where}, [set]")
-        for key, value in values:
-            _set_dotted(table, key, value, cwhere)
+        # the rule of --set (a preset replaces the cap's sizes), the [set] values first, then the case's
+        table = apply_overrides(apply_overrides(copy.deepcopy(base_table), common, where=f"sweep {where}, [set]"),
+                                dict(values), where=cwhere)
         try:
             scene = scene_from_dict(table, base_dir=scene_dir)
         except InputError as exc:

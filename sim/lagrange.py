@@ -1263,9 +1263,13 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             # frame made the same frames at 4x the cost of the run). Not the frame made at the
             # rest time itself: its velocities are those from before the last step.
             k = int(math.floor(rest_t / interval + 1e-9)) + 1
+            t_out = None
             while k * interval <= t_stop * (1 + 1e-12):
-                emit(k * every * dt if fixed else k * interval, rest_frame)
+                t_out = k * every * dt if fixed else k * interval
+                emit(t_out, rest_frame)
                 k += 1
+            if t_out is None or t_out < t_stop * (1 - 1e-12):
+                emit(t_stop, rest_frame)  # the run's last state, at t_end also where the interval does not divide it
             t = t_stop
         elif rest_t > k * interval * (1 + 1e-12):  # not already the frame of the last output time
             emit(rest_t, rest_frame)

@@ -132,6 +132,22 @@ def test_mass_conserved_exactly_through_a_run_and_its_frames():
     assert release_thickness_at(scene, 0.0, 0.0) == pytest.approx(H)
 
 
+def test_last_frame_at_t_end_when_the_interval_does_not_divide_it():
+    # QA: stop_at_rest = false, rest before t_end, 0.7 s frames to t_end = 8.0: the last frame was at
+    # 7.7 s; the run's last state belongs at t_end
+    scene = _coarse_cap(t_end_s=8.0, stop_at_rest=False, output_every_s=0.7)
+    from sim.scene import grid
+
+    x, y = grid(scene)
+    r = lg.run_mesh(lg.build_mesh(scene), angle_rad=scene.plane.angle_rad, K=1.0,
+                    fric=friction_params(scene.material), dt=5e-4, x=x, y=y, output_every=0.7, t_end=8.0,
+                    stop_at_rest=False)
+    assert r["time_to_rest_s"] < 7.7
+    times = [f[0] for f in r["frames"]]
+    assert times == pytest.approx(list(0.7 * np.arange(12)) + [8.0])
+    assert np.array_equal(r["frames"][-1][1], r["frames"][-2][1])  # the resting state
+
+
 def test_frames_after_rest_reuse_one_rasterisation_and_are_the_resting_state(monkeypatch):
     # stop_at_rest = False: once every node is at rest the nodes cannot move again (the static
     # rule keeps the velocities exactly 0), so the frames left are one rasterisation of the
