@@ -202,6 +202,10 @@ class ThicknessMovie:
 #: Contour that outlines a deposit (DESIGN.md, "Figures of a deposit"), m.
 DEFAULT_CONTOUR_M = 0.5e-3
 
+#: Smallest part of a deposit (fraction of the area above the contour, and cells) that counts.
+DEPOSIT_MIN_REGION_FRACTION = 0.01
+DEPOSIT_MIN_REGION_CELLS = 4
+
 
 def deposit_figures(
     thickness: np.ndarray,
@@ -213,9 +217,13 @@ def deposit_figures(
 ) -> dict:
     """Figures of a thickness field, as the contract defines them.
 
-    The deposit is the largest connected region where ``h > contour_m``
-    (8-connectivity), so that isolated noisy pixels of a measurement do not
-    stretch it. Extents are measured between outer cell edges.
+    The deposit is where ``h > contour_m``, without its small islands: the
+    connected regions (8-connectivity) that hold at least
+    ``DEPOSIT_MIN_REGION_FRACTION`` of that area (and ``DEPOSIT_MIN_REGION_CELLS``
+    cells), so that isolated noisy pixels of a measurement do not stretch it
+    while a deposit in two parts is measured whole (the largest region alone
+    was taken before: two separate cones gave a runout of 0.025 m for 0.325,
+    QA). Extents are measured between outer cell edges.
 
     Parameters
     ----------
@@ -255,8 +263,11 @@ def deposit_figures(
         out.update(deposit_length_m=float("nan"), deposit_width_m=float("nan"),
                    runout_m=float("nan"), rear_m=float("nan"))
         return out
-    sizes = np.bincount(labels.ravel())[1:]
-    region = labels == (1 + int(np.argmax(sizes)))
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    keep = sizes >= max(DEPOSIT_MIN_REGION_CELLS, DEPOSIT_MIN_REGION_FRACTION * sizes.sum())
+    keep[int(np.argmax(sizes))] = True  # the largest region always (a deposit of a few cells)
+    region = keep[labels]
     cols = np.flatnonzero(region.any(axis=0))
     rows = np.flatnonzero(region.any(axis=1))
     x_lo, x_hi = sorted((x[cols[0]], x[cols[-1]]))

@@ -146,3 +146,24 @@ def test_encoded_chunks_are_shuffled_zlib_streams_hdf5_reads(tmp_path, level):
         d.id.write_direct_chunk((0, 0, 0), encode_chunk(frame, level))
     with h5py.File(tmp_path / "c.h5", "r") as f:
         np.testing.assert_array_equal(f["h"][0], frame)
+
+
+def test_deposit_in_two_parts_is_measured_whole_but_specks_are_not():
+    # QA: two separate cones gave a runout of the upslope one only (0.025 m for 0.325): the deposit
+    # was the largest connected region. Now every region of at least 1 % of the area counts; a
+    # speck of noise does not
+    from moire.movie import deposit_figures
+
+    x = np.arange(400) * 1e-3 + 0.0005  # cell edges at whole mm
+    y = np.arange(100) * 1e-3 - 0.0495
+    h = np.zeros((100, 400))
+    h[30:70, 10:60] = 2e-3  # 40 x 50 cells
+    h[40:60, 300:330] = 1e-3  # 20 x 30 cells, 30 % of the first's area: part of the deposit
+    f = deposit_figures(h, x, y)
+    assert f["runout_m"] == pytest.approx(0.330) and f["rear_m"] == pytest.approx(0.010)
+    assert f["deposit_length_m"] == pytest.approx(0.320) and f["deposit_width_m"] == pytest.approx(0.040)
+    h[40:60, 300:330] = 0.0
+    h[5, 390:392] = 3e-3  # a 2-cell speck: not the deposit, but counted in h max and the volume
+    f = deposit_figures(h, x, y)
+    assert f["runout_m"] == pytest.approx(0.060) and f["deposit_length_m"] == pytest.approx(0.050)
+    assert f["max_thickness_m"] == 3e-3
