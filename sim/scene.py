@@ -708,10 +708,28 @@ def layer_thickness(scene: Scene) -> float:
     return float(lay)
 
 
+def _overlap(c: np.ndarray, d: float, lo: float, hi: float) -> np.ndarray:
+    """Fraction of each cell ``[c - d/2, c + d/2]`` inside ``[lo, hi]`` (whole cells exactly 1)."""
+    f = np.clip(np.minimum(c + d / 2, hi) - np.maximum(c - d / 2, lo), 0.0, d) / d
+    return np.where(f > 1.0 - 1e-9, 1.0, np.where(f < 1e-9, 0.0, f))
+
+
 def initial_thickness(scene: Scene) -> np.ndarray:
-    """Initial thickness on the grid, [ny, nx] in m: release (cell-centre values) plus layer."""
-    if scene.release.shape == "file":
+    """Initial thickness on the grid, [ny, nx] in m: release plus layer.
+
+    A box's cells hold their mean over the cell (the fraction of the cell it covers times its
+    thickness), so that the grid holds length x width x thickness exactly: sampled at the
+    centres, a box whose faces fell between centres gained 2.5-3.8 % (QA). A cap is sampled at the
+    centres (its volume within 0.01 % at the resolutions validation allows); a file is the grid.
+    """
+    rel = scene.release
+    if rel.shape == "file":
         h = _file_release(scene).copy()
+    elif rel.shape == "box":
+        x, y = grid(scene)
+        dx = scene.numerics.dx_m
+        h = rel.thickness_m * (_overlap(y, dx, -rel.width_m / 2, rel.width_m / 2)[:, None]
+                               * _overlap(x, dx, -rel.length_m, 0.0)[None, :])
     else:
         x, y = grid(scene)
         h = release_thickness_at(scene, x[None, :], y[:, None])

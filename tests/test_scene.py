@@ -195,3 +195,15 @@ def test_resolved_release_keeps_only_the_keys_of_its_shape():
     rel = scene_from_dict(box).release
     assert (rel.length_m, rel.thickness_m, rel.width_m) == (0.05, 0.01, 0.045)
     assert rel.preset is None and rel.height_m is None and rel.path is None
+
+
+@pytest.mark.parametrize("length,width", [(0.0413, 0.0517), (0.04, 0.05), (0.041, 0.051)])
+def test_box_release_holds_its_volume_wherever_its_faces_fall(length, width):
+    # QA: sampled at cell centres, a box whose faces fell between centres (or on them: 41 cells for
+    # 40) started with 2.5-3.8 % too much mass; the cells now hold the box's mean over them
+    s = scene_from_dict(small(release={"shape": "box", "length_m": length, "thickness_m": 0.01, "width_m": width},
+                              numerics={"dx_m": 2e-3}))
+    h0 = initial_thickness(s)
+    assert h0.sum() * 4e-6 == pytest.approx(length * width * 0.01, rel=1e-12)
+    assert np.array_equal(h0, h0[::-1])  # y -> -y symmetric to the bit
+    assert h0.max() == 0.01 and h0.min() == 0.0
