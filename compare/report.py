@@ -32,7 +32,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, deposit_figures, read_movie
+from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, deposit_figures, json_ready, read_movie
 
 from compare.align import AlignedPair, AlignOptions, align_movies, check_kind
 from compare.metrics import (
@@ -55,22 +55,6 @@ __all__ = ["compare_movies", "compare_aligned", "write_report", "summary", "json
 N_SNAPSHOTS = 5
 
 _ALIGN_KEYS = {f.name for f in dc_fields(AlignOptions)}
-
-
-def json_ready(obj: Any) -> Any:
-    """NaN/inf -> None, NumPy scalars -> Python, recursively (strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_ready(v) for v in obj]
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.ndarray):
-        return json_ready(obj.tolist())
-    return obj
 
 
 def _split_options(opts: dict) -> tuple[AlignOptions, dict]:

@@ -31,6 +31,7 @@ depend on it.
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import threading
@@ -281,6 +282,22 @@ def deposit_figures(
     return out
 
 
+def json_ready(obj: Any) -> Any:
+    """NaN/inf -> None, NumPy scalars -> Python, recursively (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    return obj
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, (np.integer,)):
         return int(obj)
@@ -295,7 +312,7 @@ def _json_default(obj: Any) -> Any:
 
 def _attr_value(value: Any) -> Any:
     if isinstance(value, (dict, list, tuple)):
-        return json.dumps(value, default=_json_default)
+        return json.dumps(json_ready(value), default=_json_default, allow_nan=False)
     if value is None:
         return "null"
     if isinstance(value, (bool, np.bool_)):
@@ -399,7 +416,9 @@ class MovieWriter:
         f.attrs["kind"] = kind
         f.attrs["angle_deg"] = float(angle_deg)
         f.attrs["software_version"] = SOFTWARE_VERSION
-        f.attrs["parameters"] = json.dumps(dict(parameters or {}), default=_json_default)
+        # strict JSON (NaN as null: a plate's undecided shadow width was written as NaN, QA)
+        f.attrs["parameters"] = json.dumps(json_ready(dict(parameters or {})), default=_json_default,
+                                           allow_nan=False)
         f.attrs["complete"] = np.uint8(0)
         for key, value in (attrs or {}).items():
             f.attrs[key] = _attr_value(value)

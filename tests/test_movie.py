@@ -167,3 +167,21 @@ def test_deposit_in_two_parts_is_measured_whole_but_specks_are_not():
     f = deposit_figures(h, x, y)
     assert f["runout_m"] == pytest.approx(0.060) and f["deposit_length_m"] == pytest.approx(0.050)
     assert f["max_thickness_m"] == 3e-3
+
+
+def test_parameters_are_strict_json(tmp_path):
+    # QA: a plate's undecided shadow width went into 'parameters' as NaN, which strict JSON readers refuse
+    import json
+
+    import h5py
+
+    from moire.movie import MovieWriter
+
+    with MovieWriter(tmp_path / "m.h5", np.arange(3) * 1e-3, np.arange(2) * 1e-3, kind="experiment",
+                     angle_deg=23.0, parameters={"calibration": {"plates": [{"shadow_width_px": float("nan")}]},
+                                                 "k": np.float32(2.5)}) as w:
+        w.append(0.0, np.zeros((2, 3), np.float32))
+    with h5py.File(tmp_path / "m.h5") as f:
+        text = f.attrs["parameters"]
+    assert "NaN" not in text
+    assert json.loads(text) == {"calibration": {"plates": [{"shadow_width_px": None}]}, "k": 2.5}
