@@ -765,7 +765,9 @@ def process(
                     raise InputError(
                         f"the plate calibration makes the mass of frame {i} thinner than the plane: its step has the "
                         "wrong sign (if --projector-side or --plate-cycles was given, the projector shines from the "
-                        "other side or the cycles are wrong)")
+                        "other side or the cycles are wrong), or the mass's edges step by more than half a fringe "
+                        "(walls too steep to unwrap: a box release's; a longer fringe period or a smaller projection "
+                        "angle measures them)")
                 check_sign = False
             uq = np.where(q, u, np.float32(0.0)).astype(np.float32, copy=False)
             if freq_norm is not None:
