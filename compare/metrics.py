@@ -291,6 +291,10 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
     }
 
 
+#: Relative slack of :func:`front_stop_time`'s tolerance (round-off of grid coordinates).
+_TOLERANCE_SLACK = 1e-6
+
+
 def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float) -> float:
     """Time from which the front stays within ``tolerance_m`` of its last position, s.
 
@@ -307,7 +311,7 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     times_s, front_m : ndarray
         Frame times (s) and front positions (m, NaN where there is no front).
     tolerance_m : float
-        e.g. one cell, m.
+        e.g. one cell, m; a distance equal to it (up to a relative 1e-6, round-off) is within it.
 
     Returns
     -------
@@ -320,7 +324,10 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     if t.size == 0 or not np.isfinite(f[-1]):
         return float("nan")
     dist = np.abs(f - f[-1])
-    off = ~(dist <= tolerance_m)  # NaN counts as away
+    # fronts step by whole cells: a step of exactly the tolerance (one cell) must count as within it
+    # whatever the round-off of the grid's coordinates (0.0012 against a cell of 0.00119999999999999)
+    tol = tolerance_m * (1.0 + _TOLERANCE_SLACK)
+    off = ~(dist <= tol)  # NaN counts as away
     if not off.any():
         return float(t[0])
     k = int(np.flatnonzero(off)[-1])

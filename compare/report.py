@@ -101,11 +101,26 @@ _TIME_FIGURES = ("time_to_rest_s", "front_stop_s")
 _EDGE_WORDS = {"x_max": "downslope", "x_min": "upslope", "y_min": "y_min", "y_max": "y_max", "peak": "thickest cell"}
 
 
-def _same_figures(a: dict, b: dict) -> bool:
-    def same(u, v):
-        return u == v or (isinstance(u, float) and isinstance(v, float) and math.isnan(u) and math.isnan(v))
+#: Deposit figures that are positions or extents (m): equal within a fraction of a cell.
+_POSITION_FIGURES = ("runout_m", "rear_m", "deposit_length_m", "deposit_width_m")
 
-    return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+#: Other figures (volume, thickness, times) are equal within this relative tolerance: the same cells
+#: summed over a larger grid differ by round-off (volume 1.2149998624382518e-4 and ...521e-4).
+_SAME_RTOL = 1e-6
+
+
+def _same_figures(a: dict, b: dict, cell_m: float) -> bool:
+    """Whether two sets of deposit figures are the same up to round-off: positions within a tenth of a
+    cell (``cell_m``), other numbers within :data:`_SAME_RTOL`, None and NaN equal only to themselves."""
+    def same(k, u, v):
+        if not (isinstance(u, (int, float)) and isinstance(v, (int, float))) or isinstance(u, bool):
+            return u == v
+        if math.isnan(u) or math.isnan(v):
+            return math.isnan(u) and math.isnan(v)
+        atol = 0.1 * cell_m if k in _POSITION_FIGURES else 0.0
+        return math.isclose(u, v, rel_tol=_SAME_RTOL, abs_tol=atol)
+
+    return a.keys() == b.keys() and all(same(k, a[k], b[k]) for k in a)
 
 
 def _fronts(frames, x: np.ndarray, y: np.ndarray, contour_m: float, field=None) -> np.ndarray:
@@ -187,7 +202,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
                                                _fronts(pair.model_all, x_full, y_full, contour_m), cell)
         in_field["front_stop_s"] = front_stop_time(pair.model_time_all_s,
                                                    _fronts(pair.model_all, x, y, contour_m, pair.field), cell)
-    beyond = not _same_figures(full, in_field)
+    beyond = not _same_figures(full, in_field, cell)
     dep["model"] = full
     if beyond:
         dep["model_in_field"] = in_field
