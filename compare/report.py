@@ -37,6 +37,7 @@ from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, deposit_f
 from compare.align import AlignedPair, AlignOptions, align_movies, check_kind
 from compare.metrics import (
     DEFAULT_LEVEL_STEP_M,
+    _deposit_region,
     centreline_profile,
     contour_levels,
     deposit_comparison,
@@ -133,12 +134,12 @@ def _fronts(frames, x: np.ndarray, y: np.ndarray, contour_m: float, field=None) 
     return np.array(out, dtype=np.float64)
 
 
-def _edge_note(side: str, edges: list[str], fig: dict, bounds: dict) -> str:
+def _edge_note(side: str, edges: list[str], fig: dict, bounds: dict, region: str = "the compared region") -> str:
     where = ", ".join(_EDGE_WORDS[e] for e in edges)
     at = f", front at x = {fig['runout_m']:.4g} m" if "x_max" in edges and fig.get("runout_m") is not None else ""
     kinds = sorted(set(bounds.values()))
     what = " / ".join(f"{b} bounds" for b in kinds)
-    return (f"the {side}'s deposit reaches the edge of the compared region ({where}{at}): its "
+    return (f"the {side}'s deposit reaches the edge of {region} ({where}{at}): its "
             f"{', '.join(sorted(bounds))} are {what}, not scored (relative_error null; deposit.bounds)")
 
 
@@ -151,12 +152,15 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     Where a deposit reaches the edge of the region compared (the common grid, or pixels unknown on
     either side, at the deposit's extremes) the figures that edge may cut are flagged in
     ``deposit.bounds`` (``{side: {figure: "lower" | "upper"}}``; the edges in ``deposit.edges``),
-    their relative errors are null and a note says so. ``deposit.model`` holds the model's figures
-    on its whole grid (the common grid extended to hold it; inside the experiment's field the
-    pixels the experiment lacks are left out, as everywhere): a model that runs out of the
-    experiment's field of view keeps its own runout and length. When it does, ``deposit.model_in_field``
-    holds its figures within the compared region, and the relative errors of figures the
-    experiment's edge does not cut compare it, like for like. Times in the deposit figures are on
+    their relative errors are null and a note says so. ``deposit.model`` holds the model's own
+    figures on its whole grid (the common grid extended to hold it, all its cells): a model that
+    runs out of the experiment's field of view keeps its own runout, length and volume, and only
+    its own grid's border (mass leaving the simulated domain) flags them. When they differ from the
+    figures within the compared region (mass beyond the field, or under pixels the experiment
+    lacks), ``deposit.model_in_field`` holds those, flagged by the region's edges
+    (``edges.model_in_field``, ``bounds.model_in_field``). Relative errors compare like for like:
+    with the model within the region when the experiment's deposit is cut, otherwise with the
+    model on its whole grid without the pixels the experiment lacks. Times in the deposit figures are on
     each movie's own clock; relative errors of times add ``alignment.time_offset_s`` to the model's.
     """
     x, y = pair.x, pair.y
@@ -180,17 +184,21 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         times.append({"time_s": float(t), "model_time_s": float(pair.model_time_s[k]), **s,
                       "front_at_edge": at_edge})
 
-    # the model on its whole grid; inside the field what the experiment lacks is left out
+    # the model on its whole grid, all its own cells: its own figures, cut only by its own domain
     x_full = x if pair.x_full is None else pair.x_full
     y_full = y if pair.y_full is None else pair.y_full
     in_field = dep["model"]
     model_last = pair.model_all[len(pair.model_all) - 1] if pair.model_all is not None else pair.model_deposit
-    full_valid = np.isfinite(model_last)
-    full_valid[pair.field] &= pair.deposit_valid
-    full = deposit_figures(np.where(full_valid, model_last, np.nan), x_full, y_full, contour_m=contour_m,
+    own_valid = np.isfinite(model_last)
+    own = deposit_figures(model_last, x_full, y_full, contour_m=contour_m, time_to_rest_s=time_to_rest_s[1])
+    # like for like on the whole grid: inside the field the pixels the experiment lacks are left out
+    like_valid = own_valid.copy()
+    like_valid[pair.field] &= pair.deposit_valid
+    like = deposit_figures(np.where(like_valid, model_last, np.nan), x_full, y_full, contour_m=contour_m,
                            time_to_rest_s=time_to_rest_s[1])
     edges = {"experiment": deposit_edges(pair.exp_deposit, pair.deposit_valid, contour_m=contour_m),
-             "model": deposit_edges(model_last, full_valid, contour_m=contour_m)}
+             "model": deposit_edges(model_last, own_valid, contour_m=contour_m)}
+    edges_like = deposit_edges(model_last, like_valid, contour_m=contour_m)
     edges_in_field = deposit_edges(pair.model_deposit, pair.deposit_valid, contour_m=contour_m)
 
     # the front's arrest on each movie's own clock, from all its frames (not the paired ones)
@@ -198,20 +206,23 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     if pair.exp_all is not None:
         dep["experiment"]["front_stop_s"] = front_stop_time(pair.exp_time_all_s,
                                                             _fronts(pair.exp_all, x, y, contour_m), cell)
-        full["front_stop_s"] = front_stop_time(pair.model_time_all_s,
-                                               _fronts(pair.model_all, x_full, y_full, contour_m), cell)
+        own["front_stop_s"] = like["front_stop_s"] = front_stop_time(
+            pair.model_time_all_s, _fronts(pair.model_all, x_full, y_full, contour_m), cell)
         in_field["front_stop_s"] = front_stop_time(pair.model_time_all_s,
                                                    _fronts(pair.model_all, x, y, contour_m, pair.field), cell)
-    beyond = not _same_figures(full, in_field, cell)
-    dep["model"] = full
-    if beyond:
+    # mass of the model's deposit outside the field (not merely under pixels the experiment lacks)
+    region = _deposit_region(model_last, own_valid, contour_m)
+    outside = region is not None and bool(region.sum() > region[pair.field].sum())
+    differs = not _same_figures(own, in_field, cell)
+    dep["model"] = own
+    if differs:
         dep["model_in_field"] = in_field
     bounds = {side: truncated_figures(e) for side, e in edges.items()}
     # like for like: an experiment cut by an edge is compared with the model cut by the same region
-    if edges["experiment"] and beyond:
+    if edges["experiment"] and differs:
         other, other_bounds = in_field, truncated_figures(edges_in_field)
     else:
-        other, other_bounds = full, bounds["model"]
+        other, other_bounds = like, truncated_figures(edges_like)
     off = pair.alignment.time_offset_s
     other = {k: (v + off if k in _TIME_FIGURES and isinstance(v, float) else v) for k, v in other.items()}
     rel = relative_errors(dep["experiment"], other)
@@ -219,17 +230,23 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         if k in rel:
             rel[k] = float("nan")
     dep["relative_error"] = rel
+    if differs:
+        edges["model_in_field"] = edges_in_field
+        bounds["model_in_field"] = truncated_figures(edges_in_field)
     dep["edges"] = edges
     dep["bounds"] = bounds
     notes = []
     if edges["experiment"]:
         notes.append(_edge_note("experiment", edges["experiment"], dep["experiment"], bounds["experiment"]))
     if edges["model"]:
-        notes.append(_edge_note("model", edges["model"], full, bounds["model"]))
-    if beyond:
-        notes.append(f"the model's mass extends beyond the compared region (its front at x = {full['runout_m']:.4g} m, "
+        notes.append(_edge_note("model", edges["model"], own, bounds["model"], "its own grid"))
+    if outside:
+        notes.append(f"the model's mass extends beyond the compared region (its front at x = {own['runout_m']:.4g} m, "
                      f"{in_field['runout_m']:.4g} m within it): deposit.model holds its figures on its whole grid, "
                      "deposit.model_in_field within the region")
+    elif differs:
+        notes.append("the experiment lacks pixels under the model's deposit: deposit.model holds the model's figures "
+                     "on all its cells, deposit.model_in_field without those pixels (like for like)")
     for side, t0 in first_at_edge.items():
         if t0 is not None:
             notes.append(f"the {side}'s front within the compared region is at its downslope edge from t = {t0:g} s "
@@ -437,7 +454,7 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
         name = html.escape(k) + (" (own clock)" if k in _TIME_FIGURES else "")
         row = [name, cell("experiment", dep["experiment"], k, sc, un), cell("model", dep["model"], k, sc, un)]
         if in_field is not None:
-            row.append(_fmt(in_field.get(k), sc, un))
+            row.append(cell("model_in_field", in_field, k, sc, un))
         rows.append(row + [_fmt(None if re is None else 100 * re, 1, "%", 3)])
     parts.append(_table(["figure", "experiment", "model"] + (["model within the compared region"] if in_field else [])
                         + ["relative error"], rows))

@@ -69,7 +69,7 @@ def test_a_model_running_out_of_the_field_keeps_its_runout_and_the_cut_figures_a
     model = movie("simulation", grid(-0.12, 0.36), Y, T_MOD, extra_m=0.04, rest=T_REST)
     s = compare_movies(exp, model)
     dep = s["deposit"]
-    assert dep["edges"] == {"experiment": ["x_max"], "model": []}
+    assert dep["edges"] == {"experiment": ["x_max"], "model": [], "model_in_field": ["x_max"]}
     assert dep["experiment"]["runout_m"] == pytest.approx(0.20, abs=1e-9)  # the field's edge
     assert dep["bounds"]["experiment"]["runout_m"] == "lower"
     assert dep["bounds"]["experiment"]["deposit_length_m"] == "lower"
@@ -122,3 +122,27 @@ def test_front_stop_is_read_on_each_movie_own_frames():
     s = compare_movies(movie("experiment", x, Y, T_EXP), fast)
     assert s["deposit"]["model"]["front_stop_s"] == pytest.approx(0.9905 / 2, abs=0.005)
     assert s["deposit"]["relative_error"]["front_stop_s"] == pytest.approx(-0.5, abs=0.01)
+
+
+def test_the_model_own_figures_are_not_cut_by_pixels_the_experiment_lacks():
+    # QA s4: the experiment's field ends with a band of unmeasured pixels (a plate's shadow) that cuts
+    # its deposit; the model runs out to 0.282 m on its own grid. Its own figures (whole grid, all its
+    # cells) were flagged 'lower' and its volume lost the cells under the band (146.3 of 149.95 cm3).
+    x = grid(-0.1, 0.2)
+    exp = movie("experiment", x, Y, T_EXP)
+    band = (x > 0.17)[None, None, :] & np.ones(exp.thickness.shape, bool)
+    exp.thickness[band] = np.nan
+    exp.fields["valid"][band] = 0
+    model = movie("simulation", grid(-0.12, 0.36), Y, T_MOD, extra_m=0.04, rest=T_REST)
+    s = compare_movies(exp, model)
+    dep = s["deposit"]
+    assert dep["edges"]["experiment"] == ["x_max"]
+    assert dep["edges"]["model"] == [] and dep["bounds"]["model"] == {}
+    assert dep["model"]["runout_m"] == pytest.approx(0.282, abs=DX)
+    assert dep["model"]["volume_m3"] == pytest.approx(np.pi * 0.1 * 0.04 * 3.2e-3 / 2, rel=0.01)
+    # within the field (like for like) the model is cut where the experiment is
+    assert "x_max" in dep["edges"]["model_in_field"]
+    assert dep["bounds"]["model_in_field"]["runout_m"] == "lower"
+    assert dep["model_in_field"]["runout_m"] == pytest.approx(0.17, abs=DX)
+    assert dep["relative_error"]["runout_m"] is None and dep["relative_error"]["volume_m3"] is None
+    assert not any("model's deposit reaches the edge" in n for n in s["notes"])
