@@ -352,17 +352,54 @@ def _deposit_region(h: np.ndarray, valid: np.ndarray, contour_m: float) -> np.nd
     return labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
 
 
+def _cutting_unknown(h: np.ndarray, known: np.ndarray, contour_m: float):
+    """For :func:`deposit_edges`: ``cut(rows, cols, step)``, whether each cell (rows, cols), the
+    neighbour of a deposit's extreme in direction ``step`` (drow, dcol), may hide more of it: off the
+    grid, unknown and connected through unknown cells to the grid's border, or unknown with the first
+    known cell beyond it along ``step`` above ``contour_m``."""
+    from scipy import ndimage
+
+    ny, nx = h.shape
+    labels, _ = ndimage.label(~known, structure=np.ones((3, 3), dtype=bool))
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    to_border = np.isin(labels, border[border > 0])
+
+    def cut(rows, cols, step):
+        out = np.zeros(np.size(rows), dtype=bool)
+        for i, (r, c) in enumerate(zip(np.atleast_1d(rows), np.atleast_1d(cols))):
+            if not (0 <= r < ny and 0 <= c < nx):
+                out[i] = True
+                continue
+            if known[r, c]:
+                continue
+            if to_border[r, c]:
+                out[i] = True
+                continue
+            while 0 <= r < ny and 0 <= c < nx and not known[r, c]:
+                r, c = r + step[0], c + step[1]
+            out[i] = 0 <= r < ny and 0 <= c < nx and h[r, c] > contour_m
+        return out
+
+    return cut
+
+
 def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
                   contour_m: float = DEFAULT_CONTOUR_M) -> list[str]:
     """Edges of the region it is measured in that a deposit reaches (and may be cut by).
 
     The region is the grid's known cells (``valid`` and finite); its edge is the
-    grid's border or an unknown cell. The deposit reaches the downslope edge
-    (``x_max``) when one of its cells in its furthest downslope column has its
-    downslope neighbour off the grid or unknown (it may go on there), and
-    likewise ``x_min``, ``y_min``, ``y_max``; ``peak`` when its thickest cell
-    has an off-grid or unknown neighbour. A hole inside the deposit, away
-    from its extremes, is no edge.
+    grid's border or unknown cells that may hide more of the deposit. The deposit
+    reaches the downslope edge (``x_max``) when one of its cells in its furthest
+    downslope column has its downslope neighbour off the grid or unknown (it may
+    go on there), and likewise ``x_min``, ``y_min``, ``y_max``; ``peak`` when its
+    thickest cell has an off-grid or unknown neighbour. A hole inside the
+    deposit, away from its extremes, is no edge. Unknown cells next to an
+    extreme count only where they belong to unknown cells reaching the grid's
+    border (the field ends there), or where the first known cell beyond them,
+    in that direction, is above ``contour_m`` (the mass goes on past them): an
+    enclosed hole that ends on bare plane -- the masked steep flank of a fresh
+    release, a shadow just beyond a front -- holds the front within its width,
+    it does not cut it.
 
     Parameters
     ----------
@@ -385,17 +422,17 @@ def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
         return []
     # known padded with False: off the grid is unknown
     kp = np.pad(known, 1, constant_values=False)
+    cut = _cutting_unknown(h, known, contour_m)
     rows = np.flatnonzero(region.any(axis=1))
     cols = np.flatnonzero(region.any(axis=0))
     out = []
-    for name, line, step in (("x_min", region[:, cols[0]], (0, -1)), ("x_max", region[:, cols[-1]], (0, 1))):
-        c = cols[0] if step[1] < 0 else cols[-1]
-        r = np.flatnonzero(line)
-        if not kp[r + 1, c + 1 + step[1]].all():
+    for name, c, step in (("x_min", cols[0], -1), ("x_max", cols[-1], 1)):
+        r = np.flatnonzero(region[:, c])
+        if cut(r, np.full(r.size, c + step), (0, step)).any():
             out.append(name)
-    for name, line, r0 in (("y_min", region[rows[0]], rows[0] - 1), ("y_max", region[rows[-1]], rows[-1] + 1)):
-        c = np.flatnonzero(line)
-        if not kp[r0 + 1, c + 1].all():
+    for name, r0, step in (("y_min", rows[0], -1), ("y_max", rows[-1], 1)):
+        c = np.flatnonzero(region[r0])
+        if cut(np.full(c.size, r0 + step), c, (step, 0)).any():
             out.append(name)
     hr = np.where(region, h, -np.inf)
     r, c = np.unravel_index(int(np.argmax(hr)), hr.shape)

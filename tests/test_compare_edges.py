@@ -146,3 +146,33 @@ def test_the_model_own_figures_are_not_cut_by_pixels_the_experiment_lacks():
     assert dep["model_in_field"]["runout_m"] == pytest.approx(0.17, abs=DX)
     assert dep["relative_error"]["runout_m"] is None and dep["relative_error"]["volume_m3"] is None
     assert not any("model's deposit reaches the edge" in n for n in s["notes"])
+
+
+def test_unmeasured_pixels_at_the_front_cut_it_only_at_the_field_border_or_where_the_mass_goes_on():
+    # QA s2r/s4: a fresh release's steep flanks are unmeasured, so every t = 0 frame had its front
+    # flagged at the edge (note "from t = 0 s on"; the real flags began at 3.3 s)
+    x = grid(-0.1, 0.3)
+    h = mound(x, Y, 1.0)  # h > 0.5 mm on 0.058..0.242 m
+    flank = np.ones(h.shape, bool)
+    flank[:, (x > 0.235) & (x < 0.25)] = False  # the front's steep flank, bare plane measured beyond
+    flank[:2] = flank[-2:] = True  # enclosed: measured rows at y = +-0.06 m
+    assert deposit_edges(h, flank, contour_m=CONTOUR) == []
+    onward = flank.copy()
+    onward[:, (x > 0.2) & (x < 0.22)] = False  # a shadow inside the mass, the mass measured past it
+    onward[:, (x >= 0.22) & (x <= 0.235)] = True
+    assert "x_max" in deposit_edges(np.where(onward, h, np.nan), onward, contour_m=CONTOUR)
+    band = np.ones(h.shape, bool)
+    band[:, x > 0.235] = False  # unmeasured up to the field's border: the field ends there
+    assert deposit_edges(h, band, contour_m=CONTOUR) == ["x_max"]
+    # through time: the release frame's masked flanks do not make its front a lower bound
+    t = T_EXP[::4]
+    exp = movie("experiment", x, Y, t)
+    for k, tt in enumerate(t):
+        a = 0.04 + 0.06 * min(tt / T_REST, 1.0)
+        front = 0.15 * min(tt / T_REST, 1.0) + a
+        ring = (x > front - 0.008) & (x < front + 0.006)
+        exp.fields["valid"][k][:, ring] = 0
+        exp.fields["valid"][k][:2] = exp.fields["valid"][k][-2:] = 1
+    s = compare_movies(exp, movie("simulation", x, Y, T_MOD, rest=T_REST))
+    assert not any(r["front_at_edge"]["experiment"] for r in s["times"])
+    assert not any("downslope edge from t" in n for n in s["notes"])
