@@ -117,6 +117,13 @@ class AlignOptions:
     time_tolerance_s : float or None
         Largest time difference for two frames to be matched, s (None: half
         the larger of the two frame intervals).
+    min_release_measured : float
+        With ``align_on="release"``: the least fraction of the model's
+        footprint (h > 0.5 mm, unmoved) that the experiment must have measured
+        in the frame the translation is read on. A release whose steep walls
+        are all masked out (a box) shows nothing to align on: the first
+        matched frame that holds enough is used instead, or the deposits when
+        none does (``AlignedPair.align_note`` says so).
     """
 
     grid: str = "experiment"
@@ -127,6 +134,7 @@ class AlignOptions:
     window_margin_m: float = 0.02
     time_offset_search_s: float | None = None
     time_tolerance_s: float | None = None
+    min_release_measured: float = 0.5
 
 
 @dataclass
@@ -160,6 +168,13 @@ class AlignedPair:
         Every model frame, moved, on the extended grid.
     field : (slice, slice)
         Rows and columns of the common grid inside the extended grid.
+    align_frame : {"release", "first measured", "deposit", "none"}
+        The frame the spatial transform was read on: the first matched one, the first matched one
+        holding enough measured mass (``AlignOptions.min_release_measured``), or the deposits.
+    release_measured_fraction : float
+        Measured fraction of the model's footprint in the first matched frame (NaN if not checked).
+    align_note : str or None
+        Why the release was not used, when it was not.
     """
 
     x: np.ndarray
@@ -180,6 +195,9 @@ class AlignedPair:
     y_full: np.ndarray | None = None
     model_all: "FrameSeq | None" = None
     field: tuple[slice, slice] = (slice(None), slice(None))
+    align_frame: str = "release"
+    release_measured_fraction: float = float("nan")
+    align_note: str | None = None
 
 
 # --- checks -----------------------------------------------------------------------
@@ -764,6 +782,31 @@ def _offset_search(exp_f, t_exp, model_f, t_model, max_offset_s, tol) -> float:
     return best
 
 
+def _measured_fraction(exp_f, model: ThicknessMovie, x, y, i_exp: int, i_model: int) -> float:
+    """Fraction of the model's footprint (h > 0.5 mm, unmoved) in frame ``i_model`` that the
+    experiment measured in frame ``i_exp`` (NaN when the model has no footprint on the grid)."""
+    from moire.movie import DEFAULT_CONTOUR_M
+
+    h = np.where(_frame_valid(model, i_model), model.thickness[i_model], np.nan)
+    foot = np.nan_to_num(transform_field(h, model.x, model.y, x, y)) > DEFAULT_CONTOUR_M
+    n = int(foot.sum())
+    return float(np.isfinite(exp_f[i_exp])[foot].sum() / n) if n else float("nan")
+
+
+def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, ie, im,
+                  least: float) -> tuple[int | None, float]:
+    """The first matched pair (index into ``ie``) whose experiment frame measured at least ``least`` of
+    the model's footprint, or None; and the fraction measured in the first matched frame."""
+    first = float("nan")
+    for k in range(ie.size):
+        f = _measured_fraction(exp_f, model, x, y, int(ie[k]), int(im[k]))
+        if k == 0:
+            first = f
+        if f >= least:
+            return k, first
+    return None, first
+
+
 def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptions | None = None) -> AlignedPair:
     """Bring both movies onto one grid, move the model onto the experiment, match times.
 
@@ -805,15 +848,19 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     on_exp = opt.grid == "experiment"
     x, y = (exp.x, exp.y) if on_exp else (model.x, model.y)
     exp_f = _FrameCache(exp, x, y, same_grid=on_exp)
+    align_frame, align_note, measured = opt.align_on, None, float("nan")
     # spatial transform, measured on the release (first matched frame) or the deposits
     if opt.align_on == "none":
         sx = sy = rot = 0.0
         ref_index = 0 if ie.size == 0 else int(ie[0])
     else:
+        ref_index, model_index = exp.time.size - 1, model.time.size - 1
         if opt.align_on == "release" and ie.size:
-            ref_index, model_index = int(ie[0]), int(im[0])
-        else:
-            ref_index, model_index = exp.time.size - 1, model.time.size - 1
+            k, measured = _release_pair(exp_f, exp, model, x, y, ie, im, opt.min_release_measured)
+            if k is not None:
+                ref_index, model_index = int(ie[k]), int(im[k])
+            align_frame, align_note = _release_choice(k, measured, exp.time[ie[0]], exp.time[ref_index],
+                                                      opt.min_release_measured)
         common = dict(max_rotation_deg=opt.max_rotation_deg, upsample=opt.upsample,
                       window_margin_m=opt.window_margin_m)
         rot = 0.0
@@ -851,11 +898,14 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             ie, im = match_times(exp.time, model.time, new, opt.time_tolerance_s)
             if ie.size == 0:
                 raise InputError("movies do not overlap in time for any offset searched")
-            if opt.align_on != "release" or (new == offset and int(ie[0]) == ref_index):
+            k, measured = _release_pair(exp_f, exp, model, x, y, ie, im, opt.min_release_measured)
+            if opt.align_on != "release" or k is None or (new == offset and int(ie[k]) == ref_index):
                 offset = new
                 break
             offset = new
-            ref_index, model_index = int(ie[0]), int(im[0])
+            ref_index, model_index = int(ie[k]), int(im[k])
+            align_frame, align_note = _release_choice(k, measured, exp.time[ie[0]], exp.time[ref_index],
+                                                      opt.min_release_measured)
             sx, sy, rot = shift_at(ref_index, model_index, rot)
             model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     exp_dep = exp_f[exp.time.size - 1]
@@ -884,7 +934,21 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         model_time_all_s=np.asarray(model.time, dtype=np.float64).copy(),
         x_full=x_full, y_full=y_full, field=field,
         model_all=FrameSeq(lambda k: model_full_f[k], model.time.size, (y_full.size, x_full.size)),
+        align_frame=align_frame, release_measured_fraction=float(measured), align_note=align_note,
     )
+
+
+def _release_choice(k: int | None, measured: float, t_first: float, t_used: float,
+                    least: float) -> tuple[str, str | None]:
+    """``align_frame`` and the note of :func:`align_movies` for the release frame found (``k``: index
+    of the matched pair used, None: none measured enough)."""
+    if k == 0:
+        return "release", None
+    what = (f"the experiment measured {100 * measured:.0f} % of the model's release footprint in its "
+            f"first matched frame (t = {float(t_first):g} s; at least {100 * least:.0f} % needed)")
+    if k is None:
+        return "deposit", what + ": no matched frame did, so the deposits were aligned instead"
+    return "first measured", what + f": aligned on the first matched frame that did, t = {float(t_used):g} s"
 
 
 def _extended_grid(x: np.ndarray, y: np.ndarray, model: ThicknessMovie, sx: float, sy: float,

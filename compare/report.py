@@ -258,6 +258,9 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     alignment["max_time_mismatch_s"] = float(mismatch.max()) if mismatch.size else float("nan")
     if options is not None:
         alignment.update(grid=options.grid, align_on=options.align_on)
+    alignment.update(aligned_on_frame=pair.align_frame, release_measured_fraction=pair.release_measured_fraction)
+    if pair.align_note is not None:
+        notes.insert(0, pair.align_note)
     return json_ready({
         "alignment": alignment,
         "deposit": dep,
