@@ -29,6 +29,9 @@ __all__ = [
     "contour_lines",
     "contour_distances",
     "level_scores",
+    "outline_jaccard",
+    "MIN_REGION_CELLS",
+    "MIN_LEVEL_FRACTION",
     "centreline_profile",
     "profile_errors",
     "relative_errors",
@@ -178,15 +181,58 @@ def contour_distances(h_a: np.ndarray, h_b: np.ndarray, x: np.ndarray, y: np.nda
     return mean, float(max(d_ab.max(), d_ba.max()))
 
 
+#: Least number of cells of a region above a level for it to be scored (a 3 x 3 patch: the least whose
+#: outline and area are resolved; a pixel or two above the outline is noise, not a deposit).
+MIN_REGION_CELLS = 9
+
+#: Least area of a side's region above a contour level, as a fraction of that side's outline
+#: (h > contour_m), for the level to be scored: a level that one side reaches only on a few cells
+#: (its maximum above the level by round-off: 1.0008 mm against 1 mm) has no contour to compare.
+MIN_LEVEL_FRACTION = 0.01
+
+
+def _cells_above(h: np.ndarray, valid: np.ndarray | None, level_m: float) -> int:
+    ok = _mask(valid, h.shape) & np.isfinite(h)
+    return int(np.count_nonzero(ok & (np.where(ok, h, 0.0) > level_m)))
+
+
 def level_scores(h_a: np.ndarray, h_b: np.ndarray, x: np.ndarray, y: np.ndarray,
-                 levels: np.ndarray, valid: np.ndarray | None = None) -> list[dict]:
-    """Jaccard index and contour distances at each level (the contract's ``contours``)."""
+                 levels: np.ndarray, valid: np.ndarray | None = None, *,
+                 contour_m: float = DEFAULT_CONTOUR_M) -> list[dict]:
+    """Jaccard index and contour distances at each level (the contract's ``contours``).
+
+    A level is scored only where both fields have a meaningful region above it: at least
+    :data:`MIN_REGION_CELLS` cells and :data:`MIN_LEVEL_FRACTION` of that field's own outline
+    (h > ``contour_m``). Elsewhere its ``jaccard``, ``mean_distance_m`` and ``hausdorff_m`` are NaN
+    (null): one field's thicker summit is what ``max_thickness_m`` compares, not a contour.
+    ``cells`` gives both regions' sizes.
+    """
     out = []
+    outline = [max(_cells_above(h, valid, contour_m), 1) for h in (h_a, h_b)]
     for lev in levels:
-        mean, haus = contour_distances(h_a, h_b, x, y, float(lev), valid)
-        out.append({"level_m": float(lev), "jaccard": jaccard(h_a, h_b, float(lev), valid),
-                    "mean_distance_m": mean, "hausdorff_m": haus})
+        n = [_cells_above(h, valid, float(lev)) for h in (h_a, h_b)]
+        scored = all(k >= MIN_REGION_CELLS and k >= MIN_LEVEL_FRACTION * o for k, o in zip(n, outline))
+        mean, haus = contour_distances(h_a, h_b, x, y, float(lev), valid) if scored else (float("nan"),) * 2
+        out.append({"level_m": float(lev), "jaccard": jaccard(h_a, h_b, float(lev), valid) if scored else float("nan"),
+                    "mean_distance_m": mean, "hausdorff_m": haus, "cells": {"experiment": n[0], "model": n[1]}})
     return out
+
+
+def outline_jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.ndarray | None = None) -> float:
+    """:func:`jaccard` with a region of fewer than :data:`MIN_REGION_CELLS` cells taken as empty.
+
+    NaN when both are then empty: a pixel or two above the outline on one side and nothing on the
+    other is no deposit to score (it gave 0.0); a small region against a real one still scores 0.
+    """
+    ok = _mask(valid, h_a.shape) & np.isfinite(h_a) & np.isfinite(h_b)
+    a = ok & (np.nan_to_num(h_a, nan=0.0) > level_m)
+    b = ok & (np.nan_to_num(h_b, nan=0.0) > level_m)
+    if np.count_nonzero(a) < MIN_REGION_CELLS:
+        a[:] = False
+    if np.count_nonzero(b) < MIN_REGION_CELLS:
+        b[:] = False
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / union) if union else float("nan")
 
 
 def centreline_profile(h: np.ndarray, y: np.ndarray, y0_m: float = 0.0) -> np.ndarray:
@@ -270,7 +316,7 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
     Returns
     -------
     dict
-        ``jaccard`` (at ``contour_m``), ``profile_rmse_m``, ``profile_max_error_m``,
+        ``jaccard`` (at ``contour_m``, :func:`outline_jaccard`), ``profile_rmse_m``, ``profile_max_error_m``,
         ``front_x_m``, ``max_thickness_m``, ``length_m``, ``width_m`` (each a dict
         ``experiment``/``model``), and ``contours`` (scores at every level).
     """
@@ -280,14 +326,14 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
     fm = deposit_figures(hm, x, y, contour_m=contour_m)
     prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
     return {
-        "jaccard": jaccard(he, hm, contour_m),
+        "jaccard": outline_jaccard(he, hm, contour_m),
         "profile_rmse_m": prof["rmse_m"],
         "profile_max_error_m": prof["max_error_m"],
         "front_x_m": {"experiment": fe["runout_m"], "model": fm["runout_m"]},
         "max_thickness_m": {"experiment": fe["max_thickness_m"], "model": fm["max_thickness_m"]},
         "length_m": {"experiment": fe["deposit_length_m"], "model": fm["deposit_length_m"]},
         "width_m": {"experiment": fe["deposit_width_m"], "model": fm["deposit_width_m"]},
-        "contours": level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m)),
+        "contours": level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m), contour_m=contour_m),
     }
 
 

@@ -168,7 +168,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
                              contour_m=contour_m, time_to_rest_s=time_to_rest_s)
     he = np.where(pair.deposit_valid, pair.exp_deposit, np.nan)
     hm = np.where(pair.deposit_valid, pair.model_deposit, np.nan)
-    contours = level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m))
+    contours = level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m), contour_m=contour_m)
     prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
     times = []
     first_at_edge = {"experiment": None, "model": None}

@@ -113,7 +113,10 @@ def test_levels_and_relative_errors():
     assert r["a"] == 0.5 and math.isnan(r["b"]) and "c" not in r
     ls = level_scores(paraboloid(0.05, 0.05, hmax=1.2e-3), paraboloid(0.05, 0.05, hmax=2.2e-3), X0, Y0,
                       contour_levels(paraboloid(0.05, 0.05, hmax=1.2e-3), paraboloid(0.05, 0.05, hmax=2.2e-3)))
-    assert ls[-1]["jaccard"] == 0.0 and math.isnan(ls[-1]["hausdorff_m"])  # only the model reaches 1.5, 2 mm
+    # only the model reaches 1.5, 2 mm: no contour to compare there (scored only where both have a region)
+    assert math.isnan(ls[-1]["jaccard"]) and math.isnan(ls[-1]["hausdorff_m"])
+    assert ls[-1]["cells"]["experiment"] == 0 and ls[-1]["cells"]["model"] > 100
+    assert ls[0]["jaccard"] > 0.3  # 0.5 mm: both have a region
 
 
 def test_front_stop_time():
