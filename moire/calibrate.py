@@ -104,6 +104,9 @@ class PlateMeasurement:
     image_phase_rad : float
         With ``cycles_from == "given"``: the step the plate image decides by itself where that is
         another one (rad; the given step is used), else NaN.
+    image_checked : bool
+        With ``cycles_from == "given"``: False where the plate image cannot decide the step by
+        itself (its edges out of view), so that the stated count stands unchecked.
     """
 
     thickness_m: float
@@ -115,6 +118,7 @@ class PlateMeasurement:
     shadow_width_px: float
     frequency_cycles_per_px: float = float("nan")
     image_phase_rad: float = float("nan")
+    image_checked: bool = True
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,7 @@ class PlateCalibration:
                     "shadow_width_px": p.shadow_width_px,
                     "frequency_cycles_per_px": p.frequency_cycles_per_px,
                     **({"image_phase_rad": p.image_phase_rad} if np.isfinite(p.image_phase_rad) else {}),
+                    **({} if p.image_checked else {"image_checked": False}),
                 }
                 for p in self.plates
             ],
@@ -281,6 +286,9 @@ CYCLES_MIN_EVIDENCE = 0.35
 
 #: Shadows on either side of the plate that are both narrower than this are not told apart (px).
 CYCLES_MIN_SHADOW_PX = 3.5
+
+#: How to know a plate's whole cycles without the image (the refusals say it).
+COUNT_HINT = "N = round(plate thickness x tan(projection angle) / fringe period on the plane)"
 
 #: Slack (cycles) of a stated --plate-cycles count at the rounding boundary: steps within it (0.06 rad,
 #: the wrapped step's bias with sharp lines) of a half cycle past whole cycles admit both counts, and
@@ -541,6 +549,8 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
     image_step_rad : float
         With a step given: the step the image decides by itself where that is another one
         (the given step is still used; the pipeline notes the disagreement), else NaN.
+    image_checked : bool
+        False where a step was given and the image cannot decide one by itself.
 
     Raises
     ------
@@ -571,16 +581,21 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
         cands = [n for n in cands if abs(abs(wrapped + TWO_PI * n) / TWO_PI - plate_cycles) <= 0.5 + COUNT_SLACK]
     if not cands:
         raise InputError(f"no plate step fits the given projector side / plate cycles (wrapped step {wrapped:+.2f} rad)")
-    if len(cands) == 1 and (projector_side is not None or plate_cycles is not None):
-        # what the user states is obeyed; the image is still asked, so that a count or side off by
-        # one (a factor 2.3x off, QA) does not pass unremarked
-        n = cands[0]
+    stated = projector_side is not None or plate_cycles is not None
+
+    def image_says(n):
+        """What the image decides among all steps, beside a stated one: (image step or NaN, checked)."""
         try:
             m, _ = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, every)
         except AmbiguousPlateStep:
-            m = n
-        return (wrapped + TWO_PI * n, "given", abs((wrapped + TWO_PI * n) * period_px / TWO_PI),
-                float("nan") if m == n else wrapped + TWO_PI * m)
+            return float("nan"), False
+        return (float("nan") if m == n else wrapped + TWO_PI * m), True
+
+    if len(cands) == 1 and stated:
+        # what the user states is obeyed; the image is still asked, so that a count or side off by
+        # one (a factor 2.3x off, QA) does not pass unremarked
+        n = cands[0]
+        return (wrapped + TWO_PI * n, "given", abs((wrapped + TWO_PI * n) * period_px / TWO_PI)) + image_says(n)
     try:
         n, width = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, cands)
     except AmbiguousPlateStep as exc:
@@ -591,7 +606,12 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
             f"plate step ambiguous: the stated --plate-cycles {plate_cycles} fits both {steps} rad (the step lies "
             "within 0.06 rad of half a cycle past whole cycles, where the count rounds either way) and the plate "
             "image does not tell them apart; calibrate with a plate of another thickness", exc.candidates) from None
-    return wrapped + TWO_PI * n, "shadow", width, float("nan")
+    if stated:
+        # the stated side or count left several steps and the image chose among them: the image is
+        # asked among all as well (QA: --plate-cycles 2 for a 6.11 rad plate in full view was taken as
+        # 12.39 rad, recorded as decided "from the shadow", no note)
+        return (wrapped + TWO_PI * n, "given", width) + image_says(n)
+    return wrapped + TWO_PI * n, "shadow", width, float("nan"), True
 
 
 def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.ndarray, carrier: Carrier,
@@ -608,8 +628,8 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
 
     def hint(a, b):
         if np.sign(wrapped + TWO_PI * a) != np.sign(wrapped + TWO_PI * b):
-            return "give --projector-side (the image side the projector shines from, opposite the plate's shadow)"
-        return "give --plate-cycles N (the step's whole fringe periods, rounded)"
+            return "give --projector-side=SIDE (the image side the projector shines from, opposite the plate's shadow)"
+        return f"give --plate-cycles N (the step's whole fringe periods, rounded: {COUNT_HINT})"
 
     def view_needed(a, b):
         """px in view past the (near, far) edge where the shadows of steps a and b differ: the narrower
@@ -630,12 +650,16 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
         scores, floor, rays = _cycle_scores(np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64),
                                             plate, ring, carrier, shifts, period_px, drop_rows=drop)
         if len(scores) < 2:
+            # every step the wrapped one allows, not the two that led: the true one may be neither (QA:
+            # -18.66 or -12.38 rad offered for a true -6.10, and the count given as asked was obeyed)
+            every_step = sorted((wrapped + TWO_PI * n for n in cands), key=abs)
+            side = "" if len({np.sign(v) for v in every_step}) == 1 else \
+                "--projector-side=SIDE (the image side the projector shines from) and "
             raise AmbiguousPlateStep(
-                "plate step ambiguous: its edges and shadow are not in view (plate too small or at the image "
-                f"border) to tell {describe(ranked[0], abs(shifts[ranked[0]]))} from "
-                f"{describe(ranked[1], abs(shifts[ranked[1]]))}; give --projector-side (the image side the "
-                "projector shines from) and --plate-cycles N (the step's whole fringe periods, rounded)",
-                [(wrapped + TWO_PI * n, float("nan")) for n in ranked])
+                "plate step ambiguous: its edges and shadow are not in view (the plate is too small, or too close "
+                "to the image border on its shadow side) to decide its whole cycles among "
+                + ", ".join(f"{v:+.2f}" for v in every_step) + f" rad; give {side}--plate-cycles N ({COUNT_HINT})",
+                [(v, float("nan")) for v in every_step])
         ranked = sorted(scores, key=lambda n: scores[n][0])
         need = view_needed(ranked[0], ranked[1])
         rows, (fu, fv, fx, fy) = rays
@@ -786,9 +810,9 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     # the shadow's width is the rays' lateral shift: a phase of 2 pi is one local period
     period_local = 1.0 / freq if freq > 0 else carrier.period_px
     try:
-        step, cycles_from, width, image_step = _choose_cycles(img, ref, plate, ring, carrier, wrapped_step,
-                                                              period_local, projector_side=projector_side,
-                                                              plate_cycles=plate_cycles)
+        step, cycles_from, width, image_step, checked = _choose_cycles(
+            img, ref, plate, ring, carrier, wrapped_step, period_local, projector_side=projector_side,
+            plate_cycles=plate_cycles)
     except AmbiguousPlateStep as exc:
         # all but the whole cycles, for calibrate_plate to settle them from other plates
         exc.measurement = PlateMeasurement(thickness_m=float(thickness_m), phase_rad=float(wrapped_step),
@@ -799,13 +823,16 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
     return PlateMeasurement(thickness_m=float(thickness_m), phase_rad=float(step), phase_std_rad=std,
                             box=_box_of(plate), n_pixels=int(plate.sum()), cycles_from=cycles_from,
                             shadow_width_px=float(width), frequency_cycles_per_px=freq,
-                            image_phase_rad=float(image_step))
+                            image_phase_rad=float(image_step), image_checked=bool(checked))
 
 
 #: Largest phase spread over a plate's top (rad RMS, a plane fit removed) ...
 PLATE_MAX_SPREAD_RAD = 0.03
-#: ... unless it is within this factor of the bare plane's around it (as noisy as the recording)
+#: ... unless it is within this factor of the bare plane's around it (as noisy as the recording);
+#: above 5/3 of that spread, within 3x the plane's
 PLATE_SPREAD_OVER_PLANE = 5.0
+#: Largest change of the phase across a plate's top, rad (0.05 in QA's recordings; a wedge: 4.1)
+PLATE_MAX_TILT_RAD = 1.0
 
 
 def _check_flat(plate: np.ndarray, dev_p: np.ndarray, ring: np.ndarray, dev_r: np.ndarray, step: float,
@@ -813,22 +840,30 @@ def _check_flat(plate: np.ndarray, dev_p: np.ndarray, ring: np.ndarray, dev_r: n
     """Refuse a 'plate' whose top is not flat: a plate parallel to the plane shifts the phase evenly
     (a tilt or the crossed axes' frequency drift only linearly), so its spread, a plane fit removed,
     is the noise's: 0.001-0.019 rad in QA's and the tests' recordings, away from the plate's rim
-    (a plate found by its brightness may reach into its edge's ringing: 0.03 there). A frame
-    showing a cap given as the plate spread 0.04-0.27 rad and gave thicknesses 2.4x too large (QA);
-    a dome as flat as the noise is not caught.
+    (a plate found by its brightness may reach into its edge's ringing: 0.03 there), and the tilt
+    at most 0.05 rad across it. A frame showing a cap given as the plate spread 0.04-0.27 rad and
+    gave thicknesses 2.4x too large, a dome 0.066 rad (2x), a wedge tilted by 4.1 rad (0.53x) (QA);
+    a dome as flat as the noise (3 mm over 200 px: 0.031 rad against the plane's 0.031) is not
+    caught.
     """
     def spread(mask, dev, inner=None):
+        """RMS about a plane fit (over ``inner`` if given), and the fit's range over the mask."""
         ys, xs = np.nonzero(mask)
         A = np.column_stack([np.ones(xs.size), xs, ys]).astype(np.float64)
-        r = dev - A @ np.linalg.lstsq(A, dev, rcond=None)[0]
-        return float(np.std(r if inner is None else r[inner[mask]]))
+        fit = A @ np.linalg.lstsq(A, dev, rcond=None)[0]
+        r = dev - fit
+        return float(np.std(r if inner is None else r[inner[mask]])), float(np.ptp(fit))
 
     centre = ndimage.binary_erosion(plate, iterations=max(1, int(np.ceil(period_px))))
-    sp = spread(plate, dev_p, centre if centre.sum() >= max(50, period_px**2) else None)
-    sr = spread(ring, dev_r)
-    if sp > PLATE_MAX_SPREAD_RAD and sp > PLATE_SPREAD_OVER_PLANE * sr:
+    sp, tilt = spread(plate, dev_p, centre if centre.sum() >= max(50, period_px**2) else None)
+    sr, _ = spread(ring, dev_r)
+    if tilt > PLATE_MAX_TILT_RAD:
+        raise InputError(f"the plate image's plate is tilted: its phase changes by {tilt:.1f} rad across its top "
+                         f"(a plate lying flat on the plane: under {PLATE_MAX_TILT_RAD:g}); is it an image of a plate?")
+    if sp > min(max(PLATE_MAX_SPREAD_RAD, PLATE_SPREAD_OVER_PLANE * sr), max(5 / 3 * PLATE_MAX_SPREAD_RAD, 3 * sr)):
         raise InputError(f"the plate image's plate is not flat: its phase varies by {sp:.2f} rad RMS over its top "
-                         f"(step {step:+.2f} rad) against {sr:.3f} on the plane around it; is it an image of a plate?")
+                         f"(step {step:+.2f} rad) against {sr:.3f} on the plane around it; is it an image of a plate "
+                         "(and does --plate-roi hold the plate alone)?")
 
 
 def _settle_by_other_plates(meas: list, carrier: Carrier) -> list[PlateMeasurement]:

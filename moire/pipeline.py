@@ -629,7 +629,7 @@ def process(
     # a plate calibration's sign (decided by the plate image, or by --projector-side / --plate-cycles)
     # is checked on the first frame with a mass, which is thicker than the plane: a wrongly stated
     # side read -31 mm, with exit 0
-    check_sign = isinstance(calibration, PlateCalibration)
+    check_sign = isinstance(calibration, PlateCalibration) or getattr(calibration, "side_from", "") == "given"
 
     prev_u = np.zeros(demod.coarse_shape, dtype=np.float32)
     prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
@@ -761,7 +761,14 @@ def process(
             if check_sign and _shows_mass(q, u, 0.3):
                 from moire.geometry import mass_phase_sign
 
-                if mass_phase_sign(np.where(q, u, np.nan), "plate calibration") * np.sign(calibration.phase_per_m) < 0:
+                # the sign a mass's phase has: the plate step's, or -side of a geometry (moire.geometry)
+                expected = np.sign(calibration.phase_per_m) if isinstance(calibration, PlateCalibration) \
+                    else -calibration.side
+                if mass_phase_sign(np.where(q, u, np.nan), "calibration") * expected < 0:
+                    if not isinstance(calibration, PlateCalibration):
+                        # QA: a wrong side stated with --geometry-mm gave a negative movie, exit 0
+                        raise InputError(f"the stated --projector-side makes the mass of frame {i} thinner than "
+                                         "the plane: the projector shines from the other side")
                     raise InputError(
                         f"the plate calibration makes the mass of frame {i} thinner than the plane: its step has the "
                         "wrong sign (if --projector-side or --plate-cycles was given, the projector shines from the "
@@ -862,6 +869,11 @@ def process(
                              f"--projector-side, {pm['phase_rad']:+.2f} rad, was used, but the plate image's edges "
                              f"show {pm['image_phase_rad']:+.2f} rad (thicknesses {pm['image_phase_rad'] / pm['phase_rad']:.2f} times "
                              "what the image implies)")
+            elif pm.get("cycles_from") == "given" and pm.get("image_checked") is False:
+                # the image cannot confirm it (its edges out of view): a count off by one is a factor 2-3x
+                notes.append(f"plate of {pm['thickness_m'] * 1e3:g} mm: its step, {pm['phase_rad']:+.2f} rad, rests "
+                             "on the stated --plate-cycles / --projector-side alone (the plate image's edges cannot "
+                             "confirm it); a count off by one scales every thickness by 2-3x")
             elif pm.get("cycles_from") == "movie":
                 notes.append(f"plate of {pm.get('thickness_m', float('nan')) * 1e3:g} mm: the sign of its step "
                              f"({pm.get('phase_rad', float('nan')):+.2f} rad) was taken from the first frame with a mass")

@@ -260,3 +260,31 @@ def test_process_a_thin_mass_with_a_geometric_calibration(tmp_path):
     m = read_movie(tmp_path / "b.h5")
     assert "not learned" not in str(m.attrs["notes"])
     assert np.nanmean(m.thickness[-1][centre]) == pytest.approx(np.mean(h[centre]), rel=0.15)
+
+
+def test_a_wrong_projector_side_with_a_geometric_calibration_is_refused(tmp_path, capsys):
+    # QA: --geometry-mm with the wrong --projector-side wrote a negative movie (scale -1.03), exit 0.
+    # As with a plate, the first frame with a mass (0.3 rad) must come out thicker than the plane
+    import cv2
+
+    from moire.cli import main
+
+    shape = (160, 160)
+    nx = shape[1]
+    cal_true = _cal(0.0, side=-1, shape=shape)  # the projector on the -x side
+    fg = FringeGeometry(period_px=8.0, direction_rad=0.0, pixel_size_m=PIX, projector_angle_rad=math.atan(D / L))
+    cam = CameraModel(bits=16, read_noise=0.002, shot_noise=0.002)
+    kw = dict(phase_of_height=cal_true.phase_model(_carrier(0.0)), lateral_shift=cal_true.lateral_shift)
+    Xg = (np.arange(nx) - cal_true.axis_x_px) * PIX
+    h = 3e-3 * np.exp(-(Xg[None, :] ** 2 + Xg[:, None] ** 2) / (2 * 0.008**2))
+    cv2.imwrite(str(tmp_path / "ref.png"), render(None, fg, cam, shape=shape, seed=5, **kw).image)
+    (tmp_path / "movie").mkdir()
+    for i, hh in enumerate((0 * h, h)):
+        cv2.imwrite(str(tmp_path / "movie" / f"f{i}.png"), render(hh, fg, cam, seed=5, frame_seed=i, **kw).image)
+    argv = ["process", "--quiet", str(tmp_path / "movie"), f"--reference={tmp_path / 'ref.png'}",
+            "--geometry-mm=800,120", f"--pixel-size-mm={PIX * 1e3}", "--fps=25", "--projector-side=+x",
+            f"-o={tmp_path / 'w.h5'}"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--projector-side makes the mass of frame 1 thinner than the plane" in err[0]
+    assert not (tmp_path / "w.h5").exists()

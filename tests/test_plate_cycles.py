@@ -386,7 +386,11 @@ def test_a_plate_at_the_border_on_its_shadow_side_is_refused_not_taken_for_a_sma
                        frame_seed=51).image
     with pytest.raises(AmbiguousPlateStep, match="not in view") as refusal:
         calibrate_plate(ref, [(img, th)])
-    assert "--plate-cycles" in str(refusal.value) and "+6.60 rad" in str(refusal.value)
+    # every step the wrapped one allows is named (QA: the two offered could both be wrong), and how to count
+    msg = str(refusal.value)
+    assert "--plate-cycles" in msg and "round(plate thickness x tan(projection angle)" in msg
+    listed = msg.split(" among ")[1].split(" rad;")[0].split(", ")
+    assert len(listed) == 6 and any(abs(float(v) - 6.6) < 0.05 for v in listed)
     # told the count and the side, it takes the true step
     cal = calibrate_plate(ref, [(img, th)], projector_side="-x", plate_cycles=[1])
     assert cal.plates[0].phase_rad == pytest.approx(6.6, abs=0.1)
@@ -408,3 +412,37 @@ def test_a_plate_image_that_shows_no_flat_plate_is_refused():
     # a true plate of the same set-up passes the check
     plate = synth.render(synth.plate_profile((n, n), (60, 60, 200, 200), 4e-3), g, cam, seed=2, frame_seed=9).image
     assert calibrate_plate(ref, [(plate, 4e-3)]).phase_per_m == pytest.approx(g.phase_per_m, rel=0.01)
+
+
+def test_a_stated_count_is_checked_against_a_plate_in_full_view(tmp_path):
+    # QA: --plate-cycles 2 (no side) for a 6.1 rad plate in full view: the count left two steps of
+    # opposite sign, the image chose between them, and 12.4 rad was used with no note (and recorded
+    # as decided "from the shadow"). Now the image is asked among all steps too
+    g, ref, img, th, sign = _render(12, 0.0, 6.1, 0.35)
+    try:
+        p = calibrate_plate(ref, [(img, th)], plate_cycles=[2]).plates[0]
+    except AmbiguousPlateStep as refusal:  # neither count-2 step explains the edges: refused, also right
+        assert "no step explains" in str(refusal)
+    else:
+        assert p.cycles_from == "given" and abs(p.phase_rad) == pytest.approx(6.1 + 2 * np.pi, abs=0.1)
+        assert p.image_phase_rad == pytest.approx(sign * 6.1, abs=0.1) and p.image_checked
+    for side in ("-x", "+x"):  # with the side, one step is left: obeyed, and the image's own is kept beside it
+        try:
+            p = calibrate_plate(ref, [(img, th)], plate_cycles=[2], projector_side=side).plates[0]
+        except InputError:
+            continue
+        assert p.cycles_from == "given" and p.image_phase_rad == pytest.approx(sign * 6.1, abs=0.1)
+
+
+def test_a_tilted_plate_is_refused():
+    # QA: a wedge (0 -> 10 mm across it) was taken for a 10 mm plate: thicknesses 1.9x. A plate lies
+    # flat: its phase changes by 0.05 rad across it at most in QA's recordings
+    g = synth.FringeGeometry(period_px=12.0)
+    cam = synth.CameraModel()
+    n = 256
+    ref = synth.render(None, g, cam, shape=(n, n), seed=2).image
+    h = np.zeros((n, n))
+    h[60:200, 60:200] = np.linspace(1e-3, 5e-3, 140)[:, None]  # tilted along y (1.8 rad), across the carrier
+    img = synth.render(h, g, cam, seed=2, frame_seed=9).image
+    with pytest.raises(InputError, match="tilted"):
+        calibrate_plate(ref, [(img, 3e-3)], rois=[(60, 60, 200, 200)])  # (found alone: no uniform region)
