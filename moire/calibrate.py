@@ -260,20 +260,49 @@ def _plate_core(plate: np.ndarray, period_px: float, trusted: np.ndarray | None 
     return core
 
 
-def _plate_from_intensity(plate_img: np.ndarray, ref_img: np.ndarray, trusted: np.ndarray, carrier: Carrier,
-                          change: float = 0.1) -> np.ndarray:
-    """The plate as the largest region whose local mean intensity differs from the reference's."""
+def _changed_regions(plate_img: np.ndarray, ref_img: np.ndarray, trusted: np.ndarray, carrier: Carrier,
+                     change: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Labels of the regions whose local mean intensity differs from the reference's (not the shadows),
+    and their sizes (px; label 0, the rest, counted as 0)."""
     s = max(1.0, carrier.period_px / 3)
     ratio = ndimage.gaussian_filter(plate_img.astype(np.float64), s) / np.maximum(
         ndimage.gaussian_filter(ref_img.astype(np.float64), s), 1e-9)
-    region = trusted & (np.abs(ratio - 1.0) > change) & (ratio > 0.5)  # not the shadow
-    labels, n = ndimage.label(region)
-    if n == 0:
-        raise InputError("no plate found in the plate image (neither its phase nor its brightness differs "
-                         "from the reference); give --plate-roi")
+    labels, _ = ndimage.label(trusted & (np.abs(ratio - 1.0) > change) & (ratio > 0.5))
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
+    return labels, sizes
+
+
+def _plate_from_intensity(plate_img: np.ndarray, ref_img: np.ndarray, trusted: np.ndarray, carrier: Carrier,
+                          change: float = 0.1) -> np.ndarray:
+    """The plate as the largest region whose local mean intensity differs from the reference's."""
+    labels, sizes = _changed_regions(plate_img, ref_img, trusted, carrier, change)
+    if sizes.max(initial=0) == 0:
+        raise InputError("no plate found in the plate image (neither its phase nor its brightness differs "
+                         "from the reference); give --plate-roi")
     return _plate_core(ndimage.binary_fill_holes(labels == int(np.argmax(sizes))), carrier.period_px, trusted)
+
+
+def _refuse_a_second_plate(plate_img: np.ndarray, ref_img: np.ndarray, trusted: np.ndarray, carrier: Carrier,
+                           plate: np.ndarray) -> None:
+    """Refuse an image with another plate-sized region of changed brightness away from the plate found.
+
+    Which plate a thickness label means is not for the larger region to decide (QA: a 10 mm plate,
+    its step near whole cycles, beside a 5 mm one: the 5 mm one was taken for 10, thicknesses 2x).
+    """
+    labels, sizes = _changed_regions(plate_img, ref_img, trusted, carrier)
+    near = ndimage.binary_dilation(plate, iterations=int(np.ceil(4 * carrier.period_px)))  # its rim and shadow
+    touching = set(np.unique(labels[near]).tolist())
+    for lab in np.flatnonzero(sizes >= 0.5 * plate.sum()):
+        if int(lab) in touching:
+            continue
+        if _core_size(labels == lab, carrier.period_px, trusted) >= 0.5 * plate.sum():
+            raise InputError("the plate image shows two plates (or a plate and something else of plate size): give "
+                             "--plate-roi for the one --plate-thickness-mm means")
+
+
+def _core_size(region: np.ndarray, period_px: float, trusted: np.ndarray) -> int:
+    return int((ndimage.binary_erosion(region, iterations=max(1, int(np.ceil(2 * period_px)))) & trusted).sum())
 
 
 #: Plate steps considered for the whole number of cycles: up to this many cycles (a shadow up to as
@@ -777,6 +806,7 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
             # a step within a fraction of a radian of whole cycles is invisible in the wrapped phase;
             # the plate still shows in the image's intensity (its own reflectance)
             plate = _plate_from_intensity(img, ref, trusted, carrier)
+        _refuse_a_second_plate(img, ref, trusted, carrier, plate)
     # the plane's level: all the bare plane, away from the plate's edge (its step rings out to a few
     # periods) - a narrow ring next to the plate would take in that ringing
     near = ndimage.binary_dilation(plate, iterations=int(np.ceil(2.5 * margin)))

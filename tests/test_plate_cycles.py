@@ -446,3 +446,21 @@ def test_a_tilted_plate_is_refused():
     img = synth.render(h, g, cam, seed=2, frame_seed=9).image
     with pytest.raises(InputError, match="tilted"):
         calibrate_plate(ref, [(img, 3e-3)], rois=[(60, 60, 200, 200)])  # (found alone: no uniform region)
+
+
+def test_an_image_with_two_plates_is_refused():
+    # QA: a 10 mm plate (its step near whole cycles, invisible in the wrapped phase) beside a 5 mm one:
+    # the 5 mm one was found and taken for the 10 mm label, thicknesses 2x. The label's plate is not for
+    # the larger region to decide
+    g = synth.FringeGeometry(period_px=12.0)
+    cam = synth.CameraModel()
+    n = 320
+    ref = synth.render(None, g, cam, shape=(n, 2 * n), seed=3).image
+    h = synth.plate_profile((n, 2 * n), (60, 100, 200, 240), 6.2 / g.phase_per_m)
+    h += synth.plate_profile((n, 2 * n), (380, 100, 520, 240), 4.0 / g.phase_per_m)
+    img = synth.render(h, g, cam, seed=3, frame_seed=8).image
+    with pytest.raises(InputError, match="two plates"):
+        calibrate_plate(ref, [(img, 6.2 / g.phase_per_m)])
+    # each alone, through its ROI, calibrates
+    cal = calibrate_plate(ref, [(img, 4.0 / g.phase_per_m)], rois=[(380, 100, 520, 240)])
+    assert abs(cal.phase_per_m) == pytest.approx(g.phase_per_m, rel=0.01)
