@@ -277,12 +277,15 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptio
     if n < options.release_min_px:
         return notes
     lost = float((outline & ~valid).sum()) / n
+    at_border = bool(outline[:2].any() or outline[-2:].any() or outline[:, :2].any() or outline[:, -2:].any())
     if lost > UNMEASURED_OUTLINE_NOTE:
-        notes.append(f"{100 * lost:.0f} % of the last frame's mass outline is not measured (steep flanks, shadows or "
-                     "glints): the deposit figures cover the measured part; the 'outline' field shows the whole mass "
-                     f"(steep flanks: --max-frequency-shift above {options.max_frequency_shift:g} trusts them, with "
-                     "larger errors)")
-    if outline[:2].any() or outline[-2:].any() or outline[:, :2].any() or outline[:, -2:].any():
+        # at the border a band about a fringe period deep is not measured (the FFT joins opposite borders)
+        why = "the band along the image border, steep flanks, shadows or glints" if at_border else \
+            "steep flanks, shadows or glints"
+        notes.append(f"{100 * lost:.0f} % of the last frame's mass outline is not measured ({why}): the deposit "
+                     "figures cover the measured part; the 'outline' field shows the whole mass (steep flanks: "
+                     f"--max-frequency-shift above {options.max_frequency_shift:g} trusts them, with larger errors)")
+    if at_border:
         notes.append("the mass reaches the image border in the last frame: it may go on beyond the field of view "
                      "(its length, width and runout are then lower bounds)")
     return notes
