@@ -326,8 +326,11 @@ def test_interrupt_leaves_finished_cases_and_no_complete_looking_partial(tmp_pat
         angles = ", ".join(f"{22.0 + 3.0 * k / n_cases:.4f}" for k in range(n_cases))
         path = write_sweep(tmp_path / f"n{n_cases}", f'[vary]\n"plane.angle_deg" = [{angles}]\n', base=base)
         out = tmp_path / f"n{n_cases}" / "out"
+        # SIGINT at its default in the child: a test run started in the background of a shell without
+        # job control inherits it ignored, and Python then installs no KeyboardInterrupt handler
         proc = subprocess.Popen([sys.executable, "-m", "moire.cli", "sweep", str(path), "--serial", "--no-progress",
-                                 "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                 "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.monotonic() + 60
         while not list(out.glob("angle_deg=*.json")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
