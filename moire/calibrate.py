@@ -452,11 +452,9 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
     # both edges in view: the plate's edge lies ~2 periods past the core's end; a ray whose edge falls
     # outside the image has no edge to score (a strip across the whole image along the carrier was
     # decided 'from the shadow' at -1.28 instead of +5.0 rad)
-    ny, nx = img.shape
-    rr = np.arange(ca.size) + r0
-    for t_end in (np.where(ok, ca, 0.0) - (2 * P + 2), np.where(ok, cb, 0.0) + (2 * P + 2)):
-        x, y = t_end * ux - rr * uy, t_end * uy + rr * ux
-        ok &= (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
+    rr = (np.arange(ca.size) + r0).astype(np.float64)
+    ends = np.column_stack([np.where(ok, ca, 0.0) - (2 * P + 2), np.where(ok, cb, 0.0) + (2 * P + 2)])
+    ok &= _in_view(ends, rr, frame, img.shape).all(axis=1)
     if drop_rows:
         ok[np.array(sorted(drop_rows), dtype=int) - r0] = False
     idx = np.nonzero(ok)[0]
@@ -672,8 +670,6 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
     # Scored on the rays that show where the two best steps differ, past the edges the best one
     # fits: a shadow beyond the image border costs no candidate anything (a plate cut there on its
     # shadow side took 0.31 rad for 6.6, QA). Rays are only dropped, so the loop ends.
-    ny, nx = np.shape(img)
-    ranked = sorted(cands, key=lambda n: abs(wrapped + TWO_PI * n))
     drop = frozenset()
     while True:
         scores, floor, rays = _cycle_scores(np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64),
@@ -691,11 +687,9 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
                 [(v, float("nan")) for v in every_step])
         ranked = sorted(scores, key=lambda n: scores[n][0])
         need = view_needed(ranked[0], ranked[1])
-        rows, (fu, fv, fx, fy) = rays
-        seen = np.ones(rows.size, dtype=bool)
-        for t in (scores[ranked[0]][3] - 2 - need[0], scores[ranked[0]][4] + 2 + need[1]):
-            x, y = t * fu + rows * fx, t * fv + rows * fy
-            seen &= (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
+        rows, frame = rays
+        ends = np.column_stack([scores[ranked[0]][3] - 2 - need[0], scores[ranked[0]][4] + 2 + need[1]])
+        seen = _in_view(ends, rows, frame, np.shape(img)).all(axis=1)
         if seen.all():
             break
         drop = drop | {int(r) for r in np.rint(rows[~seen])}
