@@ -521,10 +521,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Flags whose values are image directions: "-x" and "-y" read as options to argparse when spaced.
+_DIRECTION_FLAGS = ("--projector-side", "--downslope")
+_DIRECTIONS = ("+x", "-x", "+y", "-y")
+
+
+def _join_directions(argv: Sequence[str]) -> list[str]:
+    """``--downslope -x`` -> ``--downslope=-x`` (argparse took -x for an option: "expected one argument")."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in _DIRECTION_FLAGS and i + 1 < len(argv) and argv[i + 1] in _DIRECTIONS:
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_join_directions(sys.argv[1:] if argv is None else list(argv)))
         return int(args.run(args) or EXIT_OK)
     except InputError as exc:
         print(f"moire: error: {exc}", file=sys.stderr)

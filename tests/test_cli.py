@@ -62,3 +62,14 @@ def test_openmp_wait_defaults_leave_a_users_choice_alone():
                        cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(OMP_SPIN_COUNT)
+
+
+def test_direction_flags_take_a_spaced_minus_value():
+    # QA: "--projector-side -x" stopped with argparse's "expected one argument"; only "=-x" worked
+    from moire.cli import _join_directions, build_parser
+
+    argv = _join_directions(["process", "f", "--reference", "r.png", "--plate", "p.png", "--pixel-size-mm", "1", "--projector-side",
+                             "-x", "--downslope", "-y", "-o", "o.h5"])
+    args = build_parser().parse_args(argv)
+    assert args.projector_side == "-x" and args.downslope == "-y"
+    assert _join_directions(["--downslope", "+x", "-o", "-x"]) == ["--downslope=+x", "-o", "-x"]
