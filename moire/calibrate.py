@@ -64,6 +64,7 @@ import numpy as np
 from scipy import ndimage, special
 
 from moire.fringe import Carrier, analytic_signal, detect_carrier, local_frequency, modulation, phase_difference
+from moire.geometry import projector_along, side_name
 from moire.movie import InputError
 
 __all__ = ["PlateCalibration", "PlateMeasurement", "SignPendingCalibration", "AmbiguousPlateStep", "calibrate_plate",
@@ -244,6 +245,12 @@ def find_plate(wrapped: np.ndarray, trusted: np.ndarray, period_px: float, *, to
     return _plate_core(ndimage.binary_fill_holes(plate), period_px)
 
 
+def _core_of(region: np.ndarray, period_px: float, trusted: np.ndarray | None = None) -> np.ndarray:
+    """The region's (``trusted``) pixels 2 periods away from its edges."""
+    core = ndimage.binary_erosion(region, iterations=max(1, int(np.ceil(2 * period_px))))
+    return core if trusted is None else core & trusted
+
+
 def _plate_core(plate: np.ndarray, period_px: float, trusted: np.ndarray | None = None) -> np.ndarray:
     """The plate's (``trusted``) pixels 2 periods away from its edges, over which the band-pass
     spreads the step.
@@ -251,9 +258,7 @@ def _plate_core(plate: np.ndarray, period_px: float, trusted: np.ndarray | None 
     Raises :class:`InputError` when fewer than one period squared (at least 16 px) are left: the
     plate is then too small for this grid (it should be about 6 periods across or more).
     """
-    core = ndimage.binary_erosion(plate, iterations=max(1, int(np.ceil(2 * period_px))))
-    if trusted is not None:
-        core &= trusted
+    core = _core_of(plate, period_px, trusted)
     if core.sum() < max(16, int(np.ceil(period_px)) ** 2):
         raise InputError(f"no plate found in the plate image (no uniform region large enough: a plate should be "
                          f"about 6 fringe periods, {6 * period_px:.0f} px, across or more); give --plate-roi")
@@ -296,13 +301,11 @@ def _refuse_a_second_plate(plate_img: np.ndarray, ref_img: np.ndarray, trusted: 
     for lab in np.flatnonzero(sizes >= 0.5 * plate.sum()):
         if int(lab) in touching:
             continue
-        if _core_size(labels == lab, carrier.period_px, trusted) >= 0.5 * plate.sum():
+        if _core_of(labels == lab, carrier.period_px, trusted).sum() >= 0.5 * plate.sum():
             raise InputError("the plate image shows two plates (or a plate and something else of plate size): give "
                              "--plate-roi for the one --plate-thickness-mm means")
 
 
-def _core_size(region: np.ndarray, period_px: float, trusted: np.ndarray) -> int:
-    return int((ndimage.binary_erosion(region, iterations=max(1, int(np.ceil(2 * period_px)))) & trusted).sum())
 
 
 #: Plate steps considered for the whole number of cycles: up to this many cycles (a shadow up to as
@@ -329,9 +332,6 @@ MAX_CURVATURE = 0.1
 
 #: Largest relative misfit of one plate's thickness against the relation fitted to all of them.
 MAX_PLATE_MISFIT = 0.1
-
-_SIDES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
-
 
 class AmbiguousPlateStep(InputError):
     """The plate image does not decide the whole number of cycles of the plate's step.
@@ -556,14 +556,9 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
 CYCLES_MAX_MISFIT = 20.0
 
 
-def _side_name(vec: tuple[float, float]) -> str:
-    x, y = vec
-    return ("+x" if x > 0 else "-x") if abs(x) >= abs(y) else ("+y" if y > 0 else "-y")
-
-
 def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.ndarray, carrier: Carrier,
                    wrapped: float, period_px: float, *, projector_side: str | None = None,
-                   plate_cycles: int | None = None) -> tuple[float, str, float, float]:
+                   plate_cycles: int | None = None) -> tuple[float, str, float, float, bool]:
     """The plate's full step from its wrapped value (module doc, item 3).
 
     Returns
@@ -586,18 +581,11 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
     InputError
         ``projector_side`` across the carrier, or no step fits what was given.
     """
-    ux, uy = np.cos(carrier.direction_rad), np.sin(carrier.direction_rad)
     every = [n for n in range(-MAX_PLATE_CYCLES - 1, MAX_PLATE_CYCLES + 2)
              if 0.15 < abs(wrapped + TWO_PI * n) <= TWO_PI * MAX_PLATE_CYCLES]
     cands = every
     if projector_side is not None:
-        if projector_side not in _SIDES:
-            raise InputError(f"projector side must be one of {', '.join(_SIDES)}, got {projector_side!r}")
-        qx, qy = _SIDES[projector_side]
-        along = qx * ux + qy * uy
-        if abs(along) < 0.3:
-            raise InputError(f"projector side {projector_side} lies along the fringe lines (carrier at "
-                             f"{np.degrees(carrier.direction_rad):.0f} deg): give the side the lines shift towards")
+        along = projector_along(projector_side, carrier.direction_rad)
         # the light travels away from the projector: the shadow, and a positive step, lie on the other side
         cands = [n for n in cands if np.sign(wrapped + TWO_PI * n) == -np.sign(along)]
     if plate_cycles is not None:
@@ -651,7 +639,7 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
     def describe(n, width):
         d = wrapped + TWO_PI * n
         sgn = np.sign(d)
-        return f"{d:+.2f} rad (shadow {width:.1f} px on the {_side_name((sgn * ux, sgn * uy))} side)"
+        return f"{d:+.2f} rad (shadow {width:.1f} px on the {side_name((sgn * ux, sgn * uy))} side)"
 
     def hint(a, b):
         if np.sign(wrapped + TWO_PI * a) != np.sign(wrapped + TWO_PI * b):
@@ -670,10 +658,10 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
     # Scored on the rays that show where the two best steps differ, past the edges the best one
     # fits: a shadow beyond the image border costs no candidate anything (a plate cut there on its
     # shadow side took 0.31 rad for 6.6, QA). Rays are only dropped, so the loop ends.
+    img64, ref64 = np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64)
     drop = frozenset()
     while True:
-        scores, floor, rays = _cycle_scores(np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64),
-                                            plate, ring, carrier, shifts, period_px, drop_rows=drop)
+        scores, floor, rays = _cycle_scores(img64, ref64, plate, ring, carrier, shifts, period_px, drop_rows=drop)
         if len(scores) < 2:
             # every step the wrapped one allows, not the two that led: the true one may be neither (QA:
             # -18.66 or -12.38 rad offered for a true -6.10, and the count given as asked was obeyed)
@@ -689,7 +677,7 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
         need = view_needed(ranked[0], ranked[1])
         rows, frame = rays
         ends = np.column_stack([scores[ranked[0]][3] - 2 - need[0], scores[ranked[0]][4] + 2 + need[1]])
-        seen = _in_view(ends, rows, frame, np.shape(img)).all(axis=1)
+        seen = _in_view(ends, rows, frame, img64.shape).all(axis=1)
         if seen.all():
             break
         drop = drop | {int(r) for r in np.rint(rows[~seen])}

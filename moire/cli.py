@@ -29,6 +29,10 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{self.prog}: {message}")
 
 
+#: Image directions, the values of --projector-side and --downslope.
+_DIRECTIONS = ("+x", "-x", "+y", "-y")
+
+
 def _print_json(obj: dict) -> None:
     sys.stdout.write(json.dumps(obj, sort_keys=True, allow_nan=False, default=float) + "\n")
     sys.stdout.flush()
@@ -58,7 +62,7 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plate-thickness-mm", type=float, action="append",
                    help="thickness of each --plate (mm, default 10; repeat in the same order)")
     p.add_argument("--plate-roi", type=_pixel_box, action="append", help="X0,Y0,X1,Y1 of the plate in pixels (per --plate)")
-    p.add_argument("--projector-side", choices=("+x", "-x", "+y", "-y"),
+    p.add_argument("--projector-side", choices=_DIRECTIONS,
                    help="image side the projector shines from (the plate's shadow lies on the other side); "
                         "needed when the plate image cannot tell the sign of the plate's phase step; with "
                         "--geometry-mm it fixes the sign of the thicknesses (else learned from the first frame "
@@ -71,7 +75,7 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, help="frame rate (default: from the video container)")
     p.add_argument("--angle-deg", type=float, default=0.0, help="plane inclination (degrees)")
     p.add_argument("--origin-px", help="X,Y: release point in pixels (default: centre of the first mass seen)")
-    p.add_argument("--downslope", default="+x", choices=("+x", "-x", "+y", "-y"),
+    p.add_argument("--downslope", default="+x", choices=_DIRECTIONS,
                    help="image direction pointing downslope (default +x: columns increase downslope)")
     p.add_argument("--decimate", type=int, default=1, help="output every N-th pixel (default 1: the camera's grid)")
     p.add_argument("--carrier", help="PERIOD_PX[,DIRECTION_DEG]: fringe carrier instead of detecting it")
@@ -523,7 +527,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Flags whose values are image directions: "-x" and "-y" read as options to argparse when spaced.
 _DIRECTION_FLAGS = ("--projector-side", "--downslope")
-_DIRECTIONS = ("+x", "-x", "+y", "-y")
 
 
 def _join_directions(argv: Sequence[str]) -> list[str]:

@@ -308,14 +308,7 @@ class GeometryCalibration:
         A thin mass never reaches the phase that :meth:`oriented` needs (0.3 rad); before it does,
         frames are converted with the default side (QA: a 0.8 mm mass measured -0.56 mm throughout).
         """
-        sides = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
-        if projector_side not in sides:
-            raise InputError(f"projector side must be one of {', '.join(sides)}, got {projector_side!r}")
-        qx, qy = sides[projector_side]
-        along = qx * math.cos(carrier.direction_rad) + qy * math.sin(carrier.direction_rad)
-        if abs(along) < 0.3:
-            raise InputError(f"projector side {projector_side} lies along the fringe lines (carrier at "
-                             f"{math.degrees(carrier.direction_rad):.0f} deg): give the side the lines shift towards")
+        along = projector_along(projector_side, carrier.direction_rad)
         return replace(self, side=1 if along > 0 else -1, side_from="given")
 
     # -- lateral displacement ------------------------------------------------------------
@@ -499,6 +492,35 @@ class GeometryCalibration:
         d["kind"] = self.kind
         d["relation"] = "parallel axes, h = L dphi / (dphi - w0 D) (Takeda & Mutoh 1983)"
         return d
+
+
+#: The image sides a projector can shine from (``--projector-side``), as unit vectors (x, y).
+PROJECTOR_SIDES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
+
+
+def projector_along(projector_side: str, direction_rad: float) -> float:
+    """Component along the carrier (at ``direction_rad``) of the image side the projector shines from.
+
+    Raises
+    ------
+    InputError
+        An unknown side, or one along the fringe lines (component under 0.3), which the fringes
+        do not shift towards.
+    """
+    if projector_side not in PROJECTOR_SIDES:
+        raise InputError(f"projector side must be one of {', '.join(PROJECTOR_SIDES)}, got {projector_side!r}")
+    qx, qy = PROJECTOR_SIDES[projector_side]
+    along = qx * math.cos(direction_rad) + qy * math.sin(direction_rad)
+    if abs(along) < 0.3:
+        raise InputError(f"projector side {projector_side} lies along the fringe lines (carrier at "
+                         f"{math.degrees(direction_rad):.0f} deg): give the side the lines shift towards")
+    return along
+
+
+def side_name(vec: tuple[float, float]) -> str:
+    """The image side (``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``) a vector (x, y) points to most."""
+    x, y = vec
+    return ("+x" if x > 0 else "-x") if abs(x) >= abs(y) else ("+y" if y > 0 else "-y")
 
 
 #: Largest diagonal of the frame on the plane, in units of L, that --geometry-mm accepts (a 127 deg lens).

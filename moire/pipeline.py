@@ -61,6 +61,7 @@ from scipy import ndimage
 
 from moire.calibrate import PlateCalibration, SignPendingCalibration
 from moire.fringe import Carrier, Demodulator, default_radius_fraction, detect_carrier, local_frequency
+from moire.geometry import mass_phase_sign, side_name
 from moire.harmonics import FoldBound, FoldCorrector, fold_note
 from moire.movie import InputError, MovieWriter, ThicknessMovie
 from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_spatial, unwrap_temporal
@@ -762,8 +763,6 @@ def process(
                 oriented_at = i
                 params["calibration"] = calibration.to_dict()
             if check_sign and _shows_mass(q, u, 0.3):
-                from moire.geometry import mass_phase_sign
-
                 # the sign a mass's phase has: the plate step's, or -side of a geometry (moire.geometry)
                 expected = np.sign(calibration.phase_per_m) if isinstance(calibration, PlateCalibration) \
                     else -calibration.side
@@ -889,8 +888,8 @@ def process(
             notes.append(f"the plates' crossed-axes fit puts the pupils {-1 / c:.2f} m below the plane (1/c): a "
                          "plate's thickness may be a few per cent off, or harmonics of the grid bias its steps")
         if getattr(calibration, "side_from", "") == "image":
-            ux, uy = np.cos(carrier.direction_rad) * calibration.side, np.sin(carrier.direction_rad) * calibration.side
-            side = ("+x" if ux > 0 else "-x") if abs(ux) >= abs(uy) else ("+y" if uy > 0 else "-y")
+            side = side_name((np.cos(carrier.direction_rad) * calibration.side,
+                              np.sin(carrier.direction_rad) * calibration.side))
             if oriented_at is None:
                 # QA: a 0.8 mm mass never reached 0.3 rad and was measured -0.56 mm throughout
                 notes.append(f"the projector's side was not learned (no frame's phase change reached 0.3 rad): the "
