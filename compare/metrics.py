@@ -75,7 +75,8 @@ def _mask(valid, shape) -> np.ndarray:
     return np.ones(shape, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
 
 
-def jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.ndarray | None = None) -> float:
+def jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.ndarray | None = None, *,
+            min_cells: int = 0) -> float:
     """Jaccard index of the regions where each field exceeds ``level_m``.
 
     Parameters
@@ -86,6 +87,8 @@ def jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.ndarray 
         Thickness level, m.
     valid : ndarray bool, optional
         Pixels taking part (default: where both are finite).
+    min_cells : int
+        A region of fewer cells counts as empty.
 
     Returns
     -------
@@ -95,6 +98,9 @@ def jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.ndarray 
     ok = _mask(valid, h_a.shape) & np.isfinite(h_a) & np.isfinite(h_b)
     a = ok & (np.nan_to_num(h_a, nan=0.0) > level_m)
     b = ok & (np.nan_to_num(h_b, nan=0.0) > level_m)
+    for r in (a, b):
+        if np.count_nonzero(r) < min_cells:
+            r[:] = False
     union = np.count_nonzero(a | b)
     return float(np.count_nonzero(a & b) / union) if union else float("nan")
 
@@ -224,15 +230,7 @@ def outline_jaccard(h_a: np.ndarray, h_b: np.ndarray, level_m: float, valid: np.
     NaN when both are then empty: a pixel or two above the outline on one side and nothing on the
     other is no deposit to score (it gave 0.0); a small region against a real one still scores 0.
     """
-    ok = _mask(valid, h_a.shape) & np.isfinite(h_a) & np.isfinite(h_b)
-    a = ok & (np.nan_to_num(h_a, nan=0.0) > level_m)
-    b = ok & (np.nan_to_num(h_b, nan=0.0) > level_m)
-    if np.count_nonzero(a) < MIN_REGION_CELLS:
-        a[:] = False
-    if np.count_nonzero(b) < MIN_REGION_CELLS:
-        b[:] = False
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / union) if union else float("nan")
+    return jaccard(h_a, h_b, level_m, valid, min_cells=MIN_REGION_CELLS)
 
 
 def centreline_profile(h: np.ndarray, y: np.ndarray, y0_m: float = 0.0) -> np.ndarray:
@@ -387,8 +385,10 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
 
 
 def _deposit_region(h: np.ndarray, valid: np.ndarray, contour_m: float) -> np.ndarray | None:
-    """The deposit as :func:`moire.movie.deposit_figures` outlines it: the largest 8-connected region
-    of known cells above ``contour_m`` (None when there is none)."""
+    """The deposit's main body for the edge tests: the largest 8-connected region of known cells
+    above ``contour_m`` (None when there is none). :func:`moire.movie.deposit_figures` also counts
+    the other regions holding 1 % of that area; here the largest alone, so that mass seen again past
+    an unmeasured band beyond the main body marks the edge (``deposit_edges``)."""
     from scipy import ndimage
 
     above = valid & (np.where(valid, h, 0.0) > contour_m)

@@ -53,6 +53,8 @@ __all__ = [
     "write_movie",
     "movie_info",
     "deposit_figures",
+    "deposit_region",
+    "json_ready",
     "DEFAULT_CONTOUR_M",
 ]
 
@@ -245,8 +247,6 @@ def deposit_figures(
         ``volume_m3`` (of the whole field), ``time_to_rest_s``. Extents are NaN
         when no cell exceeds the contour.
     """
-    from scipy import ndimage
-
     h = np.asarray(thickness, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
@@ -258,17 +258,11 @@ def deposit_figures(
         "volume_m3": float(np.sum(h[finite]) * dx * dy),
         "time_to_rest_s": float("nan") if time_to_rest_s is None else float(time_to_rest_s),
     }
-    above = finite & (np.where(finite, h, 0.0) > contour_m)
-    labels, n = ndimage.label(above, structure=np.ones((3, 3), dtype=bool))
-    if n == 0:
+    region = deposit_region(h, contour_m)
+    if region is None:
         out.update(deposit_length_m=float("nan"), deposit_width_m=float("nan"),
                    runout_m=float("nan"), rear_m=float("nan"))
         return out
-    sizes = np.bincount(labels.ravel())
-    sizes[0] = 0
-    keep = sizes >= max(DEPOSIT_MIN_REGION_CELLS, DEPOSIT_MIN_REGION_FRACTION * sizes.sum())
-    keep[int(np.argmax(sizes))] = True  # the largest region always (a deposit of a few cells)
-    region = keep[labels]
     cols = np.flatnonzero(region.any(axis=0))
     rows = np.flatnonzero(region.any(axis=1))
     x_lo, x_hi = sorted((x[cols[0]], x[cols[-1]]))
@@ -280,6 +274,27 @@ def deposit_figures(
         rear_m=float(x_lo - dx / 2),
     )
     return out
+
+
+def deposit_region(thickness: np.ndarray, contour_m: float = DEFAULT_CONTOUR_M) -> np.ndarray | None:
+    """The cells of a deposit, as :func:`deposit_figures` measures it (None when no cell exceeds the contour).
+
+    The connected regions (8-connectivity) of ``h > contour_m`` that hold at least
+    ``DEPOSIT_MIN_REGION_FRACTION`` of that area and ``DEPOSIT_MIN_REGION_CELLS`` cells, and the
+    largest always; NaN cells (not measured) are outside.
+    """
+    from scipy import ndimage
+
+    h = np.asarray(thickness, dtype=np.float64)
+    finite = np.isfinite(h)
+    labels, n = ndimage.label(finite & (np.where(finite, h, 0.0) > contour_m), structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return None
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    keep = sizes >= max(DEPOSIT_MIN_REGION_CELLS, DEPOSIT_MIN_REGION_FRACTION * sizes.sum())
+    keep[int(np.argmax(sizes))] = True  # the largest region always (a deposit of a few cells)
+    return keep[labels]
 
 
 def json_ready(obj: Any) -> Any:

@@ -66,9 +66,12 @@ DT_MIN_S = 1e-7
 #: A fixed step that needs more steps than this to reach t_end_s is refused (days of run time).
 MAX_FIXED_STEPS = 1e8
 
+#: The keys that give a cap its size (and mass); a preset set over a scene replaces them.
+CAP_SIZE_KEYS = ("height_m", "sphere_radius_m", "mass_kg", "bulk_density")
+
 #: The keys of each release shape; the resolved scene keeps only its shape's (a key of another
 #: shape, left from a file that --set changed, would be stored as if it had been used).
-_RELEASE_KEYS = {"cap": ("preset", "height_m", "sphere_radius_m", "mass_kg", "bulk_density"),
+_RELEASE_KEYS = {"cap": ("preset", *CAP_SIZE_KEYS),
                  "box": ("length_m", "thickness_m", "width_m"), "file": ("path", "frame"), "none": ()}
 RELEASE_SHAPES = tuple(_RELEASE_KEYS)
 SCHEMES = ("auto", "godunov", "lagrange")
@@ -513,10 +516,6 @@ def parse_overrides(overrides: Sequence[str]) -> dict[str, dict[str, Any]]:
         section, key = name.strip().split(".", 1)
         out.setdefault(section, {})[key.strip()] = _parse_value(text.strip())
     return out
-
-
-#: The keys that give a cap its size (and mass); a preset set over a scene replaces them.
-CAP_SIZE_KEYS = ("height_m", "sphere_radius_m", "mass_kg", "bulk_density")
 
 
 def apply_overrides(table: Mapping[str, Any], overrides: Mapping[str, Any], where: str = "--set") -> dict:
