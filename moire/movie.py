@@ -298,36 +298,31 @@ def deposit_region(thickness: np.ndarray, contour_m: float = DEFAULT_CONTOUR_M) 
 
 
 def json_ready(obj: Any) -> Any:
-    """NaN/inf -> None, NumPy scalars -> Python, recursively (strict JSON)."""
+    """``obj`` as strict JSON values, recursively: NaN/inf -> None, NumPy scalars and arrays ->
+    Python numbers and lists, paths -> str; raises TypeError for anything else JSON cannot hold."""
     if isinstance(obj, dict):
         return {str(k): json_ready(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [json_ready(v) for v in obj]
-    if isinstance(obj, (np.integer,)):
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
         v = float(obj)
         return v if math.isfinite(v) else None
     if isinstance(obj, np.ndarray):
         return json_ready(obj.tolist())
-    return obj
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
     if isinstance(obj, Path):
         return str(obj)
+    if obj is None or isinstance(obj, (str, int)):
+        return obj
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def _attr_value(value: Any) -> Any:
     if isinstance(value, (dict, list, tuple)):
-        return json.dumps(json_ready(value), default=_json_default, allow_nan=False)
+        return json.dumps(json_ready(value), allow_nan=False)
     if value is None:
         return "null"
     if isinstance(value, (bool, np.bool_)):
@@ -432,8 +427,7 @@ class MovieWriter:
         f.attrs["angle_deg"] = float(angle_deg)
         f.attrs["software_version"] = SOFTWARE_VERSION
         # strict JSON (NaN as null: a plate's undecided shadow width was written as NaN, QA)
-        f.attrs["parameters"] = json.dumps(json_ready(dict(parameters or {})), default=_json_default,
-                                           allow_nan=False)
+        f.attrs["parameters"] = json.dumps(json_ready(dict(parameters or {})), allow_nan=False)
         f.attrs["complete"] = np.uint8(0)
         for key, value in (attrs or {}).items():
             f.attrs[key] = _attr_value(value)

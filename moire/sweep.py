@@ -148,9 +148,9 @@ def _suggest(word: str, options: Iterable[str]) -> str:
 
 def _jsonable(obj: Any) -> Any:
     """Round-trip through JSON so that tuples/lists and numpy scalars compare equal."""
-    from moire.movie import _json_default
+    from moire.movie import json_ready
 
-    return json.loads(json.dumps(obj, sort_keys=True, default=_json_default))
+    return json.loads(json.dumps(json_ready(obj), sort_keys=True))
 
 
 def _format_value(value: Any) -> str:

@@ -185,3 +185,20 @@ def test_parameters_are_strict_json(tmp_path):
         text = f.attrs["parameters"]
     assert "NaN" not in text
     assert json.loads(text) == {"calibration": {"plates": [{"shadow_width_px": None}]}, "k": 2.5}
+
+
+def test_parameters_take_numpy_booleans_and_paths(tmp_path):
+    # a NumPy boolean (a mask's any()) or a path in the parameters stopped the writer with a
+    # TypeError (json.dumps knows neither); an object JSON cannot hold is still refused
+    from pathlib import Path
+
+    from moire.movie import json_ready
+
+    params = {"flags": [np.bool_(True), np.bool_(False)], "source": Path("a") / "b.png", "n": np.int16(3)}
+    with MovieWriter(tmp_path / "m.h5", np.arange(3) * 1e-3, np.arange(2) * 1e-3, kind="experiment",
+                     angle_deg=23.0, parameters=params) as w:
+        w.append(0.0, np.zeros((2, 3), np.float32))
+    assert read_movie(tmp_path / "m.h5").parameters == {"flags": [True, False], "source": str(Path("a/b.png")),
+                                                        "n": 3}
+    with pytest.raises(TypeError, match="set"):
+        json_ready({"x": {1, 2}})
