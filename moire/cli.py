@@ -129,7 +129,7 @@ def _run_process(args: argparse.Namespace) -> int:
     if sum(given) != 1:
         raise InputError("give exactly one of --reference, --reference-frame N, --reference-frames A:B")
     if args.reference is not None:
-        ref = read_image(args.reference)
+        ref = read_image(args.reference, like=source)
     elif args.reference_frame is not None:
         ref = reference_from_frames(source, parse_frame_range(str(args.reference_frame)))
     else:
@@ -161,7 +161,7 @@ def _run_process(args: argparse.Namespace) -> int:
             raise InputError("give one --plate-roi per --plate")
         plates = []
         for path, t_mm in zip(args.plate, th):
-            img = read_image(path)
+            img = read_image(path, like=source)
             if tuple(img.shape) != shape:
                 raise InputError(f"plate image {path} is {img.shape[1]}x{img.shape[0]} px, frames are {shape[1]}x{shape[0]} px")
             plates.append((crop(img), t_mm * 1e-3))

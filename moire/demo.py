@@ -81,12 +81,12 @@ def _measure(sample: Path, meta: dict, out: Path, progress: bool) -> dict:
     from moire.fringe import detect_carrier
     from moire.pipeline import ProcessOptions, process
 
-    ref = read_image(sample / "reference.png")
-    plate = read_image(sample / "plate.png")
+    source = open_frames(sample / "frames")
+    ref = read_image(sample / "reference.png", like=source)
+    plate = read_image(sample / "plate.png", like=source)
     carrier = detect_carrier(ref)
     calibration = calibrate_plate(ref, [(plate, float(meta["plate_thickness_mm"]) * 1e-3)], carrier=carrier,
                                   rois=[tuple(int(v) for v in meta["plate_roi_px"])])
-    source = open_frames(sample / "frames")
     options = ProcessOptions(
         pixel_size_m=float(meta["pixel_size_mm"]) * 1e-3, fps=float(meta["fps"]), angle_deg=float(meta["angle_deg"]),
         downslope=str(meta.get("downslope", "+x")),

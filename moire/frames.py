@@ -263,25 +263,43 @@ def _read_raw(path: str) -> np.ndarray:
         raise InputError(f"cannot read image {path}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+def read_image(path: str | os.PathLike, like: "FrameSource | None" = None) -> np.ndarray:
     """Read one still image (PNG, TIFF, JPEG, BMP) as a 2-D float32 array.
 
     Parameters
     ----------
     path : path-like
         Image file. For a multi-page TIFF only the first page is read.
+    like : FrameSource, optional
+        The movie the image goes with (a reference, a plate). An image stored
+        with another sample type than the movie's frames (a 16-bit TIFF still
+        beside an 8-bit video, say) is brought to the frames' code scale: its
+        codes times ``like.full_scale / own full scale`` (its own from its
+        type, 12-bit for 16-bit data up to 4095 as in the module docstring).
+        The same type as the frames keeps its codes: one camera, one scale.
 
     Returns
     -------
     ndarray of float32, shape [y, x]
-        Raw code values (luminance for colour images).
+        Code values (luminance for colour images), on ``like``'s scale if given.
 
     Raises
     ------
     InputError
         Missing or undecodable file.
     """
-    return to_gray(_read_raw(os.fspath(path)))
+    raw = _read_raw(os.fspath(path))
+    g = to_gray(raw)
+    if like is not None and np.dtype(raw.dtype) != like.dtype:
+        _, own = _depth_of(np.dtype(raw.dtype), raw, None)
+        g = g * np.float32(like.full_scale / own)
+    return g
+
+
+def _bits_text(dtype: np.dtype) -> str:
+    """'8-bit integer', '32-bit float', ... (for messages)."""
+    kind = "float" if np.issubdtype(dtype, np.floating) else "integer"
+    return f"{8 * np.dtype(dtype).itemsize}-bit {kind}"
 
 
 def _depth_of(dtype: np.dtype, first: np.ndarray | None, bit_depth: int | None) -> tuple[int | None, float]:
@@ -401,7 +419,16 @@ class FrameSource:
             raise InputError(f"cannot read page {item.page} of {item.path}: {exc}".splitlines()[0]) from None
 
     # -- reading -----------------------------------------------------------------
-    def _check(self, g: np.ndarray, where: str) -> np.ndarray:
+    def _check(self, raw: np.ndarray, where: str, channel_order: str = "rgb") -> np.ndarray:
+        """The frame as float32 grayscale, refused unless it has the first frame's size and sample
+        type (another type has another full scale: its saturation level and its modulation
+        against the reference would be read on the wrong scale)."""
+        if np.dtype(raw.dtype) != self.dtype:
+            raise InputError(
+                f"frame {where} holds {_bits_text(raw.dtype)} samples, the first frame "
+                f"{_bits_text(self.dtype)} ones: save every frame with the same bit depth"
+            )
+        g = to_gray(raw, channel_order)
         if g.shape != self.shape:
             raise InputError(
                 f"frame {where} is {g.shape[1]}x{g.shape[0]} px, the first frame is "
@@ -419,7 +446,7 @@ class FrameSource:
             while j + 1 < len(items) and items[j + 1].path == it.path:
                 j += 1
             if j == i:
-                yield self._check(to_gray(self._page_raw(it)), f"{os.path.basename(it.path)}")
+                yield self._check(self._page_raw(it), f"{os.path.basename(it.path)}")
             else:
                 with _open_tiff(it.path, check=False) as tf:
                     for k in range(i, j + 1):
@@ -431,7 +458,7 @@ class FrameSource:
                             raise InputError(
                                 f"cannot read page {items[k].page} of {it.path} (truncated?): {exc}".splitlines()[0]
                             ) from None
-                        yield self._check(to_gray(arr), f"{items[k].page} of {os.path.basename(it.path)}")
+                        yield self._check(arr, f"{items[k].page} of {os.path.basename(it.path)}")
             i = j + 1
 
     def _iter_video(self) -> Iterator[np.ndarray]:
@@ -444,7 +471,7 @@ class FrameSource:
                 ok, frame = cap.read()
                 if not ok or frame is None:
                     break
-                yield self._check(to_gray(frame, "bgr"), f"{n} of {os.path.basename(self._video)}")
+                yield self._check(frame, f"{n} of {os.path.basename(self._video)}", "bgr")
                 n += 1
         finally:
             cap.release()
@@ -461,7 +488,7 @@ class FrameSource:
         # one open file for the whole pass; h5py reads one [y, x] slab (chunk) at a time
         with _open_stack(*self._stack) as ds:
             for k in ks:
-                yield k, self._check(to_gray(_stack_frame(ds, k, self._stack)), f"{k} of {self.name}")
+                yield k, self._check(_stack_frame(ds, k, self._stack), f"{k} of {self.name}")
 
     def __iter__(self) -> Iterator[np.ndarray]:
         """Yield every frame in order as a 2-D float32 array (streamed)."""
@@ -505,7 +532,7 @@ class FrameSource:
             stop = n if stop is None else min(stop, n)
             for k in range(start, stop, step):
                 it = self._items[k]
-                yield k, self._check(to_gray(self._page_raw(it)), os.path.basename(it.path))
+                yield k, self._check(self._page_raw(it), os.path.basename(it.path))
             return
         for k, f in enumerate(self):
             if stop is not None and k >= stop:

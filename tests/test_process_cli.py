@@ -150,3 +150,40 @@ def test_process_reads_an_hdf5_stack_like_the_same_frames_as_images(scene, tmp_p
     ma, mb = read_movie(a), read_movie(b)
     np.testing.assert_array_equal(ma.time, mb.time)  # 25 fps from the attribute, as given on the line
     np.testing.assert_array_equal(ma.thickness, mb.thickness)
+
+
+def test_reference_and_plate_at_another_bit_depth_than_the_frames(scene, tmp_path, bad_input, capsys):
+    # QA: a 16-bit TIFF reference and plate (the camera software's stills) beside 8-bit frames: every
+    # reference pixel was "saturated" on the frames' 255 scale and the modulation ratio 1/257, so
+    # 0.0 % of the samples were trusted, exit 0. Each image is now read on the frames' scale.
+    import tifffile
+
+    d, g, truths = scene
+    out8 = tmp_path / "all8.h5"
+    assert main(_args(d, out8)) == 0
+    ref = cv2.imread(str(d / "ref.png"), cv2.IMREAD_UNCHANGED)
+    plate = cv2.imread(str(d / "plate.png"), cv2.IMREAD_UNCHANGED)
+    # 16-bit data, and 12-bit data in 16-bit files (x 16 is 4080 at the top, not 4095: the 8-bit
+    # codes 254 no longer count as saturated, a few per cent more samples are trusted)
+    for scale, name, tol in ((257, "16", 0.005), (16, "12in16", 0.04)):
+        tifffile.imwrite(tmp_path / f"ref{name}.tif", ref.astype(np.uint16) * scale)
+        tifffile.imwrite(tmp_path / f"plate{name}.tif", plate.astype(np.uint16) * scale)
+        out = tmp_path / f"ref{name}.h5"
+        assert main(_args(d, out, **{"--reference": str(tmp_path / f"ref{name}.tif"),
+                                     "--plate": str(tmp_path / f"plate{name}.tif")})) == 0
+        a, b = read_movie(out8), read_movie(out)
+        assert b.fields["valid"].mean() == pytest.approx(a.fields["valid"].mean(), abs=tol)
+        v = b.fields["valid"].astype(bool)
+        err = (b.thickness - np.stack([t.thickness for t in truths]))[v]
+        assert np.sqrt(np.mean(err**2)) < 0.03e-3
+    # one frame saved at another depth among 8-bit ones: refused like a frame of another size
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for i, t in enumerate(truths):
+        if i == 2:
+            tifffile.imwrite(mixed / f"f{i}.tif", t.image.astype(np.uint16) * 257)
+        else:
+            cv2.imwrite(str(mixed / f"f{i}.png"), t.image)
+    capsys.readouterr()  # the runs above
+    e = bad_input(_args(d, tmp_path / "mixed.h5", frames=[str(mixed)]), tmp_path / "mixed.h5")
+    assert "f2.tif" in e and "16-bit" in e and "8-bit" in e
