@@ -261,6 +261,12 @@ def _axes(downslope: str, rows_px: np.ndarray, cols_px: np.ndarray, origin: tupl
 #: A crossed-axes fit with c h_max below minus this gets a note (the pupils below the plane).
 NEGATIVE_CURVATURE_NOTE = 0.015
 
+#: A first frame whose trusted pixels' median thickness is beyond this (m) gets a note: a layer or a
+#: misregistered reference (20x the noise floor of a bare frame, 0.005 mm; 0.06 rad at 0.55 rad/mm);
+#: taken when at least PLANE_LEVEL_MIN_FRACTION of the frame is trusted.
+PLANE_LEVEL_NOTE_M = 1e-4
+PLANE_LEVEL_MIN_FRACTION = 0.2
+
 
 #: Fraction of the last frame's mass outline left unmeasured above which the notes say so.
 UNMEASURED_OUTLINE_NOTE = 0.2
@@ -642,6 +648,7 @@ def process(
     dropped = 0  # frames spilled to disk while waiting for the release
     spill_dir = None
     first_h = None
+    first_level = None  # median thickness of the first frame's trusted pixels (the plane, mostly)
     release = options.release_frame
     origin = options.origin_px
     sink = writer
@@ -801,6 +808,8 @@ def process(
                 n_valid = int(np.count_nonzero(valid))
             kept_num += n_valid
             kept_den += int(valid.size)
+            if i == 0 and n_valid >= PLANE_LEVEL_MIN_FRACTION * valid.size:
+                first_level = float(np.median(h[valid]))
             # release and origin
             if first_h is None and release is None:  # only the release detection needs them
                 first_h = np.where(valid, h, np.float32(0.0))
@@ -898,6 +907,14 @@ def process(
                 notes.append(f"frames {release or 0}-{oriented_at - 1} were converted before frame "
                              f"{oriented_at} showed the projector's side: their thicknesses have the wrong sign; "
                              f"rerun with --projector-side {side}")
+        if first_level is not None and abs(first_level) > PLANE_LEVEL_NOTE_M:
+            # the first frame is mostly bare plane (h = 0) unless a layer covers it: a reference shifted
+            # by a fraction of a fringe against the movie (the camera or the grid moved; QA: 0.3 px at a
+            # 10 px period read +0.34 mm everywhere, with every sample trusted) offsets every thickness
+            notes.append(f"the first frame reads {first_level * 1e3:+.2f} mm over most of its trusted area (median): a "
+                         "layer on the plane, or a reference not registered with the movie (camera or projector "
+                         "moved, the grid drifted), which offsets every thickness; --reference-frame 0 takes the "
+                         "reference from the movie itself")
         if getattr(calibration, "to_plane", None) is not None and to_plane is None:
             notes.append("lateral correction of the geometric calibration skipped (decimated grid)")
         if release is None:

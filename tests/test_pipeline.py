@@ -386,3 +386,31 @@ def test_measurement_thresholds_out_of_range_are_refused(flag):
         "release_threshold_m": float(value) * 1e-3}
     with pytest.raises(InputError, match=name):
         ProcessOptions(pixel_size_m=1e-3, **kw).check()
+
+
+def test_a_reference_shifted_against_the_movie_is_noted():
+    # QA: a reference taken 0.3 px (0.03 of a fringe) off the movie offset the whole plane by
+    # 2 pi 0.03 / k = +0.34 mm, every sample trusted, no note. The first frame's trusted median
+    # (bare plane here) now gives a note naming it; a registered reference gives none.
+    from scipy import ndimage
+
+    g = synth.FringeGeometry()
+    x, y = _axes(g)
+    hs = [np.zeros((N, N))] * 2 + [synth.spreading_release(x, y, tau) for tau in (0.3, 0.6)]
+    ref = synth.render(None, g, shape=(N, N), seed=3)
+    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, seed=3, frame_seed=80)
+    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
+    frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
+    shift_px = 0.3
+    moved = ndimage.shift(ref.image.astype(np.float32), (0.0, shift_px), order=3, mode="nearest")
+    expected_mm = 2 * np.pi * shift_px / g.period_px / g.phase_per_m * 1e3
+    for reference, offset in ((ref.image, None), (moved, expected_mm)):
+        notes = process(frames, reference, cal, opts, progress=False).report["notes"]
+        level = [n for n in notes if n.startswith("the first frame reads")]
+        if offset is None:
+            assert level == [], level
+        else:
+            assert len(level) == 1 and "reference not registered" in level[0]
+            read = abs(float(level[0].split("reads ")[1].split(" mm")[0]))
+            assert read == pytest.approx(offset, rel=0.15)
