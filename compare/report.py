@@ -503,10 +503,17 @@ def staged_folder(out_dir: str | os.PathLike, *, marker: str, what: str = "repor
     """Build a folder under a temporary name; it replaces ``out_dir`` only when complete.
 
     Yields the temporary sibling folder. On leaving the block normally it
-    replaces ``out_dir`` (an existing one is swapped out and removed); on any
-    error it is removed and ``out_dir`` is left as it was. An existing
-    ``out_dir`` must be empty or hold ``marker`` (the sign of a previous
-    output of the same kind), so that no foreign folder is ever replaced.
+    replaces ``out_dir``; on any error it is removed and ``out_dir`` is left as
+    it was. An existing ``out_dir`` must be empty or hold ``marker`` (the sign
+    of a previous output of the same kind), so that no foreign folder is ever
+    replaced. What the new folder does not itself hold is kept: every entry of
+    the old ``out_dir`` whose name the new one lacks (the movies ``moire demo``
+    leaves beside its report, which ``moire compare ... -o`` that folder reads,
+    a user's notes) is carried into it before the swap, as hard links (copies
+    where the file system has none), so the swap stays one rename and the old
+    folder is removed only when the new one, with those entries, is in place.
+    Entries the new folder holds (``scores.json``, ``index.html``,
+    ``figures/``) are replaced whole.
 
     Raises
     ------
@@ -532,6 +539,11 @@ def staged_folder(out_dir: str | os.PathLike, *, marker: str, what: str = "repor
         yield tmp
         old = None
         if out_dir.exists():
+            # keep what the new folder does not replace (QA qa9 F7: re-comparing the demo's movies into
+            # the demo's folder deleted them, exit 0)
+            for entry in sorted(out_dir.iterdir()):
+                if not os.path.lexists(tmp / entry.name):
+                    _carry(entry, tmp / entry.name)
             old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
             os.rmdir(old)
             os.replace(out_dir, old)
@@ -541,6 +553,29 @@ def staged_folder(out_dir: str | os.PathLike, *, marker: str, what: str = "repor
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _carry(src: Path, dst: Path) -> None:
+    """Recreate ``src`` (file, folder or symbolic link) at ``dst`` without moving it: files as hard
+    links (a copy, metadata kept, where the file system refuses links), folders entry by entry."""
+    if src.is_symlink():
+        os.symlink(os.readlink(src), dst)
+    elif src.is_dir():
+        os.mkdir(dst)
+        for entry in sorted(src.iterdir()):
+            _carry(entry, dst / entry.name)
+        shutil.copystat(src, dst)
+    else:
+        try:
+            os.link(src, dst)
+        except OSError:
+            if not src.is_file():
+                raise InputError(f"cannot keep {src} in the new folder (not a regular file)") from None
+            shutil.copy2(src, dst)
+
+
+#: Entries of a report folder that the report writes (replaced whole when a report is rewritten).
+REPORT_ENTRIES = ("scores.json", "index.html", "figures")
 
 
 def _read(path: Path, side: str) -> ThicknessMovie:
@@ -562,7 +597,9 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
     and PDF) and ``out_dir/index.html``. Everything is written into a
     temporary sibling folder that replaces ``out_dir`` only when complete; on
     any error nothing is left behind. An existing ``out_dir`` is replaced only
-    if it is empty or a previous report (holds ``scores.json``).
+    if it is empty or a previous report (holds ``scores.json``); its entries
+    other than the report's own (:data:`REPORT_ENTRIES`), such as the movies
+    compared, are kept (see :func:`staged_folder`).
 
     Parameters
     ----------
@@ -587,6 +624,11 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         or an unusable report folder.
     """
     exp_path, model_path = Path(exp_path), Path(model_path)
+    own = [Path(out_dir).resolve() / e for e in REPORT_ENTRIES]
+    for side, p in (("experiment", exp_path), ("model", model_path)):
+        rp = p.resolve()
+        if any(rp == q or q in rp.parents for q in own):
+            raise InputError(f"the {side} {p} is part of the report it would be replaced by: give another -o")
     with staged_folder(out_dir, marker="scores.json") as tmp:
         exp = _read(exp_path, "experiment")
         model = _read(model_path, "model")

@@ -1,0 +1,86 @@
+"""compare: QA round 3 (qa9_compare.md) fixes, one test (or a few) per finding."""
+
+import os
+
+import numpy as np
+import pytest
+
+from compare.report import compare_movies, write_report
+from moire.cli import main
+from moire.movie import InputError, ThicknessMovie, read_movie
+
+DX = 1e-3
+X = -0.04 + (np.arange(200) + 0.5) * DX
+Y = -0.05 + (np.arange(100) + 0.5) * DX
+XX, YY = np.meshgrid(X, Y)
+
+
+def cap(t, sx=0.0, sy=0.0, t_rest=1.0):
+    """A round 12 mm cap (r = 2 cm) spreading into an elliptic 2.3 mm deposit centred 6 cm downslope,
+    at rest from ``t_rest`` on; before t = 0 the cap at rest. ``sx``, ``sy``: a shift (m)."""
+    s = min(max(t / t_rest, 0.0), 1.0)
+    a, b = 0.02 + 0.04 * s, 0.02 + 0.015 * s
+    h0 = 0.012 * 0.02 * 0.02 / (a * b)
+    return np.clip(h0 * (1 - ((XX - 0.06 * s - sx) / a) ** 2 - ((YY - sy) / b) ** 2), 0.0, None)
+
+
+def movie(kind, times, fn, valid=None):
+    h = np.stack([fn(t) for t in times]).astype(np.float32)
+    fields = {}
+    if kind == "experiment":
+        v = np.ones(h.shape, np.uint8) if valid is None else valid.astype(np.uint8)
+        h = np.where(v == 1, h, np.nan).astype(np.float32)
+        fields["valid"] = v
+    attrs = {} if kind == "experiment" else {"time_to_rest_s": 1.0}
+    return ThicknessMovie(h, np.asarray(times, float), X, Y, kind, 23.0, fields=fields, attrs=attrs)
+
+
+T = np.round(np.arange(0, 1.6, 0.1), 10)
+
+
+# --- F7: a report folder that holds the inputs ------------------------------------------------
+def test_rewriting_a_report_folder_keeps_the_movies_it_holds(tmp_path):
+    """QA F7: `moire compare A/experiment.h5 A/model.h5 -o A`, A the demo's folder (holds a
+    scores.json), deleted both movies and everything else in A, exit 0."""
+    a = tmp_path / "A"
+    movie("experiment", T, cap).save(tmp_path / "experiment.h5")
+    movie("simulation", T, lambda t: cap(t, 0.004, -0.002)).save(tmp_path / "model.h5")
+    write_report(tmp_path / "experiment.h5", tmp_path / "model.h5", a)  # a report folder ...
+    for name in ("experiment.h5", "model.h5"):  # ... holding the movies, as the demo's does
+        os.replace(tmp_path / name, a / name)
+    (a / "demo.json").write_text("{}\n")
+    (a / "notes").mkdir()
+    (a / "notes" / "run1.txt").write_text("sand batch 3\n")
+    (a / "figures" / "stale.png").write_bytes(b"old")
+    os.symlink("experiment.h5", a / "latest.h5")
+    before = read_movie(a / "experiment.h5").thickness
+    assert main(["compare", str(a / "experiment.h5"), str(a / "model.h5"), "-o", str(a),
+                 "--time-offset-search-s", "0.2"]) == 0
+    names = sorted(p.name for p in a.iterdir())
+    assert names == ["demo.json", "experiment.h5", "figures", "index.html", "latest.h5", "model.h5", "notes",
+                     "scores.json"]
+    np.testing.assert_array_equal(read_movie(a / "experiment.h5").thickness, before)
+    assert read_movie(a / "model.h5").kind == "simulation"
+    assert (a / "notes" / "run1.txt").read_text() == "sand batch 3\n"
+    assert os.readlink(a / "latest.h5") == "experiment.h5"
+    # the report's own entries are replaced whole: a stale figure does not survive
+    assert not (a / "figures" / "stale.png").exists() and (a / "figures" / "deposit.png").is_file()
+    # nothing left beside it
+    assert [p.name for p in tmp_path.iterdir()] == ["A"]
+    # and the comparison itself is right: the model's (+4, -2) mm shift undone
+    import json
+    s = json.loads((a / "scores.json").read_text())
+    assert s["alignment"]["shift_x_m"] == pytest.approx(-0.004, abs=1e-4)
+    assert s["alignment"]["shift_y_m"] == pytest.approx(0.002, abs=1e-4)
+
+
+def test_an_input_inside_the_reports_own_entries_is_refused(tmp_path, capsys):
+    a = tmp_path / "A"
+    a.mkdir()
+    movie("experiment", T, cap).save(tmp_path / "e.h5")
+    movie("simulation", T, cap).save(tmp_path / "m.h5")
+    write_report(tmp_path / "e.h5", tmp_path / "m.h5", a)
+    os.replace(tmp_path / "m.h5", a / "figures" / "m.h5")
+    with pytest.raises(InputError, match="part of the report"):
+        write_report(tmp_path / "e.h5", a / "figures" / "m.h5", a)
+    assert (a / "figures" / "m.h5").is_file()
