@@ -82,7 +82,11 @@ def numeric_sort(paths: Iterable[str | os.PathLike]) -> list[str]:
 
     The key splits each base name into text and digit runs and compares digit
     runs as integers, so names that differ only in their numeric suffix come
-    out in frame order whatever their zero padding.
+    out in frame order whatever their zero padding. Files of different folders
+    are sorted by folder first, in the same way (``part2/`` before ``part10/``),
+    so that a list of two folders' frames keeps each folder's frames together
+    (keyed on the base name alone, ``part1/frame_1`` fell between
+    ``part2/frame_0`` and ``part2/frame_1``).
 
     Parameters
     ----------
@@ -95,14 +99,15 @@ def numeric_sort(paths: Iterable[str | os.PathLike]) -> list[str]:
         The same names, sorted.
     """
 
+    def runs(text: str) -> tuple:
+        parts = _DIGITS.split(text)
+        # (text, number) pairs; the number compares as an integer
+        return tuple((parts[i].lower(), int(parts[i + 1]) if i + 1 < len(parts) else -1)
+                     for i in range(0, len(parts), 2))
+
     def key(p: str) -> tuple:
-        name = os.path.basename(p)
-        parts = _DIGITS.split(name)
-        # (text, number) pairs; the number compares as an integer. The full
-        # path breaks ties so that the order is total and reproducible.
-        k = tuple((parts[i].lower(), int(parts[i + 1]) if i + 1 < len(parts) else -1)
-                  for i in range(0, len(parts), 2))
-        return (k, p)
+        # the full path breaks ties so that the order is total and reproducible
+        return (runs(os.path.dirname(os.path.abspath(p))), runs(os.path.basename(p)), p)
 
     return sorted((os.fspath(p) for p in paths), key=key)
 

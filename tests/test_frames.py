@@ -36,6 +36,14 @@ def test_numeric_sort_puts_2_before_10():
     assert numeric_sort(names) == ["a/img_1.tif", "a/img_2.tif", "a/img_002x.tif", "a/img_10.tif", "a/img_0100.tif"]
 
 
+def test_numeric_sort_keeps_each_folders_frames_together():
+    # QA: two folders' frames given as a list were interleaved by base name
+    # (part1/frame_0, part2/frame_0, part1/frame_1, ...): RMS 0.43 mm, exit 0
+    names = [f"run/part{k}/frame_{i}.png" for k in (10, 2, 1) for i in (11, 2, 0)]
+    want = [f"run/part{k}/frame_{i}.png" for k in (1, 2, 10) for i in (0, 2, 11)]
+    assert numeric_sort(names) == want
+
+
 @pytest.mark.parametrize("dtype,vals,bits,full", [
     (np.uint8, {1: 10, 2: 20, 10: 200, 11: 255}, 8, 255.0),
     (np.uint16, {1: 100, 2: 2000, 10: 4095, 11: 3}, 12, 4095.0),   # 12-bit data in 16-bit containers
