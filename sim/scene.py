@@ -46,6 +46,9 @@ __all__ = [
     "layer_thickness",
     "cap_volume",
     "MIN_CELLS_ACROSS_RELEASE",
+    "fill_unmeasured",
+    "release_notes",
+    "FILL_MAX_VOLUME_SHARE",
     "DT_MIN_S",
     "MAX_FIXED_STEPS",
 ]
@@ -59,6 +62,13 @@ CAP_PRESETS: dict[str, dict[str, float]] = {
 
 #: A release narrower than this many cells is refused (not resolved).
 MIN_CELLS_ACROSS_RELEASE = 10
+
+#: A file release whose unmeasured (NaN) cells, once filled, hold more than this share of its
+#: volume is refused: most of the mass would be the fill's guess, not the measurement.
+FILL_MAX_VOLUME_SHARE = 0.5
+#: More unmeasured cells than this next to the mass are refused (the biharmonic fill's sparse
+#: solve grows as n^1.6: about 3 s for 1e5 cells, 12 s for 2e5).
+_FILL_MAX_CELLS = 200_000
 
 #: A CFL step below this (s) is a time-step collapse (sim.run reports it as a blow-up); a fixed
 #: step below it is refused: near t ~ 1 s, t + 1e-14 s == t in float64, and such a run never ends.
@@ -179,6 +189,9 @@ class Scene:
     layer: Layer = field(default_factory=Layer)
     numerics: Numerics = field(default_factory=Numerics)
     base_dir: str | None = None
+    #: What the loader measured of a file release ((key, value) pairs, written into the
+    #: resolved scene's [release] by to_dict; recomputed, not read, when a scene is loaded).
+    release_info: tuple = field(default=(), repr=False)
 
     @property
     def nx(self) -> int:
@@ -195,6 +208,7 @@ class Scene:
         """
         out = {name: asdict(getattr(self, name)) for name in _SECTIONS}
         out["layer"]["thickness_m"] = layer_thickness(self)
+        out["release"].update(dict(self.release_info))
         if self.base_dir is not None:
             out["base_dir"] = self.base_dir
         return out
@@ -209,7 +223,9 @@ _SECTIONS: dict[str, type] = {
     "numerics": Numerics,
 }
 # Keys written by to_dict for information, accepted (and ignored) on reading.
-_DERIVED_KEYS = {"layer": {"thickness_m"}}
+_DERIVED_KEYS = {"layer": {"thickness_m"},
+                 "release": {"file_unmeasured_fraction", "file_filled_volume_share",
+                             "file_measured_volume_m3", "file_volume_m3"}}
 
 
 def _suggest(word: str, options) -> str:
@@ -421,7 +437,8 @@ def _validate(scene: Scene) -> Scene:
                 f"dx_m = {num.dx_m:g} is too coarse for the release: {across:.1f} cells across it, "
                 f"at least {MIN_CELLS_ACROSS_RELEASE} needed")
     elif rel.shape == "file":
-        h = _file_release(scene)  # reads and checks shape
+        h, info = _file_release_and_info(scene)  # reads, fills unmeasured cells, checks
+        scene = replace(scene, release_info=tuple(info.items()))
         if not np.any(h > 0):
             raise InputError(f"release file {rel.path} holds no positive thickness")
         # its extent in cells (an extent spanning the whole domain, a layer, is not a size to resolve)
@@ -623,12 +640,93 @@ def release_bbox(scene: Scene) -> tuple[float, float, float, float]:
     return (0.0, 0.0, 0.0, 0.0)
 
 
-def _file_release(scene: Scene) -> np.ndarray:
-    """The release of ``shape = "file"`` on the scene's grid, m."""
-    rel = scene.release
-    path = Path(rel.path)
+def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Fill the unmeasured (NaN) cells of a release that border its mass.
+
+    Parameters
+    ----------
+    h : ndarray [ny, nx]
+        Thickness, m; NaN where not measured (a measured release frame is NaN
+        on the fresh mass's steep flanks, where the fringes are lost).
+
+    Returns
+    -------
+    filled : ndarray [ny, nx]
+        ``h`` with every connected region of NaN cells (8-neighbours) that
+        touches a measured cell with h > 0 filled by biharmonic inpainting
+        (:func:`skimage.restoration.inpaint_biharmonic`, a smooth surface
+        through the measured rim) and clipped at 0; a NaN region bordered only
+        by bare plane (h <= 0) or the array's edge is bare plane (0).
+    info : dict
+        ``unmeasured_cells`` (NaN cells filled by inpainting), ``bare_cells``
+        (NaN cells set to 0), ``footprint_fraction`` (share of the release's
+        footprint, the cells above 1 % of its maximum, that was unmeasured),
+        ``measured_sum`` and ``filled_sum`` (sums of the thickness over the
+        grid, m, before (measured cells only) and after filling) and
+        ``filled_share`` (the share of the filled sum lying in filled cells).
+
+    Notes
+    -----
+    Measured on the medium cap (1 mm cells): NaN flanks between 40 and 45.5 mm from the centre
+    and a 2 x 2 cm NaN top are filled to -0.1 % of its volume; the filled share of the volume
+    against the error of the filled volume, for a NaN ring from r0 to the bare plane beyond
+    the footprint: 0.19 / -1.6 %, 0.31 / -5 %, 0.43 / -10 %, 0.56 / -15 %; a NaN ring
+    reaching 12 mm past the footprint overshoots instead (+7 to +9 % at shares 0.27-0.52).
+    """
+    from scipy import ndimage
+
+    h = np.asarray(h, dtype=np.float64)
+    bad = ~np.isfinite(h)
+    measured = np.where(bad, 0.0, h)
+    info = {"unmeasured_cells": 0, "bare_cells": 0, "footprint_fraction": 0.0,
+            "measured_sum": float(np.maximum(measured, 0.0).sum()), "filled_sum": 0.0, "filled_share": 0.0}
+    if not bad.any():
+        info["filled_sum"] = info["measured_sum"]
+        return measured, info
+    labels, n = ndimage.label(bad, structure=np.ones((3, 3), dtype=bool))
+    mass = ~bad & (h > 0)
+    # NaN regions with a measured cell of the mass among their 8 neighbours
+    touching = np.unique(labels[ndimage.binary_dilation(mass, structure=np.ones((3, 3), dtype=bool)) & bad])
+    hole = np.isin(labels, touching[touching > 0])
+    info["unmeasured_cells"] = int(hole.sum())
+    info["bare_cells"] = int(bad.sum() - hole.sum())
+    filled = measured.copy()
+    if hole.any():
+        if hole.sum() > _FILL_MAX_CELLS:
+            raise InputError(
+                f"{int(hole.sum())} unmeasured (NaN) cells border the release's mass, more than {_FILL_MAX_CELLS} "
+                f"can be filled: use a frame measured more fully (or a coarser grid)")
+        from skimage.restoration import inpaint_biharmonic
+
+        filled = np.maximum(inpaint_biharmonic(measured, hole, split_into_regions=True), 0.0)
+        filled[~hole] = measured[~hole]
+    total = float(np.maximum(filled, 0.0).sum())
+    info["filled_sum"] = total
+    info["filled_share"] = float(filled[hole].sum() / total) if total > 0 else 0.0
+    top = float(np.max(filled)) if filled.size else 0.0
+    footprint = filled > 0.01 * top if top > 0 else np.zeros_like(bad)
+    info["footprint_fraction"] = float((footprint & hole).sum() / footprint.sum()) if footprint.any() else 0.0
+    return filled, info
+
+
+def _file_path(scene: Scene) -> Path:
+    path = Path(scene.release.path)
     if not path.is_absolute() and scene.base_dir is not None:
         path = Path(scene.base_dir) / path
+    return path
+
+
+def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
+    """The release of ``shape = "file"`` on the scene's grid (m), and what was done to it.
+
+    An .npy array is the grid itself; a movie frame is resampled (bilinear) onto the grid, NaN
+    where its stencil touches an unmeasured pixel (NaN, or ``valid`` 0). Either way the NaN
+    cells are then filled by :func:`fill_unmeasured` (the same rule for both): a file release
+    never takes an unmeasured cell in or next to the mass for bare plane. The info dict holds the
+    keys the resolved scene stores (``file_...``).
+    """
+    rel = scene.release
+    path = _file_path(scene)
     if not path.is_file():
         raise InputError(f"release file not found: {path}")
     ny, nx = scene.ny, scene.nx
@@ -641,6 +739,9 @@ def _file_release(scene: Scene) -> np.ndarray:
             raise InputError(f"release file {path} has shape {h.shape}, the scene's grid is {(ny, nx)} [ny, nx]")
         if h.dtype.kind not in "iuf":
             raise InputError(f"release file {path} holds {h.dtype} values, not real thicknesses in m")
+        h = np.asarray(h, dtype=np.float64)
+        if np.any(np.isinf(h)):
+            raise InputError(f"release file {path} holds infinite thickness")
     else:
         from moire.movie import read_movie
 
@@ -651,15 +752,50 @@ def _file_release(scene: Scene) -> np.ndarray:
             raise InputError(f"release.frame = {k} but {path} has {n} frames")
         from scipy.interpolate import RegularGridInterpolator
 
-        src = np.nan_to_num(np.asarray(mv.thickness[k], dtype=np.float64), nan=0.0)
+        src = np.asarray(mv.thickness[k], dtype=np.float64)
+        if "valid" in mv.fields:  # a pixel the phase did not trust is unmeasured, whatever it holds
+            src = np.where(np.asarray(mv.fields["valid"][k]) == 0, np.nan, src)
+        src = np.where(np.isinf(src), np.nan, src)
+        # NaN propagates to every cell whose bilinear stencil touches an unmeasured pixel; beyond
+        # the movie's field of view the plane is bare (fill_value 0)
         interp = RegularGridInterpolator((mv.y, mv.x), src, bounds_error=False, fill_value=0.0)
         x, y = grid(scene)
         Y, X = np.meshgrid(y, x, indexing="ij")
         h = interp(np.stack([Y.ravel(), X.ravel()], axis=1)).reshape(ny, nx)
-    h = np.asarray(h, dtype=np.float64)
-    if not np.all(np.isfinite(h)) or np.any(h < 0):
-        raise InputError(f"release file {path} holds negative or non-finite thickness")
-    return h
+    h, fill = fill_unmeasured(h)
+    area = scene.numerics.dx_m ** 2
+    info = {"file_unmeasured_fraction": fill["footprint_fraction"],
+            "file_filled_volume_share": fill["filled_share"],
+            "file_measured_volume_m3": fill["measured_sum"] * area,
+            "file_volume_m3": fill["filled_sum"] * area}
+    if fill["filled_share"] > FILL_MAX_VOLUME_SHARE:
+        raise InputError(
+            f"release file {path}: {100 * fill['filled_share']:.0f} % of its volume would be filled into unmeasured "
+            f"(NaN) cells ({100 * fill['footprint_fraction']:.0f} % of its footprint), more than "
+            f"{100 * FILL_MAX_VOLUME_SHARE:.0f} %: use a frame measured more fully")
+    if np.any(h < 0):
+        raise InputError(f"release file {path} holds negative thickness (min {float(h.min()):.3g} m)")
+    return h, info
+
+
+def _file_release(scene: Scene) -> np.ndarray:
+    """The release of ``shape = "file"`` on the scene's grid, m (see :func:`_file_release_and_info`)."""
+    return _file_release_and_info(scene)[0]
+
+
+def release_notes(scene: Scene) -> list[str]:
+    """One-line notes on what loading did to the release (for standard error), possibly none.
+
+    A file release whose unmeasured cells were filled gets a line giving the filled share of
+    its footprint and its volume before and after.
+    """
+    info = dict(scene.release_info)
+    if scene.release.shape != "file" or not info.get("file_unmeasured_fraction"):
+        return []
+    return [f"release file {scene.release.path}: {100 * info['file_unmeasured_fraction']:.3g} % of its footprint was "
+            f"unmeasured (NaN), filled by biharmonic inpainting: volume {info['file_measured_volume_m3']:.4g} m^3 "
+            f"measured, {info['file_volume_m3']:.4g} m^3 with the fill ({100 * info['file_filled_volume_share']:.3g} % "
+            f"of it in the filled cells)"]
 
 
 def release_thickness_at(scene: Scene, X, Y) -> np.ndarray:

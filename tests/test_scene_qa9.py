@@ -1,0 +1,109 @@
+"""Scene QA round 3 (qa9): file releases with unmeasured pixels, mass outside the domain, unit guards."""
+
+import math
+
+import numpy as np
+import pytest
+
+from moire.movie import InputError, MovieWriter
+from sim.scene import (
+    FILL_MAX_VOLUME_SHARE, cap_volume, fill_unmeasured, grid, initial_thickness, release_notes, scene_from_dict,
+)
+
+R, H = 0.06, 0.031  # the paper's medium cap
+A = math.sqrt(2 * R * H - H * H)  # its footprint radius, 52.5 mm
+V = cap_volume(H, R)
+
+
+def cap(X, Y):
+    return np.maximum(np.sqrt(np.maximum(R * R - X * X - Y * Y, 0.0)) - (R - H), 0.0)
+
+
+def scene_dict(**release):
+    """The medium cap's domain at 3 mm cells (80 x 80), a file release."""
+    return {"plane": {"x_min_m": -0.12, "x_max_m": 0.12, "y_min_m": -0.12, "y_max_m": 0.12},
+            "release": {"shape": "file", **release}, "numerics": {"dx_m": 3e-3}}
+
+
+def measured_movie(path, nan_rings=((0.040, 0.0455),), nan_top=0.01, dx=1e-3, valid_only=False):
+    """A measured-looking release movie of the medium cap on a 1 mm camera grid: NaN (valid 0) on
+    the steep flanks and on a square top, as fringe analysis loses them on a fresh release."""
+    x = np.arange(-0.1 + dx / 2, 0.1, dx)
+    Y, X = np.meshgrid(x, x, indexing="ij")
+    h = cap(X, Y)
+    r = np.hypot(X, Y)
+    lost = np.zeros(h.shape, bool)
+    for r0, r1 in nan_rings:
+        lost |= (r > r0) & (r < r1)
+    lost |= (np.abs(X) < nan_top) & (np.abs(Y) < nan_top)
+    # valid_only: the pixels keep a (wrong) value and only `valid` says they were not trusted
+    hh = np.where(lost, 0.0 if valid_only else np.nan, h).astype(np.float32)
+    with MovieWriter(path, x, x, kind="experiment", angle_deg=23.0, fields=("valid",)) as w:
+        w.append(0.0, hh, valid=(~lost).astype(np.uint8))
+    return h.sum() * dx * dx, lost
+
+
+@pytest.mark.parametrize("valid_only", [False, True])
+def test_movie_release_fills_unmeasured_flanks_instead_of_bare_plane(tmp_path, valid_only):
+    # F1: the NaN flanks and top were taken for bare plane: -21 % of the volume, exit 0, no word
+    clean_vol, _ = measured_movie(tmp_path / "clean.h5", nan_rings=(), nan_top=0.0)
+    measured_movie(tmp_path / "m.h5", valid_only=valid_only)
+    s0 = scene_from_dict(scene_dict(path=str(tmp_path / "clean.h5")))
+    s = scene_from_dict(scene_dict(path=str(tmp_path / "m.h5")))
+    v0 = initial_thickness(s0).sum() * 9e-6
+    v = initial_thickness(s).sum() * 9e-6
+    assert v0 == pytest.approx(V, rel=5e-3)
+    assert v == pytest.approx(v0, rel=5e-3)  # was 0.79 v0 (NaN read as 0)
+    info = s.to_dict()["release"]
+    assert 0.15 < info["file_unmeasured_fraction"] < 0.45
+    assert info["file_volume_m3"] == pytest.approx(v, rel=1e-12)
+    assert info["file_measured_volume_m3"] < 0.85 * v  # what was measured before the fill
+    assert 0.15 < info["file_filled_volume_share"] < FILL_MAX_VOLUME_SHARE
+    (note,) = release_notes(s)
+    assert "unmeasured" in note and "filled" in note and "\n" not in note
+    assert release_notes(s0) == [] and s0.to_dict()["release"]["file_unmeasured_fraction"] == 0.0
+    # the resolved scene rebuilds the same scene (the derived keys are recomputed, not read)
+    assert scene_from_dict(s.to_dict()) == s
+
+
+def test_npy_release_takes_the_same_rule_as_a_movie(tmp_path):
+    # F1: a NaN in an .npy was refused while the same NaN in a movie became bare plane
+    base = scene_from_dict(scene_dict(path="h.npy") | {"release": {"shape": "none"}})
+    x, y = grid(base)
+    X, Y = np.meshgrid(x, y)
+    h = cap(X, Y)
+    np.save(tmp_path / "clean.npy", h)
+    hn = h.copy()
+    r = np.hypot(X, Y)
+    hn[(r > 0.040) & (r < 0.046)] = np.nan
+    np.save(tmp_path / "h.npy", hn)
+    s = scene_from_dict(scene_dict(path="h.npy"), base_dir=tmp_path)
+    h0 = initial_thickness(s)
+    assert np.all(np.isfinite(h0)) and h0.min() >= 0.0
+    assert h0.sum() == pytest.approx(h.sum(), rel=1e-2)
+    assert np.array_equal(h0[np.isfinite(hn)], hn[np.isfinite(hn)])  # measured cells untouched
+    assert s.to_dict()["release"]["file_unmeasured_fraction"] > 0.1
+
+
+def test_release_mostly_unmeasured_is_refused(tmp_path):
+    # only the top 25 mm measured: the fill would hold more than half the volume
+    measured_movie(tmp_path / "m.h5", nan_rings=((0.025, 0.06),), nan_top=0.0)
+    with pytest.raises(InputError) as e:
+        scene_from_dict(scene_dict(path=str(tmp_path / "m.h5")))
+    msg = str(e.value)
+    assert "\n" not in msg and "unmeasured" in msg and "% of its volume" in msg
+
+
+def test_fill_unmeasured_regions_on_bare_plane_and_nothing_to_fill():
+    h = np.zeros((40, 40))
+    h[10:30, 10:30] = 0.01
+    h[12:18, 12:18] = np.nan  # inside the mass: filled with the mass's thickness
+    h[35:38, 2:5] = np.nan  # surrounded by bare plane: bare plane
+    f, info = fill_unmeasured(h)
+    assert np.allclose(f[12:18, 12:18], 0.01, rtol=1e-6)
+    assert np.all(f[35:38, 2:5] == 0.0)
+    assert info["unmeasured_cells"] == 36 and info["bare_cells"] == 9
+    assert info["filled_sum"] == pytest.approx(400 * 0.01, rel=1e-6)
+    assert info["footprint_fraction"] == pytest.approx(36 / 400)
+    g, info2 = fill_unmeasured(np.nan_to_num(h))
+    assert info2["unmeasured_cells"] == 0 and info2["filled_share"] == 0.0
