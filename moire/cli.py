@@ -31,6 +31,10 @@ class _Parser(argparse.ArgumentParser):
 
 #: Image directions, the values of --projector-side and --downslope.
 _DIRECTIONS = ("+x", "-x", "+y", "-y")
+#: A --carrier where the reference's spectrum holds less than this fraction of its peak power
+#: (moire.fringe.carrier_power_fraction) is refused: the Hann window's side lobes a few bins off
+#: the fringes are below 1e-3, the fringes themselves about 1.
+STATED_CARRIER_MIN_POWER = 0.05
 
 
 def _print_json(obj: dict) -> None:
@@ -98,7 +102,7 @@ def _run_process(args: argparse.Namespace) -> int:
 
     from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
     from moire.frames import Roi, open_frames, parse_frame_range, read_image, reference_from_frames
-    from moire.fringe import Carrier, detect_carrier
+    from moire.fringe import Carrier, carrier_power_fraction, detect_carrier
     from moire.pipeline import ProcessOptions, process
 
     out = check_output_file(args.output, [*args.frames, args.reference, *(args.plate or [])])
@@ -145,6 +149,16 @@ def _run_process(args: argparse.Namespace) -> int:
         if len(vals) not in (1, 2):
             raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}")
         carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
+        if carrier_power_fraction(ref, carrier) < STATED_CARRIER_MIN_POWER:
+            # QA: a wrong --carrier went on to the plate finder, whose refusals pointed at the plate
+            # ("no plate found", "plate tilted"), or was accepted with 2.7x the error (20 deg off)
+            try:
+                seen = detect_carrier(ref)
+                where = f"its fringes: {seen.period_px:.2f} px, {round(math.degrees(seen.direction_rad), 1) + 0.0:.1f} deg"
+            except InputError:
+                where = "it shows no fringes"
+            raise InputError(f"--carrier {args.carrier} finds no fringes in the reference ({where}); give those "
+                             "or leave --carrier out")
     else:
         carrier = detect_carrier(ref)
     if not args.plate and (args.plate_roi or args.plate_thickness_mm or args.plate_cycles):

@@ -109,6 +109,51 @@ def _as_float(image: np.ndarray) -> np.ndarray:
     return a.astype(np.float32, copy=False)
 
 
+def _power_spectrum(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Power spectrum of the Hann-windowed image (mean removed), with its frequencies fx, fy (cycles/px)."""
+    img = _as_float(image).astype(np.float64)
+    ny, nx = img.shape
+    if min(ny, nx) < 16:
+        raise InputError(f"reference image too small to find fringes: {img.shape}")
+    img = img - img.mean()
+    win = np.outer(np.hanning(ny), np.hanning(nx))
+    return np.abs(np.fft.fft2(img * win)) ** 2, np.fft.fftfreq(nx)[None, :], np.fft.fftfreq(ny)[:, None]
+
+
+def carrier_power_fraction(reference: np.ndarray, carrier: "Carrier", *, radius_fraction: float = 0.1,
+                           min_periods: float = 4.0) -> float:
+    """How much of a reference's fringe power lies at a stated carrier.
+
+    The largest power of the spectrum (as :func:`detect_carrier` computes it) within
+    ``radius_fraction`` of the carrier's frequency around ``+k`` or ``-k``, over the largest
+    power of the spectrum away from the zero order. About 1 when the image's fringes are at the
+    carrier; the Hann window's side lobes (below 1e-3) when they are a few bins away.
+
+    Parameters
+    ----------
+    reference : ndarray (ny, nx)
+        Image of the flat plane with the projected grid.
+    carrier : Carrier
+        The stated carrier (e.g. ``--carrier``).
+    radius_fraction : float
+        Search radius around the carrier, as a fraction of its frequency (at least 1.5 bins).
+
+    Returns
+    -------
+    float
+        The power fraction, in [0, 1].
+    """
+    p, fx, fy = _power_spectrum(reference)
+    ny, nx = p.shape
+    away = np.hypot(fx, fy) >= min_periods / min(ny, nx)
+    peak = float(np.max(np.where(away, p, 0.0)))
+    if not peak > 0:
+        return 0.0
+    r = max(radius_fraction * carrier.frequency, 1.5 / min(ny, nx))
+    near = (np.hypot(fx - carrier.kx, fy - carrier.ky) <= r) | (np.hypot(fx + carrier.kx, fy + carrier.ky) <= r)
+    return float(np.max(np.where(near & away, p, 0.0))) / peak
+
+
 def detect_carrier(reference: np.ndarray, *, min_ratio: float = 300.0, min_periods: float = 4.0) -> Carrier:
     """Period and direction of the fringes of a reference image.
 
@@ -137,15 +182,8 @@ def detect_carrier(reference: np.ndarray, *, min_ratio: float = 300.0, min_perio
         No fringes found (flat, noisy or blank image), or a period at or
         below the 2-pixel sampling limit.
     """
-    img = _as_float(reference).astype(np.float64)
-    ny, nx = img.shape
-    if min(ny, nx) < 16:
-        raise InputError(f"reference image too small to find fringes: {img.shape}")
-    img = img - img.mean()
-    win = np.outer(np.hanning(ny), np.hanning(nx))
-    p = np.abs(np.fft.fft2(img * win)) ** 2
-    fy = np.fft.fftfreq(ny)[:, None]
-    fx = np.fft.fftfreq(nx)[None, :]
+    p, fx, fy = _power_spectrum(reference)
+    ny, nx = p.shape
     fr = np.hypot(fx, fy)
     kmin = min_periods / min(ny, nx)
     search = np.where(fr >= kmin, p, 0.0)

@@ -187,3 +187,14 @@ def test_reference_and_plate_at_another_bit_depth_than_the_frames(scene, tmp_pat
     capsys.readouterr()  # the runs above
     e = bad_input(_args(d, tmp_path / "mixed.h5", frames=[str(mixed)]), tmp_path / "mixed.h5")
     assert "f2.tif" in e and "16-bit" in e and "8-bit" in e
+
+
+def test_a_carrier_the_reference_does_not_show_is_refused(scene, tmp_path, bad_input):
+    # QA: --carrier 10,90 for vertical lines reached the plate finder ("no plate found"), and
+    # --carrier 10,20 was accepted with 2.7 times the error; both name the reference's fringes now
+    d, g, _ = scene
+    out = tmp_path / "c.h5"
+    for wrong in ("10,90", "10,20", "12", "7.5,0"):
+        e = bad_input(_args(d, out, **{"--carrier": wrong}), out)
+        assert f"--carrier {wrong} finds no fringes in the reference (its fringes: 9.99 px, 0.0 deg)" in e, e
+    assert main(_args(d, out, **{"--carrier": "10.1,180"})) == 0  # the same lines, a period rounded
