@@ -69,6 +69,10 @@ FILL_MAX_VOLUME_SHARE = 0.5
 #: More unmeasured cells than this next to the mass are refused (the biharmonic fill's sparse
 #: solve grows as n^1.6: about 3 s for 1e5 cells, 12 s for 2e5).
 _FILL_MAX_CELLS = 200_000
+#: A movie release with more than this share of its measured volume outside the scene's domain
+#: is refused (as a cap or a box across the edge is); below it, round-off specks and the tail of
+#: a bilinear stencil are let go.
+OUTSIDE_VOLUME_TOLERANCE = 1e-3
 
 #: A CFL step below this (s) is a time-step collapse (sim.run reports it as a blow-up); a fixed
 #: step below it is refused: near t ~ 1 s, t + 1e-14 s == t in float64, and such a run never ends.
@@ -756,6 +760,7 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
         if "valid" in mv.fields:  # a pixel the phase did not trust is unmeasured, whatever it holds
             src = np.where(np.asarray(mv.fields["valid"][k]) == 0, np.nan, src)
         src = np.where(np.isinf(src), np.nan, src)
+        _refuse_mass_outside(scene, path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))
         # NaN propagates to every cell whose bilinear stencil touches an unmeasured pixel; beyond
         # the movie's field of view the plane is bare (fill_value 0)
         interp = RegularGridInterpolator((mv.y, mv.x), src, bounds_error=False, fill_value=0.0)
@@ -776,6 +781,32 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
     if np.any(h < 0):
         raise InputError(f"release file {path} holds negative thickness (min {float(h.min()):.3g} m)")
     return h, info
+
+
+def _refuse_mass_outside(scene: Scene, path: Path, src: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> None:
+    """InputError when a movie frame holds more than OUTSIDE_VOLUME_TOLERANCE of its volume outside the domain.
+
+    The frame's pixels are cells of the spacing of its coordinates; the share of each inside
+    the domain is its exact overlap (:func:`_overlap`), so a pixel across the edge counts in part.
+    """
+    p = scene.plane
+    h = np.where(np.isfinite(src), np.maximum(src, 0.0), 0.0)
+    total = float(h.sum())
+    if total <= 0 or xs.size < 2 or ys.size < 2:
+        return
+    dxs, dys = float(np.median(np.abs(np.diff(xs)))), float(np.median(np.abs(np.diff(ys))))
+    inside = float((_overlap(ys, dys, p.y_min_m, p.y_max_m)[:, None]
+                    * _overlap(xs, dxs, p.x_min_m, p.x_max_m)[None, :] * h).sum())
+    share = 1.0 - inside / total
+    if share > OUTSIDE_VOLUME_TOLERANCE:
+        mass = h > 0.01 * h.max()
+        cols, rows = np.flatnonzero(mass.any(axis=0)), np.flatnonzero(mass.any(axis=1))
+        x0, x1 = sorted((xs[cols[0]], xs[cols[-1]]))
+        y0, y1 = sorted((ys[rows[0]], ys[rows[-1]]))
+        raise InputError(
+            f"release file {path}: {100 * share:.3g} % of its volume lies outside the domain "
+            f"({p.x_min_m:g}..{p.x_max_m:g}, {p.y_min_m:g}..{p.y_max_m:g}); its mass spans {x0 - dxs / 2:.4g}..{x1 + dxs / 2:.4g} m "
+            f"along x, {y0 - dys / 2:.4g}..{y1 + dys / 2:.4g} m along y")
 
 
 def _file_release(scene: Scene) -> np.ndarray:

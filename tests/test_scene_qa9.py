@@ -107,3 +107,27 @@ def test_fill_unmeasured_regions_on_bare_plane_and_nothing_to_fill():
     assert info["footprint_fraction"] == pytest.approx(36 / 400)
     g, info2 = fill_unmeasured(np.nan_to_num(h))
     assert info2["unmeasured_cells"] == 0 and info2["filled_share"] == 0.0
+
+
+def test_movie_release_with_mass_outside_the_domain_is_refused(tmp_path):
+    # F2: the 0.5 mm movie of the medium cap (x -52.5..52.5 mm) in a domain from x = -0.03 was cut
+    # to 0.90 of its volume without a word; a cap across the edge is refused
+    measured_movie(tmp_path / "m.h5", nan_rings=(), nan_top=0.0)
+    cut = scene_dict(path=str(tmp_path / "m.h5"))
+    cut["plane"].update(x_min_m=-0.03, x_max_m=0.21)
+    with pytest.raises(InputError) as e:
+        scene_from_dict(cut)
+    msg = str(e.value)
+    assert "outside the domain" in msg and "\n" not in msg
+    share = float(msg.split(": ")[1].split(" %")[0]) / 100
+    x = np.arange(-0.1 + 5e-4, 0.1, 1e-3)
+    Y, X = np.meshgrid(x, x, indexing="ij")
+    h = cap(X, Y)
+    assert share == pytest.approx(h[:, x < -0.03].sum() / h.sum(), rel=1e-2)  # 0.099 of the volume
+    with pytest.raises(InputError, match="outside the domain"):
+        scene_from_dict(scene_dict(shape="cap", preset="medium", path=None) | {"plane": cut["plane"]})
+    # a domain that holds the mass, edge to edge of the footprint (the pixels there hold 0)
+    fits = scene_dict(path=str(tmp_path / "m.h5"))
+    fits["plane"].update(x_min_m=-0.054, x_max_m=0.21)
+    s = scene_from_dict(fits)
+    assert initial_thickness(s).sum() * 9e-6 == pytest.approx(V, rel=5e-3)
