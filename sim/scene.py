@@ -63,6 +63,19 @@ CAP_PRESETS: dict[str, dict[str, float]] = {
 #: A release narrower than this many cells is refused (not resolved).
 MIN_CELLS_ACROSS_RELEASE = 10
 
+#: No release or layer is thicker than this (m): a laboratory tool (the friction law's L is
+#: 0.65 mm, the paper's largest cap 4 cm high), and a thickness written in mm and read as m
+#: reaches it from 1 mm up.
+MAX_THICKNESS_M = 1.0
+#: ... nor thicker than this share of the domain's longer side: a layer as thick as half its
+#: plane is long cannot spread as a shallow (depth-averaged) layer in it. A cap never reaches it:
+#: its height is at most its footprint's radius, at most half the domain.
+MAX_THICKNESS_DOMAIN_SHARE = 0.5
+#: Bulk densities of granular materials, kg/m^3: from expanded-polystyrene beads (about 10-20)
+#: to tungsten powder packs (about 12000); a mass in g read as kg (x 1000) or a density in
+#: g/cm^3 (x 1/1000) falls outside.
+BULK_DENSITY_RANGE = (10.0, 25_000.0)
+
 #: A file release whose unmeasured (NaN) cells, once filled, hold more than this share of its
 #: volume is refused: most of the mass would be the fill's guess, not the measurement.
 FILL_MAX_VOLUME_SHARE = 0.5
@@ -288,10 +301,12 @@ def _coerce(section: str, cls: type, raw: Mapping[str, Any]) -> Any:
 def _cells(lo: float, hi: float, dx: float, axis: str) -> int:
     n = (hi - lo) / dx
     k = round(n)
-    if k < 1 or abs(n - k) > 1e-6 * max(1.0, abs(n)):
-        lo_k, hi_k = max(1, math.floor(n)), max(1, math.ceil(n))
-        a = lo + lo_k * dx
-        b = lo + hi_k * dx
+    if n < 1.0 - 1e-6:
+        # no bound to suggest: one cell is already longer than the domain (a dx in mm read as m)
+        raise InputError(f"dx_m = {dx:g} is larger than the domain ({hi - lo:g} m along {axis}): dx_m is in m")
+    if abs(n - k) > 1e-6 * max(1.0, abs(n)):
+        a = lo + math.floor(n) * dx
+        b = lo + math.ceil(n) * dx
         raise InputError(
             f"the domain {axis}_min_m..{axis}_max_m = {lo:g}..{hi:g} m is not a whole number of cells of "
             f"dx_m = {dx:g} ({n:.4f}): use {axis}_max_m = {a:.6g} or {b:.6g}")
@@ -304,12 +319,27 @@ def cap_volume(height_m: float, sphere_radius_m: float) -> float:
     return math.pi * H * H * (3.0 * R - H) / 3.0
 
 
+def _check_thickness(name: str, value: float, plane: Plane, num: Numerics) -> None:
+    """InputError when ``value`` (m) cannot be a granular layer on the plane (a unit slip, mm for m).
+
+    At most MAX_THICKNESS_M, and MAX_THICKNESS_DOMAIN_SHARE of the domain's longer side unless a
+    boundary is periodic (the domain is then one period of an unbounded layer).
+    """
+    extent = max(plane.x_max_m - plane.x_min_m, plane.y_max_m - plane.y_min_m)
+    periodic = "periodic" in (num.boundary_x, num.boundary_y)
+    limit = MAX_THICKNESS_M if periodic else min(MAX_THICKNESS_M, MAX_THICKNESS_DOMAIN_SHARE * extent)
+    if value > limit:
+        why = f"{MAX_THICKNESS_M:g} m" + ("" if periodic else f", and half the domain's {extent:g} m")
+        raise InputError(f"{name} = {value:.3g} m is no granular layer on this plane (at most {limit:.3g} m: "
+                         f"{why}): thicknesses are in m")
+
+
 def _only_its_keys(rel: Release) -> Release:
     keep = _RELEASE_KEYS[rel.shape]
     return replace(rel, **{k: None for ks in _RELEASE_KEYS.values() for k in ks if k not in keep})
 
 
-def _resolve_release(rel: Release, plane: Plane) -> Release:
+def _resolve_release(rel: Release, plane: Plane, num: Numerics) -> Release:
     if rel.shape not in RELEASE_SHAPES:
         raise InputError(f"release.shape must be one of {RELEASE_SHAPES}, got {rel.shape!r}"
                          f"{_suggest(str(rel.shape), RELEASE_SHAPES)}")
@@ -346,6 +376,13 @@ def _resolve_release(rel: Release, plane: Plane) -> Release:
         rho = mass / vol if mass is not None else rel.bulk_density
         if rho is not None and rho <= 0:
             raise InputError(f"release.bulk_density must be > 0, got {rho:g}")
+        lo, hi = BULK_DENSITY_RANGE
+        if rho is not None and not (lo <= rho <= hi):
+            given = (f"release.mass_kg = {mass:g} kg gives a bulk density of {rho:.4g} kg/m^3 for this cap "
+                     f"({vol:.4g} m^3)" if rel.mass_kg is not None else f"release.bulk_density = {rho:g} kg/m^3")
+            raise InputError(f"{given}, outside the range of granular materials ({lo:g}..{hi:g} kg/m^3): "
+                             f"mass is in kg and bulk_density in kg/m^3")
+        _check_thickness("release.height_m", H, plane, num)
         return replace(rel, height_m=H, sphere_radius_m=R, mass_kg=mass, bulk_density=rho)
     if rel.shape == "box":
         for key in ("length_m", "thickness_m"):
@@ -354,6 +391,7 @@ def _resolve_release(rel: Release, plane: Plane) -> Release:
                 raise InputError(f"release.shape = 'box' needs release.{key}")
             if v <= 0:
                 raise InputError(f"release.{key} must be > 0, got {v:g}")
+        _check_thickness("release.thickness_m", rel.thickness_m, plane, num)
         width = rel.width_m if rel.width_m is not None else plane.y_max_m - plane.y_min_m
         if width <= 0:
             raise InputError(f"release.width_m must be > 0, got {width:g}")
@@ -422,7 +460,7 @@ def _validate(scene: Scene) -> Scene:
     if nx * ny > 50_000_000:
         raise InputError(f"the grid has {nx} x {ny} cells: too many (dx_m = {num.dx_m:g} is too fine)")
 
-    rel = _resolve_release(scene.release, p)
+    rel = _resolve_release(scene.release, p, num)
     scene = replace(scene, release=rel)
     if rel.shape in ("cap", "box"):
         x0, x1, y0, y1 = release_bbox(scene)
@@ -445,6 +483,7 @@ def _validate(scene: Scene) -> Scene:
         scene = replace(scene, release_info=tuple(info.items()))
         if not np.any(h > 0):
             raise InputError(f"release file {rel.path} holds no positive thickness")
+        _check_thickness(f"the thickest cell of release file {rel.path}", float(h.max()), p, num)
         # its extent in cells (an extent spanning the whole domain, a layer, is not a size to resolve)
         extents = [int(n) for n, full in (((h > 0).any(axis=0).sum(), scene.nx), ((h > 0).any(axis=1).sum(), scene.ny))
                    if n < full]
@@ -465,6 +504,8 @@ def _validate(scene: Scene) -> Scene:
                                  f"(no static layer at this angle with this material)")
     elif lay <= 0:
         raise InputError(f"layer.thickness must be > 0 (or 'none'), got {lay:g}")
+    else:
+        _check_thickness("layer.thickness", lay, p, num)
 
     if num.dt_s is not None:
         # CFL at the initial state (velocities zero): dt (s_x + s_y) / dx <= 1, s = sqrt(K g cos h).

@@ -131,3 +131,102 @@ def test_movie_release_with_mass_outside_the_domain_is_refused(tmp_path):
     fits["plane"].update(x_min_m=-0.054, x_max_m=0.21)
     s = scene_from_dict(fits)
     assert initial_thickness(s).sum() * 9e-6 == pytest.approx(V, rel=5e-3)
+
+
+SMALL_PLANE = {"x_min_m": -0.06, "x_max_m": 0.24, "y_min_m": -0.06, "y_max_m": 0.06}  # QA's 0.30 x 0.12 m
+
+
+@pytest.mark.parametrize("sections, name", [
+    ({"layer": {"thickness": 2.7}}, "layer.thickness = 2.7 m"),  # mm for m: was a 2.7 m layer, exit 0
+    ({"layer": {"thickness": 0.2}}, "layer.thickness = 0.2 m"),  # thicker than half the plane is long
+    ({"release": {"shape": "box", "length_m": 0.03, "width_m": 0.06, "thickness_m": 20.0}},
+     "release.thickness_m = 20 m"),
+    ({"release": {"preset": None, "height_m": 21.0, "sphere_radius_m": 37.0}}, "release.height_m = 21 m"),
+])
+def test_thickness_in_mm_for_m_is_refused(sections, name):
+    d = {"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 3e-3}, **sections}
+    with pytest.raises(InputError) as e:
+        scene_from_dict(d)
+    msg = str(e.value)
+    assert name in msg and "thicknesses are in m" in msg and "\n" not in msg, msg
+    assert "at most 0.15 m" in msg  # half the 0.30 m plane
+
+
+def test_npy_release_in_mm_is_refused(tmp_path):
+    # F3: the medium cap saved in mm ran as a 31 m cap of 0.150 m^3, exit 0
+    base = scene_from_dict(scene_dict(path="h.npy") | {"release": {"shape": "none"}})
+    x, y = grid(base)
+    X, Y = np.meshgrid(x, y)
+    np.save(tmp_path / "mm.npy", cap(X, Y) * 1e3)
+    with pytest.raises(InputError, match=r"thickest cell .* 31 m .*thicknesses are in m"):
+        scene_from_dict(scene_dict(path="mm.npy"), base_dir=tmp_path)
+    np.save(tmp_path / "m.npy", cap(X, Y))
+    assert initial_thickness(scene_from_dict(scene_dict(path="m.npy"), base_dir=tmp_path)).max() == pytest.approx(
+        H, rel=1e-2)
+
+
+@pytest.mark.parametrize("release, words", [
+    ({"preset": "small", "mass_kg": 62.0}, ["mass_kg = 62 kg", "1.492e+06 kg/m^3", "mass is in kg"]),
+    ({"preset": "small", "bulk_density": 1.5}, ["bulk_density = 1.5 kg/m^3", "mass is in kg"]),
+])
+def test_mass_in_g_and_density_in_g_per_cm3_are_refused(release, words):
+    with pytest.raises(InputError) as e:
+        scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 3e-3}, "release": release})
+    msg = str(e.value)
+    for w in words:
+        assert w in msg, msg
+
+
+def test_plausible_scenes_still_load():
+    from pathlib import Path
+
+    from sim.scene import load_scene
+
+    scenes = Path(__file__).resolve().parent.parent / "scenes"
+    dam = load_scene(scenes / "mangeney_dam_break.toml")  # 2 cm on a 1 cm wide strip: the longer side counts
+    assert dam.release.thickness_m == 0.02
+    for preset in ("small", "medium", "large"):
+        s = load_scene(scenes / "medium_cap_23deg.toml", [f"release.preset={preset}"])
+        assert 1400 < s.release.bulk_density < 1600
+    # the tightest domain a large cap fits in (16 cm for its 14.3 cm footprint, 4 cm high)
+    s = scene_from_dict({"plane": {"x_min_m": -0.08, "x_max_m": 0.08, "y_min_m": -0.08, "y_max_m": 0.08},
+                         "release": {"preset": "large"}, "numerics": {"dx_m": 2e-3}})
+    assert s.release.height_m == 0.04
+    # light and heavy granular materials
+    for rho in (15.0, 7800.0 * 0.6):
+        assert scene_from_dict({"release": {"preset": "small", "bulk_density": rho},
+                                "numerics": {"dx_m": 6e-3}}).release.bulk_density == rho
+    assert scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 3e-3},
+                            "layer": {"thickness": 0.1}}).layer.thickness == 0.1
+
+
+def test_periodic_layer_is_one_period_of_an_unbounded_layer():
+    # a periodic 16 mm cell holds a 16 mm layer (steady-flow tests); 1 m stays the bound
+    d = {"plane": {"x_min_m": 0.0, "x_max_m": 0.016, "y_min_m": 0.0, "y_max_m": 0.016}, "release": {"shape": "none"},
+         "layer": {"thickness": 0.016}, "numerics": {"dx_m": 2e-3, "boundary_x": "periodic", "boundary_y": "periodic"}}
+    assert scene_from_dict(d).layer.thickness == 0.016
+    d["layer"]["thickness"] = 2.7
+    with pytest.raises(InputError, match="at most 1 m: 1 m\\): thicknesses are in m"):
+        scene_from_dict(d)
+    d["layer"]["thickness"] = 0.016
+    d["numerics"].update(boundary_x="open", boundary_y="open")
+    with pytest.raises(InputError, match="half the domain's 0.016 m"):
+        scene_from_dict(d)
+
+
+@pytest.mark.parametrize("dx, axis, extent", [(3.0, "x", "0.3"), (0.5, "x", "0.3"), (0.15, "y", "0.12")])
+def test_dx_larger_than_the_domain_says_dx_is_in_m(dx, axis, extent):
+    # F4: dx_m = 0.5 on the 0.30 m plane got "use x_max_m = 0.44 or 0.44" (both bounds one cell)
+    with pytest.raises(InputError) as e:
+        scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": dx}})
+    msg = str(e.value)
+    assert msg == f"dx_m = {dx:g} is larger than the domain ({extent} m along {axis}): dx_m is in m"
+
+
+def test_domain_off_the_cell_grid_still_gets_two_distinct_bounds():
+    with pytest.raises(InputError) as e:
+        scene_from_dict({"plane": dict(SMALL_PLANE, x_max_m=0.2405), "numerics": {"dx_m": 3e-3}})
+    assert "use x_max_m = 0.24 or 0.243" in str(e.value)
+    with pytest.raises(InputError) as e:  # between one and two cells
+        scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 0.2}, "release": {"shape": "none"}})
+    assert "use x_max_m = 0.14 or 0.34" in str(e.value)
