@@ -566,6 +566,14 @@ def _default_tolerance(t_exp: np.ndarray, t_model: np.ndarray) -> float:
     return 0.5 * max(steps) * (1 + 1e-9) if steps else 1e-9
 
 
+def _release_slack(t_exp: np.ndarray, t_model: np.ndarray, tol: float) -> float:
+    """How far (s) an experiment frame may lie before the model's first frame and still be paired:
+    a quarter of the finer frame interval (no more than the pairing tolerance ``tol``), room for the
+    round-off of a refined time offset and a camera's jitter, not for a frame of its own."""
+    steps = [float(np.median(np.diff(t))) for t in (t_exp, t_model) if np.size(t) > 1]
+    return min(float(tol), 0.25 * min(steps)) if steps else float(tol)
+
+
 def match_times(
     t_exp: np.ndarray,
     t_model: np.ndarray,
@@ -587,7 +595,9 @@ def match_times(
     Returns
     -------
     (i_exp, i_model) : ndarray of int
-        Indices of matched frames (each experiment frame at most once).
+        Indices of matched frames (each experiment frame at most once). Experiment frames
+        before the model's first frame (by more than a quarter of the finer frame interval) are
+        not matched: the model starts at its release, and those frames show the plane before it.
     """
     t_exp = np.asarray(t_exp, dtype=np.float64)
     tm = np.asarray(t_model, dtype=np.float64) + offset_s
@@ -602,6 +612,10 @@ def match_times(
         right = tms[j]
         near = np.where(np.abs(t_exp - left) <= np.abs(right - t_exp), j - 1, j)
     ok = np.abs(tms[near] - t_exp) <= tol
+    # the model starts at its release: an experiment frame before its first frame shows the plane
+    # before the release (moire process keeps those frames, at negative times) and is paired with
+    # nothing (QA qa9 F2: a flat frame at -0.04 s paired with the model's t = 0 cap)
+    ok &= t_exp >= tms[0] - _release_slack(t_exp, tms, tol)
     return np.flatnonzero(ok), order[near[ok]]
 
 
@@ -729,10 +743,12 @@ class FrameSeq:
 
 def _offset_cost(exp_f, t_exp, model_f, t_model, offset_s: float, tol: float) -> float:
     """Mean squared misfit (m^2) of the experiment frames against the model interpolated in time at
-    ``t - offset_s``; inf when no experiment frame lies within ``tol`` of the model's span."""
+    ``t - offset_s``; inf when no experiment frame lies within ``tol`` of the model's span. Frames
+    before the model's first one count as :func:`match_times` counts them (not at all)."""
     tm = np.asarray(t_model, dtype=np.float64) + offset_s
     sq, cnt = 0.0, 0
-    for i in np.flatnonzero((t_exp >= tm[0] - tol) & (t_exp <= tm[-1] + tol)):
+    pre = _release_slack(t_exp, tm, tol)
+    for i in np.flatnonzero((t_exp >= tm[0] - pre) & (t_exp <= tm[-1] + tol)):
         if tm.size == 1:
             k, w = 0, 0.0
         else:
@@ -782,29 +798,88 @@ def _offset_search(exp_f, t_exp, model_f, t_model, max_offset_s, tol) -> float:
     return best
 
 
-def _measured_fraction(exp_f, model: ThicknessMovie, x, y, i_exp: int, i_model: int) -> float:
-    """Fraction of the model's footprint (h > 0.5 mm, unmoved) in frame ``i_model`` that the
-    experiment measured in frame ``i_exp`` (NaN when the model has no footprint on the grid)."""
+def _bracket(t: np.ndarray, lo: int, tau: float, slack: float, tol: float) -> list[tuple[float, int]] | None:
+    """Frames of a movie with times ``t`` around time ``tau``, from frame ``lo`` on, with their
+    weights linear in time: ``[(1 - w, i), (w, i + 1)]``, or ``[(1.0, i)]`` when ``tau`` is a frame's
+    time (within 1e-6 of an interval) or lies up to ``slack`` before ``t[lo]`` or ``tol`` after
+    ``t[-1]`` (that end frame). None outside."""
+    if tau < t[lo] - slack or tau > t[-1] + tol:
+        return None
+    if tau <= t[lo]:
+        return [(1.0, lo)]
+    if tau >= t[-1]:
+        return [(1.0, t.size - 1)]
+    i = int(np.clip(np.searchsorted(t, tau, side="right") - 1, lo, t.size - 2))
+    w = float((tau - t[i]) / (t[i + 1] - t[i]))
+    if w <= 1e-6:
+        return [(1.0, i)]
+    if w >= 1 - 1e-6:
+        return [(1.0, i + 1)]
+    return [(1.0 - w, i), (w, i + 1)]
+
+
+def _release_candidates(exp_f, exp: ThicknessMovie, model: ThicknessMovie, offset: float, ie, tol: float | None):
+    """The moments the release translation may be read at, in time order, each at equal times on
+    both sides (the model's time + ``offset`` = the experiment's): yields ``(t_exp, terms)``, terms a
+    list of ``(weight, h_exp, h_model)`` (h_exp on the common grid, h_model on the model's own grid,
+    m, NaN where unknown) whose translations, weighted, give the translation at that moment.
+
+    The finer-sampled side is taken at the other's frame times, linearly in time between its two
+    frames around each: the translation is read against each of the two recorded frames and the
+    two are weighted (positions interpolate linearly in time; a blend of the two fields would not
+    move like the mass, and its overlap peak leans to the taller frame). So a time offset off the
+    frame grid leaves no time between the fields to be read as a translation (QA qa9 F1: a model
+    0.27 s late, frames every 0.1 s, paired 0.03 s apart, moved by the cap's 1.8 mm in that time).
+    The experiment is taken only among its paired frames (from ``ie[0]`` on: earlier ones precede
+    the release); with the offset on the frame grid each moment is one pair of recorded frames.
+    """
+    te = np.asarray(exp.time, dtype=np.float64)
+    tm = np.asarray(model.time, dtype=np.float64) + offset
+    tol = _default_tolerance(te, tm) if tol is None else float(tol)
+    slack = _release_slack(te, tm, tol)
+    step = lambda t: float(np.median(np.diff(t))) if t.size > 1 else math.inf  # noqa: E731
+    model_frame = lambda j: np.where(_frame_valid(model, j), model.thickness[j], np.nan)  # noqa: E731
+    if step(te) <= step(tm):
+        # the experiment is the finer: at each model frame's time
+        for j in range(tm.size):
+            br = _bracket(te, int(ie[0]), float(tm[j]), slack, tol)
+            if br is not None:
+                hm = model_frame(j)
+                yield float(tm[j]), [(w, exp_f[i], hm) for w, i in br]
+            elif tm[j] > te[-1]:
+                return
+    else:
+        # the model is the finer: at each paired experiment frame's time
+        for i in np.unique(ie):
+            br = _bracket(tm, 0, float(te[i]), slack, tol)
+            if br is not None:
+                he = exp_f[int(i)]
+                yield float(te[i]), [(w, he, model_frame(j)) for w, j in br]
+
+
+def _measured_fraction(h_exp: np.ndarray, h_model: np.ndarray, model: ThicknessMovie, x, y) -> float:
+    """Fraction of the model's footprint (h > 0.5 mm, unmoved; ``h_model`` on the model's grid) that
+    the experiment measured in ``h_exp`` (NaN when the model has no footprint on the grid)."""
     from moire.movie import DEFAULT_CONTOUR_M
 
-    h = np.where(_frame_valid(model, i_model), model.thickness[i_model], np.nan)
-    foot = np.nan_to_num(transform_field(h, model.x, model.y, x, y)) > DEFAULT_CONTOUR_M
+    foot = np.nan_to_num(transform_field(h_model, model.x, model.y, x, y)) > DEFAULT_CONTOUR_M
     n = int(foot.sum())
-    return float(np.isfinite(exp_f[i_exp])[foot].sum() / n) if n else float("nan")
+    return float(np.isfinite(h_exp)[foot].sum() / n) if n else float("nan")
 
 
-def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, ie, im,
-                  least: float) -> tuple[int | None, float]:
-    """The first matched pair (index into ``ie``) whose experiment frame measured at least ``least`` of
-    the model's footprint, or None; and the fraction measured in the first matched frame."""
-    first = float("nan")
-    for k in range(ie.size):
-        f = _measured_fraction(exp_f, model, x, y, int(ie[k]), int(im[k]))
+def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, offset, ie, tol, least: float):
+    """The first release moment (:func:`_release_candidates`) at which every experiment frame taking
+    part measured at least ``least`` of the model's footprint. Returns ``(k, first, t_first, found)``:
+    k its rank (None: none did), the fraction measured at the first moment (the least of its
+    frames'), that moment's time, and ``(t_exp, terms)`` (None when none did)."""
+    first, t_first = float("nan"), float("nan")
+    for k, (t, terms) in enumerate(_release_candidates(exp_f, exp, model, offset, ie, tol)):
+        f = min(_measured_fraction(he, hm, model, x, y) for _, he, hm in terms)
         if k == 0:
-            first = f
+            first, t_first = f, t
         if f >= least:
-            return k, first
-    return None, first
+            return k, first, t_first, (t, terms)
+    return None, first, t_first, None
 
 
 def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptions | None = None) -> AlignedPair:
@@ -852,15 +927,18 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     # spatial transform, measured on the release (first matched frame) or the deposits
     if opt.align_on == "none":
         sx = sy = rot = 0.0
-        ref_index = 0 if ie.size == 0 else int(ie[0])
+        ref_time = float(exp.time[0 if ie.size == 0 else int(ie[0])])
     else:
-        ref_index, model_index = exp.time.size - 1, model.time.size - 1
+        last_e, last_m = exp.time.size - 1, model.time.size - 1
+        # the deposits, unless the release is used
+        read = (float(exp.time[last_e]),
+                [(1.0, exp_f[last_e], np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan))])
         if opt.align_on == "release" and ie.size:
-            k, measured = _release_pair(exp_f, exp, model, x, y, ie, im, opt.min_release_measured)
-            if k is not None:
-                ref_index, model_index = int(ie[k]), int(im[k])
-            align_frame, align_note = _release_choice(k, measured, exp.time[ie[0]], exp.time[ref_index],
-                                                      opt.min_release_measured)
+            k, measured, t_first, found = _release_pair(exp_f, exp, model, x, y, 0.0, ie,
+                                                        opt.time_tolerance_s, opt.min_release_measured)
+            if found is not None:
+                read = found
+            align_frame, align_note = _release_choice(k, measured, t_first, read[0], opt.min_release_measured)
         common = dict(max_rotation_deg=opt.max_rotation_deg, upsample=opt.upsample,
                       window_margin_m=opt.window_margin_m)
         rot = 0.0
@@ -869,27 +947,29 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             # rotation is the same in every frame, so it is read on the elongated
             # deposits (a rotation does not move the runout along the axis), and
             # the translation then on the release.
-            last_e, last_m = exp.time.size - 1, model.time.size - 1
             dep = exp_f[last_e]
             h_dep = np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan)
             _, _, rot = estimate_transform(dep, np.isfinite(dep), x, y, h_dep, model.x, model.y,
                                            rotation=True, **common)
 
-        def shift_at(ref_index, model_index, rot):
-            h_model = np.where(_frame_valid(model, model_index), model.thickness[model_index], np.nan)
-            ref = exp_f[ref_index]
-            return estimate_transform(ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
-                                      rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot,
-                                      **common)
+        def shift_at(read, rot):
+            # the translation at a moment between two recorded frames: weighted like the positions
+            out = np.zeros(3)
+            for w, ref, h_model in read[1]:
+                out += w * np.array(estimate_transform(
+                    ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
+                    rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot, **common))
+            return float(out[0]), float(out[1]), float(out[2])
 
-        sx, sy, rot = shift_at(ref_index, model_index, rot)
+        sx, sy, rot = shift_at(read, rot)
+        ref_time = read[0]
     model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     offset = 0.0
     if search is not None:
         # the translation read on the release pairs frames by the offset, and the offset is
         # searched with the model moved by it: alternate until neither changes (a copy of a movie
         # delayed by 0.5 s kept a 16 mm shift read between two moments of the flow at offset 0)
-        for _ in range(4):
+        for _ in range(6):
             exp_f.resize(None)
             model_f.resize(None)
             new = _offset_search(exp_f, exp.time, model_f, model.time, search, opt.time_tolerance_s)
@@ -898,15 +978,18 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             ie, im = match_times(exp.time, model.time, new, opt.time_tolerance_s)
             if ie.size == 0:
                 raise InputError("movies do not overlap in time for any offset searched")
-            k, measured = _release_pair(exp_f, exp, model, x, y, ie, im, opt.min_release_measured)
-            if opt.align_on != "release" or k is None or (new == offset and int(ie[k]) == ref_index):
+            if opt.align_on != "release":
+                offset = new
+                break
+            k, measured, t_first, found = _release_pair(exp_f, exp, model, x, y, new, ie,
+                                                        opt.time_tolerance_s, opt.min_release_measured)
+            if found is None or (new == offset and found[0] == ref_time):
                 offset = new
                 break
             offset = new
-            ref_index, model_index = int(ie[k]), int(im[k])
-            align_frame, align_note = _release_choice(k, measured, exp.time[ie[0]], exp.time[ref_index],
-                                                      opt.min_release_measured)
-            sx, sy, rot = shift_at(ref_index, model_index, rot)
+            ref_time = found[0]
+            align_frame, align_note = _release_choice(k, measured, t_first, ref_time, opt.min_release_measured)
+            sx, sy, rot = shift_at(found, rot)
             model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     exp_dep = exp_f[exp.time.size - 1]
     model_dep = model_f[model.time.size - 1]
@@ -922,7 +1005,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     e = FrameSeq(lambda k: exp_f[ie[k]], ie.size, shape2d)
     m = FrameSeq(lambda k: model_f[im[k]], im.size, shape2d)
     valid = FrameSeq(lambda k: np.isfinite(exp_f[ie[k]]) & np.isfinite(model_f[im[k]]), ie.size, shape2d)
-    alignment = Alignment(float(sx), float(sy), float(rot), float(offset), float(exp.time[ref_index]))
+    alignment = Alignment(float(sx), float(sy), float(rot), float(offset), float(ref_time))
     return AlignedPair(
         x=np.asarray(x, dtype=np.float64), y=np.asarray(y, dtype=np.float64),
         exp=e, model=m, valid=valid,

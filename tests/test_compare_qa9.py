@@ -84,3 +84,43 @@ def test_an_input_inside_the_reports_own_entries_is_refused(tmp_path, capsys):
     with pytest.raises(InputError, match="part of the report"):
         write_report(tmp_path / "e.h5", a / "figures" / "m.h5", a)
     assert (a / "figures" / "m.h5").is_file()
+
+
+# --- F2: frames before the release -------------------------------------------------------------
+def test_frames_before_the_release_are_not_paired_and_the_release_frame_is_aligned_on():
+    """QA F2: an experiment at 25 fps from -0.2 s (the bare plane before the release, as `moire
+    process` keeps it) against a model every 0.1 s: the flat -0.04 s frame was paired with the
+    model's t = 0 cap and the translation read on it (noise 0.05 mm: shift (-12.6, -12.6) mm for a
+    true (-5, +3) mm, deposit Jaccard 0.50)."""
+    rng = np.random.default_rng(1)
+    te = np.round(np.arange(-0.2, 1.3, 0.04), 10)
+    tm = np.round(np.arange(0, 1.5, 0.1), 10)
+    exp = movie("experiment", te, lambda t: (cap(t) if t >= 0 else 0 * XX) + rng.normal(0, 5e-5, XX.shape))
+    for sx, sy in ((0.0, 0.0), (0.005, -0.003)):
+        s = compare_movies(exp, movie("simulation", tm, lambda t: cap(t, sx, sy)))
+        a = s["alignment"]
+        assert a["frame_time_s"] == 0.0 and a["aligned_on_frame"] == "release"
+        assert a["shift_x_m"] == pytest.approx(-sx, abs=1e-4) and a["shift_y_m"] == pytest.approx(-sy, abs=1e-4)
+        # the first pair is the release with the release; no frame before it is scored
+        assert (s["times"][0]["time_s"], s["times"][0]["model_time_s"]) == (0.0, 0.0)
+        assert min(t["time_s"] for t in s["times"]) == 0.0
+        assert s["contours"][0]["jaccard"] > 0.97
+        assert abs(s["deposit"]["relative_error"]["runout_m"]) < 0.01
+
+
+# --- F1: a time offset off the frame grid ------------------------------------------------------
+def test_a_model_late_by_a_fraction_of_a_frame_scores_perfect():
+    """QA F1: the same flow released 0.27 s late on the model's clock, frames every 0.1 s on both
+    sides: the translation was read between the experiment's t = 0 and the model's nearest frame,
+    0.03 s apart, and took the cap's 1.8 mm in that time (runout -1.4 %, deposit Jaccard 0.958)."""
+    exp = movie("experiment", T, cap)
+    model = movie("simulation", np.round(np.arange(0, 1.9, 0.1), 10), lambda t: cap(t - 0.27))
+    s = compare_movies(exp, model, time_offset_search_s=1.0)
+    a = s["alignment"]
+    assert a["time_offset_s"] == pytest.approx(-0.27, abs=3e-3)
+    assert abs(a["shift_x_m"]) < 0.1 * DX and abs(a["shift_y_m"]) < 0.1 * DX
+    rel = s["deposit"]["relative_error"]
+    for k in ("runout_m", "deposit_length_m", "deposit_width_m", "max_thickness_m"):
+        assert rel[k] == pytest.approx(0.0, abs=1e-3), k
+    assert s["contours"][0]["jaccard"] > 0.995
+    assert s["profile"]["rmse_m"] < 2e-5
