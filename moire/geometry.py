@@ -131,13 +131,20 @@ def linear_plate_heights(dphi: np.ndarray, dphi_plate: float, h_plate_m: float) 
 
 
 
-def mass_phase_sign(dphi: np.ndarray, what: str = "calibration") -> int:
+def mass_phase_sign(dphi: np.ndarray, what: str = "calibration", *, min_rad: float = 0.0,
+                    min_samples: int = 1) -> int:
     """Sign (+1 or -1) of the phase of the granular mass in a frame's phase difference.
 
     A mass is thicker than the bare plane, so this sign is the sign of the phase-to-thickness
-    factor. The mass is where ``dphi`` stands out of the noise (6 robust standard deviations
-    from the median); summing the signed excess weighs it by its phase, so a few outliers of
-    either sign do not decide.
+    factor. The mass is where ``dphi`` stands out of the frame's median (6 robust standard
+    deviations, and ``min_rad``); summing the signed excess weighs it by its phase, so a few
+    outliers of either sign do not decide. The median is the bare plane's phase where the plane
+    fills most of the view (robust to a reference a little off the movie); where a layer fills
+    the view it is the layer's, and what stands out of it (the bands along the image's borders)
+    has no sign to tell until a mass arrives. With ``min_samples`` above 1, 0 is returned (ask a
+    later frame) when fewer than ``min_samples`` samples stand out, or when their excess is
+    under a quarter of the phase against the reference's plane (0) summed the same way (a layer:
+    0.55 rad on 4000 samples against -0.35 rad on 40).
 
     Parameters
     ----------
@@ -145,11 +152,15 @@ def mass_phase_sign(dphi: np.ndarray, what: str = "calibration") -> int:
         Phase difference of a frame with a mass on the plane, rad (NaN where not measured).
     what : str
         Named in the error message.
+    min_rad : float
+        Smallest excess over the median that counts as mass, rad.
+    min_samples : int
+        Fewest samples of mass for a sign; below it 0 (with the default 1: an InputError).
 
     Raises
     ------
     InputError
-        No measured phase, or no phase change to tell the sign by.
+        No measured phase, or (``min_samples`` = 1) no phase change to tell the sign by.
     """
     d = np.asarray(dphi, dtype=np.float64)
     d = d[np.isfinite(d)]
@@ -158,11 +169,18 @@ def mass_phase_sign(dphi: np.ndarray, what: str = "calibration") -> int:
     med = float(np.median(d))
     noise = 1.4826 * float(np.median(np.abs(d - med)))
     ex = d - med
-    big = np.abs(ex) > max(6.0 * noise, 1e-6)
+    big = np.abs(ex) > max(6.0 * noise, min_rad, 1e-6)
     total = float(np.sum(ex[big]))
-    if not big.any() or total == 0.0:
+    if np.count_nonzero(big) < max(min_samples, 1) or total == 0.0:
+        if min_samples > 1:
+            return 0
         raise InputError(f"{what}: the frame shows no phase change to orient the calibration by")
+    if min_samples > 1:
+        big0 = np.abs(d) > max(6.0 * noise, min_rad, 1e-6)
+        if abs(total) < 0.25 * abs(float(np.sum(d[big0]))):
+            return 0
     return 1 if total > 0 else -1
+
 
 @dataclass(frozen=True)
 class GeometryCalibration:

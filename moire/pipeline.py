@@ -272,6 +272,22 @@ PLANE_LEVEL_MIN_FRACTION = 0.2
 UNMEASURED_OUTLINE_NOTE = 0.2
 
 
+def _bare_plane_level(h: np.ndarray, valid: np.ndarray, outline: np.ndarray, period_px: float) -> float | None:
+    """Median thickness (m) of the bare plane in a frame: the trusted pixels more than two fringe
+    periods from the mass's outline, every 4th row and column; None when they cover less than
+    PLANE_LEVEL_MIN_FRACTION of the frame (a mass or a layer fills the view)."""
+    import cv2
+
+    reach = max(1, int(np.ceil(2 * period_px)))
+    near = cv2.dilate(np.ascontiguousarray(outline).view(np.uint8),
+                      cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1)),
+                      borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
+    bare = (valid & ~near)[::4, ::4]
+    if np.count_nonzero(bare) < PLANE_LEVEL_MIN_FRACTION * bare.size:
+        return None
+    return float(np.median(h[::4, ::4][bare]))
+
+
 def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptions) -> list[str]:
     """Notes on the last frame's mass: much of it unmeasured, or reaching the image border.
 
@@ -301,6 +317,14 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptio
 def _shows_mass(trusted: np.ndarray, dphi: np.ndarray, lim_rad: float) -> bool:
     """A frame shows a mass to orient or check a calibration by: 16 trusted samples beyond lim_rad."""
     return int(np.count_nonzero(trusted & (np.abs(dphi) > lim_rad))) >= 16
+
+
+def _mass_sign(trusted: np.ndarray, dphi: np.ndarray, lim_rad: float) -> int:
+    """Sign of the mass's phase (moire.geometry.mass_phase_sign) from 16 trusted samples standing
+    lim_rad out of the frame's median, or 0: a layer filling the view stands out of nothing (QA:
+    a uniform layer in the first frame was given the sign of its noise, and a right plate step
+    was refused as 'thinner than the plane')."""
+    return mass_phase_sign(np.where(trusted, dphi, np.nan), "calibration", min_rad=lim_rad, min_samples=16)
 
 
 def _on_the_joint(b_ref: np.ndarray, drop: float = 0.25) -> np.ndarray:
@@ -649,6 +673,8 @@ def process(
     spill_dir = None
     first_h = None
     first_level = None  # median thickness of the first frame's trusted pixels (the plane, mostly)
+    plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
+    plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
     origin = options.origin_px
     sink = writer
@@ -763,17 +789,18 @@ def process(
                 # the sign is then taken from the phase without that mask, unwrapped on its own
                 uo, qo = unwrap_spatial(w, lit_unfolded)
                 lim = 1.3
-            if not oriented and _shows_mass(qo, uo, lim):
+            if not oriented and _shows_mass(qo, uo, lim) and _mass_sign(qo, uo, lim) != 0:
                 # a geometric calibration learns the projector's side from the first frame with mass
                 calibration = calibration.oriented(np.where(qo, uo, np.nan), carrier)
                 oriented = True
                 oriented_at = i
                 params["calibration"] = calibration.to_dict()
-            if check_sign and _shows_mass(q, u, 0.3):
+            sign = _mass_sign(q, u, 0.3) if check_sign and _shows_mass(q, u, 0.3) else 0
+            if sign != 0:
                 # the sign a mass's phase has: the plate step's, or -side of a geometry (moire.geometry)
                 expected = np.sign(calibration.phase_per_m) if isinstance(calibration, PlateCalibration) \
                     else -calibration.side
-                if mass_phase_sign(np.where(q, u, np.nan), "calibration") * expected < 0:
+                if sign * expected < 0:
                     if not isinstance(calibration, PlateCalibration):
                         # QA: a wrong side stated with --geometry-mm gave a negative movie, exit 0
                         raise InputError(f"the stated --projector-side makes the mass of frame {i} thinner than "
@@ -810,6 +837,11 @@ def process(
             kept_den += int(valid.size)
             if i == 0 and n_valid >= PLANE_LEVEL_MIN_FRACTION * valid.size:
                 first_level = float(np.median(h[valid]))
+            level = _bare_plane_level(h, valid, outline, carrier.period_px / int(options.decimate))
+            if level is not None:
+                plane_seen.add(i)
+                if abs(level) > PLANE_LEVEL_NOTE_M:
+                    plane_levels[i] = level
             # release and origin
             if first_h is None and release is None:  # only the release detection needs them
                 first_h = np.where(valid, h, np.float32(0.0))
@@ -907,7 +939,16 @@ def process(
                 notes.append(f"frames {release or 0}-{oriented_at - 1} were converted before frame "
                              f"{oriented_at} showed the projector's side: their thicknesses have the wrong sign; "
                              f"rerun with --projector-side {side}")
-        if first_level is not None and abs(first_level) > PLANE_LEVEL_NOTE_M:
+        if plane_levels:
+            # QA: the camera jolted by 0.3 px at the release: the plane read -0.34 mm from there on,
+            # the deposit's volume came out negative; a reference 0.3 px off: +0.34 mm throughout
+            ks = sorted(plane_levels)
+            lv = [plane_levels[k] * 1e3 for k in ks]
+            notes.append(f"the bare plane around the mass reads {min(lv):+.2f} to {max(lv):+.2f} mm in {len(ks)} of "
+                         f"the {len(plane_seen)} frames where it is in view (median; first frame {ks[0]}): the reference "
+                         "is not registered with those frames (the camera or the projector moved, the grid drifted), "
+                         "or a layer thinner than the contour covers the plane; their thicknesses are offset by as much")
+        if 0 not in plane_seen and first_level is not None and abs(first_level) > PLANE_LEVEL_NOTE_M:
             # the first frame is mostly bare plane (h = 0) unless a layer covers it: a reference shifted
             # by a fraction of a fringe against the movie (the camera or the grid moved; QA: 0.3 px at a
             # 10 px period read +0.34 mm everywhere, with every sample trusted) offsets every thickness

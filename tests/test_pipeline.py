@@ -390,8 +390,10 @@ def test_measurement_thresholds_out_of_range_are_refused(flag):
 
 def test_a_reference_shifted_against_the_movie_is_noted():
     # QA: a reference taken 0.3 px (0.03 of a fringe) off the movie offset the whole plane by
-    # 2 pi 0.03 / k = +0.34 mm, every sample trusted, no note. The first frame's trusted median
-    # (bare plane here) now gives a note naming it; a registered reference gives none.
+    # 2 pi 0.03 / k = +0.34 mm, every sample trusted, no note; a camera jolted by as much at the
+    # release read -0.34 mm from there on (the deposit's volume negative). The bare plane's median
+    # around the mass now gives a note naming its level and the first frame; a registered
+    # reference gives none.
     from scipy import ndimage
 
     g = synth.FringeGeometry()
@@ -403,14 +405,28 @@ def test_a_reference_shifted_against_the_movie_is_noted():
     frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
     opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
     shift_px = 0.3
-    moved = ndimage.shift(ref.image.astype(np.float32), (0.0, shift_px), order=3, mode="nearest")
-    expected_mm = 2 * np.pi * shift_px / g.period_px / g.phase_per_m * 1e3
-    for reference, offset in ((ref.image, None), (moved, expected_mm)):
-        notes = process(frames, reference, cal, opts, progress=False).report["notes"]
-        level = [n for n in notes if n.startswith("the first frame reads")]
+    offset_mm = 2 * np.pi * shift_px / g.period_px / g.phase_per_m * 1e3
+
+    def moved(img):
+        return ndimage.shift(img.astype(np.float32), (0.0, shift_px), order=3, mode="nearest")
+
+    cases = [(ref.image, frames, None, None), (moved(ref.image), frames, offset_mm, 0),
+             (ref.image, frames[:2] + [moved(f) for f in frames[2:]], -offset_mm, 2)]
+    for reference, movie, offset, first in cases:
+        notes = process(movie, reference, cal, opts, progress=False).report["notes"]
+        level = [n for n in notes if n.startswith("the bare plane around the mass reads")]
+        assert not any(n.startswith("the first frame reads") for n in notes)
         if offset is None:
             assert level == [], level
-        else:
-            assert len(level) == 1 and "reference not registered" in level[0]
-            read = abs(float(level[0].split("reads ")[1].split(" mm")[0]))
-            assert read == pytest.approx(offset, rel=0.15)
+            continue
+        assert len(level) == 1 and "not registered" in level[0], notes
+        lo, hi = (float(v) for v in level[0].split("reads ")[1].split(" mm")[0].split(" to "))
+        assert lo == pytest.approx(offset, rel=0.15) and hi == pytest.approx(offset, rel=0.15)
+        n_off = len(movie) - first
+        assert f"in {n_off} of the {len(movie)} frames where it is in view (median; first frame {first})" in level[0]
+    # a layer over the whole view (no bare plane to read): the first frame's median names it
+    layer = [t.image for t in synth.render_movie([np.full((N, N), 1e-3)] * 2, g, seed=3)]
+    notes = process(layer, ref.image, cal, opts, progress=False).report["notes"]
+    first = [n for n in notes if n.startswith("the first frame reads")]
+    assert len(first) == 1 and "a layer on the plane" in first[0], notes
+    assert float(first[0].split("reads ")[1].split(" mm")[0]) == pytest.approx(1.0, rel=0.05)
