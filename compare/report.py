@@ -134,6 +134,21 @@ def _fronts(frames, x: np.ndarray, y: np.ndarray, contour_m: float, field=None) 
     return np.array(out, dtype=np.float64)
 
 
+def _without_unmeasured(pair: AlignedPair) -> Iterator[np.ndarray]:
+    """Every model frame on the extended grid (``pair.model_all``) with NaN, inside the field, where
+    the experiment's frame nearest in time (after the time offset; its first or last beyond its
+    span) has no value."""
+    te = pair.exp_time_all_s
+    for k, t in enumerate(pair.model_time_all_s):
+        tau = float(t) + pair.alignment.time_offset_s
+        i = int(np.clip(np.searchsorted(te, tau), 1, max(te.size - 1, 1))) if te.size > 1 else 0
+        if te.size > 1 and abs(te[i - 1] - tau) <= abs(te[i] - tau):
+            i -= 1
+        h = np.array(pair.model_all[k], dtype=np.float64)
+        h[pair.field] = np.where(np.isfinite(pair.exp_all[i]), h[pair.field], np.nan)
+        yield h
+
+
 def _edge_note(side: str, edges: list[str], fig: dict, bounds: dict, region: str = "the compared region") -> str:
     where = ", ".join(_EDGE_WORDS[e] for e in edges)
     at = f", front at x = {fig['runout_m']:.4g} m" if "x_max" in edges and fig.get("runout_m") is not None else ""
@@ -206,23 +221,35 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     if pair.exp_all is not None:
         dep["experiment"]["front_stop_s"] = front_stop_time(pair.exp_time_all_s,
                                                             _fronts(pair.exp_all, x, y, contour_m), cell)
-        own["front_stop_s"] = like["front_stop_s"] = front_stop_time(
+        own["front_stop_s"] = front_stop_time(
             pair.model_time_all_s, _fronts(pair.model_all, x_full, y_full, contour_m), cell)
-        in_field["front_stop_s"] = front_stop_time(pair.model_time_all_s,
-                                                   _fronts(pair.model_all, x, y, contour_m, pair.field), cell)
+        # like for like: each model frame without the pixels the experiment lacks at that time (its
+        # nearest frame), as the deposit figures leave out those of its last frame (QA qa9 F3: a
+        # shadow past an identical model's front: the experiment's front stopped at 0.900 s, the
+        # model's unmasked at 0.991 s, +10.1 %)
+        fl, ff = [], []
+        for h in _without_unmeasured(pair):
+            fl.append(deposit_figures(h, x_full, y_full, contour_m=contour_m)["runout_m"])
+            ff.append(deposit_figures(h[pair.field], x, y, contour_m=contour_m)["runout_m"])
+        like["front_stop_s"] = front_stop_time(pair.model_time_all_s, np.array(fl, dtype=np.float64), cell)
+        in_field["front_stop_s"] = front_stop_time(pair.model_time_all_s, np.array(ff, dtype=np.float64), cell)
     # mass of the model's deposit outside the field (not merely under pixels the experiment lacks)
     region = _deposit_region(model_last, own_valid, contour_m)
     outside = region is not None and bool(region.sum() > region[pair.field].sum())
-    differs = not _same_figures(own, in_field, cell)
+    # whether the field cuts the model's deposit (mass outside it, holes under it); the front's arrest
+    # through time is told apart below
+    differs = not _same_figures({k: v for k, v in own.items() if k != "front_stop_s"},
+                                {k: v for k, v in in_field.items() if k != "front_stop_s"}, cell)
     dep["model"] = own
     if differs:
         dep["model_in_field"] = in_field
     bounds = {side: truncated_figures(e) for side, e in edges.items()}
     # like for like: an experiment cut by an edge is compared with the model cut by the same region
-    if edges["experiment"] and differs:
-        other, other_bounds = in_field, truncated_figures(edges_in_field)
-    else:
+    use_like = not (edges["experiment"] and differs)
+    if use_like:
         other, other_bounds = like, truncated_figures(edges_like)
+    else:
+        other, other_bounds = in_field, truncated_figures(edges_in_field)
     off = pair.alignment.time_offset_s
     other = {k: (v + off if k in _TIME_FIGURES and isinstance(v, float) else v) for k, v in other.items()}
     rel = relative_errors(dep["experiment"], other)
@@ -247,6 +274,11 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     elif differs:
         notes.append("the experiment lacks pixels under the model's deposit: deposit.model holds the model's figures "
                      "on all its cells, deposit.model_in_field without those pixels (like for like)")
+    if use_like and not _same_figures({"front_stop_s": like.get("front_stop_s")},
+                                           {"front_stop_s": own.get("front_stop_s")}, cell):
+        notes.append(f"the experiment lacks pixels on the model's front's path: the model's front_stop_s without them, "
+                     f"as compared, is {like['front_stop_s']:.4g} s on its own clock ({own['front_stop_s']:.4g} s with "
+                     "them, deposit.model)")
     for side, t0 in first_at_edge.items():
         if t0 is not None:
             notes.append(f"the {side}'s front within the compared region is at its downslope edge from t = {t0:g} s "

@@ -124,3 +124,24 @@ def test_a_model_late_by_a_fraction_of_a_frame_scores_perfect():
         assert rel[k] == pytest.approx(0.0, abs=1e-3), k
     assert s["contours"][0]["jaccard"] > 0.995
     assert s["profile"]["rmse_m"] < 2e-5
+
+
+# --- F3: front_stop_s like for like -----------------------------------------------------------
+def test_front_stop_leaves_out_the_experiments_unmeasured_pixels_on_the_models_side_too():
+    """QA F3: identical movies but for an enclosed shadow over the last centimetre of the front's run
+    (bare plane beyond, not reaching the border): the experiment's front stops when it enters the
+    shadow (0.89 s here), the model's unmasked front 0.1 s later, and front_stop_s scored +11 %."""
+    shadow = (XX > 0.103) & (XX < 0.118) & (np.abs(YY) < 0.02)
+    valid = np.broadcast_to(~shadow, (T.size, *XX.shape))
+    s = compare_movies(movie("experiment", T, cap, valid=valid), movie("simulation", T, cap))
+    dep = s["deposit"]
+    assert dep["experiment"]["front_stop_s"] < 0.95  # the shadow holds the measured front back
+    assert dep["model"]["front_stop_s"] > 0.98  # the model's own front, all its cells
+    assert dep["relative_error"]["front_stop_s"] == pytest.approx(0.0, abs=1e-9)
+    for k in ("runout_m", "deposit_length_m", "volume_m3"):
+        assert dep["relative_error"][k] == pytest.approx(0.0, abs=1e-9)
+    # the shadow is an enclosed hole ending on bare plane: no edge, the figures compared like for like
+    assert not dep["bounds"]["experiment"] and not dep["edges"]["experiment"]
+    assert dep["model_in_field"]["front_stop_s"] == pytest.approx(dep["experiment"]["front_stop_s"], abs=1e-9)
+    assert dep["model_in_field"]["runout_m"] == pytest.approx(dep["experiment"]["runout_m"], abs=1e-9)
+    assert any("front's path" in n for n in s["notes"])
