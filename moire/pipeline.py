@@ -278,11 +278,12 @@ def _bare_plane_level(h: np.ndarray, valid: np.ndarray, outline: np.ndarray, per
     PLANE_LEVEL_MIN_FRACTION of the frame (a mass or a layer fills the view)."""
     import cv2
 
-    reach = max(1, int(np.ceil(2 * period_px)))
-    near = cv2.dilate(np.ascontiguousarray(outline).view(np.uint8),
+    # on every 4th pixel (the outline sampled so loses at most 3 px of its rim: one more in reach)
+    reach = max(1, int(np.ceil(2 * period_px / 4)) + 1)
+    near = cv2.dilate(np.ascontiguousarray(outline[::4, ::4]).view(np.uint8),
                       cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1)),
                       borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
-    bare = (valid & ~near)[::4, ::4]
+    bare = valid[::4, ::4] & ~near
     if np.count_nonzero(bare) < PLANE_LEVEL_MIN_FRACTION * bare.size:
         return None
     return float(np.median(h[::4, ::4][bare]))
