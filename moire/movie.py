@@ -245,13 +245,17 @@ def deposit_figures(
         ``deposit_length_m``, ``deposit_width_m`` (extent along x, y),
         ``runout_m`` (furthest downslope edge), ``rear_m``, ``max_thickness_m``,
         ``volume_m3`` (of the whole field), ``time_to_rest_s``. Extents are NaN
-        when no cell exceeds the contour.
+        when no cell exceeds the contour. A grid of one row (or column) has square
+        cells of the other axis's spacing.
     """
     h = np.asarray(thickness, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     dx = abs(float(x[1] - x[0])) if x.size > 1 else 0.0
     dy = abs(float(y[1] - y[0])) if y.size > 1 else 0.0
+    # a strip of one row or column (a 1-D run): its cells are square like every other grid's
+    # (QA: a one-row dam break reported volume 0 and width 0)
+    dx, dy = (dx or dy), (dy or dx)
     finite = np.isfinite(h)
     out = {
         "max_thickness_m": float(np.max(h[finite])) if finite.any() else float("nan"),
@@ -625,6 +629,54 @@ def _open(path: str | os.PathLike) -> h5py.File:
     return f
 
 
+#: Units a file may give its datasets, as factors to SI (QA qa9 F4: a thickness in mm read as m).
+_LENGTH_UNITS = {"m": 1.0, "meter": 1.0, "metre": 1.0, "meters": 1.0, "metres": 1.0,
+                 "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "\u00b5m": 1e-6, "\u03bcm": 1e-6, "micron": 1e-6,
+                 "microns": 1e-6, "micrometer": 1e-6, "micrometre": 1e-6, "micrometers": 1e-6,
+                 "micrometres": 1e-6}
+_TIME_UNITS = {"s": 1.0, "sec": 1.0, "second": 1.0, "seconds": 1.0, "ms": 1e-3, "millisecond": 1e-3,
+               "milliseconds": 1e-3}
+_VELOCITY_UNITS = {"m/s": 1.0, "m s-1": 1.0, "m.s-1": 1.0, "cm/s": 1e-2, "mm/s": 1e-3}
+_DATASET_UNITS = {"thickness": (_LENGTH_UNITS, "length", "m, cm, mm, um"), "x": (_LENGTH_UNITS, "length", "m, cm, mm, um"),
+                  "y": (_LENGTH_UNITS, "length", "m, cm, mm, um"), "time": (_TIME_UNITS, "time", "s, ms"),
+                  "velocity_x": (_VELOCITY_UNITS, "velocity", "m/s, cm/s, mm/s"),
+                  "velocity_y": (_VELOCITY_UNITS, "velocity", "m/s, cm/s, mm/s")}
+
+
+def _to_si(d: Any, name: str, path: str | os.PathLike) -> float:
+    """Factor that turns dataset ``name``'s values into SI units from its ``units`` attribute (1 when it
+    has none: the contract's units); InputError for units this reader does not know."""
+    table, what, known = _DATASET_UNITS[name]
+    u = _decode_attr(d.attrs.get("units")) if "units" in d.attrs else None
+    if u is None:
+        return 1.0
+    key = u.strip().lower() if isinstance(u, str) else None
+    if key not in table:
+        raise InputError(f"{name} has units {u!r}, not a {what} unit this reader converts ({known}): {path}")
+    return table[key]
+
+
+def _dataset(f: h5py.File, name: str, path: str | os.PathLike) -> h5py.Dataset:
+    """``f[name]``, refused (InputError) when it is not a dataset (a group, a link to nothing)."""
+    try:
+        d = f[name]
+    except (KeyError, OSError) as exc:
+        raise InputError(f"corrupt thickness movie: {path} ({name}: {exc})") from None
+    if not isinstance(d, h5py.Dataset):
+        raise InputError(f"not a thickness movie ({name} is a {type(d).__name__.lower()}, not a dataset): {path}")
+    return d
+
+
+def _complete(value: Any, path: str | os.PathLike) -> bool:
+    """The root attribute ``complete`` (1 or 0, as the writer stores it; true/false accepted)."""
+    v = _decode_attr(value)
+    if isinstance(v, str):
+        v = {"1": 1, "0": 0, "true": 1, "false": 0}.get(v.strip().lower(), v)
+    if isinstance(v, (bool, int, float)) and v in (0, 1):
+        return bool(v)
+    raise InputError(f"root attribute complete = {v!r} is not 1 or 0: {path}")
+
+
 def _decode_attr(value: Any) -> Any:
     if isinstance(value, bytes):
         value = value.decode()
@@ -670,7 +722,7 @@ def read_movie(
     """
     with _open(path) as f:
         attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
-        if not allow_incomplete and int(attrs.get("complete", 1)) != 1:
+        if not allow_incomplete and not _complete(attrs.get("complete", 1), path):
             raise InputError(f"movie is incomplete ({attrs.get('error', 'run did not finish')}): {path}")
         kind = attrs.pop("kind", None)
         if kind not in _KINDS:
@@ -685,23 +737,35 @@ def read_movie(
         except json.JSONDecodeError:
             params = {}
         sel = slice(None) if frames is None else frames
+        main = {k: _dataset(f, k, path) for k in ("time", "thickness", "x", "y")}
+        # the datasets' own units, converted to SI (the contract's m and s)
+        scale = {k: _to_si(d, k, path) for k, d in main.items()}
         try:
-            time = np.asarray(f["time"][sel], dtype=np.float64)
-            thickness = np.asarray(f["thickness"][sel], dtype=np.float32)
-            x = np.asarray(f["x"][()], dtype=np.float64)
-            y = np.asarray(f["y"][()], dtype=np.float64)
+            time = np.asarray(main["time"][sel], dtype=np.float64)
+            thickness = np.asarray(main["thickness"][sel], dtype=np.float32)
+            x = np.asarray(main["x"][()], dtype=np.float64)
+            y = np.asarray(main["y"][()], dtype=np.float64)
             fields = {}
             specs = {}
             for name, d in f.items():
                 if name in ("time", "x", "y", "thickness") or not isinstance(d, h5py.Dataset) or d.ndim != 3:
                     continue
                 fields[name] = np.asarray(d[sel])
+                if name in _DATASET_UNITS:
+                    k = _to_si(d, name, path)
+                    if k != 1.0:
+                        fields[name] = (fields[name] * k).astype(fields[name].dtype)
                 if name not in FIELD_SPECS:
                     specs[name] = FieldSpec(
                         str(d.dtype), _decode_attr(d.attrs.get("units", "1")), _decode_attr(d.attrs.get("long_name", name))
                     )
-        except (OSError, KeyError) as exc:
+        except (OSError, KeyError, TypeError, ValueError) as exc:
             raise InputError(f"corrupt thickness movie: {path} ({exc})") from exc
+    for k, v in (("time", time), ("x", x), ("y", y)):
+        if scale[k] != 1.0:
+            v *= scale[k]
+    if scale["thickness"] != 1.0:
+        thickness *= np.float32(scale["thickness"])
     if thickness.shape[0] == 0:
         raise InputError(f"empty thickness movie (no frames): {path}")
     return ThicknessMovie(
@@ -713,6 +777,9 @@ def read_movie(
 def iter_frames(path: str | os.PathLike) -> Iterator[tuple[float, np.ndarray]]:
     """Yield ``(time, thickness)`` frame by frame without loading the movie."""
     with _open(path) as f:
-        times = f["time"][()]
+        d_t, d_h = _dataset(f, "time", path), _dataset(f, "thickness", path)
+        kt, kh = _to_si(d_t, "time", path), np.float32(_to_si(d_h, "thickness", path))
+        times = d_t[()]
         for i, t in enumerate(times):
-            yield float(t), np.asarray(f["thickness"][i], dtype=np.float32)
+            h = np.asarray(d_h[i], dtype=np.float32)
+            yield float(t) * kt, (h * kh if kh != 1 else h)

@@ -202,3 +202,16 @@ def test_parameters_take_numpy_booleans_and_paths(tmp_path):
                                                         "n": 3}
     with pytest.raises(TypeError, match="set"):
         json_ready({"x": {1, 2}})
+
+
+def test_deposit_figures_of_a_one_row_strip():
+    # QA: a 1-D run (one row of 1 mm cells) reported volume 0 and width 0
+    from moire.movie import deposit_figures
+
+    x = (np.arange(200) + 0.5) * 1e-3
+    h = np.where((x > 0.05) & (x < 0.07), 0.02, 0.0)[None, :]
+    for hh, xx, yy in ((h, x, np.array([0.0])), (h.T, np.array([0.0]), x)):
+        f = deposit_figures(hh, xx, yy)
+        assert f["volume_m3"] == pytest.approx(0.02 * 20 * 1e-6)
+        along, across = ("deposit_length_m", "deposit_width_m") if hh is h else ("deposit_width_m", "deposit_length_m")
+        assert f[along] == pytest.approx(0.020) and f[across] == pytest.approx(1e-3)
