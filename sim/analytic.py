@@ -27,6 +27,10 @@ class DamBreak:
     ``m = g cos(theta) (tan(theta) - tan(delta))``, in the frame sliding with
     ``x = m t^2 / 2``: ``h = h0`` behind ``-c0 t``,
     ``h = (2 c0 - xi / t)^2 / (9 k)`` up to the front at ``2 c0 t``, dry beyond.
+
+    Valid for ``theta >= delta`` only (``m >= 0``): the similarity solution needs ``u > 0``
+    everywhere, and with ``m < 0`` it would slide the reservoir upslope where friction holds it
+    (refused, ValueError).
     """
 
     h0: float
@@ -34,6 +38,15 @@ class DamBreak:
     delta_rad: float
     K: float = 1.0
     g: float = G
+
+    def __post_init__(self):
+        if not (self.h0 > 0 and self.K > 0 and 0 <= self.delta_rad < math.pi / 2 and 0 <= self.theta_rad < math.pi / 2):
+            raise ValueError(f"DamBreak needs h0 > 0, K > 0 and angles in [0, 90) deg, got h0 = {self.h0}, "
+                             f"K = {self.K}, theta = {self.theta_rad} rad, delta = {self.delta_rad} rad")
+        if self.theta_rad < self.delta_rad:
+            raise ValueError(f"DamBreak holds for theta >= delta only (Mangeney et al. 2000: u > 0 everywhere); "
+                             f"theta = {math.degrees(self.theta_rad):.3g} deg < delta = "
+                             f"{math.degrees(self.delta_rad):.3g} deg")
 
     @property
     def k(self) -> float:

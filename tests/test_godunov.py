@@ -309,3 +309,17 @@ def test_alpha_four_thirds_on_a_dry_front_stays_with_the_mass():
     fb = deposit_figures(b["h"], b["x"], b["y"])
     assert fb["deposit_length_m"] == pytest.approx(fa["deposit_length_m"], rel=0.05)
     assert fb["max_thickness_m"] == pytest.approx(fa["max_thickness_m"], rel=0.05)
+
+
+def test_the_dam_break_solution_refuses_angles_where_it_does_not_hold():
+    # QA: at 20 deg with 25 deg friction (m < 0) the similarity solution slid the reservoir 7 cm
+    # upslope while the schemes (rightly) held it; it holds for theta >= delta only
+    from sim.analytic import DamBreak
+
+    with pytest.raises(ValueError, match="theta >= delta"):
+        DamBreak(0.02, math.radians(20.0), math.radians(25.0))
+    with pytest.raises(ValueError, match="h0 > 0"):
+        DamBreak(0.0, math.radians(30.0), math.radians(21.0))
+    dam = DamBreak(0.02, math.radians(25.0), math.radians(25.0))  # m = 0: the frictionless-like fan
+    assert dam.acceleration == pytest.approx(0.0, abs=1e-12)
+    assert dam.rear(0.3) == pytest.approx(-dam.c0 * 0.3) and dam.front(0.3) == pytest.approx(2 * dam.c0 * 0.3)
