@@ -26,7 +26,9 @@ answer. Each case then runs as one Dask task (or in-process with
 ``DIR/results.json`` gather the rows.
 
 A case whose movie is complete (``movie_info(path)["complete"] == 1``) and
-whose sidecar records the same resolved scene is skipped on a rerun; a
+whose sidecar records the same resolved scene (a release file's content
+hash included) and the same experiment movie (path and content hash) is
+skipped on a rerun; a
 failing case is recorded with its error while the others finish; movies are
 written under a temporary name and marked ``complete = 0`` until finished, so
 an interrupt leaves the finished cases and nothing that looks finished but is
@@ -115,6 +117,10 @@ class Case:
         case from a stale one on a rerun.
     experiment : str or None
         Absolute path of the experiment thickness movie to score against.
+    experiment_sha256 : str or None
+        SHA-256 of that movie's bytes when the sweep was loaded: a finished
+        case is reused only while the movie under that path is the same file
+        (a file release's hash is in ``resolved``, ``release.file_sha256``).
     """
 
     index: int
@@ -122,6 +128,7 @@ class Case:
     values: tuple
     resolved: dict = field(repr=False)
     experiment: str | None = None
+    experiment_sha256: str | None = None
 
 
 @dataclass(frozen=True)
@@ -414,6 +421,7 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
 
     # validate each case by applying its overrides to the base scene
     base_checked: dict | None = None
+    hashes: dict[str, str] = {}  # experiment movie -> sha256, each file read once
     cases: list[Case] = []
     names: dict[str, int] = {}
     for index, (meta, values) in enumerate(entries):
@@ -448,7 +456,12 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
             _render_template(template, dict(values), cwhere) if template is not None else None
         )
         exp_path = _check_experiment((base_dir / exp), cwhere, _maybe(resolved, "plane.angle_deg")) if exp else None
-        cases.append(Case(index=index, name=stem, values=values, resolved=resolved, experiment=exp_path))
+        if exp_path is not None and exp_path not in hashes:
+            from sim.scene import file_sha256
+
+            hashes[exp_path] = file_sha256(exp_path)
+        cases.append(Case(index=index, name=stem, values=values, resolved=resolved, experiment=exp_path,
+                          experiment_sha256=hashes.get(exp_path) if exp_path is not None else None))
     if len({c.name for c in cases}) != len(cases):  # a [[cases]] name equal to a generated one
         raise InputError(f"sweep {where}: two cases share an output name; give them distinct name = ...")
 
@@ -594,7 +607,8 @@ def run_case(task: Mapping) -> dict:
     row["cpu_time_s"] = time.process_time() - c0
     if row["status"] == "ok":
         _write_json_atomic(Path(task["sidecar"]), {"row": row, "resolved": task["resolved"],
-                                                  "experiment": task.get("experiment")})
+                                                  "experiment": task.get("experiment"),
+                                                  "experiment_sha256": task.get("experiment_sha256")})
     return row
 
 
@@ -608,7 +622,10 @@ def _cached_row(case: Case, movie: Path, sidecar: Path) -> dict | None:
         row = side["row"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if side.get("resolved") != _jsonable(case.resolved) or side.get("experiment") != case.experiment:
+    # the resolved scene holds a file release's content hash (release.file_sha256), the sidecar the
+    # experiment movie's: a file changed under the same path is a changed case
+    if side.get("resolved") != _jsonable(case.resolved) or side.get("experiment") != case.experiment \
+            or side.get("experiment_sha256") != case.experiment_sha256:
         return None
     if _reusable_movie(movie, case.resolved) is None:
         return None
@@ -991,7 +1008,8 @@ def _row_for_failure(case: Case, movie: Path, error: str, status: str = "failed"
 
 def _task(case: Case, out: Path, threads: int | None) -> dict:
     return {"index": case.index, "name": case.name, "values": [list(kv) for kv in case.values],
-            "resolved": case.resolved, "experiment": case.experiment, "movie": str(out / f"{case.name}.h5"),
+            "resolved": case.resolved, "experiment": case.experiment,
+            "experiment_sha256": case.experiment_sha256, "movie": str(out / f"{case.name}.h5"),
             "sidecar": str(out / f"{case.name}.json"), "threads": threads}
 
 

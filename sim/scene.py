@@ -47,6 +47,7 @@ __all__ = [
     "cap_volume",
     "MIN_CELLS_ACROSS_RELEASE",
     "fill_unmeasured",
+    "file_sha256",
     "release_notes",
     "FILL_MAX_VOLUME_SHARE",
     "DT_MIN_S",
@@ -239,9 +240,10 @@ _SECTIONS: dict[str, type] = {
     "layer": Layer,
     "numerics": Numerics,
 }
-# Keys written by to_dict for information, accepted (and ignored) on reading.
+# Keys written by to_dict for information, accepted (and ignored) on reading; a file_sha256
+# that is not the file's (it changed since) is refused by scene_from_dict.
 _DERIVED_KEYS = {"layer": {"thickness_m"},
-                 "release": {"file_unmeasured_fraction", "file_filled_volume_share",
+                 "release": {"file_sha256", "file_unmeasured_fraction", "file_filled_volume_share",
                              "file_measured_volume_m3", "file_volume_m3"}}
 
 
@@ -556,7 +558,16 @@ def scene_from_dict(d: Mapping[str, Any], base_dir: str | Path | None = None) ->
             raise InputError(f"[{section}] must be a table")
         parts[section] = _coerce(section, _SECTIONS[section], raw)
     scene = Scene(**parts, base_dir=str(base_dir) if base_dir is not None else None)
-    return _validate(scene)
+    scene = _validate(scene)
+    given = d.get("release", {}).get("file_sha256") if isinstance(d.get("release"), Mapping) else None
+    now = dict(scene.release_info).get("file_sha256")
+    if given is not None and now is not None and given != now:
+        # a resolved scene (a sweep's case, a movie's parameters) names the file by its path; the
+        # file there is no longer the one it was resolved with
+        raise InputError(f"release file {scene.release.path} changed since this scene was resolved (sha256 "
+                         f"{str(given)[:12]}... then, {now[:12]}... now): resolve the scene again, or drop "
+                         f"release.file_sha256 to run the file as it is")
+    return scene
 
 
 def _parse_value(text: str) -> Any:
@@ -754,6 +765,17 @@ def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
     return filled, info
 
 
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex): what a resolved scene knows of a release file besides its path."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def _file_path(scene: Scene) -> Path:
     path = Path(scene.release.path)
     if not path.is_absolute() and scene.base_dir is not None:
@@ -810,7 +832,7 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
         h = interp(np.stack([Y.ravel(), X.ravel()], axis=1)).reshape(ny, nx)
     h, fill = fill_unmeasured(h)
     area = scene.numerics.dx_m ** 2
-    info = {"file_unmeasured_fraction": fill["footprint_fraction"],
+    info = {"file_sha256": file_sha256(path), "file_unmeasured_fraction": fill["footprint_fraction"],
             "file_filled_volume_share": fill["filled_share"],
             "file_measured_volume_m3": fill["measured_sum"] * area,
             "file_volume_m3": fill["filled_sum"] * area}
