@@ -689,7 +689,7 @@ def movie_info(path: str | os.PathLike) -> dict:
     """Root attributes and shape of a movie file, without reading frames."""
     with _open(path) as f:
         info = {k: _decode_attr(v) for k, v in f.attrs.items()}
-        info["shape"] = tuple(f["thickness"].shape)
+        info["shape"] = tuple(_dataset(f, "thickness", path).shape)
         info["fields"] = [k for k in f if k not in ("time", "x", "y")]
     if isinstance(info.get("parameters"), str):
         try:
@@ -715,10 +715,18 @@ def read_movie(
     allow_incomplete : bool
         Accept a file marked ``complete = 0`` (a run that stopped early).
 
+    Returns
+    -------
+    ThicknessMovie
+        In SI units: ``thickness``, ``x``, ``y`` (m), ``time`` (s) and the velocities (m/s) are
+        converted from their datasets' ``units`` attribute (m, cm, mm, um; s, ms; m/s, cm/s, mm/s;
+        a dataset without one is taken to be in the contract's units).
+
     Raises
     ------
     InputError
-        Missing, corrupt, not a thickness movie, empty, or incomplete.
+        Missing, corrupt, not a thickness movie (a required name that is not a dataset), empty,
+        incomplete (``complete`` 0; a value other than 1 or 0 is refused), or units it does not know.
     """
     with _open(path) as f:
         attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}

@@ -1,0 +1,99 @@
+"""moire.movie's reader: QA round 3 (qa9_compare.md F4, F6): the datasets' units, malformed files."""
+
+import h5py
+import numpy as np
+import pytest
+
+from moire.cli import main
+from moire.movie import InputError, ThicknessMovie, iter_frames, movie_info, read_movie
+
+DX = 1e-3
+X = -0.02 + (np.arange(60) + 0.5) * DX
+Y = -0.015 + (np.arange(30) + 0.5) * DX
+T = np.array([0.0, 0.1, 0.2])
+
+
+def frames():
+    XX, YY = np.meshgrid(X, Y)
+    return np.stack([np.clip(3e-3 - 3 * ((XX - 0.01 * t) ** 2 + YY ** 2), 0, None) for t in T]).astype(np.float32)
+
+
+def hand(path, *, units=None, scale=None, attrs=None, group=None):
+    """A movie written by hand (another tool's export): ``scale[name]`` multiplies a dataset's values,
+    ``units[name]`` sets its units attribute, ``group`` makes that name a group."""
+    scale, units = scale or {}, units or {}
+    data = {"thickness": frames(), "time": T, "x": X, "y": Y}
+    with h5py.File(path, "w") as f:
+        f.attrs["kind"] = "experiment"
+        f.attrs["angle_deg"] = 23.0
+        for k, v in (attrs or {}).items():
+            f.attrs[k] = v
+        for k, v in data.items():
+            if k == group:
+                f.create_group(k)
+                continue
+            d = f.create_dataset(k, data=(v * scale.get(k, 1)).astype(v.dtype))
+            if k in units:
+                d.attrs["units"] = units[k]
+    return path
+
+
+def test_dataset_units_are_converted_to_si(tmp_path):
+    """QA F4: a thickness in mm with units = "mm" was read as metres (max 2.29 m, exit 0); x, y in mm
+    were refused as not overlapping, a time in ms accepted with one matched frame."""
+    ref = read_movie(hand(tmp_path / "si.h5", units={"thickness": "m", "time": "s", "x": "m", "y": "m"}))
+    cases = {
+        "mm": ({"thickness": 1e3, "x": 1e3, "y": 1e3, "time": 1e3}, {"thickness": "mm", "x": "mm", "y": "mm", "time": "ms"}),
+        "cm": ({"thickness": 1e2, "x": 1e2, "y": 1e2}, {"thickness": "cm", "x": "cm", "y": "cm", "time": "seconds"}),
+        "um": ({"thickness": 1e6}, {"thickness": "um", "x": "metre", "y": "m"}),
+        "µm": ({"thickness": 1e6}, {"thickness": "\u00b5m"}),
+    }
+    for name, (scale, units) in cases.items():
+        m = read_movie(hand(tmp_path / f"{name}.h5", scale=scale, units=units))
+        np.testing.assert_allclose(m.thickness, ref.thickness, rtol=1e-6, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(m.time, ref.time, rtol=1e-12, atol=1e-15, err_msg=name)
+        np.testing.assert_allclose(m.x, ref.x, rtol=1e-12, err_msg=name)
+        np.testing.assert_allclose(m.y, ref.y, rtol=1e-12, err_msg=name)
+        assert float(np.nanmax(m.thickness)) == pytest.approx(2.9985e-3, rel=1e-6)  # metres, not mm
+        (t0, h0), = list(iter_frames(tmp_path / f"{name}.h5"))[:1]
+        assert t0 == 0.0 and float(h0.max()) == pytest.approx(2.9985e-3, rel=1e-6)
+    # a movie written by the project (units m and s) reads back unchanged
+    mv = ThicknessMovie(frames(), T, X, Y, "experiment", 23.0, fields={"valid": np.ones((3, 30, 60), np.uint8)})
+    np.testing.assert_array_equal(read_movie(mv.save(tmp_path / "w.h5")).thickness, frames())
+
+
+def test_unknown_units_are_refused_in_one_line(tmp_path, capsys):
+    p = hand(tmp_path / "in.h5", units={"thickness": "inch"})
+    with pytest.raises(InputError, match=r"thickness has units 'inch'.*\(m, cm, mm, um\)"):
+        read_movie(p)
+    q = hand(tmp_path / "days.h5", units={"time": "days"})
+    with pytest.raises(InputError, match=r"time has units 'days'"):
+        read_movie(q)
+    assert main(["compare", str(p), str(q), "-o", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "inch" in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "rep").exists()
+
+
+def test_malformed_files_are_input_errors_not_tracebacks(tmp_path, capsys):
+    """QA F6: a root attribute complete = "no" (ValueError in int()) and a thickness that is an HDF5
+    group (TypeError on indexing) ended `moire compare` with a traceback and exit 1."""
+    good = ThicknessMovie(frames(), T, X, Y, "simulation", 23.0).save(tmp_path / "model.h5")
+    bad = {"complete": hand(tmp_path / "c.h5", attrs={"complete": "no"}),
+           "group": hand(tmp_path / "g.h5", group="thickness")}
+    with pytest.raises(InputError, match="complete = 'no' is not 1 or 0"):
+        read_movie(bad["complete"])
+    with pytest.raises(InputError, match="thickness is a group, not a dataset"):
+        read_movie(bad["group"])
+    with pytest.raises(InputError, match="thickness is a group"):
+        movie_info(bad["group"])
+    for name, p in bad.items():
+        assert main(["compare", str(p), str(good), "-o", str(tmp_path / f"rep_{name}")]) == 2, name
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0], (name, err)
+        assert not (tmp_path / f"rep_{name}").exists()
+    # the writer's own values still read: complete 1 (uint8), and "1"/"true" from other tools
+    for v in (np.uint8(1), "1", "true", True):
+        assert read_movie(hand(tmp_path / "ok.h5", attrs={"complete": v})).shape == (3, 30, 60)
+    with pytest.raises(InputError, match="incomplete"):
+        read_movie(hand(tmp_path / "no.h5", attrs={"complete": np.uint8(0)}))
