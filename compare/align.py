@@ -206,12 +206,32 @@ def _extent(v: np.ndarray) -> tuple[float, float]:
     return float(v.min()) - d, float(v.max()) + d
 
 
+#: Unit round-off of float32, in which a lab's tool may have computed or stored the coordinates.
+_F32_EPS = float(np.finfo(np.float32).eps)
+
+
 def _check_regular(name: str, v: np.ndarray) -> None:
+    """Refuse coordinates that do not increase or are not evenly spaced (InputError).
+
+    Even spacing is judged against the round-off the values may carry: a millionth of a cell, or
+    what float32 leaves (each value within half a unit of its last place, of its own magnitude and
+    of the product that made it: spacings spread by up to 2 eps32 (max |v| + span); 4 eps32 here),
+    whichever is larger, but never more than 5 % of a cell (QA qa9 F5: x computed in float32 at
+    0.8 mm, regular to 3.7e-5 of a cell, was refused against rtol 1e-6).
+    """
     if v.size < 2:
         raise InputError(f"{name} needs at least 2 cells along each axis, got {v.size}")
     d = np.diff(v)
-    if not (np.all(d > 0) and np.allclose(d, d[0], rtol=1e-6, atol=0)):
-        raise InputError(f"{name} is not on a regular increasing grid")
+    back = np.flatnonzero(~(d > 0))
+    if back.size:
+        k = int(back[0])
+        raise InputError(f"{name} does not increase: {v[k + 1]:.6g} m after {v[k]:.6g} m (cells {k} and {k + 1})")
+    step = float(v[-1] - v[0]) / (v.size - 1)
+    tol = min(max(1e-6 * step, 4 * _F32_EPS * (float(np.max(np.abs(v))) + float(v[-1] - v[0]))), 0.05 * step)
+    spread = float(np.max(np.abs(d - step)))
+    if spread > tol:
+        raise InputError(f"{name} is not on a regular grid: spacings from {d.min():.6g} to {d.max():.6g} m, "
+                         f"{spread / step:.2g} of a cell from even (float32 round-off allows {tol / step:.2g})")
 
 
 def ascending(m: ThicknessMovie) -> ThicknessMovie:
@@ -343,8 +363,9 @@ def resample_field(
         grid's cell centres and wherever an unknown value takes part.
     """
     h = np.asarray(h, dtype=np.float64)
-    dx = float(x_src[1] - x_src[0])
-    dy = float(y_src[1] - y_src[0])
+    # the mean spacing: coordinates regular to float32's round-off only do not drift over the grid
+    dx = float(x_src[-1] - x_src[0]) / (x_src.size - 1)
+    dy = float(y_src[-1] - y_src[0]) / (y_src.size - 1)
     cols = (np.asarray(X, dtype=np.float64) - x_src[0]) / dx
     rows = (np.asarray(Y, dtype=np.float64) - y_src[0]) / dy
     finite = np.isfinite(h)

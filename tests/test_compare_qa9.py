@@ -145,3 +145,31 @@ def test_front_stop_leaves_out_the_experiments_unmeasured_pixels_on_the_models_s
     assert dep["model_in_field"]["front_stop_s"] == pytest.approx(dep["experiment"]["front_stop_s"], abs=1e-9)
     assert dep["model_in_field"]["runout_m"] == pytest.approx(dep["experiment"]["runout_m"], abs=1e-9)
     assert any("front's path" in n for n in s["notes"])
+
+
+# --- F5: coordinates regular to float32 precision ----------------------------------------------
+def test_coordinates_regular_to_float32_round_off_are_accepted():
+    """QA F5: x = (arange(n, float32) + 0.5) * float32(dx) + x0, regular to a few 1e-5 of a cell,
+    was refused as "not on a regular increasing grid" (rtol 1e-6)."""
+    x32 = ((np.arange(X.size, dtype=np.float32) + np.float32(0.5)) * np.float32(DX) + np.float32(X[0] - DX / 2))
+    y32 = ((np.arange(Y.size, dtype=np.float32) + np.float32(0.5)) * np.float32(DX) + np.float32(Y[0] - DX / 2))
+    d = np.diff(x32.astype(np.float64))
+    assert np.ptp(d) / DX > 1e-5  # the round-off the old rtol 1e-6 refused
+    e = movie("experiment", T, cap)
+    exp = ThicknessMovie(e.thickness, e.time, x32.astype(np.float64), y32.astype(np.float64), "experiment", 23.0,
+                         fields=e.fields)
+    s = compare_movies(exp, movie("simulation", T, cap))
+    assert abs(s["alignment"]["shift_x_m"]) < 0.05 * DX and abs(s["alignment"]["shift_y_m"]) < 0.05 * DX
+    assert s["contours"][0]["jaccard"] == pytest.approx(1.0, abs=1e-9)
+    for k in ("runout_m", "deposit_length_m", "deposit_width_m"):
+        assert s["deposit"]["relative_error"][k] == pytest.approx(0.0, abs=1e-6), k
+    assert s["profile"]["rmse_m"] < 1e-6  # what 3e-5 of a cell of misplacement leaves
+    # a grid that is really uneven is still refused, saying by how much
+    xb = X.copy()
+    xb[100:] += 0.2 * DX
+    bad = ThicknessMovie(e.thickness, e.time, xb, Y, "experiment", 23.0, fields=e.fields)
+    with pytest.raises(InputError, match=r"experiment x is not on a regular grid: .* 0\.2 of a cell from even"):
+        compare_movies(bad, movie("simulation", T, cap))
+    with pytest.raises(InputError, match="experiment x does not increase"):
+        compare_movies(ThicknessMovie(e.thickness, e.time, np.r_[X[:50], X[49], X[51:]], Y, "experiment", 23.0,
+                                      fields=e.fields), movie("simulation", T, cap))
