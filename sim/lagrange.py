@@ -720,6 +720,12 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
     return _RUNNING, n_steps, -1, -1
 
 
+#: Largest node displacement over an output interval, relative to the mesh's extent, of a frozen
+#: deposit (with every node slower than sim.run.U_CREEP): a node creeping at 1e-15 m/s moves
+#: 1e-14 of a 0.1 m mesh in a second; a mass sliding at 1 um/s, 1e-6 of it.
+POSITION_FROZEN_REL = 1e-13
+
+
 def nodal_mass(volume: np.ndarray) -> np.ndarray:
     """Lumped nodal volumes ``m_a = sum_e V_e / 4`` over the elements around each node, m^3."""
     ny, nx = volume.shape
@@ -1222,6 +1228,20 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             frames.append((t, h, u, v))
         return h, u, v
 
+    from sim.run import U_CREEP
+
+    # the nodes at the last output when every node was slower than U_CREEP: a deposit frozen on a
+    # fixed point of the update (drive = mu(h, Fr) on the low-Froude branch, nodes creeping at
+    # 1e-16 m/s: QA, gamma = 1) counts as at rest from there, as in sim.run (its module doc).
+    # A mass that is speeding up moves its nodes (unlike a uniform layer's cells, whose
+    # thickness stays): their displacement alone tells it
+    creep = None
+    extent = max(float(np.ptp(xn)), float(np.ptp(yn)), 1e-300)
+
+    def frozen() -> bool:
+        moved = max(float(np.max(np.abs(xn - creep[1]))), float(np.max(np.abs(yn - creep[2]))))
+        return moved <= POSITION_FROZEN_REL * extent
+
     last = emit(0.0) if make_frames else None
     clock = np.zeros(2)
     t, k, steps, rest_t, compile_s = 0.0, 0, 0, None, None
@@ -1248,7 +1268,14 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             rest_t = steps * dt if fixed else t + clock[0] - clock[1]
             t = rest_t
             break
-        t = steps * dt if fixed else target  # (whole steps: the fixed step's times are exact multiples)
+        t_out = steps * dt if fixed else target  # (whole steps: the fixed step's times are exact multiples)
+        slow = max(float(np.max(np.abs(un))), float(np.max(np.abs(vn)))) < U_CREEP
+        if slow and creep is not None and frozen():
+            rest_t = creep[0]  # at rest from the last output, which showed this state already
+            t = t_out
+            break
+        creep = (t_out, xn.copy(), yn.copy()) if slow else None
+        t = t_out
         k += 1
         _call_progress(progress, t, t_end)
         if make_frames:

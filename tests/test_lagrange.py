@@ -533,3 +533,24 @@ def test_auto_runs_the_element_scheme_on_an_empty_plane_and_routes_its_refusals_
             d.setdefault(k, {}).update(v)
         scheme, reason = choose_scheme(scene_from_dict(d))
         assert scheme == "godunov" and word in reason
+
+
+def test_a_deposit_frozen_on_a_creeping_fixed_point_comes_to_rest():
+    # QA: with gamma = 1 (and K = 1.29) the small cap's deposit froze by 1.4 s (thickness
+    # bit-identical) while nodes kept ~1e-15 m/s, so the run stepped on to t_end and reported
+    # time_to_rest_s null. Two outputs with the nodes in place to 1e-13 of the mesh and every node
+    # slower than 1 mm/s now count as rest from the first, as the finite-volume run does.
+    from pathlib import Path
+
+    from sim.run import simulate
+    from sim.scene import load_scene
+
+    sc = load_scene(Path(__file__).parents[1] / "sample_frames" / "scene.toml", ["material.gamma=1", "model.K=1.29",
+                                                              "numerics.scheme=lagrange", "release.preset=small"])
+    r = simulate(sc)
+    rest = r.figures["time_to_rest_s"]
+    assert 1.0 < rest < 2.0, rest
+    assert r.movie.time[-1] == pytest.approx(rest)  # stop_at_rest: the run ends there
+    assert max(np.abs(r.final_u).max(), np.abs(r.final_v).max()) < 1e-12
+    # the deposit of the frozen state is the deposit: the last two frames are the same field
+    assert np.max(np.abs(r.movie.thickness[-1] - r.movie.thickness[-2])) <= 1e-12 * r.movie.thickness[-1].max()
