@@ -237,13 +237,15 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sim.run import choose_scheme, run_to_file
-    from sim.scene import load_scene
+    from sim.scene import load_scene, release_notes
 
     scene = load_scene(args.scene, args.set)
     release = [os.path.join(scene.base_dir or "", scene.release.path)] if scene.release.shape == "file" else []
     out = os.path.abspath(check_output_file(args.output, [args.scene, *release]))
     scheme, reason = choose_scheme(scene)
     print(f"moire simulate: scheme {scheme} ({reason})", file=sys.stderr)
+    for note in release_notes(scene):
+        print(f"moire simulate: note: {note}", file=sys.stderr)
     bar = tqdm(total=scene.numerics.t_end_s, unit="s", desc="simulated time", file=sys.stderr,
                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
     try:

@@ -251,3 +251,28 @@ def test_fixed_dt_cfl_and_dt_collapse_failures_name_the_cell(monkeypatch):
     with pytest.raises(SimulationBlowUp, match=r"time step collapsed to .* at t = 0\.00000 s in cell "
                                                r"\(row \d+, column \d+\) at x = -?0\.0015 m, y = -?0\.0015 m"):
         simulate(scene_from_dict(SMALL_CAP))
+
+
+def test_simulate_names_the_filled_part_of_a_measured_release(tmp_path, capsys):
+    # a release file with unmeasured (NaN) cells is filled (sim.scene); `moire simulate` says how
+    # much on stderr, with the volume measured and with the fill
+    from sim.scene import grid, initial_thickness
+
+    base = load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.dx_m=0.006", "numerics.scheme=godunov"])
+    h0 = initial_thickness(base)
+    x, y = grid(base)
+    X, Y = np.meshgrid(x, y)
+    h = np.where(np.hypot(X, Y) < 0.012, np.nan, h0)  # the cap's top unmeasured
+    np.save(tmp_path / "h0.npy", h)
+    f = tmp_path / "s.toml"
+    f.write_text((SCENES / "medium_cap_23deg.toml").read_text())
+    out = tmp_path / "o.h5"
+    args = ["simulate", str(f), "--set", 'release.shape="file"', "--set", 'release.path="h0.npy"',
+            "--set", "numerics.dx_m=0.006", "--set", "numerics.scheme=godunov", "--set", "numerics.t_end_s=0.05",
+            "-o", str(out)]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    (note,) = [ln for ln in err.splitlines() if "unmeasured (NaN), filled" in ln]
+    assert note.startswith("moire simulate: note: release file h0.npy:")
+    measured = float(note.split("volume ")[1].split(" m^3")[0])
+    assert measured == pytest.approx(float(np.nansum(h)) * 0.006 ** 2, rel=1e-3)
