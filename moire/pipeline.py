@@ -34,9 +34,9 @@ read-ahead thread busy with the next frame's transform, a second thread gang
 would only wait for a core.
 
 Release time ``t = 0`` is the first frame whose thickness differs from the
-first frame's by more than ``release_threshold_m`` over ``release_min_px``
-pixels, counting pixels whose outline appears where the phase is not
-trusted (or ``release_frame``); the origin of plane coordinates is the
+first frame's (each pixel's first trusted value) by more than
+``release_threshold_m`` over ``release_min_px`` pixels, counting pixels whose
+outline appears where the phase is not trusted (or ``release_frame``); the origin of plane coordinates is the
 centroid of the mass's outline (footprint) in the first frame with mass (or
 ``origin_px``). Frames before the release are held (at most
 ``max_pre_release_in_memory`` of them in memory, the rest spilled to a
@@ -866,6 +866,15 @@ def process(
                 changed |= outline & ~first_outline_band & ~both
                 if changed.sum() >= options.release_min_px:
                     release = i
+                else:
+                    # each pixel's baseline is its first trusted value: a resting mass untrusted in
+                    # the first frame (QA: at 4-5 px, the whole cap while the harmonic estimate
+                    # settles) is compared with the frame that first measured it, not left to the
+                    # intensity test, which noise moves a frame either way
+                    newly = valid & ~first_valid
+                    if newly.any():
+                        first_h = np.where(newly, h, first_h)
+                        first_valid = first_valid | newly
             if origin is None and outline.sum() >= options.release_min_px:
                 # centre of the mass's footprint in the first frame with mass (a cap's centre)
                 rr, cc = np.nonzero(outline)

@@ -430,3 +430,35 @@ def test_a_reference_shifted_against_the_movie_is_noted():
     first = [n for n in notes if n.startswith("the first frame reads")]
     assert len(first) == 1 and "a layer on the plane" in first[0], notes
     assert float(first[0].split("reads ")[1].split(" mm")[0]) == pytest.approx(1.0, rel=0.05)
+
+
+def test_release_is_found_when_the_first_frame_could_not_measure_the_resting_mass():
+    # QA: at 4-5 px the harmonic estimate left the whole resting cap untrusted in the first frame,
+    # so no pixel of the mass could show a change against it and t = 0 fell to the intensity
+    # outline (one frame early or late with the noise). Each pixel's baseline is now its first
+    # trusted value. Here frame 0 loses a gentle mound (a defect mask), frames 1-3 rest, frame 4
+    # moves it 6 px (less than the fringe period the outline test waits for).
+    g = synth.FringeGeometry()
+    yy, xx = np.mgrid[0:N, 0:N]
+
+    def mound(cx):
+        return 3e-3 * np.exp(-((xx - cx) ** 2 + (yy - 128) ** 2) / (2 * 15.0 ** 2))
+
+    hs = [mound(100.0)] * 4 + [mound(100.0 + 6 * k) for k in range(1, 4)]
+    ref = synth.render(None, g, shape=(N, N), seed=3)
+    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, seed=3, frame_seed=80)
+    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
+    frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
+    lost = hs[0] > 2e-4
+    seen = []
+
+    def first_frame_loses_the_mass(frame):
+        seen.append(1)
+        return lost if len(seen) == 1 else None
+
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
+    plain = process(frames, ref.image, cal, opts, progress=False)
+    assert plain.report["release_frame"] == 4
+    res = process(frames, ref.image, cal, opts, progress=False, defects=first_frame_loses_the_mass)
+    assert np.isnan(res.movie.thickness[0][lost]).mean() > 0.9
+    assert res.report["release_frame"] == 4
