@@ -175,6 +175,12 @@ class AlignedPair:
         Measured fraction of the model's footprint in the first matched frame (NaN if not checked).
     align_note : str or None
         Why the release was not used, when it was not.
+    model_own : FrameSeq (nt_m, ny_m, nx_m) or None
+        Every model frame on the model's own grid, unresampled (m, NaN where unknown).
+    x_model, y_model : ndarray or None
+        The model's own cell centres moved by the translation (m), so that positions on its own
+        grid compare with the experiment's; None when the alignment rotates the model (its own
+        grid's axes are then not the experiment's).
     """
 
     x: np.ndarray
@@ -198,6 +204,9 @@ class AlignedPair:
     align_frame: str = "release"
     release_measured_fraction: float = float("nan")
     align_note: str | None = None
+    model_own: "FrameSeq | None" = None
+    x_model: np.ndarray | None = None
+    y_model: np.ndarray | None = None
 
 
 # --- checks -----------------------------------------------------------------------
@@ -1039,6 +1048,10 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         x_full=x_full, y_full=y_full, field=field,
         model_all=FrameSeq(lambda k: model_full_f[k], model.time.size, (y_full.size, x_full.size)),
         align_frame=align_frame, release_measured_fraction=float(measured), align_note=align_note,
+        model_own=FrameSeq(lambda k: np.where(_frame_valid(model, k), model.thickness[k], np.nan).astype(np.float32),
+                           model.time.size, (model.y.size, model.x.size)),
+        x_model=None if rot != 0.0 else np.asarray(model.x, dtype=np.float64) + float(sx),
+        y_model=None if rot != 0.0 else np.asarray(model.y, dtype=np.float64) + float(sy),
     )
 
 

@@ -168,15 +168,22 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     either side, at the deposit's extremes) the figures that edge may cut are flagged in
     ``deposit.bounds`` (``{side: {figure: "lower" | "upper"}}``; the edges in ``deposit.edges``),
     their relative errors are null and a note says so. ``deposit.model`` holds the model's own
-    figures on its whole grid (the common grid extended to hold it, all its cells): a model that
-    runs out of the experiment's field of view keeps its own runout, length and volume, and only
-    its own grid's border (mass leaving the simulated domain) flags them. When they differ from the
-    figures within the compared region (mass beyond the field, or under pixels the experiment
-    lacks), ``deposit.model_in_field`` holds those, flagged by the region's edges
+    figures on its own grid, unresampled, all its cells, positions moved by the alignment's
+    translation (its ``front_stop_s`` from its own frames, within one of its own cells): a model
+    that runs out of the experiment's field of view keeps its own runout, length and volume, and
+    only its own grid's border (mass leaving the simulated domain) flags them. With a rotation
+    (``--rotation``) the model's own grid is not aligned with the experiment's axes, and its
+    figures along them are taken on the common grid extended to hold the moved model (resampled;
+    all its cells). When the model's figures on the common grid differ from those within the
+    compared region (mass beyond the field, or under pixels the experiment lacks),
+    ``deposit.model_in_field`` holds the latter, flagged by the region's edges
     (``edges.model_in_field``, ``bounds.model_in_field``). Relative errors compare like for like:
-    with the model within the region when the experiment's deposit is cut, otherwise with the
-    model on its whole grid without the pixels the experiment lacks. Times in the deposit figures are on
-    each movie's own clock; relative errors of times add ``alignment.time_offset_s`` to the model's.
+    with the model within the region when the experiment's deposit is cut; with the model on the
+    extended common grid without the pixels the experiment lacks when some lie under its deposit;
+    otherwise with the model's own figures. ``front_stop_s`` is always compared with the model's
+    fronts on the common grid without the pixels the experiment lacks in each frame. Times in the
+    deposit figures are on each movie's own clock; relative errors of times add
+    ``alignment.time_offset_s`` to the model's.
     """
     x, y = pair.x, pair.y
     dep = deposit_comparison(pair.exp_deposit, pair.model_deposit, x, y, pair.deposit_valid,
@@ -205,14 +212,26 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     in_field = dep["model"]
     model_last = pair.model_all[len(pair.model_all) - 1] if pair.model_all is not None else pair.model_deposit
     own_valid = np.isfinite(model_last)
-    own = deposit_figures(model_last, x_full, y_full, contour_m=contour_m, time_to_rest_s=time_to_rest_s[1])
+    # on the extended common grid (resampled, moved): to tell what the field cuts, and the model's own
+    # figures only when a rotation leaves its own grid's axes other than the experiment's
+    common = deposit_figures(model_last, x_full, y_full, contour_m=contour_m, time_to_rest_s=time_to_rest_s[1])
+    on_own_grid = pair.model_own is not None and pair.x_model is not None
+    if on_own_grid:
+        # its own grid, unresampled, positions moved by the translation (QA qa9 F8: the demo's
+        # model resampled onto the camera's 1 mm pixels read 2.760 mm for its own 2.789)
+        own_last = pair.model_own[len(pair.model_own) - 1]
+        own = deposit_figures(own_last, pair.x_model, pair.y_model, contour_m=contour_m,
+                              time_to_rest_s=time_to_rest_s[1])
+    else:
+        own = dict(common)
     # like for like on the whole grid: inside the field the pixels the experiment lacks are left out
     like_valid = own_valid.copy()
     like_valid[pair.field] &= pair.deposit_valid
     like = deposit_figures(np.where(like_valid, model_last, np.nan), x_full, y_full, contour_m=contour_m,
                            time_to_rest_s=time_to_rest_s[1])
     edges = {"experiment": deposit_edges(pair.exp_deposit, pair.deposit_valid, contour_m=contour_m),
-             "model": deposit_edges(model_last, own_valid, contour_m=contour_m)}
+             "model": (deposit_edges(own_last, np.isfinite(own_last), contour_m=contour_m) if on_own_grid
+                       else deposit_edges(model_last, own_valid, contour_m=contour_m))}
     edges_like = deposit_edges(model_last, like_valid, contour_m=contour_m)
     edges_in_field = deposit_edges(pair.model_deposit, pair.deposit_valid, contour_m=contour_m)
 
@@ -221,8 +240,14 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     if pair.exp_all is not None:
         dep["experiment"]["front_stop_s"] = front_stop_time(pair.exp_time_all_s,
                                                             _fronts(pair.exp_all, x, y, contour_m), cell)
-        own["front_stop_s"] = front_stop_time(
+        common["front_stop_s"] = front_stop_time(
             pair.model_time_all_s, _fronts(pair.model_all, x_full, y_full, contour_m), cell)
+        if on_own_grid:  # its own frames, within one of its own cells
+            own_cell = max(abs(float(pair.x_model[1] - pair.x_model[0])), abs(float(pair.y_model[1] - pair.y_model[0])))
+            own["front_stop_s"] = front_stop_time(
+                pair.model_time_all_s, _fronts(pair.model_own, pair.x_model, pair.y_model, contour_m), own_cell)
+        else:
+            own["front_stop_s"] = common["front_stop_s"]
         # like for like: each model frame without the pixels the experiment lacks at that time (its
         # nearest frame), as the deposit figures leave out those of its last frame (QA qa9 F3: a
         # shadow past an identical model's front: the experiment's front stopped at 0.900 s, the
@@ -238,15 +263,19 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     outside = region is not None and bool(region.sum() > region[pair.field].sum())
     # whether the field cuts the model's deposit (mass outside it, holes under it); the front's arrest
     # through time is told apart below
-    differs = not _same_figures({k: v for k, v in own.items() if k != "front_stop_s"},
-                                {k: v for k, v in in_field.items() if k != "front_stop_s"}, cell)
+    static = lambda d: {k: v for k, v in d.items() if k != "front_stop_s"}  # noqa: E731
+    differs = not _same_figures(static(common), static(in_field), cell)
     dep["model"] = own
     if differs:
         dep["model_in_field"] = in_field
     bounds = {side: truncated_figures(e) for side, e in edges.items()}
     # like for like: an experiment cut by an edge is compared with the model cut by the same region
     use_like = not (edges["experiment"] and differs)
-    if use_like:
+    if use_like and _same_figures(static(like), static(common), cell):
+        # nothing the experiment lacks touches the model's deposit: its own figures (each side's on
+        # its own grid), the front's arrest like for like
+        other, other_bounds = {**own, "front_stop_s": like.get("front_stop_s")}, truncated_figures(edges["model"])
+    elif use_like:
         other, other_bounds = like, truncated_figures(edges_like)
     else:
         other, other_bounds = in_field, truncated_figures(edges_in_field)
@@ -275,10 +304,10 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         notes.append("the experiment lacks pixels under the model's deposit: deposit.model holds the model's figures "
                      "on all its cells, deposit.model_in_field without those pixels (like for like)")
     if use_like and not _same_figures({"front_stop_s": like.get("front_stop_s")},
-                                           {"front_stop_s": own.get("front_stop_s")}, cell):
+                                      {"front_stop_s": common.get("front_stop_s")}, cell):
         notes.append(f"the experiment lacks pixels on the model's front's path: the model's front_stop_s without them, "
-                     f"as compared, is {like['front_stop_s']:.4g} s on its own clock ({own['front_stop_s']:.4g} s with "
-                     "them, deposit.model)")
+                     f"as compared, is {like['front_stop_s']:.4g} s on its own clock ({common['front_stop_s']:.4g} s "
+                     "with them)")
     for side, t0 in first_at_edge.items():
         if t0 is not None:
             notes.append(f"the {side}'s front within the compared region is at its downslope edge from t = {t0:g} s "

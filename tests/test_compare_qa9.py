@@ -173,3 +173,44 @@ def test_coordinates_regular_to_float32_round_off_are_accepted():
     with pytest.raises(InputError, match="experiment x does not increase"):
         compare_movies(ThicknessMovie(e.thickness, e.time, np.r_[X[:50], X[49], X[51:]], Y, "experiment", 23.0,
                                       fields=e.fields), movie("simulation", T, cap))
+
+
+# --- F8: deposit.model on the model's own grid -------------------------------------------------
+def test_deposit_model_is_the_models_own_figures_on_its_own_grid():
+    """QA F8: deposit.model was the model resampled (bilinear, moved) onto the experiment's grid:
+    on the demo its maximum read 2.760 mm for the model file's own 2.789 mm, and the h max error
+    carried that -1 % bias."""
+    from moire.movie import deposit_figures
+
+    dxm = 1.5e-3
+    xm = -0.04 + (np.arange(134) + 0.5) * dxm
+    ym = -0.05 + (np.arange(66) + 0.5) * dxm
+    XM, YM = np.meshgrid(xm, ym)
+
+    def cap_on(Xg, Yg, t, sx=0.0):
+        s = min(max(t, 0.0), 1.0)
+        a, b = 0.02 + 0.04 * s, 0.02 + 0.015 * s
+        h0 = 0.012 * 0.02 * 0.02 / (a * b)
+        # a peaked deposit (a cone's tip), which resampling between cell centres cuts
+        r = np.sqrt(((Xg - 0.06 * s - sx) / a) ** 2 + (Yg / b) ** 2)
+        return np.clip(h0 * (1 - r), 0.0, None)
+
+    exp = movie("experiment", T, lambda t: cap_on(XX, YY, t))
+    hm = np.stack([cap_on(XM, YM, t, sx=0.0006) for t in T]).astype(np.float32)
+    model = ThicknessMovie(hm, T, xm, ym, "simulation", 23.0, attrs={"time_to_rest_s": 1.0})
+    s = compare_movies(exp, model)
+    a = s["alignment"]
+    assert a["shift_x_m"] == pytest.approx(-0.0006, abs=2e-4) and abs(a["shift_y_m"]) < 2e-4
+    own = deposit_figures(hm[-1], xm + a["shift_x_m"], ym + a["shift_y_m"], time_to_rest_s=1.0)
+    got = s["deposit"]["model"]
+    for k, v in own.items():
+        assert got[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+    assert got["max_thickness_m"] == pytest.approx(float(hm[-1].max()), rel=1e-7)  # the file's own maximum
+    # nothing the experiment lacks touches it: the relative errors are against these figures
+    e = s["deposit"]["experiment"]
+    assert s["deposit"]["relative_error"]["max_thickness_m"] == pytest.approx(
+        got["max_thickness_m"] / e["max_thickness_m"] - 1, rel=1e-9)
+    assert "model_in_field" not in s["deposit"]
+    # with a rotation the model's own grid is not along the experiment's axes: the extended common grid
+    r = compare_movies(exp, model, rotation=True)
+    assert r["deposit"]["model"]["deposit_length_m"] == pytest.approx(own["deposit_length_m"], abs=2 * dxm)
