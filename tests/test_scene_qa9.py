@@ -230,3 +230,53 @@ def test_domain_off_the_cell_grid_still_gets_two_distinct_bounds():
     with pytest.raises(InputError) as e:  # between one and two cells
         scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 0.2}, "release": {"shape": "none"}})
     assert "use x_max_m = 0.14 or 0.34" in str(e.value)
+
+
+@pytest.mark.parametrize("preset", ["small", "medium", "large"])
+@pytest.mark.parametrize("cells_across, shift", [(10.0, 0.0), (10.0, 0.37), (10.5, 0.5), (14.0, 0.1)])
+def test_cap_cells_hold_its_volume_at_coarse_grids(preset, cells_across, shift):
+    # F6: sampled at the centres the small cap was -0.55 % off at 6 mm and +0.48 % at 10.5 cells
+    # across (up to -1.3 % with the grid shifted by half a cell); cell means: within 0.005 %
+    from sim.scene import CAP_PRESETS
+
+    p = CAP_PRESETS[preset]
+    Hc, Rc = p["height_m"], p["sphere_radius_m"]
+    a = math.sqrt(2 * Rc * Hc - Hc * Hc)
+    dx = 2 * a / cells_across
+    n = math.ceil(1.2 * a / dx)
+    lo = -(n + shift) * dx
+    d = {"plane": {"x_min_m": lo, "x_max_m": lo + (2 * n + 1) * dx, "y_min_m": -n * dx, "y_max_m": n * dx},
+         "release": {"preset": preset}, "numerics": {"dx_m": dx}}
+    s = scene_from_dict(d)
+    h0 = initial_thickness(s)
+    assert h0.sum() * dx * dx == pytest.approx(cap_volume(Hc, Rc), rel=5e-5)
+    assert np.array_equal(h0, h0[::-1, :])  # y -> -y to the last bit
+    assert 0.9 * Hc < h0.max() <= Hc
+
+
+def test_cap_cell_means_keep_every_symmetry_of_a_centred_square_grid():
+    s = scene_from_dict({"plane": {"x_min_m": -0.09, "x_max_m": 0.09, "y_min_m": -0.09, "y_max_m": 0.09},
+                         "release": {"preset": "medium"}, "numerics": {"dx_m": 3e-3}})
+    h0 = initial_thickness(s)
+    assert np.array_equal(h0, h0[::-1, :]) and np.array_equal(h0, h0[:, ::-1]) and np.array_equal(h0, h0.T)
+    assert h0.sum() * 9e-6 == pytest.approx(V, rel=1e-5)
+    # the mean of a cell wholly inside the footprint is below the centre value (a concave cap)
+    x, y = grid(s)
+    centre = cap(x[None, :], y[:, None])
+    inner = centre > 0.2 * H
+    assert np.all(h0[inner] < centre[inner]) and np.all(h0[inner] > centre[inner] - 1e-4)
+
+
+def test_cap_rim_holds_no_sliver_cells():
+    # cell means alone leave cells of 1e-7 m at the rim, next to cells a thousand times thicker,
+    # which the finite-volume pressure sets moving on a pile far below threshold
+    s = scene_from_dict({"plane": {"angle_deg": 0.0, "x_min_m": -0.1, "x_max_m": 0.1, "y_min_m": -0.1, "y_max_m": 0.1},
+                         "release": {"preset": None, "height_m": 0.005, "sphere_radius_m": 0.5},
+                         "numerics": {"dx_m": 2e-3}})
+    h0 = initial_thickness(s)
+    x, y = grid(s)
+    a = math.sqrt(2 * 0.5 * 0.005 - 0.005 ** 2)
+    inside = np.hypot(x[None, :], y[:, None]) < a
+    assert np.array_equal(h0 > 0, inside)  # the footprint of centre sampling
+    assert h0.sum() * 4e-6 == pytest.approx(cap_volume(0.005, 0.5), rel=1e-5)
+    assert h0[inside].min() > 1e-5  # the thinnest rim cell: 4.6e-5 m, 1 % of the top (cell means alone: 8.6e-8 m)
