@@ -46,7 +46,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from moire.frames import open_frames
 from moire.movie import InputError
 from moire.sweep import (
     FIGURE_KEYS,
@@ -89,6 +88,9 @@ OPTION_KEYS: dict[str, str] = {
     "decimate": "value",
     "carrier": "box",
     "release_frame": "value",
+    "release_threshold_mm": "value",
+    "max_frequency_shift": "value",
+    "bit_depth": "value",
     "no_defects": "flag",
 }
 
@@ -210,12 +212,17 @@ def _experiment(folder: Path, defaults: Mapping, index: int) -> Experiment:
         for p in _as_list(opts.get(key, [])):
             if not Path(p).exists():
                 raise InputError(f"{where}: {key} not found: {p}")
+    exp = Experiment(index=index, name=_safe(folder.name), folder=str(folder.resolve()), options=opts)
     try:
-        # the frames open (an empty frames/ folder, a file that is no video): refused before any run
-        open_frames(_as_list(opts["frames"]))
+        # what `moire process` refuses at its start (the frames open, every value parses and lies in
+        # range, plate lists match): refused before any run (QA: fps = -3, a 2-number roi, carrier =
+        # "abc" were found only when the task ran, exit 1 after a whole batch)
+        from moire.cli import check_process_argv
+
+        check_process_argv(exp.argv(folder / f"{exp.name}.h5"))
     except InputError as exc:
-        raise InputError(f"{where}: {exc}") from None
-    return Experiment(index=index, name=_safe(folder.name), folder=str(folder.resolve()), options=opts)
+        raise InputError(f"{where}: {str(exc).removeprefix('moire process: ')}") from None
+    return exp
 
 
 def find_experiments(roots: Sequence[str | os.PathLike]) -> list[Experiment]:

@@ -89,24 +89,24 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frequency-shift", type=float, default=0.25,
                    help="largest trusted local shift of the fringe frequency, fraction of the carrier's (default "
                         "0.25, the band-pass's flat top; up to 0.5 trusts steeper flanks, with larger errors)")
+    p.add_argument("--bit-depth", type=int, choices=(8, 10, 12, 14, 16),
+                   help="bits per sample of the frames (default: from the files; 16-bit files whose first frame "
+                        "has no code above 4095 are taken as 12-bit)")
     p.add_argument("--no-defects", action="store_true", help="do not mask saturated/dead pixels")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("-o", "--output", required=True, help="output thickness movie (.h5)")
     p.set_defaults(run=_run_process)
 
 
-def _run_process(args: argparse.Namespace) -> int:
-    import math
+def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
+    """What ``moire process`` checks before it reads more than the first frame: the frames open,
+    the region, origin, options and carrier parse, the plate lists match, the plate regions and
+    reference frames lie in the movie. ``moire batch`` runs it on every experiment before any
+    runs (InputError: one line, exit 2)."""
+    from moire.frames import Roi, open_frames, parse_frame_range
+    from moire.pipeline import ProcessOptions
 
-    import numpy as np
-
-    from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
-    from moire.frames import Roi, open_frames, parse_frame_range, read_image, reference_from_frames
-    from moire.fringe import Carrier, carrier_power_fraction, detect_carrier
-    from moire.pipeline import ProcessOptions, process
-
-    out = check_output_file(args.output, [*args.frames, args.reference, *(args.plate or [])])
-    source = open_frames(args.frames)
+    source = open_frames(args.frames, bit_depth=args.bit_depth)
     shape = tuple(source.shape)
     roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None
     x0, y0 = (roi.x0, roi.y0) if roi else (0, 0)
@@ -125,29 +125,84 @@ def _run_process(args: argparse.Namespace) -> int:
         release_threshold_m=args.release_threshold_mm * 1e-3,
     )
     options.check(source.n_frames)  # before the reference and the calibration are read
+    given = [v is not None for v in (args.reference, args.reference_frame, args.reference_frames)]
+    if sum(given) != 1:
+        raise InputError("give exactly one of --reference, --reference-frame N, --reference-frames A:B")
+    ref_frames = None
+    if args.reference is None:
+        ref_frames = parse_frame_range(str(args.reference_frame if args.reference_frame is not None
+                                           else args.reference_frames))
+        if source.n_frames is not None and ref_frames[-1] >= source.n_frames:
+            raise InputError(f"reference frame {ref_frames[-1]} is beyond the end of the movie "
+                             f"({source.n_frames} frames)")
+    carrier_vals = None
+    if args.carrier:
+        try:
+            carrier_vals = [float(v) for v in args.carrier.split(",")]
+        except ValueError:
+            raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}") from None
+        if len(carrier_vals) not in (1, 2):
+            raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}")
+    if not args.plate and (args.plate_roi or args.plate_thickness_mm or args.plate_cycles):
+        raise InputError("--plate-roi, --plate-thickness-mm and --plate-cycles belong to --plate "
+                         "(not to --geometry-mm)")
+    thicknesses = rois = cycles = None
+    if args.plate:
+        thicknesses = args.plate_thickness_mm or [10.0]
+        if len(thicknesses) == 1 and len(args.plate) > 1:
+            thicknesses = thicknesses * len(args.plate)
+        if len(thicknesses) != len(args.plate):
+            raise InputError("give one --plate-thickness-mm per --plate (or one for all)")
+        rois = args.plate_roi or [None] * len(args.plate)
+        if len(rois) != len(args.plate):
+            raise InputError("give one --plate-roi per --plate")
+        for r in rois:
+            if r is not None:
+                Roi.parse(list(r)).check(shape)
+        cycles = args.plate_cycles or [None] * len(args.plate)
+        if len(cycles) != len(args.plate):
+            raise InputError("give one --plate-cycles per --plate")
+    return argparse.Namespace(source=source, shape=shape, roi=roi, offset=(x0, y0), options=options,
+                              reference_frames=ref_frames, carrier_vals=carrier_vals, plate_thicknesses_mm=thicknesses,
+                              plate_rois=rois, plate_cycles=cycles)
+
+
+def check_process_argv(argv: Sequence[str]) -> None:
+    """Parse ``moire process`` arguments (``argv`` starts with "process") and run
+    :func:`_process_setup` on them: InputError for what the run would refuse at its start."""
+    _process_setup(build_parser().parse_args(_join_directions(list(argv))))
+
+
+def _run_process(args: argparse.Namespace) -> int:
+    import math
+
+    import numpy as np
+
+    from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
+    from moire.frames import open_frames, read_image, reference_from_frames
+    from moire.fringe import Carrier, carrier_power_fraction, detect_carrier
+    from moire.pipeline import process
+
+    out = check_output_file(args.output, [*args.frames, args.reference, *(args.plate or [])])
+    setup = _process_setup(args)
+    source, shape, roi, options = setup.source, setup.shape, setup.roi, setup.options
+    x0, y0 = setup.offset
 
     def crop(img: np.ndarray) -> np.ndarray:
         return img if roi is None else roi.crop(img)
 
-    given = [v is not None for v in (args.reference, args.reference_frame, args.reference_frames)]
-    if sum(given) != 1:
-        raise InputError("give exactly one of --reference, --reference-frame N, --reference-frames A:B")
     if args.reference is not None:
         ref = read_image(args.reference, like=source)
-    elif args.reference_frame is not None:
-        ref = reference_from_frames(source, parse_frame_range(str(args.reference_frame)))
+        if source.depth_guessed and ref.max() > 4095:
+            # the reference (same camera, same type) disproves the 12 bits guessed from a dim first frame
+            source = open_frames(args.frames, bit_depth=16)
     else:
-        ref = reference_from_frames(source, parse_frame_range(args.reference_frames))
+        ref = reference_from_frames(source, setup.reference_frames)
     if tuple(ref.shape) != shape:
         raise InputError(f"frames are {shape[1]}x{shape[0]} px but the reference is {ref.shape[1]}x{ref.shape[0]} px")
     ref = crop(ref)
-    if args.carrier:
-        try:
-            vals = [float(v) for v in args.carrier.split(",")]
-        except ValueError:
-            raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}") from None
-        if len(vals) not in (1, 2):
-            raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}")
+    if setup.carrier_vals is not None:
+        vals = setup.carrier_vals
         carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
         if carrier_power_fraction(ref, carrier) < STATED_CARRIER_MIN_POWER:
             # QA: a wrong --carrier went on to the plate finder, whose refusals pointed at the plate
@@ -161,28 +216,15 @@ def _run_process(args: argparse.Namespace) -> int:
                              "or leave --carrier out")
     else:
         carrier = detect_carrier(ref)
-    if not args.plate and (args.plate_roi or args.plate_thickness_mm or args.plate_cycles):
-        raise InputError("--plate-roi, --plate-thickness-mm and --plate-cycles belong to --plate "
-                         "(not to --geometry-mm)")
     if args.plate:
-        th = args.plate_thickness_mm or [10.0]
-        if len(th) == 1 and len(args.plate) > 1:
-            th = th * len(args.plate)
-        if len(th) != len(args.plate):
-            raise InputError("give one --plate-thickness-mm per --plate (or one for all)")
-        rois = args.plate_roi or [None] * len(args.plate)
-        if len(rois) != len(args.plate):
-            raise InputError("give one --plate-roi per --plate")
         plates = []
-        for path, t_mm in zip(args.plate, th):
+        for path, t_mm in zip(args.plate, setup.plate_thicknesses_mm):
             img = read_image(path, like=source)
             if tuple(img.shape) != shape:
                 raise InputError(f"plate image {path} is {img.shape[1]}x{img.shape[0]} px, frames are {shape[1]}x{shape[0]} px")
             plates.append((crop(img), t_mm * 1e-3))
-        cycles = args.plate_cycles or [None] * len(args.plate)
-        if len(cycles) != len(args.plate):
-            raise InputError("give one --plate-cycles per --plate")
-        rel = [None if r is None else (r[0] - x0, r[1] - y0, r[2] - x0, r[3] - y0) for r in rois]
+        cycles = setup.plate_cycles
+        rel = [None if r is None else (r[0] - x0, r[1] - y0, r[2] - x0, r[3] - y0) for r in setup.plate_rois]
         try:
             calibration = calibrate_plate(ref, plates, carrier=carrier, rois=rel, projector_side=args.projector_side,
                                           plate_cycles=cycles)

@@ -358,6 +358,9 @@ class FrameSource:
         float data.
     full_scale : float
         Largest code value the sensor can produce (saturation level).
+    depth_guessed : bool
+        12 bits were guessed from a 16-bit first frame with no code above 4095 (a frame
+        with a higher code is then refused, naming ``bit_depth``).
     fps : float or None
         Frame rate from the video container or the HDF5 attributes; None for
         images or when the file gives none.
@@ -381,6 +384,8 @@ class FrameSource:
         first = self._first_raw()
         self.dtype = np.dtype(first.dtype)
         self.bit_depth, self.full_scale = _depth_of(self.dtype, first, bit_depth)
+        # 12 bits guessed from the first frame (module doc): a later code above 4095 disproves it
+        self.depth_guessed = bit_depth is None and self.bit_depth == 12 and self.dtype.itemsize == 2
         g = to_gray(first)
         self.shape: tuple[int, int] = (int(g.shape[0]), int(g.shape[1]))
         if kind == "images":
@@ -432,6 +437,13 @@ class FrameSource:
             raise InputError(
                 f"frame {where} holds {_bits_text(raw.dtype)} samples, the first frame "
                 f"{_bits_text(self.dtype)} ones: save every frame with the same bit depth"
+            )
+        if self.depth_guessed and raw.size and int(raw.max()) > 4095:
+            # QA: a dark first frame (shutter still closed) made a 16-bit movie 12-bit, and every
+            # later code above 4095 'saturated': 0.0 % trusted, exit 0
+            raise InputError(
+                f"frame {where} holds codes up to {int(raw.max())}, above 4095: the frames were taken as 12-bit "
+                f"data from the first frame (no code above 4095); give --bit-depth 16"
             )
         g = to_gray(raw, channel_order)
         if g.shape != self.shape:

@@ -8,6 +8,7 @@ and against a direct ``moire process`` of the same folder.
 from __future__ import annotations
 
 import json
+import shutil
 
 import cv2
 import numpy as np
@@ -151,3 +152,29 @@ def test_argv_spells_every_option_as_moire_process_flags(tmp_path):
         "process", "/d/f0.png", "/d/f1.png", "--reference=/d/r.png", "--plate=/d/p1.png", "--plate=/d/p2.png",
         "--plate-thickness-mm=5.0", "--plate-thickness-mm=10.0", "--plate-roi=1,2,3,4", "--plate-roi=5,6,7,8",
         "--projector-side=+x", "--plate-cycles=0", "--plate-cycles=1", "--pixel-size-mm=0.25", "--roi=0,0,64,64", "--downslope=-x", "--no-defects", "--quiet", "--output=/o/a.h5"]
+
+
+@pytest.mark.parametrize("line, reason", [
+    ("fps = -3", "--fps must be finite and > 0"),
+    ("roi = [10, 10]", "--roi: expected X0,Y0,X1,Y1"),
+    ('carrier = "abc"', "--carrier expects PERIOD_PX"),
+    ("plate_thickness_mm = [10, 5]", "one --plate-thickness-mm per --plate"),
+    ("plate_roi = [0, 0, 900, 900]", "outside"),
+    ("release_frame = 99", "--release-frame 99"),
+    ("bit_depth = 7", "--bit-depth"),
+])
+def test_bad_option_values_exit_2_before_any_runs(line, reason, lab, tmp_path, capsys):
+    # QA: values `moire process` refuses at its start were found only when the task ran: exit 1
+    # and an output folder after the whole batch
+    root, _ = lab
+    d = tmp_path / "root" / "x"
+    shutil.copytree(root / "run_a", d)
+    keys = {"reference": '"reference.png"', "plate": '"plate.png"', "plate_thickness_mm": "10.0",
+            "pixel_size_mm": "0.8", "fps": "25.0"}
+    key, value = (v.strip() for v in line.split("=", 1))
+    keys[key] = value
+    (d / "experiment.toml").write_text("".join(f"{k} = {v}\n" for k, v in keys.items()))
+    out = tmp_path / "out"
+    rc, _, err = _batch([tmp_path / "root", "--serial", "-o", out], capsys)
+    assert rc == 2 and reason in err and err.count("\n") == 1, err
+    assert "experiment.toml" in err and not out.exists()

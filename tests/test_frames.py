@@ -308,3 +308,23 @@ def test_a_png_corrupted_in_its_middle_is_refused_in_one_line(tmp_path, capfd):
     with pytest.raises(InputError, match="CRC error in its 'IDAT' chunk"):
         read_image(tmp_path / "mid.png")
     assert "libpng" not in capfd.readouterr().err
+
+
+def test_a_later_frame_above_4095_disproves_the_12_bit_guess(tmp_path):
+    # QA: a dark first frame (shutter still closed) made a 16-bit movie 12-bit, every later code
+    # above 4095 'saturated': 0.0 % trusted, exit 0. A later frame above 4095 is refused, naming
+    # --bit-depth; stated, the depth is 16 and every frame reads.
+    import tifffile
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 3000, (32, 32)).astype(np.uint16)] + \
+             [rng.integers(0, 60000, (32, 32)).astype(np.uint16) for _ in range(2)]
+    for i, f in enumerate(frames):
+        tifffile.imwrite(tmp_path / f"f{i}.tif", f)
+    src = open_frames(tmp_path)
+    assert src.bit_depth == 12 and src.depth_guessed
+    with pytest.raises(InputError, match=r"frame f1.tif holds codes up to \d+, above 4095.*--bit-depth 16"):
+        list(src)
+    src16 = open_frames(tmp_path, bit_depth=16)
+    assert src16.full_scale == 65535.0 and not src16.depth_guessed
+    assert np.array_equal(np.stack(list(src16)), np.stack(frames).astype(np.float32))

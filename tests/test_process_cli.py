@@ -198,3 +198,35 @@ def test_a_carrier_the_reference_does_not_show_is_refused(scene, tmp_path, bad_i
         e = bad_input(_args(d, out, **{"--carrier": wrong}), out)
         assert f"--carrier {wrong} finds no fringes in the reference (its fringes: 9.99 px, 0.0 deg)" in e, e
     assert main(_args(d, out, **{"--carrier": "10.1,180"})) == 0  # the same lines, a period rounded
+
+
+def test_a_dim_first_frame_does_not_make_a_16_bit_movie_12_bit(scene, tmp_path, bad_input, capsys):
+    # QA: a 16-bit movie whose first frame is dark was taken as 12-bit data and every later code
+    # above 4095 marked saturated (0.0 % trusted, exit 0). The reference (same camera and type)
+    # now disproves the guess; without one, a later frame above 4095 is refused naming
+    # --bit-depth, which states it.
+    import tifffile
+
+    d, g, truths = scene
+    mov = tmp_path / "movie16"
+    mov.mkdir()
+    for i, t in enumerate(truths):
+        img = t.image.astype(np.uint16) * 257
+        tifffile.imwrite(mov / f"f{i:02d}.tif", (img // 20) if i == 0 else img)  # frame 0: shutter half open
+    ref = cv2.imread(str(d / "ref.png"), cv2.IMREAD_UNCHANGED)
+    plate = cv2.imread(str(d / "plate.png"), cv2.IMREAD_UNCHANGED)
+    tifffile.imwrite(tmp_path / "ref16.tif", ref.astype(np.uint16) * 257)
+    tifffile.imwrite(tmp_path / "plate16.tif", plate.astype(np.uint16) * 257)
+    base = {"frames": [str(mov)], "--plate": str(tmp_path / "plate16.tif")}
+    out = tmp_path / "o.h5"
+    assert main(_args(d, out, **base, **{"--reference": str(tmp_path / "ref16.tif")})) == 0
+    m = read_movie(out)
+    assert m.fields["valid"][1:].mean() > 0.75  # was 0.0
+    # the reference from the movie's own frame 0 (dim): the guess stands until frame 1 disproves it
+    capsys.readouterr()
+    e = bad_input(_args(d, tmp_path / "r.h5", **base, **{"--reference": None, "--reference-frame": "0"}),
+                  tmp_path / "r.h5")
+    assert "above 4095" in e and "--bit-depth 16" in e
+    stated = tmp_path / "s16.h5"
+    assert main(_args(d, stated, **base, **{"--reference": str(tmp_path / "ref16.tif"), "--bit-depth": "16"})) == 0
+    assert read_movie(stated).fields["valid"][1:].mean() == pytest.approx(m.fields["valid"][1:].mean(), abs=1e-9)
