@@ -83,6 +83,10 @@ FILL_MAX_VOLUME_SHARE = 0.5
 #: More unmeasured cells than this next to the mass are refused (the biharmonic fill's sparse
 #: solve grows as n^1.6: about 3 s for 1e5 cells, 12 s for 2e5).
 _FILL_MAX_CELLS = 200_000
+#: A file release's negative values down to this (m) are a measurement's noise about the bare
+#: plane (the shipped sample's frames: std 0.025-0.075 mm, minimum -0.33 mm) and are clipped to 0
+#: (counted in the resolved scene); a value below it is refused.
+NEGATIVE_NOISE_M = -1e-3
 #: A movie release with more than this share of its measured volume outside the scene's domain
 #: is refused (as a cap or a box across the edge is); below it, round-off specks and the tail of
 #: a bilinear stencil are let go.
@@ -244,7 +248,8 @@ _SECTIONS: dict[str, type] = {
 # that is not the file's (it changed since) is refused by scene_from_dict.
 _DERIVED_KEYS = {"layer": {"thickness_m"},
                  "release": {"file_sha256", "file_unmeasured_fraction", "file_filled_volume_share",
-                             "file_measured_volume_m3", "file_volume_m3"}}
+                             "file_measured_volume_m3", "file_volume_m3", "file_negative_cells",
+                             "file_negative_min_m"}}
 
 
 def _suggest(word: str, options) -> str:
@@ -714,7 +719,8 @@ def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
         through the measured rim) and clipped at 0; a NaN region bordered only
         by bare plane (h <= 0) or the array's edge is bare plane (0).
     info : dict
-        ``unmeasured_cells`` (NaN cells filled by inpainting), ``bare_cells``
+        ``unmeasured_cells`` (NaN cells filled by inpainting: those touching a measured
+        cell above 1 % of the thickest measured one), ``bare_cells``
         (NaN cells set to 0), ``footprint_fraction`` (share of the release's
         footprint, the cells above 1 % of its maximum, that was unmeasured),
         ``measured_sum`` and ``filled_sum`` (sums of the thickness over the
@@ -740,7 +746,10 @@ def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
         info["filled_sum"] = info["measured_sum"]
         return measured, info
     labels, n = ndimage.label(bad, structure=np.ones((3, 3), dtype=bool))
-    mass = ~bad & (h > 0)
+    # the mass: above 1 % of the thickest measured cell, so that a measurement's noise about the
+    # bare plane (half of it positive) does not count as mass
+    top_measured = float(measured.max()) if measured.size else 0.0
+    mass = ~bad & (h > max(0.0, 0.01 * top_measured))
     # NaN regions with a measured cell of the mass among their 8 neighbours
     touching = np.unique(labels[ndimage.binary_dilation(mass, structure=np.ones((3, 3), dtype=bool)) & bad])
     hole = np.isin(labels, touching[touching > 0])
@@ -809,6 +818,7 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
         h = np.asarray(h, dtype=np.float64)
         if np.any(np.isinf(h)):
             raise InputError(f"release file {path} holds infinite thickness")
+        _refuse_far_below_zero(path, h, *grid(scene))
     else:
         from moire.movie import read_movie
 
@@ -823,6 +833,7 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
         if "valid" in mv.fields:  # a pixel the phase did not trust is unmeasured, whatever it holds
             src = np.where(np.asarray(mv.fields["valid"][k]) == 0, np.nan, src)
         src = np.where(np.isinf(src), np.nan, src)
+        _refuse_far_below_zero(path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))
         _refuse_mass_outside(scene, path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))
         # NaN propagates to every cell whose bilinear stencil touches an unmeasured pixel; beyond
         # the movie's field of view the plane is bare (fill_value 0)
@@ -841,9 +852,29 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
             f"release file {path}: {100 * fill['filled_share']:.0f} % of its volume would be filled into unmeasured "
             f"(NaN) cells ({100 * fill['footprint_fraction']:.0f} % of its footprint), more than "
             f"{100 * FILL_MAX_VOLUME_SHARE:.0f} %: use a frame measured more fully")
-    if np.any(h < 0):
-        raise InputError(f"release file {path} holds negative thickness (min {float(h.min()):.3g} m)")
+    info["file_negative_cells"] = int(np.count_nonzero(h < 0))
+    info["file_negative_min_m"] = float(min(h.min(), 0.0))
+    # a measurement's noise about the bare plane: clipped (its positive half stays, a film far
+    # thinner than h_stop that the friction holds)
+    h = np.maximum(h, 0.0)
     return h, info
+
+
+def _refuse_far_below_zero(path: Path, src: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> None:
+    """InputError naming the value and place when a release file's minimum is below NEGATIVE_NOISE_M.
+
+    Checked on the file's own pixels (before a movie frame is resampled onto the grid, which
+    could step over a single pixel).
+    """
+    finite = np.isfinite(src)
+    if not finite.any():
+        return
+    lo = float(np.min(src[finite]))
+    if lo < NEGATIVE_NOISE_M:
+        j, i = np.unravel_index(int(np.argmin(np.where(finite, src, np.inf))), src.shape)
+        raise InputError(
+            f"release file {path} holds a thickness of {lo:.3g} m at x = {xs[i]:.4g}, y = {ys[j]:.4g} m, below "
+            f"{NEGATIVE_NOISE_M:g} m: more than a measurement's noise (thicknesses are in m, >= 0)")
 
 
 def _refuse_mass_outside(scene: Scene, path: Path, src: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> None:
@@ -881,12 +912,19 @@ def release_notes(scene: Scene) -> list[str]:
     """One-line notes on what loading did to the release (for standard error), possibly none.
 
     A file release whose unmeasured cells were filled gets a line giving the filled share of
-    its footprint and its volume before and after.
+    its footprint and its volume before and after; one with negative cells (noise, clipped to 0)
+    a line giving their count and minimum.
     """
     info = dict(scene.release_info)
-    if scene.release.shape != "file" or not info.get("file_unmeasured_fraction"):
+    if scene.release.shape != "file":
         return []
-    return [f"release file {scene.release.path}: {100 * info['file_unmeasured_fraction']:.3g} % of its footprint was "
+    notes = []
+    if info.get("file_negative_cells"):
+        notes.append(f"release file {scene.release.path}: {info['file_negative_cells']} cells below 0 (down to "
+                     f"{1e3 * info['file_negative_min_m']:.3g} mm, a measurement's noise) are taken as 0")
+    if not info.get("file_unmeasured_fraction"):
+        return notes
+    return notes + [f"release file {scene.release.path}: {100 * info['file_unmeasured_fraction']:.3g} % of its footprint was "
             f"unmeasured (NaN), filled by biharmonic inpainting: volume {info['file_measured_volume_m3']:.4g} m^3 "
             f"measured, {info['file_volume_m3']:.4g} m^3 with the fill ({100 * info['file_filled_volume_share']:.3g} % "
             f"of it in the filled cells)"]

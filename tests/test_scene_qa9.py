@@ -280,3 +280,60 @@ def test_cap_rim_holds_no_sliver_cells():
     assert np.array_equal(h0 > 0, inside)  # the footprint of centre sampling
     assert h0.sum() * 4e-6 == pytest.approx(cap_volume(0.005, 0.5), rel=1e-5)
     assert h0[inside].min() > 1e-5  # the thinnest rim cell: 4.6e-5 m, 1 % of the top (cell means alone: 8.6e-8 m)
+
+
+def noisy_movie(path, sigma=5e-5, spike=None, dx=1e-3):
+    """The medium cap with measurement noise everywhere (std sigma, bounded at 6 sigma) and NaN flanks."""
+    x = np.arange(-0.1 + dx / 2, 0.1, dx)
+    Y, X = np.meshgrid(x, x, indexing="ij")
+    rng = np.random.default_rng(7)
+    h = cap(X, Y) + np.clip(rng.normal(0.0, sigma, X.shape), -6 * sigma, 6 * sigma)
+    r = np.hypot(X, Y)
+    lost = (r > 0.040) & (r < 0.0455)
+    if spike is not None:
+        h[150, 30] = spike
+    hh = np.where(lost, np.nan, h).astype(np.float32)
+    with MovieWriter(path, x, x, kind="experiment", angle_deg=23.0, fields=("valid",)) as w:
+        w.append(0.0, hh, valid=(~lost).astype(np.uint8))
+    return x
+
+
+def test_a_measured_frame_with_noise_about_the_bare_plane_is_a_release(tmp_path):
+    # F8: every frame of a measured movie was refused ("holds negative or non-finite thickness"):
+    # its noise about the bare plane is negative in a third of the pixels
+    noisy_movie(tmp_path / "m.h5")
+    s = scene_from_dict(scene_dict(path=str(tmp_path / "m.h5")))
+    h0 = initial_thickness(s)
+    assert h0.min() == 0.0
+    info = s.to_dict()["release"]
+    assert info["file_negative_cells"] > 0.2 * h0.size
+    assert -3e-4 <= info["file_negative_min_m"] < -1e-4
+    # the cap plus the positive half of the noise: sigma / sqrt(2 pi) per cell, resampled (smoother)
+    noise = (h0.size - np.count_nonzero(h0 > 1e-3)) * 9e-6 * 5e-5 / math.sqrt(2 * math.pi)
+    assert V < h0.sum() * 9e-6 < V + 1.5 * noise + 5e-3 * V
+    # the NaN flanks were filled, not left to the noise: the mass is the one touching the cap
+    assert 0.1 < info["file_unmeasured_fraction"] < 0.3
+    notes = release_notes(s)
+    assert len(notes) == 2 and "below 0" in notes[0] and "mm" in notes[0] and "filled" in notes[1]
+
+
+def test_a_thickness_far_below_zero_is_refused_with_its_place(tmp_path):
+    x = noisy_movie(tmp_path / "m.h5", spike=-5e-3)
+    with pytest.raises(InputError) as e:
+        scene_from_dict(scene_dict(path=str(tmp_path / "m.h5")))
+    msg = str(e.value)
+    assert "below -0.001 m" in msg and "\n" not in msg
+    assert "-0.005 m at x = " in msg  # the spike's pixel (row 150, column 30), on the movie's own grid
+    assert float(msg.split("at x = ")[1].split(",")[0]) == pytest.approx(x[30], abs=1e-6)
+    assert float(msg.split("y = ")[1].split(" m")[0]) == pytest.approx(x[150], abs=1e-6)
+    base = scene_from_dict(scene_dict(path="h.npy") | {"release": {"shape": "none"}})
+    gx, gy = grid(base)
+    h = cap(*np.meshgrid(gx, gy))
+    h[10, 70] = -2e-3
+    np.save(tmp_path / "h.npy", h)
+    with pytest.raises(InputError, match=f"-0.002 m at x = {gx[70]:.4g}, y = {gy[10]:.4g} m"):
+        scene_from_dict(scene_dict(path="h.npy"), base_dir=tmp_path)
+    h[10, 70] = -2e-4  # noise: clipped
+    np.save(tmp_path / "h.npy", h)
+    s = scene_from_dict(scene_dict(path="h.npy"), base_dir=tmp_path)
+    assert initial_thickness(s)[10, 70] == 0.0 and s.to_dict()["release"]["file_negative_cells"] == 1
