@@ -724,6 +724,9 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
 #: deposit (with every node slower than sim.run.U_CREEP): a node creeping at 1e-15 m/s moves
 #: 1e-14 of a 0.1 m mesh in a second; a mass sliding at 1 um/s, 1e-6 of it.
 POSITION_FROZEN_REL = 1e-13
+#: Node speed (m/s) at round-off: a frozen deposit whose nodes are all slower than this is at rest
+#: whatever their speeds do (1e-12 m/s is a millimetre in 30 years).
+U_ROUNDOFF = 1e-12
 
 
 def nodal_mass(volume: np.ndarray) -> np.ndarray:
@@ -1228,19 +1231,22 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             frames.append((t, h, u, v))
         return h, u, v
 
-    from sim.run import U_CREEP
+    from sim.run import Q_FROZEN_REL, U_CREEP
 
     # the nodes at the last output when every node was slower than U_CREEP: a deposit frozen on a
     # fixed point of the update (drive = mu(h, Fr) on the low-Froude branch, nodes creeping at
-    # 1e-16 m/s: QA, gamma = 1) counts as at rest from there, as in sim.run (its module doc).
-    # A mass that is speeding up moves its nodes (unlike a uniform layer's cells, whose
-    # thickness stays): their displacement alone tells it
+    # 1e-15 m/s: QA, gamma = 1) counts as at rest from there, as in sim.run (its module doc):
+    # the nodes in place, and the velocities unchanged (to Q_FROZEN_REL of the largest) or all
+    # at round-off (their own round-off varies them by a fair part of themselves). A mass
+    # speeding up from rest over a short output interval (QA: 1e-7 s frames) fails the second
     creep = None
     extent = max(float(np.ptp(xn)), float(np.ptp(yn)), 1e-300)
 
     def frozen() -> bool:
         moved = max(float(np.max(np.abs(xn - creep[1]))), float(np.max(np.abs(yn - creep[2]))))
-        return moved <= POSITION_FROZEN_REL * extent
+        speed = max(float(np.max(np.abs(un))), float(np.max(np.abs(vn))))
+        dv = max(float(np.max(np.abs(un - creep[3]))), float(np.max(np.abs(vn - creep[4]))))
+        return moved <= POSITION_FROZEN_REL * extent and (speed <= U_ROUNDOFF or dv <= Q_FROZEN_REL * speed)
 
     last = emit(0.0) if make_frames else None
     clock = np.zeros(2)
@@ -1274,7 +1280,7 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             rest_t = creep[0]  # at rest from the last output, which showed this state already
             t = t_out
             break
-        creep = (t_out, xn.copy(), yn.copy()) if slow else None
+        creep = (t_out, xn.copy(), yn.copy(), un.copy(), vn.copy()) if slow else None
         t = t_out
         k += 1
         _call_progress(progress, t, t_end)

@@ -554,3 +554,10 @@ def test_a_deposit_frozen_on_a_creeping_fixed_point_comes_to_rest():
     assert max(np.abs(r.final_u).max(), np.abs(r.final_v).max()) < 1e-12
     # the deposit of the frozen state is the deposit: the last two frames are the same field
     assert np.max(np.abs(r.movie.thickness[-1] - r.movie.thickness[-2])) <= 1e-12 * r.movie.thickness[-1].max()
+    # a release that has barely started, with outputs 1e-7 s apart: its nodes are in place to
+    # 1e-13 of the mesh and slower than 1 mm/s, but speeding up: not at rest (QA)
+    d = {"plane": {"angle_deg": 23.0, "x_min_m": -0.06, "x_max_m": 0.3, "y_min_m": -0.09, "y_max_m": 0.09},
+         "release": {"shape": "cap", "height_m": 0.002, "sphere_radius_m": 0.3},
+         "numerics": {"scheme": "lagrange", "dx_m": 3e-3, "t_end_s": 2e-6, "output_every_s": 1e-7}}
+    early = simulate(scene_from_dict(d))
+    assert math.isnan(early.figures["time_to_rest_s"]) and len(early.movie.time) == 21
