@@ -63,15 +63,31 @@ residual, ~0.03 rad at 8 px, is the size of the ripple looked for). Uncorrected,
 
 Bound (:class:`FoldBound`, orders 6 to ``BoundParams.max_order`` = 10). The folded harmonics are
 measured where the band-pass did remove them: on slopes the demodulated phase ``Psi`` is the
-fundamental's, and the pixels there sample the line profile at many phases, so the intensity less
-its local mean, over the fundamental's amplitude, regressed on ``cos n Psi, sin n Psi`` (n = 1,
-N - 1, N + 1) gives ``|c_{N-1} / c_1|`` and ``|c_{N+1} / c_1|`` (:func:`measure_harmonics`; the
-pixel grid folds these harmonics, but their phase ``n Psi`` still tells them apart; measured
-0.144 and 0.111 for 1/7 and 1/9). Per sample, :func:`fold_error_bound` gives the worst-case phase
+fundamental's, and the pixels there sample the line profile at many phases, so the intensity,
+flattened by its local mean, less its mean and over the fundamental's amplitude, regressed on
+``cos n Psi, sin n Psi`` (n = 1, N - 1, N + 1) gives ``|c_{N-1} / c_1|`` and ``|c_{N+1} / c_1|``
+(:func:`measure_harmonics`; the pixel grid folds these harmonics, but their phase ``n Psi`` still
+tells them apart; measured 0.144 and 0.111 for 1/7 and 1/9). At the pixels a folded harmonic is
+the fundamental modulated by the beat ``chi``, so anything else that modulates the fundamental
+as the relief does is read as one: the edge of a mass darker or brighter than the plane (a step
+in the reflectance, which multiplies the fringes, along a contour of the thickness) did, through
+the band-pass's amplitude and phase, which spread such a step over two to three periods and ring
+at the window's edge, where the beat lies at the fit's samples, and through a mean over a period
+(a pure sinusoid with grains of 0.6 of the plane's read |c9/c1| = 0.01-0.02 at 10 px, QA). The
+frame is therefore divided by a fine local mean (the reflectance out) and the fundamental's
+amplitude and phase at the pixels come from a local Gaussian demodulation (0.8 periods, no
+ringing) about the band-passed phase smoothed over a period: 0.002-0.005 on the same frames, as
+with grains of the plane's colour. Per sample, :func:`fold_error_bound` gives the worst-case phase
 error those ratios (upper bounds: measured + allowance + 2 sigma) can cause against the reference
 (:func:`fold_error_bound`, the worst case over the beat; :func:`predicted_fold_error`, the error
 the measured complex ratios predict, with its uncertainty; the smaller holds); samples beyond
-``BoundParams.max_error_rad`` (0.05 rad) are marked invalid. A sinusoid or the renderer's default
+``BoundParams.max_error_rad`` (0.05 rad) are marked invalid. Until the ratios are known to
+``BoundParams.decide_std`` (0.002; or are clearly too large even at their lower ends), a sample is
+marked only where the ratios' lower bounds (2 sigma below) already give an error beyond the
+budget, and the frames where the upper bounds alone would have marked samples are counted in the
+note: at 10 px the bound's share from the uncertainty of ``chi`` grows as ``N^2``, and a
+sinusoid measured to +- 0.004 lost a ring about its toe, which cuts the mass off from the plane
+(the pipeline then drops the mass). A sinusoid or the renderer's default
 grid keeps its mass (their 7th/9th measured at 0.000-0.007 of the fundamental); a sharp grid
 loses it, and its bare plane too where ``N (|r+| + |r-|)`` makes the measured phase go back and
 forth as the true one advances (a measured 0 may then hide a layer); the note says why. Where
@@ -857,8 +873,19 @@ class BoundParams:
     fit_shift : float
         ... and have a local frequency within this fraction of the carrier's (the band-pass
         follows the phase there without a visible error).
+    flat_periods : float
+        Gaussian sigma (periods) of the local mean the frame is divided by before the fit (the
+        reflectance out: a mass darker or brighter than the plane); finer ones let the fringes
+        into it (0.35 periods was measured to add 0.005-0.02 to a sinusoid's ratios).
     mean_periods : float
-        Gaussian sigma (periods) of the local mean intensity removed before the fit.
+        Gaussian sigma (periods) of the local mean removed from the flattened frame.
+    demod_periods : float
+        Gaussian sigma (periods) of the local demodulation that gives the fundamental's amplitude
+        and phase at the pixels; it passes a folded term by ``exp(-2 pi^2 sigma^2 df^2)``, at most
+        0.05 at the fit's samples (``fit_gain`` and ``max_fit_gain`` of the flat-top band-pass).
+    phase_periods : float
+        Gaussian sigma (periods) of the smoothing (:func:`_smooth2`) of the band-passed phase
+        about which the pixels are demodulated.
     block_periods : float
         Side of the blocks of the cluster-robust covariance (periods).
     max_pixels : int
@@ -876,9 +903,14 @@ class BoundParams:
         Largest window gain of a folded term at the fit's samples when too few samples have
         ``fit_gain`` (the bound's allowance for it grows as ``gain / (2 (1 - gain))``).
     decide_std : float
-        The content decides (marks samples) once the standard uncertainty of both folded ratios is
-        at most this, or when even its lower bound (2 sigma) exceeds ``max_error_rad``; before, the
-        frames are kept and counted (:class:`Unmeasured`) and the measurements accumulate.
+        The content decides by its upper bounds (:meth:`HarmonicContent.upper`) once the standard
+        uncertainty of both folded ratios is at most this, or when even their lower bounds (2 sigma)
+        sum beyond ``max_error_rad``. Before, a sample is marked only where the bound at the
+        ratios' lower bounds already exceeds ``max_error_rad``; samples that only the upper bounds
+        would mark are kept and their frames counted (``HarmonicContent.undecided_frames``, in the
+        note). At 10 px the bound's share from the uncertainty of ``chi`` grows as ``N^2``: with a
+        pure sinusoid's ratios measured at 0.004 +- 0.004 it marked a ring about the mass's toe,
+        which cut the mass off from the plane (the pipeline then drops it, QA).
     relief_rad : float
         A frame shows relief where its smoothed phase difference exceeds this (rad) beyond 3 times
         its noise (frames with relief kept before any content was measured are counted).
@@ -893,7 +925,10 @@ class BoundParams:
     max_error_rad: float = 0.05
     fit_gain: float = 0.05
     fit_shift: float = 0.25
-    mean_periods: float = 1.0
+    flat_periods: float = 0.5
+    mean_periods: float = 0.8
+    demod_periods: float = 0.8
+    phase_periods: float = 1.0
     block_periods: float = 2.0
     max_pixels: int = 1 << 16
     margin: float = 0.2
@@ -903,7 +938,7 @@ class BoundParams:
     max_fit_error_rad: float = 0.8
     max_fit_gain: float = 0.3
     relief_rad: float = 0.05
-    decide_std: float = 0.005
+    decide_std: float = 0.002
 
 
 @dataclass(frozen=True)
@@ -925,6 +960,9 @@ class HarmonicContent:
         Largest window gain of a folded term at the fit's samples (:meth:`upper`'s allowance).
     unbounded_frames : int
         Frames with relief kept before any could be measured (their error not bounded).
+    undecided_frames : int
+        Frames whose content was not yet precise enough to decide (``BoundParams.decide_std``) and
+        where samples that its upper bounds would have marked were kept (not bounded).
     """
 
     ratio: np.ndarray = field(repr=False, compare=False)
@@ -933,6 +971,7 @@ class HarmonicContent:
     n_pixels: int = 0
     gain: float = 0.0
     unbounded_frames: int = 0
+    undecided_frames: int = 0
 
     def std(self, n: int) -> float:
         """Standard uncertainty of ``|c_n / c_1|`` (root of half the summed variance)."""
@@ -971,13 +1010,10 @@ class Unmeasured:
         N of the folding.
     n_frames : int
         Frames with relief so far: kept, their folded-harmonic error not bounded.
-    partial : HarmonicContent or None
-        What was measured so far, not yet precise enough to decide (``BoundParams.decide_std``).
     """
 
     order: int = 0
     n_frames: int = 0
-    partial: "HarmonicContent | None" = field(default=None, repr=False, compare=False)
 
 
 def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan: FoldPlan,
@@ -989,10 +1025,13 @@ def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan
     There the relief makes the pixels sample the line profile at many phases, so the intensity,
     less its local mean and over the fundamental's amplitude, is regressed on ``cos n Psi`` and
     ``sin n Psi``: harmonics that the pixel grid folds are told apart by their phase, ``n Psi``,
-    which the band-pass does not see (``Psi`` at the pixels from the coarse analytic image,
-    bilinearly, plus the demodulation). The reference alone cannot do it: at a coincident period
+    which the band-pass does not see. The reference alone cannot do it: at a coincident period
     it samples the profile at N phases only. Covariance cluster-robust over blocks of
     ``bp.block_periods`` periods (neighbouring pixels share texture, blur and the mean's error).
+    The frame is first divided by its local mean (``bp.flat_periods``), and ``Psi`` and the
+    amplitude at the pixels come from a local Gaussian demodulation (``bp.demod_periods``) about
+    the band-passed phase smoothed over ``bp.phase_periods``: the reflectance's edges (a mass of
+    another colour than the plane) would otherwise be read as folded harmonics (module doc).
 
     Parameters
     ----------
@@ -1070,26 +1109,50 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     n_par = 7
     if py.size < 64 * n_par:
         return None
-    # local mean over a box that holds the selected pixels and the Gaussian's reach
-    s = bp.mean_periods * c.period_px
-    pad = int(math.ceil(3 * s))
+    # The profile is read from the frame flattened by its local mean (a fine Gaussian: the
+    # reflectance multiplies the fringes, and the edge of a mass darker or brighter than the plane
+    # is a step in it), less its mean, over the fundamental's amplitude and at its phase as a local
+    # Gaussian demodulation gives them at the pixels (short reach, no ringing), about the band-
+    # passed phase smoothed over a period. Read from ``b`` itself (a flat-top band-pass, whose
+    # response to such a step reaches two to three periods into the mass and rings at the
+    # window's edge, where the folded terms' beat lies at the fit's samples) and against a mean
+    # over a period, grains of 0.6 of the plane's reflectance at 10 px read as |c9/c1| = 0.01-0.02
+    # on a pure sinusoid (QA) and the resting deposit was marked untrusted.
+    P = c.period_px
+    s_f, s_m, s_d = bp.flat_periods * P, bp.mean_periods * P, bp.demod_periods * P
+    pad = int(math.ceil(3 * (s_f + s_m + s_d)))
     y0, y1 = max(int(py.min()) - pad, 0), min(int(py.max()) + pad + 1, ny)
     x0, x1 = max(int(px.min()) - pad, 0), min(int(px.max()) + pad + 1, nx)
     roi = np.ascontiguousarray(frame[y0:y1, x0:x1], np.float32)
-    k = 2 * pad + 1
-    mean = cv2.GaussianBlur(roi, (k, k), sigmaX=s, sigmaY=s, borderType=cv2.BORDER_REFLECT)
-    inten = roi[py - y0, px - x0].astype(np.float64) - mean[py - y0, px - x0]
-    # the analytic image at the pixels (bilinear on the coarse grid)
-    fy, fx = py / sy, px / sx
-    j0 = np.clip(np.floor(fy).astype(np.intp), 0, b.shape[0] - 2)
-    i0 = np.clip(np.floor(fx).astype(np.intp), 0, b.shape[1] - 2)
-    ty, tx = fy - j0, fx - i0
-    bi = ((1 - ty) * ((1 - tx) * b[j0, i0] + tx * b[j0, i0 + 1])
-          + ty * ((1 - tx) * b[j0 + 1, i0] + tx * b[j0 + 1, i0 + 1]))
-    amp = np.abs(bi)
+
+    def blur(a, sig):
+        k = 2 * int(math.ceil(3 * sig)) + 1
+        return cv2.GaussianBlur(a, (k, k), sigmaX=sig, sigmaY=sig, borderType=cv2.BORDER_REFLECT)
+
+    level = blur(roi, s_f)
+    floor = np.float32(1e-6 * max(float(np.abs(level).max()), 1e-30))
+    u = roi / np.maximum(level, floor)
+    dev = u - blur(u, s_m)
+    # the phase about which the pixels are demodulated: the band-passed phase smoothed over a
+    # period (its ringing and any folded ripple left out), bilinear at the pixels, plus the
+    # demodulation's carrier
+    sm = bp.phase_periods * P
+    unit = np.where(np.abs(b) > 0, b / np.maximum(np.abs(b), 1e-30), 1.0).astype(np.complex64)
+    th = _smooth2(unit, (sm / sy, sm / sx))
+    gy_, gx_ = np.mgrid[y0:y1, x0:x1]
+    mapy, mapx = (gy_ / sy).astype(np.float32), (gx_ / sx).astype(np.float32)
+    two = np.ascontiguousarray(np.stack([th.real, th.imag], axis=-1), np.float32)
+    thp = cv2.remap(two, mapx, mapy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    carrier = np.mod(plan.demodulation[0] * gy_ + plan.demodulation[1] * gx_, 1.0)  # cycles, float64
+    base = (np.arctan2(thp[..., 1], thp[..., 0]) + 2 * np.pi * carrier).astype(np.float32)
+    zr = blur(dev * np.cos(base), s_d)
+    zi = blur(-dev * np.sin(base), s_d)
+    ly, lx = py - y0, px - x0
+    z = zr[ly, lx].astype(np.float64) + 1j * zi[ly, lx].astype(np.float64)
+    amp = 2 * np.abs(z)
     ok = amp > 0
-    psi = (np.angle(bi) + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px))[ok]
-    yv = (inten / np.where(ok, amp, 1.0))[ok]
+    psi = (base[ly, lx].astype(np.float64) + np.angle(z))[ok]
+    yv = (dev[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0))[ok]
     py, px = py[ok], px[ok]
     # the fundamental and the two folded harmonics; the others, orthogonal to these where the relief
     # makes Psi run through many cycles, are left in the residual (fewer unknowns: a narrow ring of
@@ -1139,7 +1202,8 @@ def _combine(old: HarmonicContent | None, new: HarmonicContent | None, memory: f
     var[1] = 0.0
     ratio[1] = 1.0
     return HarmonicContent(ratio=ratio, var=var, order=new.order, n_pixels=old.n_pixels + new.n_pixels,
-                           gain=max(old.gain, new.gain), unbounded_frames=max(old.unbounded_frames, new.unbounded_frames))
+                           gain=max(old.gain, new.gain), unbounded_frames=max(old.unbounded_frames, new.unbounded_frames),
+                           undecided_frames=max(old.undecided_frames, new.undecided_frames))
 
 
 @njit(cache=True, nogil=True)
@@ -1298,7 +1362,9 @@ class FoldBound:
     ratios) stays within ``params.max_error_rad``: a soft grid keeps everything, a sharp one loses
     the mass and, where the measured phase is not monotonic in the true one, the plane too. Before
     any frame could be measured (no usable slope yet) nothing is marked: the movie is, by the
-    note (:func:`fold_note`), with the number of such frames.
+    note (:func:`fold_note`), with the number of such frames; while the ratios are not yet known
+    to ``params.decide_std``, only samples beyond the bound at the ratios' lower bounds are marked
+    (the frames where more would have been are counted in ``HarmonicContent.undecided_frames``).
 
     ``bound(b, ok=None, prior=None, frame=...) -> (b, good, content)``: ``b`` returned unchanged,
     ``good`` the trust mask (coarse), ``content`` the :class:`HarmonicContent` so far (pass it
@@ -1349,7 +1415,7 @@ class FoldBound:
         if ok is None:
             ok = np.abs(b) >= self.min_modulation * np.abs(self.b_ref)
         unmeasured = prior if isinstance(prior, Unmeasured) else None
-        known = prior if isinstance(prior, HarmonicContent) else (unmeasured.partial if unmeasured else None)
+        known = prior if isinstance(prior, HarmonicContent) else None
         settled = known is not None and max(known.std(plan.order - 1), known.std(plan.order + 1)) <= bp.settled_std
         mag = np.abs(b)
         unit = np.where(mag > 0, b / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)  # exp(i theta)
@@ -1370,15 +1436,16 @@ class FoldBound:
         if frame is not None and not settled:
             content = _combine(known, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
                                bp.memory)
-        partial = None
+        precise = True
         if content is not None:
             n = plan.order
             f, sd = content.folded(), content.std(n - 1) + content.std(n + 1)
-            # decisive: precise, or clearly too sharp even at its lower bound; a first frame with a
-            # thin ring of slope measures a few hundred pixels, whose 2 sigma alone would mark it all
-            if not (max(content.std(n - 1), content.std(n + 1)) <= bp.decide_std
-                    or f[1] + f[-1] - 2 * sd > bp.max_error_rad):
-                partial, content = content, None
+            # decisive: precise, or clearly too sharp even at its lower bound. Otherwise only what
+            # the lower bounds already condemn is marked (below): a first frame with a thin ring of
+            # slope measures a few hundred pixels, whose 2 sigma alone would mark it all, and at
+            # 10 px a sinusoid measured to +- 0.004 lost a ring about its mass's toe
+            precise = (max(content.std(n - 1), content.std(n + 1)) <= bp.decide_std
+                       or f[1] + f[-1] - 2 * sd > bp.max_error_rad)
         if content is not None and unmeasured is not None:
             content = replace(content, unbounded_frames=unmeasured.n_frames)
         cs = bp.chi_smooth_periods * plan.carrier.period_px
@@ -1396,7 +1463,7 @@ class FoldBound:
             # (fold_note): the frames with relief so far are counted, their folded error is not bounded
             relief = np.count_nonzero(ok & (np.abs(ds) > 3 * noise + bp.relief_rad)) >= 16
             n = (unmeasured.n_frames if unmeasured is not None else 0) + int(relief)
-            return b, np.ones(b.shape, bool), Unmeasured(order=plan.order, n_frames=n, partial=partial)
+            return b, np.ones(b.shape, bool), Unmeasured(order=plan.order, n_frames=n)
         upper = content.upper(bp.margin)
         # the larger of the smoothed and the raw phase difference (its local maximum, less 3 times the
         # noise's robust deviation about the smoothed one): the smoothing keeps the sensor noise out
@@ -1406,9 +1473,35 @@ class FoldBound:
         # the worst case, and the error predicted from the measured (complex) ratios: far tighter
         # when the ratios are small and known; either bound holds, the smaller is taken
         th = np.angle(_smooth2(unit, sig))
-        err = _bound_call(3, dth, plan.order * th + plan.alpha, plan.order * self.theta_ref + plan.alpha,
-                          gains, self.gains_ref, upper, plan.order, content, stop=bp.max_error_rad)
-        return b, err <= bp.max_error_rad, content
+        chi, chi_ref = plan.order * th + plan.alpha, plan.order * self.theta_ref + plan.alpha
+        err = _bound_call(3, dth, chi, chi_ref, gains, self.gains_ref, upper, plan.order, content,
+                          stop=bp.max_error_rad)
+        good = err <= bp.max_error_rad
+        if not precise:
+            # not yet precise: mark only where the ratios' lower bounds (2 sigma below the measured
+            # magnitudes, known exactly) already give an error beyond the budget; what only the upper
+            # bounds would mark is kept, and the frame counted (the note says so)
+            low, lo_content = _lower_content(content)
+            good = _bound_call(3, dth, chi, chi_ref, gains, self.gains_ref, low, plan.order, lo_content,
+                               stop=bp.max_error_rad) <= bp.max_error_rad
+            if np.any(ok & good & ~(err <= bp.max_error_rad)):
+                content = replace(content, undecided_frames=content.undecided_frames + 1)
+        return b, good, content
+
+
+def _lower_content(content: HarmonicContent) -> tuple[dict[int, float], HarmonicContent]:
+    """Lower bounds ``max(|r_j| - 2 sigma, 0)`` of the folded ratios, as the bound's ``upper`` and as
+    a content with those magnitudes (the measured phases) and no uncertainty."""
+    n = content.order
+    ratio, var = content.ratio.copy(), content.var.copy()
+    low = {}
+    for j in (1, -1):
+        mag = abs(ratio[n + j])
+        lo = max(mag - 2 * content.std(n + j), 0.0)
+        ratio[n + j] = ratio[n + j] * (lo / mag) if mag > 0 else 0.0
+        var[n + j] = 0.0
+        low[j] = lo
+    return low, replace(content, ratio=ratio, var=var)
 
 
 def fold_note(carrier: Carrier, estimate: "FoldEstimate | HarmonicContent | None", *, radius_fraction: float = 0.5,
@@ -1452,6 +1545,10 @@ def fold_note(carrier: Carrier, estimate: "FoldEstimate | HarmonicContent | None
         if estimate.unbounded_frames:
             tail += (f"; the first {estimate.unbounded_frames} frame(s) with relief came before any could be measured "
                      "and were kept unbounded")
+        if estimate.undecided_frames:
+            tail += (f"; on {estimate.undecided_frames} frame(s) the ratios were not yet known to +- "
+                     f"{params.decide_std:g}: only samples beyond the bound at their lower ends were marked, others "
+                     "were kept whose error is not bounded")
         return head + tail
     if estimate is None:
         return head + ("; a sharp line grid then leaves height-dependent phase errors that the quality mask "
