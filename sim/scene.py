@@ -52,6 +52,7 @@ __all__ = [
     "FILL_MAX_VOLUME_SHARE",
     "DT_MIN_S",
     "MAX_FIXED_STEPS",
+    "MAX_FRAMES",
 ]
 
 #: The paper's caps (sec. 2.1): cap height, sphere radius (m), mass of beads (kg).
@@ -97,6 +98,12 @@ OUTSIDE_VOLUME_TOLERANCE = 1e-3
 DT_MIN_S = 1e-7
 #: A fixed step that needs more steps than this to reach t_end_s is refused (days of run time).
 MAX_FIXED_STEPS = 1e8
+
+#: A run asking for more frames than this (t_end_s / output_every_s) is refused: every frame is
+#: written (and ends a step), and the project's movies hold tens to hundreds of frames.
+MAX_FRAMES = 100_000
+#: ... or for a movie larger than this before compression (3 float32 fields per cell and frame).
+MAX_MOVIE_BYTES = 100e9
 
 #: The keys that give a cap its size (and mass); a preset set over a scene replaces them.
 CAP_SIZE_KEYS = ("height_m", "sphere_radius_m", "mass_kg", "bulk_density")
@@ -466,6 +473,16 @@ def _validate(scene: Scene) -> Scene:
     ny = _cells(p.y_min_m, p.y_max_m, num.dx_m, "y")
     if nx * ny > 50_000_000:
         raise InputError(f"the grid has {nx} x {ny} cells: too many (dx_m = {num.dx_m:g} is too fine)")
+    if num.output_every_s < DT_MIN_S:
+        raise InputError(f"numerics.output_every_s = {num.output_every_s:g} s is below the smallest step "
+                         f"{DT_MIN_S:g} s: use a larger output_every_s")
+    frames = num.t_end_s / num.output_every_s + 1
+    size = frames * nx * ny * 12.0
+    if frames > MAX_FRAMES or size > MAX_MOVIE_BYTES:
+        raise InputError(
+            f"numerics.output_every_s = {num.output_every_s:g} s asks for {frames:.3g} frames of {nx} x {ny} cells "
+            f"up to t_end_s = {num.t_end_s:g} s ({size / 1e9:.3g} GB before compression), more than "
+            f"{MAX_FRAMES:.0e} frames or {MAX_MOVIE_BYTES / 1e9:g} GB: use a larger output_every_s")
 
     rel = _resolve_release(scene.release, p, num)
     scene = replace(scene, release=rel)
@@ -506,7 +523,11 @@ def _validate(scene: Scene) -> Scene:
                              f"{_suggest(lay, ('none', 'hstop'))}")
         if lay == "hstop":
             hs = float(h_stop(p.angle_rad, m))
-            if not math.isfinite(hs) or hs <= 0:
+            if not math.isfinite(hs):
+                # at or below delta1 (or the Coulomb angle) every layer is static: no thickness marks the limit
+                raise InputError(f"layer.thickness = 'hstop': h_stop({p.angle_deg:g} deg) is {hs:g}: every layer is "
+                                 f"static at this angle with this material (give the layer's thickness in m)")
+            if hs <= 0:
                 raise InputError(f"layer.thickness = 'hstop': h_stop({p.angle_deg:g} deg) is {hs:g} "
                                  f"(no static layer at this angle with this material)")
     elif lay <= 0:
@@ -815,23 +836,27 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
             raise InputError(f"release file {path} has shape {h.shape}, the scene's grid is {(ny, nx)} [ny, nx]")
         if h.dtype.kind not in "iuf":
             raise InputError(f"release file {path} holds {h.dtype} values, not real thicknesses in m")
+        if rel.frame is not None:
+            raise InputError(f"release.frame = {rel.frame} picks a frame of a thickness movie, but release file "
+                             f"{path} is an .npy array: drop release.frame")
         h = np.asarray(h, dtype=np.float64)
         if np.any(np.isinf(h)):
             raise InputError(f"release file {path} holds infinite thickness")
         _refuse_far_below_zero(path, h, *grid(scene))
     else:
-        from moire.movie import read_movie
+        from moire.movie import movie_info, read_movie
 
-        mv = read_movie(path)
-        n = mv.thickness.shape[0]
+        shape = movie_info(path).get("shape", ())
+        n = int(shape[0]) if len(shape) == 3 else 0
         k = 0 if rel.frame is None else rel.frame
         if not (-n <= k < n):
             raise InputError(f"release.frame = {k} but {path} has {n} frames")
         from scipy.interpolate import RegularGridInterpolator
 
-        src = np.asarray(mv.thickness[k], dtype=np.float64)
+        mv = read_movie(path, frames=[k % n])  # that frame only, not the whole movie
+        src = np.asarray(mv.thickness[0], dtype=np.float64)
         if "valid" in mv.fields:  # a pixel the phase did not trust is unmeasured, whatever it holds
-            src = np.where(np.asarray(mv.fields["valid"][k]) == 0, np.nan, src)
+            src = np.where(np.asarray(mv.fields["valid"][0]) == 0, np.nan, src)
         src = np.where(np.isinf(src), np.nan, src)
         _refuse_far_below_zero(path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))
         _refuse_mass_outside(scene, path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))

@@ -337,3 +337,35 @@ def test_a_thickness_far_below_zero_is_refused_with_its_place(tmp_path):
     np.save(tmp_path / "h.npy", h)
     s = scene_from_dict(scene_dict(path="h.npy"), base_dir=tmp_path)
     assert initial_thickness(s)[10, 70] == 0.0 and s.to_dict()["release"]["file_negative_cells"] == 1
+
+
+@pytest.mark.parametrize("num, words", [
+    ({"output_every_s": 1e-8, "t_end_s": 1e-3}, ["output_every_s = 1e-08 s is below the smallest step"]),
+    ({"output_every_s": 1e-4, "t_end_s": 20.0}, ["2e+05 frames of 100 x 40 cells", "more than 1e+05 frames"]),
+])
+def test_an_output_interval_asking_for_too_many_frames_is_refused(num, words):
+    # F7: output_every_s = 1e-8 ran on, writing 179 MB for a 1 ms run, until killed
+    with pytest.raises(InputError) as e:
+        scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 3e-3, **num}})
+    for w in words:
+        assert w in str(e.value), str(e.value)
+    s = scene_from_dict({"plane": dict(SMALL_PLANE), "numerics": {"dx_m": 3e-3, "output_every_s": 1e-3,
+                                                                  "t_end_s": 20.0}})
+    assert s.numerics.output_every_s == 1e-3  # 20001 frames: allowed
+    with pytest.raises(InputError, match="GB before compression"):  # 2e4 frames of 6.6e5 cells: 1.6e11 bytes
+        scene_from_dict({"plane": {"x_min_m": -0.12, "x_max_m": 0.72, "y_min_m": -0.21, "y_max_m": 0.21},
+                         "numerics": {"dx_m": 0.75e-3, "output_every_s": 1e-3, "t_end_s": 20.0}})
+
+
+def test_a_frame_given_for_an_npy_release_is_refused(tmp_path):
+    base = scene_from_dict(scene_dict(path="h.npy") | {"release": {"shape": "none"}})
+    gx, gy = grid(base)
+    np.save(tmp_path / "h.npy", cap(*np.meshgrid(gx, gy)))
+    with pytest.raises(InputError, match="release.frame = 3 picks a frame of a thickness movie"):
+        scene_from_dict(scene_dict(path="h.npy", frame=3), base_dir=tmp_path)
+
+
+def test_hstop_below_delta1_says_every_layer_is_static():
+    with pytest.raises(InputError) as e:
+        scene_from_dict({"plane": {"angle_deg": 20.0}, "layer": {"thickness": "hstop"}, "numerics": {"dx_m": 6e-3}})
+    assert "is inf: every layer is static at this angle" in str(e.value)
