@@ -515,8 +515,8 @@ def _figures_from_attrs(info: Mapping) -> dict:
 
 
 def _reusable_movie(movie: Path, resolved: Mapping) -> dict | None:
-    """Attributes of a complete movie made from the same resolved scene, else None."""
-    from moire.movie import movie_info
+    """Attributes of a complete movie made from the same resolved scene by this software version, else None."""
+    from moire.movie import SOFTWARE_VERSION, movie_info
 
     if not movie.is_file():
         return None
@@ -527,6 +527,8 @@ def _reusable_movie(movie: Path, resolved: Mapping) -> dict | None:
     if int(info.get("complete", 0)) != 1:
         return None
     if _jsonable(info.get("parameters")) != _jsonable(resolved):
+        return None
+    if info.get("software_version") != SOFTWARE_VERSION:  # made by another release of the simulator
         return None
     return info
 
@@ -544,7 +546,8 @@ def run_case(task: Mapping) -> dict:
     ----------
     task : mapping
         ``index``, ``name``, ``values`` (list of [key, value]), ``resolved``
-        (the scene's ``to_dict()``), ``experiment`` (path or None),
+        (the scene's ``to_dict()``), ``experiment`` (path or None) and
+        ``experiment_sha256`` (its content hash, stored in the sidecar),
         ``movie`` and ``sidecar`` (absolute paths), ``threads`` (Numba threads
         for this case, or None to leave them).
 

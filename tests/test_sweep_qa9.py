@@ -118,3 +118,23 @@ def test_a_changed_experiment_movie_is_scored_again(tmp_path):
     assert row["scores"]["profile"]["rmse_m"] > 1e-4
     side = json.loads((out / f"{row['name']}.json").read_text())
     assert side["experiment_sha256"] == sw.load_sweep(path).cases[0].experiment_sha256
+
+
+def test_a_movie_made_by_another_software_version_is_run_again(tmp_path):
+    import h5py
+
+    from moire.movie import SOFTWARE_VERSION
+
+    path = make(tmp_path, '[vary]\n"plane.angle_deg" = [22.0]\n')
+    out = tmp_path / "out"
+    (row,) = run(path, out)
+    movie = out / Path(row["movie"]).name
+    (again,) = run(path, out)
+    assert again["cached"]
+    with h5py.File(movie, "r+") as f:
+        assert f.attrs["software_version"] == SOFTWARE_VERSION
+        f.attrs["software_version"] = "0.0.1"
+    (third,) = run(path, out)
+    assert not third["cached"]
+    with h5py.File(movie, "r") as f:
+        assert f.attrs["software_version"] == SOFTWARE_VERSION
