@@ -289,14 +289,51 @@ def _bare_plane_level(h: np.ndarray, valid: np.ndarray, outline: np.ndarray, per
     return float(np.median(h[::4, ::4][bare]))
 
 
-def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptions) -> list[str]:
+def _mass_outline(outline: np.ndarray, h: np.ndarray, valid: np.ndarray, contour_m: float, *,
+                  fallback: bool = True) -> np.ndarray:
+    """The outline's connected regions (8-connectivity) that hold a trusted thickness above the
+    contour: the mass, without intensity changes that hold no relief (a burned-in timestamp, light
+    changing in a corner). With none such, the whole outline (``fallback``) or nothing."""
+    labels, n = ndimage.label(outline, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return outline
+    measured = valid & (np.where(valid, h, 0.0) > contour_m)
+    hit = np.bincount(labels[measured], minlength=n + 1) > 0
+    hit[0] = False
+    if not hit.any():
+        return outline if fallback else np.zeros_like(outline)
+    return hit[labels]
+
+
+def _regions_touching(outline: np.ndarray, mass: np.ndarray, *, none: bool = True) -> np.ndarray:
+    """The connected regions of ``outline`` that share a pixel with ``mass``. When none does:
+    ``mass`` itself (``none``: a mass that appeared elsewhere, entering the field), or nothing."""
+    labels, _ = ndimage.label(outline, structure=np.ones((3, 3), dtype=bool))
+    hit = np.unique(labels[mass & outline])
+    hit = hit[hit > 0]
+    if hit.size:
+        return np.isin(labels, hit)
+    return mass if none else np.zeros_like(outline)
+
+
+def _footprint_centre(footprint: np.ndarray, resample) -> tuple[float, float]:
+    """Centroid of a footprint on the output grid, in image pixels (x, y)."""
+    rr, cc = np.nonzero(footprint)
+    return float(resample.cols[cc].mean()), float(resample.rows[rr].mean())
+
+
+def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptions,
+                   h: np.ndarray | None = None) -> list[str]:
     """Notes on the last frame's mass: much of it unmeasured, or reaching the image border.
 
     Both make the deposit figures (from the measured thickness) describe part of the mass only; QA
     found them silent: an 8 mm cap's steep flanks masked (length 37 of 73 mm), and a mass leaving
-    the field measured 27 % short.
+    the field measured 27 % short. Only the outline's regions that hold measured mass count (a
+    timestamp box in a corner is no mass at the border).
     """
     notes = []
+    if h is not None:
+        outline = _mass_outline(outline, h, valid, options.contour_m)
     n = int(outline.sum())
     if n < options.release_min_px:
         return notes
@@ -674,6 +711,7 @@ def process(
     spill_dir = None
     first_h = None
     first_level = None  # median thickness of the first frame's trusted pixels (the plane, mostly)
+    first_outline = None  # the outline of the first frame with one (the origin's candidate)
     plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
     plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
@@ -708,7 +746,7 @@ def process(
 
     def emit(i, h, valid, outline):
         nonlocal n_written, last_written
-        last_written = (valid, outline)
+        last_written = (valid, outline, h)
         if fps is None:
             t = 0.0
         else:
@@ -876,9 +914,17 @@ def process(
                         first_h = np.where(newly, h, first_h)
                         first_valid = first_valid | newly
             if origin is None and outline.sum() >= options.release_min_px:
-                # centre of the mass's footprint in the first frame with mass (a cap's centre)
-                rr, cc = np.nonzero(outline)
-                origin = (float(resample.cols[cc].mean()), float(resample.rows[rr].mean()))
+                # centre of the mass's footprint in the first frame with mass (a cap's centre): that
+                # frame's outline regions that the first frame with measured relief shows to be mass
+                # (QA: a camera's burned-in timestamp, an intensity change with no relief, pulled the
+                # origin 17-41 px; a fresh thick cap is all outline and no trusted relief)
+                if first_outline is None:
+                    first_outline = outline.copy()
+                else:  # regions that appear later join as they first appear (a cap after a timestamp)
+                    first_outline |= outline & ~_regions_touching(outline, first_outline, none=False)
+                relief = _mass_outline(outline, h, valid, options.contour_m, fallback=False)
+                if relief.sum() >= options.release_min_px:
+                    origin = _footprint_centre(_regions_touching(first_outline, relief), resample)
             if writer is None and release is not None and origin is not None:
                 start_writer()
                 while pending:
@@ -973,6 +1019,8 @@ def process(
             notes.append(f"no release detected (no change of {options.release_threshold_m * 1e3:g} mm over "
                          f"{options.release_min_px} px): t = 0 at the first frame; --release-frame states it, "
                          "--release-threshold-mm lowers the threshold for thin flows")
+        if origin is None and first_outline is not None:
+            origin = _footprint_centre(first_outline, resample)  # no frame showed relief: the outline alone
         if origin is None:
             origin = ((demod.shape[1] - 1) / 2.0, (demod.shape[0] - 1) / 2.0)
             notes.append(f"no mass detected (nothing above the {options.contour_m * 1e3:g} mm contour): origin at "
@@ -981,7 +1029,9 @@ def process(
             start_writer()
         while pending:
             emit(*_unspill(pending.popleft()))
-        notes += _deposit_notes(*last_written, options) if last_written is not None else []
+        if last_written is not None:
+            lv, lo, lh = last_written
+            notes += _deposit_notes(lv, lo, options, lh)
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,

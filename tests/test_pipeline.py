@@ -462,3 +462,29 @@ def test_release_is_found_when_the_first_frame_could_not_measure_the_resting_mas
     res = process(frames, ref.image, cal, opts, progress=False, defects=first_frame_loses_the_mass)
     assert np.isnan(res.movie.thickness[0][lost]).mean() > 0.9
     assert res.report["release_frame"] == 4
+
+
+def test_a_burned_in_timestamp_moves_neither_the_origin_nor_the_notes():
+    # QA: a camera's timestamp box in a corner (its pixels differ from the reference's) was taken
+    # into the first frame's outline: origin 17-41 px off, "the mass reaches the image border"
+    import cv2
+
+    g = synth.FringeGeometry()
+    x, y = _axes(g)
+    hs = [np.zeros((N, N))] * 2 + [synth.spreading_release(x, y, tau) for tau in (0.0, 0.3, 0.6)]
+    ref = synth.render(None, g, shape=(N, N), seed=3)
+    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, seed=3, frame_seed=80)
+    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
+    frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
+    stamped = []
+    for i, f in enumerate(frames):
+        f = f.copy()
+        cv2.rectangle(f, (2, 2), (110, 16), 0, -1)
+        cv2.putText(f, f"12:00:0{i}.{3 * i:03d}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 255, 1)
+        stamped.append(f)
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
+    plain = process(frames, ref.image, cal, opts, progress=False).report
+    res = process(stamped, ref.image, cal, opts, progress=False).report
+    assert np.hypot(*np.subtract(res["origin_px"], plain["origin_px"])) < 1.0, (res["origin_px"], plain["origin_px"])
+    assert not any("border" in n for n in res["notes"]), res["notes"]
+    assert res["release_frame"] == plain["release_frame"]
