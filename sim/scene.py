@@ -722,6 +722,16 @@ def release_bbox(scene: Scene) -> tuple[float, float, float, float]:
     return (0.0, 0.0, 0.0, 0.0)
 
 
+def _noise_floor(h: np.ndarray) -> float:
+    """Three standard deviations of a measurement's noise about the bare plane, m (0 for a clean field).
+
+    Estimated from the negative values (noise about 0 is symmetric; a thickness is not negative):
+    sigma = sqrt(mean(h^2 over h < 0)).
+    """
+    neg = h[np.isfinite(h) & (h < 0)]
+    return 3.0 * float(np.sqrt(np.mean(neg * neg))) if neg.size else 0.0
+
+
 def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
     """Fill the unmeasured (NaN) cells of a release that border its mass.
 
@@ -741,7 +751,8 @@ def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
         by bare plane (h <= 0) or the array's edge is bare plane (0).
     info : dict
         ``unmeasured_cells`` (NaN cells filled by inpainting: those touching a measured
-        cell above 1 % of the thickest measured one), ``bare_cells``
+        cell above 1 % of the thickest measured one and above three standard deviations of the
+        noise, estimated from the negative cells), ``bare_cells``
         (NaN cells set to 0), ``footprint_fraction`` (share of the release's
         footprint, the cells above 1 % of its maximum, that was unmeasured),
         ``measured_sum`` and ``filled_sum`` (sums of the thickness over the
@@ -767,10 +778,10 @@ def fill_unmeasured(h: np.ndarray) -> tuple[np.ndarray, dict]:
         info["filled_sum"] = info["measured_sum"]
         return measured, info
     labels, n = ndimage.label(bad, structure=np.ones((3, 3), dtype=bool))
-    # the mass: above 1 % of the thickest measured cell, so that a measurement's noise about the
-    # bare plane (half of it positive) does not count as mass
+    # the mass: above 1 % of the thickest measured cell and above the noise (:func:`_noise_floor`),
+    # so that a measurement's noise about the bare plane (half of it positive) is not mass
     top_measured = float(measured.max()) if measured.size else 0.0
-    mass = ~bad & (h > max(0.0, 0.01 * top_measured))
+    mass = ~bad & (h > max(0.0, 0.01 * top_measured, _noise_floor(h)))
     # NaN regions with a measured cell of the mass among their 8 neighbours
     touching = np.unique(labels[ndimage.binary_dilation(mass, structure=np.ones((3, 3), dtype=bool)) & bad])
     hole = np.isin(labels, touching[touching > 0])
@@ -907,9 +918,12 @@ def _refuse_mass_outside(scene: Scene, path: Path, src: np.ndarray, xs: np.ndarr
 
     The frame's pixels are cells of the spacing of its coordinates; the share of each inside
     the domain is its exact overlap (:func:`_overlap`), so a pixel across the edge counts in part.
+    Pixels within the noise (:func:`_noise_floor`) are not counted.
     """
     p = scene.plane
-    h = np.where(np.isfinite(src), np.maximum(src, 0.0), 0.0)
+    # the mass only: a measurement's noise over a field of view larger than the domain is no mass
+    h = np.where(np.isfinite(src), src, 0.0)
+    h = np.where(h > _noise_floor(src), h, 0.0)
     total = float(h.sum())
     if total <= 0 or xs.size < 2 or ys.size < 2:
         return

@@ -369,3 +369,16 @@ def test_hstop_below_delta1_says_every_layer_is_static():
     with pytest.raises(InputError) as e:
         scene_from_dict({"plane": {"angle_deg": 20.0}, "layer": {"thickness": "hstop"}, "numerics": {"dx_m": 6e-3}})
     assert "is inf: every layer is static at this angle" in str(e.value)
+
+
+def test_noise_outside_the_domain_is_no_mass_outside(tmp_path):
+    # a camera field (-0.1..0.1 m) wider than the domain along y, the cap inside: its noise beyond
+    # the domain (about 0.6 % of the cap's volume in positive noise) is not mass cut off
+    noisy_movie(tmp_path / "m.h5")
+    d = scene_dict(path=str(tmp_path / "m.h5"))
+    d["plane"].update(y_min_m=-0.06, y_max_m=0.06)
+    s = scene_from_dict(d)
+    assert initial_thickness(s).sum() * 9e-6 == pytest.approx(V, rel=2e-2)
+    d["plane"].update(y_min_m=-0.03, y_max_m=0.03)  # the cap itself cut: refused
+    with pytest.raises(InputError, match="outside the domain"):
+        scene_from_dict(d)
