@@ -247,9 +247,12 @@ def _run_process(args: argparse.Namespace) -> int:
         from moire.defects import DefectDetector, DefectParams
 
         # per-frame glints and stuck pixels, plus the reference's own; no margin here: the pipeline's
-        # quality mask already removes one fringe period around every untrusted sample
-        defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px,
-                                                DefectParams(margin_periods=0.0))
+        # quality mask already removes one fringe period around every untrusted sample. Float images
+        # have no top code to saturate at (their full scale is a guess from the first frame: QA, a
+        # brightening float movie lost its brightest pixels as 'saturated'); specks are still found
+        defects = DefectDetector.from_reference(
+            ref, float(source.full_scale), carrier.period_px,
+            DefectParams(margin_periods=0.0, saturation_level=0.995 if source.bit_depth is not None else None))
 
     frames = (crop(f) for f in source)
     res = process(frames, ref, calibration, options, output=out, carrier=carrier, progress=not args.quiet,

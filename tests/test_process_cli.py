@@ -230,3 +230,21 @@ def test_a_dim_first_frame_does_not_make_a_16_bit_movie_12_bit(scene, tmp_path, 
     stated = tmp_path / "s16.h5"
     assert main(_args(d, stated, **base, **{"--reference": str(tmp_path / "ref16.tif"), "--bit-depth": "16"})) == 0
     assert read_movie(stated).fields["valid"][1:].mean() == pytest.approx(m.fields["valid"][1:].mean(), abs=1e-9)
+
+
+def test_float_frames_brighter_than_the_first_are_not_saturated(scene, tmp_path):
+    # QA: float images (a flat-fielded export) carry no top code; their full scale is the first
+    # frame's maximum, and a later, brighter frame lost its brightest pixels as 'saturated'
+    import tifffile
+
+    d, g, truths = scene
+    valid = []
+    for gain in (0.0, 0.04):  # the same frames, and brightening by 4 % a frame
+        mov = tmp_path / f"float{gain}"
+        mov.mkdir()
+        for i, t in enumerate(truths):
+            tifffile.imwrite(mov / f"f{i}.tif", t.image.astype(np.float32) * np.float32(1.0 + gain * i))
+        out = tmp_path / f"f{gain}.h5"
+        assert main(_args(d, out, frames=[str(mov)])) == 0
+        valid.append(read_movie(out).fields["valid"][-1].mean())
+    assert valid[1] == pytest.approx(valid[0], abs=0.01)
