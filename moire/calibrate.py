@@ -20,7 +20,8 @@ whole cycles. Here nothing is unwrapped across it:
    shadow exactly as wide as the lateral shift ``s = step * period / 2 pi``
    of the fringes on the plate's top (the grazing ray), on the side the light
    travels to (``sign(step)`` along the carrier). Each candidate ``step =
-   wrapped + 2 pi n`` predicts, along every ray of the projector across the
+   wrapped + 2 pi n`` (up to ``MAX_PLATE_CYCLES`` cycles, and beyond while the
+   best one's neighbour lies beyond) predicts, along every ray of the projector across the
    plate, the reference's pattern on the plane, the shifted pattern on the
    plate and a dark band ``|s|`` wide past one edge; the candidate that
    explains the image best wins if its lead is clear and its fit good
@@ -308,8 +309,10 @@ def _refuse_a_second_plate(plate_img: np.ndarray, ref_img: np.ndarray, trusted: 
 
 
 
-#: Plate steps considered for the whole number of cycles: up to this many cycles (a shadow up to as
-#: many fringe periods wide); a 10 mm plate under a typical projector steps 3-10 rad.
+#: Plate steps first considered for the whole number of cycles: up to this many cycles (a shadow up to
+#: as many fringe periods wide); a 10 mm plate under a typical projector steps 3-10 rad, but 21 rad on
+#: a 2.6 px grid at tan 0.7. Larger steps are scored where the best one's neighbour lies beyond
+#: (``_image_cycles``).
 MAX_PLATE_CYCLES = 3
 
 #: Smallest evidence (relative SSE increase of the runner-up over the best explanation of the
@@ -396,13 +399,14 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
                   shifts: dict[int, float], period_px: float, *, max_rows: int = 24,
                   sigmas: tuple[float, ...] = (0.5, 1.1),
                   width_slack: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5), step_px: float = 0.5,
-                  drop_rows: frozenset = frozenset()) -> tuple[dict, float, tuple]:
+                  drop_rows: frozenset = frozenset(), a_ref: np.ndarray | None = None) -> tuple[dict, float, tuple]:
     """How well each candidate step explains the plate image along the projector's rays.
 
     Along a ray (a line along the carrier, the direction the light travels in the image), a plate
     whose fringes are shifted by ``s`` px (``s = step * period / 2 pi``, signed along the carrier)
     shows, with the projector on the ``-sign(s)`` side: the plane's pattern ``Q(t)`` (the reference),
-    the plate's top - the pattern ``Q(t + s)`` times the plate's reflectance - and, just past the
+    the plate's top - the pattern ``Q(t + s)`` times the plate's reflectance, the same for every
+    candidate: its fringes turned by the step's phase in place, not read at ``t + s`` - and, just past the
     plate's edge on the ``sign(s)`` side, a dark shadow ``|s|`` px wide (the grazing ray: module doc).
     Candidate steps differ by whole cycles, so they agree on the plate's top and differ only at its
     edges: shadow on one side or the other, ``|s|`` or ``|s| +- period`` wide. For each candidate, each
@@ -480,13 +484,35 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
         lo = np.percentile(qs, 2, axis=1)
         hi = np.percentile(qs, 98, axis=1)
         data[side] = (t, I, alpha * Q, ins.astype(np.float64), alpha * (lo + 0.1 * (hi - lo)))
-    # the plate's level on each ray: its middle against the shifted, fringe-smoothed reference
+    # The plate top's pattern: the plane's shifted by s. The candidates differ by whole cycles, so one
+    # pattern serves them all (they differ only at the plate's edges): the fringes (the band-passed +1
+    # order 2 Re(A), A ~ (b/2) exp(i phi)) turned in place by the step's phase, the rest (the surface's
+    # brightness, the line grid's harmonics) shifted by the smallest equivalent shift s_top (|s_top| <=
+    # P / 2). Reading the reference at t + s for each candidate favoured, on fine grids, the steps whose
+    # s lies near whole pixels: linear interpolation half a pixel off a 2.6 px grid keeps ~35 % of the
+    # fringes' contrast (at 2.8 px the 5.95 px shift fitted the plate's top better than the true 8.75
+    # px; QA qa9). Nor is a pattern read past the image border for a wide candidate: clamped to the
+    # border's values, a wide shift lost against the narrow ones (QA: a plate cut by the border on its
+    # shadow side, 0.31 rad taken for 6.6).
     s_any = next(iter(shifts.values()))
+    s_top = s_any - P * round(s_any / P)
+    if a_ref is None:
+        a_ref = analytic_signal(ref.astype(np.float32), carrier, taper=PLATE_TAPER)
+    a64 = np.asarray(a_ref, dtype=np.complex128)
+    rest = ref - 2.0 * a64.real
+    turned = 2.0 * (a64 * np.exp(1j * TWO_PI * s_any / P)).real
+
+    def top_samples(t):
+        """The plate top's pattern along the rays at ``t``, smoothed along the fringe lines."""
+        return (_ray_samples(rest, rows, t, frame, shift=s_top, smooth=2)[0]
+                + _ray_samples(turned, rows, t, frame, smooth=2)[0])
+
+    # the plate's level on each ray: its middle against the plate top's pattern
     span = int(np.max(cb - ca)) + 1
     tm = ca[:, None] + np.arange(span)[None, :]
     mid = (tm >= ca[:, None] + 0.2 * (cb - ca)[:, None]) & (tm <= ca[:, None] + 0.8 * (cb - ca)[:, None])
     Im, insm = _ray_samples(img, rows, tm, frame)
-    Qm = _ray_samples(ref, rows, tm, frame, shift=s_any, smooth=2)[0]
+    Qm = top_samples(tm)
     mid &= insm
     beta = np.sum(Im * mid, 1) / np.maximum(np.sum(Qm * mid, 1), 1e-12)
 
@@ -515,23 +541,16 @@ def _cycle_scores(img: np.ndarray, ref: np.ndarray, core: np.ndarray, ring: np.n
         return sse[np.arange(sse.shape[0]), best], origin[side] + edges[side][best]
 
     scores = {}
-    # the plate top's pattern: the plane's shifted by s. Where t + s lies past the image border, the
-    # same pattern (the candidates differ by whole periods) at the smallest such shift, s_top: clamped
-    # to the border's values, a wide shift lost against the narrow ones (QA: a plate cut by the border
-    # on its shadow side, 0.31 rad taken for 6.6)
-    s_top = s_any - P * round(s_any / P)
-    B_top = {side: _ray_samples(ref, rows, data[side][0], frame, shift=s_top, smooth=2)[0] for side in data}
+    B = {side: beta[:, None] * top_samples(data[side][0]) for side in data}
+    plain_fits = {}  # the edge without a shadow fits alike for every candidate of a sign
     for n, s in shifts.items():
-        B = {}
-        for side in data:
-            t = data[side][0]
-            Bs = _ray_samples(ref, rows, t, frame, shift=s, smooth=2)[0]
-            B[side] = beta[:, None] * np.where(_in_view(t + s, rows, frame, img.shape), Bs, B_top[side])
         best = None
         for sg in sigmas:
             # the edge without a shadow: the plate meets the plane
             plain = "near" if s > 0 else "far"
-            e_plain, t_plain = fit(plain, B[plain], sg, 0.0, 0.0, plain == "near")
+            if (plain, sg) not in plain_fits:
+                plain_fits[plain, sg] = fit(plain, B[plain], sg, 0.0, 0.0, plain == "near")
+            e_plain, t_plain = plain_fits[plain, sg]
             for ds in width_slack:
                 wd = abs(s) + ds
                 if wd < 0:
@@ -581,19 +600,25 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
     InputError
         ``projector_side`` across the carrier, or no step fits what was given.
     """
-    every = [n for n in range(-MAX_PLATE_CYCLES - 1, MAX_PLATE_CYCLES + 2)
-             if 0.15 < abs(wrapped + TWO_PI * n) <= TWO_PI * MAX_PLATE_CYCLES]
-    cands = every
+    if plate_cycles is not None and (int(plate_cycles) != plate_cycles or plate_cycles < 0):
+        raise InputError(f"plate cycles must be a whole number >= 0, got {plate_cycles}")
+    # the steps first considered; a stated count beyond them is among them (a stated 3 for a 21.15 rad
+    # step, 3.37 cycles, was refused: 'no plate step fits')
+    cap = MAX_PLATE_CYCLES if plate_cycles is None else max(MAX_PLATE_CYCLES, int(plate_cycles) + 1)
+    every = [n for n in range(-cap - 1, cap + 2) if 0.15 < abs(wrapped + TWO_PI * n) <= TWO_PI * cap]
+    on_side = None
     if projector_side is not None:
         along = projector_along(projector_side, carrier.direction_rad)
-        # the light travels away from the projector: the shadow, and a positive step, lie on the other side
-        cands = [n for n in cands if np.sign(wrapped + TWO_PI * n) == -np.sign(along)]
+
+        def on_side(n):  # the light travels away from the projector: the shadow, and a positive step, lie beyond
+            return np.sign(wrapped + TWO_PI * n) == -np.sign(along)
+    cands = every if on_side is None else [n for n in every if on_side(n)]
     if plate_cycles is not None:
-        if int(plate_cycles) != plate_cycles or plate_cycles < 0:
-            raise InputError(f"plate cycles must be a whole number >= 0, got {plate_cycles}")
         # round(|step| / 2 pi) == count, with slack: a step near pi (2m + 1) rounds either way within the
         # wrapped step's bias, and a true 3.145 rad measured 3.140 took the stated 1 for 9.42 rad
         cands = [n for n in cands if abs(abs(wrapped + TWO_PI * n) / TWO_PI - plate_cycles) <= 0.5 + COUNT_SLACK]
+    # steps beyond those the image may still single out: any (a stated count fixes the size)
+    beyond = None if plate_cycles is not None else (on_side or (lambda n: True))
     if not cands:
         raise InputError(f"no plate step fits the given projector side / plate cycles (wrapped step {wrapped:+.2f} rad)")
     stated = projector_side is not None or plate_cycles is not None
@@ -601,7 +626,7 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
     def image_says(n):
         """What the image decides among all steps, beside a stated one: (image step or NaN, checked)."""
         try:
-            m, _ = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, every)
+            m, _ = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, every, beyond=lambda n: True)
         except AmbiguousPlateStep:
             return float("nan"), False
         return (float("nan") if m == n else wrapped + TWO_PI * m), True
@@ -612,7 +637,7 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
         n = cands[0]
         return (wrapped + TWO_PI * n, "given", abs((wrapped + TWO_PI * n) * period_px / TWO_PI)) + image_says(n)
     try:
-        n, width = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, cands)
+        n, width = _image_cycles(img, ref, plate, ring, carrier, wrapped, period_px, cands, beyond=beyond)
     except AmbiguousPlateStep as exc:
         if plate_cycles is None or len({np.sign(wrapped + TWO_PI * n) for n in cands}) > 1:
             raise  # its hint (--projector-side, --plate-cycles) is what is missing
@@ -630,10 +655,19 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
 
 
 def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.ndarray, carrier: Carrier,
-                  wrapped: float, period_px: float, cands: list[int]) -> tuple[int, float]:
+                  wrapped: float, period_px: float, cands: list[int], *,
+                  beyond=None) -> tuple[int, float]:
     """The whole cycles ``n`` (of ``cands``, step ``wrapped + 2 pi n``) that the plate image's edges
-    single out, and the width of the shadow it casts (px); AmbiguousPlateStep if they do not."""
+    single out, and the width of the shadow it casts (px); AmbiguousPlateStep if they do not.
+
+    ``beyond(n)`` (optional) admits steps outside ``cands``: where the best step's neighbour (a cycle
+    more or less) is not among those scored, it is added and all are scored again, so that the best
+    is always weighed against both its neighbours. A fine grid under a steep projector steps a plate
+    by more than ``MAX_PLATE_CYCLES`` (2.6 px, tan 0.7, 10 mm: 21.15 rad, 3.4 cycles); offered at most
+    3 cycles, the image chose the nearest one, 14.86 rad, every thickness 1.42x (QA).
+    """
     ux, uy = np.cos(carrier.direction_rad), np.sin(carrier.direction_rad)
+    cands = sorted(cands)
     shifts = {n: (wrapped + TWO_PI * n) * period_px / TWO_PI for n in cands}
 
     def describe(n, width):
@@ -659,9 +693,11 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
     # fits: a shadow beyond the image border costs no candidate anything (a plate cut there on its
     # shadow side took 0.31 rad for 6.6, QA). Rays are only dropped, so the loop ends.
     img64, ref64 = np.asarray(img, dtype=np.float64), np.asarray(ref, dtype=np.float64)
+    a_ref = analytic_signal(np.asarray(ref, dtype=np.float32), carrier, taper=PLATE_TAPER)
     drop = frozenset()
     while True:
-        scores, floor, rays = _cycle_scores(img64, ref64, plate, ring, carrier, shifts, period_px, drop_rows=drop)
+        scores, floor, rays = _cycle_scores(img64, ref64, plate, ring, carrier, shifts, period_px, drop_rows=drop,
+                                            a_ref=a_ref)
         if len(scores) < 2:
             # every step the wrapped one allows, not the two that led: the true one may be neither (QA:
             # -18.66 or -12.38 rad offered for a true -6.10, and the count given as asked was obeyed)
@@ -678,9 +714,23 @@ def _image_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np.
         rows, frame = rays
         ends = np.column_stack([scores[ranked[0]][3] - 2 - need[0], scores[ranked[0]][4] + 2 + need[1]])
         seen = _in_view(ends, rows, frame, img64.shape).all(axis=1)
-        if seen.all():
+        if not seen.all():
+            drop = drop | {int(r) for r in np.rint(rows[~seen])}
+            continue
+        more = [] if beyond is None else [m for m in (ranked[0] - 1, ranked[0] + 1) if m not in shifts
+                                          and abs(wrapped + TWO_PI * m) > 0.15 and beyond(m)]
+        if not more:
             break
-        drop = drop | {int(r) for r in np.rint(rows[~seen])}
+        widest = max(abs(wrapped + TWO_PI * m) for m in more) * period_px / TWO_PI
+        if widest > max(img64.shape):  # a shadow wider than the image: nothing left to see it by
+            raise AmbiguousPlateStep(
+                f"plate step ambiguous: the widest step considered, {describe(ranked[0], abs(shifts[ranked[0]]))}, "
+                "explains the plate image best; " + hint(ranked[0], ranked[1]),
+                [(wrapped + TWO_PI * n, scores[n][0] / max(scores[ranked[0]][0], 1e-12)) for n in ranked])
+        # the best step's neighbour was not scored: all again, with it (rays dropped afresh)
+        cands = sorted(cands + more)
+        shifts = {n: (wrapped + TWO_PI * n) * period_px / TWO_PI for n in cands}
+        drop = frozenset()
     a, b = ranked[0], ranked[1]
     s1, s2 = scores[a][0], scores[b][0]
     lead = (s2 - s1) / max(s1, 1e-12)
