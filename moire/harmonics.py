@@ -1123,35 +1123,72 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     pad = int(math.ceil(3 * (s_f + s_m + s_d)))
     y0, y1 = max(int(py.min()) - pad, 0), min(int(py.max()) + pad + 1, ny)
     x0, x1 = max(int(px.min()) - pad, 0), min(int(px.max()) + pad + 1, nx)
+    # an even box (the smooth fields below live on its 2 x 2 means): grown inside the frame, or
+    # its last row / column repeated
+    y1, y0 = (y1 + 1, y0) if (y1 - y0) % 2 and y1 < ny else ((y1, y0 - 1) if (y1 - y0) % 2 and y0 > 0 else (y1, y0))
+    x1, x0 = (x1 + 1, x0) if (x1 - x0) % 2 and x1 < nx else ((x1, x0 - 1) if (x1 - x0) % 2 and x0 > 0 else (x1, x0))
     roi = np.ascontiguousarray(frame[y0:y1, x0:x1], np.float32)
+    if roi.shape[0] % 2 or roi.shape[1] % 2:
+        roi = np.pad(roi, ((0, roi.shape[0] % 2), (0, roi.shape[1] % 2)), mode="edge")
+    hy, hx = roi.shape[0] // 2, roi.shape[1] // 2
 
     def blur(a, sig):
         k = 2 * int(math.ceil(3 * sig)) + 1
         return cv2.GaussianBlur(a, (k, k), sigmaX=sig, sigmaY=sig, borderType=cv2.BORDER_REFLECT)
 
-    level = blur(roi, s_f)
+    # Gaussians of 5 px and more, on the 2 x 2 means (half-pixel (j, i) is centred on pixel
+    # (2 j + 0.5, 2 i + 0.5)) and back bilinearly: what they pass is smooth on that grid
+    def half(a):
+        return cv2.resize(a, (hx, hy), interpolation=cv2.INTER_AREA)
+
+    def smooth(a, sig):
+        return cv2.resize(blur(half(a), sig / 2), (2 * hx, 2 * hy), interpolation=cv2.INTER_LINEAR)
+
+    level = smooth(roi, s_f)
     floor = np.float32(1e-6 * max(float(np.abs(level).max()), 1e-30))
     u = roi / np.maximum(level, floor)
-    dev = u - blur(u, s_m)
+    dev = u - smooth(u, s_m)
     # the phase about which the pixels are demodulated: the band-passed phase smoothed over a
-    # period (its ringing and any folded ripple left out), bilinear at the pixels, plus the
-    # demodulation's carrier
+    # period (its ringing and any folded ripple left out), bilinear on the half grid and then at the
+    # pixels, plus the demodulation's carrier
     sm = bp.phase_periods * P
     unit = np.where(np.abs(b) > 0, b / np.maximum(np.abs(b), 1e-30), 1.0).astype(np.complex64)
     th = _smooth2(unit, (sm / sy, sm / sx))
-    gy_, gx_ = np.mgrid[y0:y1, x0:x1]
-    mapy, mapx = (gy_ / sy).astype(np.float32), (gx_ / sx).astype(np.float32)
+    mapy = np.repeat(((y0 + 2 * np.arange(hy) + 0.5) / sy).astype(np.float32)[:, None], hx, axis=1)
+    mapx = np.repeat(((x0 + 2 * np.arange(hx) + 0.5) / sx).astype(np.float32)[None, :], hy, axis=0)
     two = np.ascontiguousarray(np.stack([th.real, th.imag], axis=-1), np.float32)
-    thp = cv2.remap(two, mapx, mapy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    carrier = np.mod(plan.demodulation[0] * gy_ + plan.demodulation[1] * gx_, 1.0)  # cycles, float64
-    base = (np.arctan2(thp[..., 1], thp[..., 0]) + 2 * np.pi * carrier).astype(np.float32)
-    zr = blur(dev * np.cos(base), s_d)
-    zi = blur(-dev * np.sin(base), s_d)
+    thp = cv2.resize(cv2.remap(two, mapx, mapy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                     (2 * hx, 2 * hy), interpolation=cv2.INTER_LINEAR)
+    # exp(-i base) = conj(t) exp(-i carrier), t the smoothed phasor made unit, the carrier's phasor
+    # separable (no trigonometry over the box); float32 throughout
+    cr, ci = thp[..., 0], thp[..., 1]
+    inv = 1.0 / np.maximum(np.sqrt(cr * cr + ci * ci), np.float32(1e-30))
+    cr *= inv
+    ci *= inv
+    ry_, rx_ = y0 + np.arange(2 * hy), x0 + np.arange(2 * hx)
+    ey = np.exp(-2j * np.pi * np.mod(plan.demodulation[0] * ry_, 1.0)).astype(np.complex64)
+    ex = np.exp(-2j * np.pi * np.mod(plan.demodulation[1] * rx_, 1.0)).astype(np.complex64)
+    car = ey[:, None] * ex[None, :]
+    er, ei = car.real, car.imag
+    dz = np.empty(dev.shape + (2,), np.float32)
+    np.multiply(dev, cr * er + ci * ei, out=dz[..., 0])
+    np.multiply(dev, cr * ei - ci * er, out=dz[..., 1])
+    # z = G * (dev exp(-i base)) is smooth (sigma s_d, at least 6 px): on the half grid, read
+    # bilinearly at the pixels
+    zh = blur(half(dz), s_d / 2)
     ly, lx = py - y0, px - x0
-    z = zr[ly, lx].astype(np.float64) + 1j * zi[ly, lx].astype(np.float64)
+    fy, fx = (ly - 0.5) / 2, (lx - 0.5) / 2
+    j0 = np.clip(np.floor(fy).astype(np.intp), 0, hy - 2)
+    i0 = np.clip(np.floor(fx).astype(np.intp), 0, hx - 2)
+    ty, tx = np.clip(fy - j0, 0.0, 1.0)[:, None], np.clip(fx - i0, 0.0, 1.0)[:, None]
+    zz = ((1 - ty) * ((1 - tx) * zh[j0, i0] + tx * zh[j0, i0 + 1])
+          + ty * ((1 - tx) * zh[j0 + 1, i0] + tx * zh[j0 + 1, i0 + 1]))
+    z = zz[:, 0].astype(np.float64) + 1j * zz[:, 1].astype(np.float64)
     amp = 2 * np.abs(z)
     ok = amp > 0
-    psi = (base[ly, lx].astype(np.float64) + np.angle(z))[ok]
+    base = (np.arctan2(ci[ly, lx], cr[ly, lx]).astype(np.float64)
+            + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px))
+    psi = (base + np.angle(z))[ok]
     yv = (dev[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0))[ok]
     py, px = py[ok], px[ok]
     # the fundamental and the two folded harmonics; the others, orthogonal to these where the relief
