@@ -1159,35 +1159,24 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     two = np.ascontiguousarray(np.stack([th.real, th.imag], axis=-1), np.float32)
     thp = cv2.resize(cv2.remap(two, mapx, mapy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
                      (2 * hx, 2 * hy), interpolation=cv2.INTER_LINEAR)
-    # exp(-i base) = conj(t) exp(-i carrier), t the smoothed phasor made unit, the carrier's phasor
-    # separable (no trigonometry over the box); float32 throughout
-    cr, ci = thp[..., 0], thp[..., 1]
-    inv = 1.0 / np.maximum(np.sqrt(cr * cr + ci * ci), np.float32(1e-30))
-    cr *= inv
-    ci *= inv
+    # dev exp(-i base), exp(-i base) = conj(t) exp(-i carrier) (t the smoothed phasor made unit, the
+    # carrier's phasor separable), in one pass
     ry_, rx_ = y0 + np.arange(2 * hy), x0 + np.arange(2 * hx)
-    ey = np.exp(-2j * np.pi * np.mod(plan.demodulation[0] * ry_, 1.0)).astype(np.complex64)
-    ex = np.exp(-2j * np.pi * np.mod(plan.demodulation[1] * rx_, 1.0)).astype(np.complex64)
-    car = ey[:, None] * ex[None, :]
-    er, ei = car.real, car.imag
+    ey = np.exp(-2j * np.pi * np.mod(plan.demodulation[0] * ry_, 1.0))
+    ex = np.exp(-2j * np.pi * np.mod(plan.demodulation[1] * rx_, 1.0))
     dz = np.empty(dev.shape + (2,), np.float32)
-    np.multiply(dev, cr * er + ci * ei, out=dz[..., 0])
-    np.multiply(dev, cr * ei - ci * er, out=dz[..., 1])
+    _demodulate_nb(np.ascontiguousarray(dev, np.float32), thp, ey.real.copy(), ey.imag.copy(), ex.real.copy(),
+                   ex.imag.copy(), dz)
     # z = G * (dev exp(-i base)) is smooth (sigma s_d, at least 6 px): on the half grid, read
     # bilinearly at the pixels
-    zh = blur(half(dz), s_d / 2)
+    zh = np.ascontiguousarray(blur(half(dz), s_d / 2), np.float32)
     ly, lx = py - y0, px - x0
-    fy, fx = (ly - 0.5) / 2, (lx - 0.5) / 2
-    j0 = np.clip(np.floor(fy).astype(np.intp), 0, hy - 2)
-    i0 = np.clip(np.floor(fx).astype(np.intp), 0, hx - 2)
-    ty, tx = np.clip(fy - j0, 0.0, 1.0)[:, None], np.clip(fx - i0, 0.0, 1.0)[:, None]
-    zz = ((1 - ty) * ((1 - tx) * zh[j0, i0] + tx * zh[j0, i0 + 1])
-          + ty * ((1 - tx) * zh[j0 + 1, i0] + tx * zh[j0 + 1, i0 + 1]))
-    z = zz[:, 0].astype(np.float64) + 1j * zz[:, 1].astype(np.float64)
+    z = np.empty(py.size, np.complex128)
+    t_base = np.empty(py.size, np.float64)
+    _at_pixels_nb(zh, thp, ly.astype(np.intp), lx.astype(np.intp), z, t_base)
     amp = 2 * np.abs(z)
     ok = amp > 0
-    base = (np.arctan2(ci[ly, lx], cr[ly, lx]).astype(np.float64)
-            + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px))
+    base = t_base + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px)
     psi = (base + np.angle(z))[ok]
     yv = (dev[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0))[ok]
     py, px = py[ok], px[ok]
@@ -1224,6 +1213,44 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     ratio[0] = 2 * beta[0] / a[0]
     var[0] = 0.0
     return HarmonicContent(ratio=ratio, var=var, order=plan.order, n_pixels=int(psi.size), gain=float(gain))
+
+
+@njit(cache=True, nogil=True)
+def _demodulate_nb(dev, thp, eyr, eyi, exr, exi, out):  # pragma: no cover - compiled
+    """``out[..., 0] + i out[..., 1] = dev conj(t / |t|) e_y e_x`` per pixel (``t = thp[..., 0] + i
+    thp[..., 1]``, ``e_y + i ...`` the carrier's phasors along y and x)."""
+    ny, nx = dev.shape
+    for i in range(ny):
+        a, c = eyr[i], eyi[i]
+        for j in range(nx):
+            tr, ti = thp[i, j, 0], thp[i, j, 1]
+            m = math.sqrt(tr * tr + ti * ti)
+            if m > 0.0:
+                tr /= m
+                ti /= m
+            er = a * exr[j] - c * exi[j]
+            ei = a * exi[j] + c * exr[j]
+            d = dev[i, j]
+            out[i, j, 0] = d * (tr * er + ti * ei)
+            out[i, j, 1] = d * (tr * ei - ti * er)
+
+
+@njit(cache=True, nogil=True)
+def _at_pixels_nb(zh, thp, ly, lx, z, base):  # pragma: no cover - compiled
+    """At pixels ``(ly, lx)`` of the box: ``z`` bilinear from the half grid ``zh`` (half-pixel ``(j, i)``
+    centred on pixel ``(2 j + 0.5, 2 i + 0.5)``), ``base`` the phase of ``thp`` there."""
+    hy, hx = zh.shape[0], zh.shape[1]
+    for k in range(ly.size):
+        fy, fx = (ly[k] - 0.5) / 2.0, (lx[k] - 0.5) / 2.0
+        j0 = min(max(int(math.floor(fy)), 0), hy - 2)
+        i0 = min(max(int(math.floor(fx)), 0), hx - 2)
+        ty = min(max(fy - j0, 0.0), 1.0)
+        tx = min(max(fx - i0, 0.0), 1.0)
+        w00, w01, w10, w11 = (1 - ty) * (1 - tx), (1 - ty) * tx, ty * (1 - tx), ty * tx
+        re = w00 * zh[j0, i0, 0] + w01 * zh[j0, i0 + 1, 0] + w10 * zh[j0 + 1, i0, 0] + w11 * zh[j0 + 1, i0 + 1, 0]
+        im = w00 * zh[j0, i0, 1] + w01 * zh[j0, i0 + 1, 1] + w10 * zh[j0 + 1, i0, 1] + w11 * zh[j0 + 1, i0 + 1, 1]
+        z[k] = complex(re, im)
+        base[k] = math.atan2(thp[ly[k], lx[k], 1], thp[ly[k], lx[k], 0])
 
 
 def _combine(old: HarmonicContent | None, new: HarmonicContent | None, memory: float) -> HarmonicContent | None:
