@@ -4,6 +4,11 @@ A 10 mm plate at tan(projection) 0.7 and 0.8 mm pixels casts an 8.75 px shadow: 
 3.37 periods, a step of 21.15 rad. Only steps up to 3 cycles (18.85 rad) were offered to the image, so the
 nearest offered one, 14.86 rad, won "from the shadow": every thickness 1.42x, exit 0. Each case here is
 either right (the factor within 0.5 %) or refused naming the candidates - never a step a cycle off.
+
+Over 192 plates (periods 2.4-3.2 px, tan 0.3-0.9, three directions, two phases, two blurs): with QA's
+sinusoidal renderer 71 wrong / 79 right / 42 refused before the fix, 0 / 171 / 21 after; with
+moire.synth's line grids 76 / 33 / 83 before, 2 / 71 / 119 after (those 2: sharp lines at 2.8 px, whose
+carrier is detected at the 3rd harmonic's fold, a 14 px period - moire.fringe, not the step's count).
 """
 
 from __future__ import annotations
