@@ -152,7 +152,10 @@ class Release:
     (the gate at x = 0) and ``|y| <= width_m / 2`` (default: the whole domain
     width). ``shape = "file"``: ``path`` to an .npy array [ny, nx] on the
     scene's grid (m), or a thickness movie (.h5) whose frame ``frame`` is
-    resampled onto the grid. ``shape = "none"``: nothing released.
+    resampled onto the grid; its unmeasured (NaN) cells touching the mass are
+    filled and its noise below 0 (down to -1 mm) clipped, as the resolved
+    scene's ``file_*`` keys record (:func:`_file_release_and_info`).
+    ``shape = "none"``: nothing released.
     """
 
     shape: str = "cap"
