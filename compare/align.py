@@ -802,18 +802,22 @@ def _offset_search(exp_f, t_exp, model_f, t_model, max_offset_s, tol) -> float:
     t_exp = np.asarray(t_exp, dtype=np.float64)
     t_model = np.asarray(t_model, dtype=np.float64)
     tol = _default_tolerance(t_exp, t_model) if tol is None else float(tol)
+    return _search_offsets(lambda off: _offset_cost(exp_f, t_exp, model_f, t_model, float(off), tol),
+                           t_exp, t_model, max_offset_s)
+
+
+def _search_offsets(cost, t_exp: np.ndarray, t_model: np.ndarray, max_offset_s: float) -> float:
+    """The offset in [-max_offset_s, max_offset_s] (s) of least ``cost(offset)``: on a grid of step the
+    finer frame interval (0 wins ties), then refined by a bounded scalar minimisation within a step
+    either side of the best grid value (kept only when better)."""
     steps = [float(np.median(np.diff(t))) for t in (t_exp, t_model) if np.size(t) > 1]
     step = min(steps) if steps else max_offset_s
     n = int(np.floor(max_offset_s / step + 1e-9)) if step > 0 else 0
     offsets = np.arange(-n, n + 1) * step
     offsets = offsets[np.argsort(np.abs(offsets), kind="stable")]
-
-    def cost(off: float) -> float:
-        return _offset_cost(exp_f, t_exp, model_f, t_model, float(off), tol)
-
     best, best_cost = 0.0, math.inf
     for off in offsets:
-        c = cost(off)
+        c = cost(float(off))
         if c < best_cost * (1 - 1e-12):
             best, best_cost = float(off), c
     if not math.isfinite(best_cost) or max_offset_s <= 0:
@@ -848,7 +852,18 @@ def _bracket(t: np.ndarray, lo: int, tau: float, slack: float, tol: float) -> li
     return [(1.0 - w, i), (w, i + 1)]
 
 
-def _release_candidates(exp_f, exp: ThicknessMovie, model: ThicknessMovie, offset: float, ie, tol: float | None):
+def _shows_mass(h_exp: np.ndarray, h_model: np.ndarray, model: ThicknessMovie, x, y) -> bool:
+    """Whether the experiment holds at least a quarter of the model's mass on the measured part of
+    the model's footprint (h > 0.5 mm, unmoved): not the bare plane before a release."""
+    from moire.movie import DEFAULT_CONTOUR_M
+
+    hm = np.nan_to_num(transform_field(h_model, model.x, model.y, x, y))
+    on = (hm > DEFAULT_CONTOUR_M) & np.isfinite(h_exp)
+    return bool(on.any()) and float(np.sum(h_exp[on])) >= 0.25 * float(np.sum(hm[on]))
+
+
+def _release_candidates(exp_f, exp: ThicknessMovie, model: ThicknessMovie, offset: float, ie, tol: float | None,
+                        x=None, y=None):
     """The moments the release translation may be read at, in time order, each at equal times on
     both sides (the model's time + ``offset`` = the experiment's): yields ``(t_exp, terms)``, terms a
     list of ``(weight, h_exp, h_model)`` (h_exp on the common grid, h_model on the model's own grid,
@@ -862,6 +877,9 @@ def _release_candidates(exp_f, exp: ThicknessMovie, model: ThicknessMovie, offse
     0.27 s late, frames every 0.1 s, paired 0.03 s apart, moved by the cap's 1.8 mm in that time).
     The experiment is taken only among its paired frames (from ``ie[0]`` on: earlier ones precede
     the release); with the offset on the frame grid each moment is one pair of recorded frames.
+    When the offset puts the model's release before the experiment's first paired frame, the first
+    moment is the two releases instead: the model's t = 0 frame with the experiment's frame at its
+    own t = 0, if that frame holds the mass (:func:`_shows_mass`; a bare plane does not).
     """
     te = np.asarray(exp.time, dtype=np.float64)
     tm = np.asarray(model.time, dtype=np.float64) + offset
@@ -869,13 +887,24 @@ def _release_candidates(exp_f, exp: ThicknessMovie, model: ThicknessMovie, offse
     slack = _release_slack(te, tm, tol)
     step = lambda t: float(np.median(np.diff(t))) if t.size > 1 else math.inf  # noqa: E731
     model_frame = lambda j: np.where(_frame_valid(model, j), model.thickness[j], np.nan)  # noqa: E731
+    if tm[0] < te[int(ie[0])] - slack:
+        # At this offset the model's release comes before the experiment's first paired frame, so
+        # equal times would compare the flow only. Both clocks start at a release (the contract):
+        # the model's release frame with the experiment's (its frame at t = 0), when that holds the
+        # mass. Reading the translation on the flow at an offset that only compromises between two
+        # speeds moved an equal deposit (QA qa9 F13: a slower model, offset -0.179 s, shift 8 mm).
+        i0 = int(np.searchsorted(te, -slack))
+        if i0 < te.size and x is not None:
+            h0 = model_frame(0)
+            if _shows_mass(exp_f[i0], h0, model, x, y):
+                yield float(te[i0]), [(1.0, exp_f[i0], h0)], "releases"
     if step(te) <= step(tm):
         # the experiment is the finer: at each model frame's time
         for j in range(tm.size):
             br = _bracket(te, int(ie[0]), float(tm[j]), slack, tol)
             if br is not None:
                 hm = model_frame(j)
-                yield float(tm[j]), [(w, exp_f[i], hm) for w, i in br]
+                yield float(tm[j]), [(w, exp_f[i], hm) for w, i in br], "equal times"
             elif tm[j] > te[-1]:
                 return
     else:
@@ -884,7 +913,7 @@ def _release_candidates(exp_f, exp: ThicknessMovie, model: ThicknessMovie, offse
             br = _bracket(tm, 0, float(te[i]), slack, tol)
             if br is not None:
                 he = exp_f[int(i)]
-                yield float(te[i]), [(w, he, model_frame(j)) for w, j in br]
+                yield float(te[i]), [(w, he, model_frame(j)) for w, j in br], "equal times"
 
 
 def _measured_fraction(h_exp: np.ndarray, h_model: np.ndarray, model: ThicknessMovie, x, y) -> float:
@@ -901,14 +930,24 @@ def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, offse
     """The first release moment (:func:`_release_candidates`) at which every experiment frame taking
     part measured at least ``least`` of the model's footprint. Returns ``(k, first, t_first, found)``:
     k its rank (None: none did), the fraction measured at the first moment (the least of its
-    frames'), that moment's time, and ``(t_exp, terms)`` (None when none did)."""
+    frames'), that moment's time, and ``(t_exp, terms, alternative)`` (None when none did):
+    when the moment is the two releases' pair, ``alternative`` is the first acceptable moment at
+    equal times (``(t_exp, terms)``, or None), for :func:`align_movies` to choose between."""
     first, t_first = float("nan"), float("nan")
-    for k, (t, terms) in enumerate(_release_candidates(exp_f, exp, model, offset, ie, tol)):
+    found = None
+    for k, (t, terms, how) in enumerate(_release_candidates(exp_f, exp, model, offset, ie, tol, x, y)):
         f = min(_measured_fraction(he, hm, model, x, y) for _, he, hm in terms)
-        if k == 0:
+        if found is None and k == 0:
             first, t_first = f, t
-        if f >= least:
-            return k, first, t_first, (t, terms)
+        if f < least:
+            continue
+        if found is not None:  # the equal-times alternative to the releases' pair
+            return found[0], first, t_first, (*found[1], (t, terms))
+        if how != "releases":
+            return k, first, t_first, (t, terms, None)
+        found = (k, (t, terms))
+    if found is not None:
+        return found[0], first, t_first, (*found[1], None)
     return None, first, t_first, None
 
 
@@ -961,14 +1000,14 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     else:
         last_e, last_m = exp.time.size - 1, model.time.size - 1
         # the deposits, unless the release is used
-        read = (float(exp.time[last_e]),
-                [(1.0, exp_f[last_e], np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan))])
+        read_dep = (float(exp.time[last_e]),
+                    [(1.0, exp_f[last_e], np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan))])
+        read = read_dep
         if opt.align_on == "release" and ie.size:
             k, measured, t_first, found = _release_pair(exp_f, exp, model, x, y, 0.0, ie,
                                                         opt.time_tolerance_s, opt.min_release_measured)
             if found is not None:
                 read = found
-            align_frame, align_note = _release_choice(k, measured, t_first, read[0], opt.min_release_measured)
         common = dict(max_rotation_deg=opt.max_rotation_deg, upsample=opt.upsample,
                       window_margin_m=opt.window_margin_m)
         rot = 0.0
@@ -982,45 +1021,93 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             _, _, rot = estimate_transform(dep, np.isfinite(dep), x, y, h_dep, model.x, model.y,
                                            rotation=True, **common)
 
-        def shift_at(read, rot):
+        def shift_at(terms, rot):
             # the translation at a moment between two recorded frames: weighted like the positions
             out = np.zeros(3)
-            for w, ref, h_model in read[1]:
+            for w, ref, h_model in terms:
                 out += w * np.array(estimate_transform(
                     ref, np.isfinite(ref), x, y, h_model, model.x, model.y,
                     rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot, **common))
             return float(out[0]), float(out[1]), float(out[2])
 
-        sx, sy, rot = shift_at(read, rot)
-        ref_time = read[0]
+        def settle(read, rot):
+            """The translation of a read and the experiment time it was read at. The two releases'
+            pair gives way to the first pair at equal times when that overlaps better: an
+            experiment whose clock starts after its release (its t = 0 frame shows the flow) has
+            no release frame to match the model's."""
+            t0, terms = read[0], read[1]
+            best = shift_at(terms, rot)
+            alt = read[2] if len(read) > 2 else None
+            if alt is None:
+                return best, t0
+
+            def overlap(T, terms):
+                return sum(w * _overlap_score(np.where(np.isfinite(he), he, 0.0),
+                                              transform_field(hm, model.x, model.y, x, y, *T))
+                           for w, he, hm in terms)
+
+            other = shift_at(alt[1], rot)
+            if overlap(other, alt[1]) > overlap(best, terms):
+                return other, alt[0]
+            return best, t0
+
+        (sx, sy, rot), ref_time = settle(read, rot)
+        if opt.align_on == "release" and ie.size:
+            align_frame, align_note = _release_choice(k, measured, t_first, ref_time, opt.min_release_measured)
     model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     offset = 0.0
-    if search is not None:
-        # the translation read on the release pairs frames by the offset, and the offset is
-        # searched with the model moved by it: alternate until neither changes (a copy of a movie
-        # delayed by 0.5 s kept a 16 mm shift read between two moments of the flow at offset 0)
-        for _ in range(6):
-            exp_f.resize(None)
-            model_f.resize(None)
-            new = _offset_search(exp_f, exp.time, model_f, model.time, search, opt.time_tolerance_s)
-            exp_f.resize(4)
-            model_f.resize(4)
-            ie, im = match_times(exp.time, model.time, new, opt.time_tolerance_s)
-            if ie.size == 0:
-                raise InputError("movies do not overlap in time for any offset searched")
-            if opt.align_on != "release":
-                offset = new
-                break
-            k, measured, t_first, found = _release_pair(exp_f, exp, model, x, y, new, ie,
-                                                        opt.time_tolerance_s, opt.min_release_measured)
-            if found is None or (new == offset and found[0] == ref_time):
-                offset = new
-                break
-            offset = new
-            ref_time = found[0]
-            align_frame, align_note = _release_choice(k, measured, t_first, ref_time, opt.min_release_measured)
-            sx, sy, rot = shift_at(found, rot)
+    if search is not None and opt.align_on != "release":
+        # a translation that does not depend on the offset: one search with the model moved by it
+        exp_f.resize(None)
+        model_f.resize(None)
+        offset = _offset_search(exp_f, exp.time, model_f, model.time, search, opt.time_tolerance_s)
+        exp_f.resize(4)
+        model_f.resize(4)
+    elif search is not None:
+        # The release translation depends on the offset (it is read where both movies are at equal
+        # times) and a moving flow trades one for the other: each offset is scored with the
+        # translation read at it, so offset and translation are chosen together. Alternating the
+        # two (search with one translation, read again, repeat) stopped at wrong fixed points (QA
+        # qa9 F12: a model 0.2 s ahead got +0.016 s and a 6 mm shift; F13: a slower model with the
+        # same deposit got -0.179 s and its deposit moved by 8 mm, runout -7.1 %).
+        tol = _default_tolerance(exp.time, model.time) if opt.time_tolerance_s is None else float(opt.time_tolerance_s)
+        reads: dict[float, tuple | None] = {}
+        if ie.size:  # offset 0, read above
+            reads[0.0] = ((sx, sy, rot), align_frame, align_note, measured, ref_time)
+
+        def read_at(off: float):
+            if off not in reads:
+                ie_, _ = match_times(exp.time, model.time, off, opt.time_tolerance_s)
+                if ie_.size == 0:
+                    reads[off] = None
+                else:
+                    k_, meas_, t_first_, found_ = _release_pair(exp_f, exp, model, x, y, off, ie_, opt.time_tolerance_s,
+                                                                opt.min_release_measured)
+                    used = found_ if found_ is not None else read_dep
+                    T, t_used = settle(used, rot)
+                    frame_, note_ = _release_choice(k_, meas_, t_first_, t_used, opt.min_release_measured)
+                    reads[off] = (T, frame_, note_, meas_, t_used)
+            return reads[off]
+
+        exp_f.resize(None)
+
+        def cost(off: float) -> float:
+            r = read_at(off)
+            if r is None:
+                return math.inf
+            mf = _FrameCache(model, x, y, *r[0], same_grid=not on_exp, size=None)
+            return _offset_cost(exp_f, exp.time, mf, model.time, off, tol)
+
+        offset = _search_offsets(cost, exp.time, model.time, search)
+        exp_f.resize(4)
+        r = read_at(offset)
+        if r is not None:
+            (sx, sy, rot), align_frame, align_note, measured, ref_time = r
             model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
+    if search is not None:
+        ie, im = match_times(exp.time, model.time, offset, opt.time_tolerance_s)
+        if ie.size == 0:
+            raise InputError("movies do not overlap in time for any offset searched")
     exp_dep = exp_f[exp.time.size - 1]
     model_dep = model_f[model.time.size - 1]
     dep_valid = np.isfinite(exp_dep) & np.isfinite(model_dep)

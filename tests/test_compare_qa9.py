@@ -214,3 +214,33 @@ def test_deposit_model_is_the_models_own_figures_on_its_own_grid():
     # with a rotation the model's own grid is not along the experiment's axes: the extended common grid
     r = compare_movies(exp, model, rotation=True)
     assert r["deposit"]["model"]["deposit_length_m"] == pytest.approx(own["deposit_length_m"], abs=2 * dxm)
+
+
+# --- F12, F13: the offset search and the release translation chosen together ------------------
+def test_a_model_ahead_of_the_experiment_is_found_with_its_shift():
+    """QA F12: the model's t = 0 frame shows the flow 0.2 s on (true offset +0.2 s), shifted by
+    (5, -3) mm: the search gave +0.117 s and (-11, 3) mm (the shift read at offset 0, between two
+    moments of the flow, kept the search there), deposit Jaccard 0.865."""
+    model = movie("simulation", np.round(np.arange(0, 1.4, 0.1), 10), lambda t: cap(t + 0.2, 0.005, -0.003))
+    s = compare_movies(movie("experiment", T, cap), model, time_offset_search_s=1.0)
+    a = s["alignment"]
+    assert a["time_offset_s"] == pytest.approx(0.2, abs=3e-3)
+    assert a["shift_x_m"] == pytest.approx(-0.005, abs=1e-4) and a["shift_y_m"] == pytest.approx(0.003, abs=1e-4)
+    assert s["contours"][0]["jaccard"] > 0.995
+    assert s["deposit"]["relative_error"]["runout_m"] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_the_offset_search_does_not_move_a_deposit_that_only_came_at_another_speed():
+    """QA F13: the same release and the same deposit, reached at 1.3 s instead of 1.0 s: with the
+    search the translation was re-read between the experiment's release and the model 0.18 s into
+    its flow: shift -8 mm, runout -7.1 %, deposit Jaccard 0.823 (1.000 without the search)."""
+    exp = movie("experiment", np.round(np.arange(0, 2.0, 0.1), 10), cap)
+    for t_rest in (1.3, 0.8):
+        model = movie("simulation", np.round(np.arange(0, 3.0, 0.1), 10), lambda t: cap(t, t_rest=t_rest))
+        s = compare_movies(exp, model, time_offset_search_s=1.0)
+        a = s["alignment"]
+        assert abs(a["shift_x_m"]) < 0.1 * DX and abs(a["shift_y_m"]) < 0.1 * DX, t_rest
+        assert s["contours"][0]["jaccard"] == pytest.approx(1.0, abs=1e-9)
+        for k in ("runout_m", "deposit_length_m", "rear_m", "volume_m3"):
+            assert s["deposit"]["relative_error"][k] == pytest.approx(0.0, abs=1e-9), (t_rest, k)
+        assert abs(a["time_offset_s"]) < 0.15  # a compromise between the two speeds, not a registration
