@@ -75,7 +75,8 @@ def _bound_setup(period_px, mass_refl, **kw):
 @pytest.mark.parametrize("period_px, mass_refl", [(10.0, 0.6), (10.0, 1.2), (8.0, 0.6), (6.0, 0.6)])
 def test_a_reflectance_edge_is_not_read_as_folded_harmonics(period_px, mass_refl):
     # single frames of the moving mound, each measured alone: a pure cosine grid has no harmonics;
-    # measured (old estimator) up to |c9/c1| = 0.019, |c11/c1| = 0.019 at 10 px with grains 0.6
+    # measured before (band-passed amplitude and phase, a mean over a period): up to 0.0175 at 10 px,
+    # 0.011 at 8 and 6 px with grains 0.6; now at most 0.005
     d, b_ref, fb = _bound_setup(period_px, mass_refl)
     n = fb.plan.order
     worst, measured = 0.0, 0
