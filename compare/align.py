@@ -544,7 +544,28 @@ def estimate_transform(
     b0 = transform_field(h_model, x_model, y_model, x, y)
     rs, cs = _window(a, np.nan_to_num(b0, nan=0.0), x, y, window_margin_m)
     a_w = a[rs, cs]
+    m_w = mask[rs, cs]
     xw, yw = x[cs], y[rs]
+    # The model's mass beyond the experiment's field takes part too (the experiment 0 there, and
+    # untrusted for the misfit below): sampled on the field only, the unmoved model lost its part
+    # outside it and the correlation leaned into the field (QA qa9 F11: a release 8 mm past the
+    # camera's upslope edge, 12 mm read as 10.76 mm).
+    hm = np.nan_to_num(np.asarray(h_model, dtype=np.float64), nan=0.0)
+    if (hm > 0).any():
+        cols = np.flatnonzero((hm > 0).any(axis=0))
+        rows = np.flatnonzero((hm > 0).any(axis=1))
+        reach = window_margin_m + float(np.hypot(np.ptp(x_model), np.ptp(y_model))) * math.sin(
+            math.radians(max_rotation_deg) if rotation else abs(fixed_rotation_rad))
+        ext = [max(0, math.ceil((x[0] - (x_model[cols[0]] - reach)) / dx)) if cs.start in (0, None) else 0,
+               max(0, math.ceil((x_model[cols[-1]] + reach - x[-1]) / dx)) if cs.stop in (None, x.size) else 0,
+               max(0, math.ceil((y[0] - (y_model[rows[0]] - reach)) / dy)) if rs.start in (0, None) else 0,
+               max(0, math.ceil((y_model[rows[-1]] + reach - y[-1]) / dy)) if rs.stop in (None, y.size) else 0]
+        if any(ext):
+            xw = np.concatenate([x[0] - dx * np.arange(ext[0], 0, -1), xw, x[-1] + dx * np.arange(1, ext[1] + 1)])
+            yw = np.concatenate([y[0] - dy * np.arange(ext[2], 0, -1), yw, y[-1] + dy * np.arange(1, ext[3] + 1)])
+            pad = ((ext[2], ext[3]), (ext[0], ext[1]))
+            a_w = np.pad(a_w, pad)
+            m_w = np.pad(m_w, pad, constant_values=False)
 
     # Seed: the overlap sum_X h_exp(X) h_model(X - s) over trusted pixels, i.e. the
     # plain cross-correlation of the masked experiment with the whole model.
@@ -565,7 +586,6 @@ def estimate_transform(
     else:
         rot = float(fixed_rotation_rad)
     sx, sy, _ = best_shift(rot)
-    m_w = mask[rs, cs]
     if m_w.all() or not np.any(~m_w & (model_on_window(sx, sy, rot) > 0)):
         return sx, sy, rot
     # Holes in the measurement (shadows) under the model's mass bias the overlap:

@@ -105,6 +105,9 @@ _EDGE_WORDS = {"x_max": "downslope", "x_min": "upslope", "y_min": "y_min", "y_ma
 #: Deposit figures that are positions or extents (m): equal within a fraction of a cell.
 _POSITION_FIGURES = ("runout_m", "rear_m", "deposit_length_m", "deposit_width_m")
 
+#: Figures compared with the model's own (unresampled) ones when nothing cuts its deposit.
+_OWN_FIGURES = ("max_thickness_m", "volume_m3")
+
 #: Other figures (volume, thickness, times) are equal within this relative tolerance: the same cells
 #: summed over a larger grid differ by round-off (volume 1.2149998624382518e-4 and ...521e-4).
 _SAME_RTOL = 1e-6
@@ -180,7 +183,9 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     (``edges.model_in_field``, ``bounds.model_in_field``). Relative errors compare like for like:
     with the model within the region when the experiment's deposit is cut; with the model on the
     extended common grid without the pixels the experiment lacks when some lie under its deposit;
-    otherwise with the model's own figures. ``front_stop_s`` is always compared with the model's
+    otherwise with the model on the extended common grid for positions and extents (its contour
+    located on the experiment's cells) and its own figures for ``max_thickness_m`` and
+    ``volume_m3`` (resampling cuts a peak). ``front_stop_s`` is always compared with the model's
     fronts on the common grid without the pixels the experiment lacks in each frame. Times in the
     deposit figures are on each movie's own clock; relative errors of times add
     ``alignment.time_offset_s`` to the model's.
@@ -272,9 +277,12 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     # like for like: an experiment cut by an edge is compared with the model cut by the same region
     use_like = not (edges["experiment"] and differs)
     if use_like and _same_figures(static(like), static(common), cell):
-        # nothing the experiment lacks touches the model's deposit: its own figures (each side's on
-        # its own grid), the front's arrest like for like
-        other, other_bounds = {**own, "front_stop_s": like.get("front_stop_s")}, truncated_figures(edges["model"])
+        # nothing the experiment lacks touches the model's deposit: positions and extents on the
+        # common grid (the model's contour placed between its cells, on the experiment's cells, so
+        # its own coarser cells do not quantise them), its maximum and volume its own (resampling
+        # cuts a peak: 2.760 mm for the demo model's 2.789), the front's arrest like for like
+        other = {**like, **{k: own[k] for k in _OWN_FIGURES if k in own}}
+        other_bounds = truncated_figures(edges_like)
     elif use_like:
         other, other_bounds = like, truncated_figures(edges_like)
     else:

@@ -244,3 +244,29 @@ def test_the_offset_search_does_not_move_a_deposit_that_only_came_at_another_spe
         for k in ("runout_m", "deposit_length_m", "rear_m", "volume_m3"):
             assert s["deposit"]["relative_error"][k] == pytest.approx(0.0, abs=1e-9), (t_rest, k)
         assert abs(a["time_offset_s"]) < 0.15  # a compromise between the two speeds, not a registration
+
+
+# --- F11: the model's mass beyond the experiment's field ----------------------------------------
+def test_the_translation_counts_the_models_mass_beyond_the_experiments_field():
+    """QA F11: the camera's field starts 4 mm above the cap's rim; the model (a larger 1.5 mm grid)
+    released 12 mm further up: the unmoved model was sampled on the field only, its part beyond
+    lost, and the shift read 10.76 mm for 12 (deposit Jaccard 0.971, runout -0.7 %)."""
+    xe = -0.024 + (np.arange(184) + 0.5) * DX
+    xm = -0.12 + (np.arange(240) + 0.5) * 1.5e-3
+    ym = -0.09 + (np.arange(120) + 0.5) * 1.5e-3
+
+    def cap_on(xg, yg, t, sx=0.0):
+        Xg, Yg = np.meshgrid(xg, yg)
+        s = min(max(t, 0.0), 1.0)
+        a, b = 0.02 + 0.04 * s, 0.02 + 0.015 * s
+        return np.clip(0.012 * 4e-4 / (a * b) * (1 - ((Xg - 0.06 * s - sx) / a) ** 2 - (Yg / b) ** 2), 0, None)
+
+    he = np.stack([cap_on(xe, Y, t) for t in T]).astype(np.float32)
+    exp = ThicknessMovie(he, T, xe, Y, "experiment", 23.0, fields={"valid": np.ones(he.shape, np.uint8)})
+    for sx in (-0.012, -0.008, 0.008):
+        hm = np.stack([cap_on(xm, ym, t, sx) for t in T]).astype(np.float32)
+        s = compare_movies(exp, ThicknessMovie(hm, T, xm, ym, "simulation", 23.0, attrs={"time_to_rest_s": 1.0}))
+        assert s["alignment"]["shift_x_m"] == pytest.approx(-sx, abs=0.1 * DX), sx
+        assert abs(s["alignment"]["shift_y_m"]) < 0.1 * DX
+        assert s["contours"][0]["jaccard"] > 0.995
+        assert s["deposit"]["relative_error"]["runout_m"] == pytest.approx(0.0, abs=2e-3)
