@@ -262,7 +262,8 @@ def _plate_core(plate: np.ndarray, period_px: float, trusted: np.ndarray | None 
     core = _core_of(plate, period_px, trusted)
     if core.sum() < max(16, int(np.ceil(period_px)) ** 2):
         raise InputError(f"no plate found in the plate image (no uniform region large enough: a plate should be "
-                         f"about 6 fringe periods, {6 * period_px:.0f} px, across or more); give --plate-roi")
+                         f"about 6 fringe periods, {6 * period_px:.0f} px, across or more; or the plate is as bright "
+                         "as the plane and steps by nearly whole fringes, which leaves it invisible); give --plate-roi")
     return core
 
 
@@ -606,19 +607,17 @@ def _choose_cycles(img: np.ndarray, ref: np.ndarray, plate: np.ndarray, ring: np
     # step, 3.37 cycles, was refused: 'no plate step fits')
     cap = MAX_PLATE_CYCLES if plate_cycles is None else max(MAX_PLATE_CYCLES, int(plate_cycles) + 1)
     every = [n for n in range(-cap - 1, cap + 2) if 0.15 < abs(wrapped + TWO_PI * n) <= TWO_PI * cap]
-    on_side = None
-    if projector_side is not None:
-        along = projector_along(projector_side, carrier.direction_rad)
+    along = None if projector_side is None else projector_along(projector_side, carrier.direction_rad)
 
-        def on_side(n):  # the light travels away from the projector: the shadow, and a positive step, lie beyond
-            return np.sign(wrapped + TWO_PI * n) == -np.sign(along)
-    cands = every if on_side is None else [n for n in every if on_side(n)]
+    def on_side(n):  # the light travels away from the projector: the shadow, and a positive step, lie beyond
+        return along is None or np.sign(wrapped + TWO_PI * n) == -np.sign(along)
+    cands = [n for n in every if on_side(n)]
     if plate_cycles is not None:
         # round(|step| / 2 pi) == count, with slack: a step near pi (2m + 1) rounds either way within the
         # wrapped step's bias, and a true 3.145 rad measured 3.140 took the stated 1 for 9.42 rad
         cands = [n for n in cands if abs(abs(wrapped + TWO_PI * n) / TWO_PI - plate_cycles) <= 0.5 + COUNT_SLACK]
     # steps beyond those the image may still single out: any (a stated count fixes the size)
-    beyond = None if plate_cycles is not None else (on_side or (lambda n: True))
+    beyond = None if plate_cycles is not None else on_side
     if not cands:
         raise InputError(f"no plate step fits the given projector side / plate cycles (wrapped step {wrapped:+.2f} rad)")
     stated = projector_side is not None or plate_cycles is not None

@@ -191,7 +191,9 @@ def detect_carrier(reference: np.ndarray, *, min_ratio: float = 300.0, min_perio
     peak = search[iy, ix]
     med = float(np.median(p[fr >= kmin]))
     if not peak > 0 or peak < min_ratio * max(med, 1e-300):
-        raise InputError("no fringes found in the reference image (no spectral peak above the noise)")
+        small = (f"; {nx}x{ny} px holds few fringe periods: a larger --roi, or --carrier"
+                 if min(ny, nx) < 64 else "")
+        raise InputError(f"no fringes found in the reference image (no spectral peak above the noise{small})")
 
     def sub(lm: float, l0: float, lp: float) -> float:
         d = lm - 2 * l0 + lp

@@ -341,8 +341,8 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptio
     at_border = bool(outline[:2].any() or outline[-2:].any() or outline[:, :2].any() or outline[:, -2:].any())
     if lost > UNMEASURED_OUTLINE_NOTE:
         # at the border a band about a fringe period deep is not measured (the FFT joins opposite borders)
-        why = "the band along the image border, steep flanks, shadows or glints" if at_border else \
-            "steep flanks, shadows or glints"
+        why = "the band along the image border, steep flanks, shadows, glints or light too dim" if at_border else \
+            "steep flanks, shadows, glints or light too dim: fringes under half the reference's contrast"
         notes.append(f"{100 * lost:.0f} % of the last frame's mass outline is not measured ({why}): the deposit "
                      "figures cover the measured part; the 'outline' field shows the whole mass (steep flanks: "
                      f"--max-frequency-shift above {options.max_frequency_shift:g} trusts them, with larger errors)")
