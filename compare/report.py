@@ -4,6 +4,7 @@
 
     {"alignment": {"shift_x_m", "shift_y_m", "time_offset_s", ...},  # applied to the model
      "deposit": {"experiment": {...}, "model": {...}, "relative_error": {...}},
+     "deposit_difference_m": {...},  # positions and extents, model - experiment (m)
      "contours": [{"level_m", "jaccard", "mean_distance_m", "hausdorff_m"}, ...],  # deposit
      "profile": {"rmse_m", "max_error_m"},                           # y = 0, deposit
      "times": [{"time_s", "jaccard", "profile_rmse_m", "front_x_m": {...}, ...}, ...]}
@@ -290,9 +291,19 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     off = pair.alignment.time_offset_s
     other = {k: (v + off if k in _TIME_FIGURES and isinstance(v, float) else v) for k, v in other.items()}
     rel = relative_errors(dep["experiment"], other)
+    # positions and extents also as differences (model - experiment, m): the rear lies within a few
+    # mm of the release point, where a relative error means nothing (QA qa9 F10: 1.6 mm read -78 %,
+    # 3 mm +557 %), so its relative error is null and the difference says it
+    diff = {k: (float(other[k]) - float(dep["experiment"][k])
+                if isinstance(other.get(k), (int, float)) and isinstance(dep["experiment"].get(k), (int, float))
+                else float("nan")) for k in _POSITION_FIGURES if k in dep["experiment"]}
+    if "rear_m" in rel:
+        rel["rear_m"] = float("nan")
     for k in set(bounds["experiment"]) | set(other_bounds):
         if k in rel:
             rel[k] = float("nan")
+        if k in diff:
+            diff[k] = float("nan")
     dep["relative_error"] = rel
     if differs:
         edges["model_in_field"] = edges_in_field
@@ -333,6 +344,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     return json_ready({
         "alignment": alignment,
         "deposit": dep,
+        "deposit_difference_m": diff,
         "contours": contours,
         "profile": prof,
         "times": times,
@@ -527,9 +539,10 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
         row = [name, cell("experiment", dep["experiment"], k, sc, un), cell("model", dep["model"], k, sc, un)]
         if in_field is not None:
             row.append(cell("model_in_field", in_field, k, sc, un))
-        rows.append(row + [_fmt(None if re is None else 100 * re, 1, "%", 3)])
+        d = scores.get("deposit_difference_m", {}).get(k)
+        rows.append(row + [_fmt(None if re is None else 100 * re, 1, "%", 3), _fmt(d, 1e3, "mm", 3)])
     parts.append(_table(["figure", "experiment", "model"] + (["model within the compared region"] if in_field else [])
-                        + ["relative error"], rows))
+                        + ["relative error", "difference (model - exp.)"], rows))
     if bounds.get("experiment") or bounds.get("model"):
         parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there, so the figure is a "
                      "lower / upper bound and its relative error is not given.</p>")

@@ -241,8 +241,9 @@ def test_the_offset_search_does_not_move_a_deposit_that_only_came_at_another_spe
         a = s["alignment"]
         assert abs(a["shift_x_m"]) < 0.1 * DX and abs(a["shift_y_m"]) < 0.1 * DX, t_rest
         assert s["contours"][0]["jaccard"] == pytest.approx(1.0, abs=1e-9)
-        for k in ("runout_m", "deposit_length_m", "rear_m", "volume_m3"):
+        for k in ("runout_m", "deposit_length_m", "volume_m3"):
             assert s["deposit"]["relative_error"][k] == pytest.approx(0.0, abs=1e-9), (t_rest, k)
+        assert s["deposit_difference_m"]["rear_m"] == pytest.approx(0.0, abs=1e-9)
         assert abs(a["time_offset_s"]) < 0.15  # a compromise between the two speeds, not a registration
 
 
@@ -270,3 +271,22 @@ def test_the_translation_counts_the_models_mass_beyond_the_experiments_field():
         assert abs(s["alignment"]["shift_y_m"]) < 0.1 * DX
         assert s["contours"][0]["jaccard"] > 0.995
         assert s["deposit"]["relative_error"]["runout_m"] == pytest.approx(0.0, abs=2e-3)
+
+
+# --- F10: the rear's error is a difference, not a relative error ----------------------------------
+def test_the_rear_is_scored_by_its_difference_not_relative_to_a_position_near_zero():
+    """QA F10: a model 10 % longer about the deposit's centre: rear 0.0072 m against 0.0016 m scored
+    -78 % (a position measured from the release point, within mm of 0)."""
+    exp = movie("experiment", T, cap)
+    model = movie("simulation", T, lambda t: cap(t) if t < 1 else
+                  np.clip(cap(t) * 0 + 0.012 * 4e-4 / (0.066 * 0.035)
+                          * (1 - ((XX - 0.06) / 0.066) ** 2 - (YY / 0.035) ** 2), 0, None))
+    s = compare_movies(exp, model, align_on="none")
+    dep = s["deposit"]
+    assert dep["relative_error"]["rear_m"] is None
+    d = s["deposit_difference_m"]
+    for k in ("rear_m", "runout_m", "deposit_length_m", "deposit_width_m"):
+        assert d[k] == pytest.approx(dep["model"][k] - dep["experiment"][k], abs=0.51 * DX), k
+    assert d["rear_m"] < -0.004 and d["runout_m"] > 0.004  # 6 mm further each way, to a cell
+    assert dep["relative_error"]["deposit_length_m"] == pytest.approx(
+        dep["model"]["deposit_length_m"] / dep["experiment"]["deposit_length_m"] - 1, abs=0.02)
