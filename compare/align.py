@@ -959,7 +959,7 @@ def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, offse
         f = min(_measured_fraction(he, hm, model, x, y) for _, he, hm in terms)
         if found is None and k == 0:
             first, t_first = f, t
-        if f < least:
+        if not f >= least:  # NaN (no footprint) is not enough either
             continue
         if found is not None:  # the equal-times alternative to the releases' pair
             return found[0], first, t_first, (*found[1], (t, terms))
@@ -1001,8 +1001,11 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     exp, model = ascending(exp), ascending(model)
     check_compatible(exp, model)
     if search is not None:
-        # beyond both movies' spans together no offset overlaps them
-        search = min(float(search), float(np.ptp(exp.time) + np.ptp(model.time)))
+        # offsets beyond those that put the model's span on the experiment's overlap nothing (QA
+        # qa9 F9: the bound was the two spans' sum, 1.2 s, for a deposit-only experiment at 10 s
+        # against a model of 0..1.2 s, which needs -8.8 s)
+        reach = max(abs(float(exp.time[0] - model.time[-1])), abs(float(exp.time[-1] - model.time[0])))
+        search = min(float(search), reach + _default_tolerance(exp.time, model.time))
     ie, im = match_times(exp.time, model.time, 0.0, opt.time_tolerance_s)
     if ie.size == 0 and search is None:
         raise InputError(
@@ -1168,8 +1171,12 @@ def _release_choice(k: int | None, measured: float, t_first: float, t_used: floa
     of the matched pair used, None: none measured enough)."""
     if k == 0:
         return "release", None
-    what = (f"the experiment measured {100 * measured:.0f} % of the model's release footprint in its "
-            f"first matched frame (t = {float(t_first):g} s; at least {100 * least:.0f} % needed)")
+    if not math.isfinite(measured):  # no footprint to measure (QA qa9 F9: "measured nan %")
+        what = (f"the model has no mass above 0.5 mm on the compared grid in its first matched frame "
+                f"(t = {float(t_first):g} s on the experiment's clock)")
+    else:
+        what = (f"the experiment measured {100 * measured:.0f} % of the model's release footprint in its "
+                f"first matched frame (t = {float(t_first):g} s; at least {100 * least:.0f} % needed)")
     if k is None:
         return "deposit", what + ": no matched frame did, so the deposits were aligned instead"
     return "first measured", what + f": aligned on the first matched frame that did, t = {float(t_used):g} s"

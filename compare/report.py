@@ -79,13 +79,24 @@ def _rest_time(m: ThicknessMovie) -> float | None:
 
 def caveats(exp: ThicknessMovie, model: ThicknessMovie, pair: AlignedPair) -> list[str]:
     """What a reader of the deposit scores should know: a model that had not come to rest by its
-    last frame, or an experiment whose last frame (its "deposit") comes before the model came to
-    rest (a single frame at the release, a movie cut short)."""
+    last frame (or whose file does not say), a side whose last frame shows no mass, or an
+    experiment whose last frame (its "deposit") comes before the model came to rest (a single
+    frame at the release, a movie cut short)."""
     notes = []
     rest = _rest_time(model)
     if model.kind == "simulation" and rest is None:
-        notes.append(f"the model had not come to rest by its last frame (t = {float(model.time[-1]):g} s): "
-                     "its deposit is the state then")
+        if "time_to_rest_s" not in model.attrs:  # another simulator, an older file: unknown, not false
+            notes.append(f"the model had not come to rest by its last frame (t = {float(model.time[-1]):g} s), or its "
+                         "file does not say (no time_to_rest_s): its deposit is the state then")
+        else:
+            notes.append(f"the model had not come to rest by its last frame (t = {float(model.time[-1]):g} s): "
+                         "its deposit is the state then")
+    for side, m, h in (("experiment", exp, pair.exp_deposit), ("model", model, pair.model_deposit)):
+        known = np.isfinite(h)
+        if not (known & (np.where(known, h, 0.0) > DEFAULT_CONTOUR_M)).any():
+            notes.append(f"the {side}'s last frame (t = {float(m.time[-1]):g} s) shows no mass above "
+                         f"{DEFAULT_CONTOUR_M * 1e3:g} mm on the compared grid: its deposit figures are empty and "
+                         "the deposit is not scored (the wrong file, or a movie of the bare plane?)")
     if rest is not None:
         te = float(exp.time[-1])
         steps = [float(np.median(np.diff(m.time))) for m in (exp, model) if m.time.size > 1]

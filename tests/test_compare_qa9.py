@@ -290,3 +290,32 @@ def test_the_rear_is_scored_by_its_difference_not_relative_to_a_position_near_ze
     assert d["rear_m"] < -0.004 and d["runout_m"] > 0.004  # 6 mm further each way, to a cell
     assert dep["relative_error"]["deposit_length_m"] == pytest.approx(
         dep["model"]["deposit_length_m"] / dep["experiment"]["deposit_length_m"] - 1, abs=0.02)
+
+
+# --- F9: the notes say what is so -----------------------------------------------------------------
+def test_notes_for_an_empty_side_an_unknown_rest_and_a_far_offset():
+    """QA F9: a model with no mass got "measured nan % of the model's release footprint"; a model file
+    without time_to_rest_s "had not come to rest"; an experiment with no mass no note at all; and a
+    deposit-only experiment at 10 s against a model of 0..1.2 s was refused with a search of 10 s
+    that had been cut to 1.2 s."""
+    exp = movie("experiment", T, cap)
+    empty_model = movie("simulation", T, lambda t: 0 * XX)
+    notes = compare_movies(exp, empty_model)["notes"]
+    assert not any("nan" in n for n in notes)
+    assert any("the model has no mass above 0.5 mm" in n for n in notes)
+    assert any("the model's last frame (t = 1.5 s) shows no mass" in n for n in notes)
+    no_rest = movie("simulation", T, cap)
+    no_rest = ThicknessMovie(no_rest.thickness, T, X, Y, "simulation", 23.0)  # no time_to_rest_s
+    notes = compare_movies(exp, no_rest)["notes"]
+    assert any("or its file does not say (no time_to_rest_s)" in n for n in notes)
+    nan_rest = ThicknessMovie(no_rest.thickness, T, X, Y, "simulation", 23.0, attrs={"time_to_rest_s": float("nan")})
+    notes = compare_movies(exp, nan_rest)["notes"]  # what the simulator writes when it never came to rest
+    assert any("had not come to rest" in n for n in notes) and not any("does not say" in n for n in notes)
+    notes = compare_movies(movie("experiment", T, lambda t: 0 * XX), movie("simulation", T, cap))["notes"]
+    assert any("the experiment's last frame (t = 1.5 s) shows no mass" in n for n in notes)
+    # a deposit-only experiment, one frame at 10 s; the model stopped at rest at 1.2 s
+    dep_only = movie("experiment", [10.0], lambda t: cap(2.0))
+    s = compare_movies(dep_only, movie("simulation", np.round(np.arange(0, 1.3, 0.1), 10), cap),
+                       time_offset_search_s=10.0)
+    assert s["alignment"]["time_offset_s"] >= 10.0 - 1.2 - 0.05  # a model frame at rest paired with 10 s
+    assert s["contours"][0]["jaccard"] == pytest.approx(1.0, abs=1e-9)
