@@ -20,8 +20,10 @@ release point in the camera image. The alignment here corrects that error:
   is used for the translation: a round cap shows no rotation, while the
   camera's rotation is the same in every frame.
 * time: both movies count time from the release, so frames are matched at
-  equal times; an optional search over a time offset picks the offset that
-  minimises the thickness misfit over the matched frames.
+  equal times (experiment frames before the model's first, the plane before
+  the release, are not matched); an optional search over a time offset picks
+  the offset that minimises the thickness misfit over the matched frames,
+  each offset scored with the release translation read at it.
 
 By default the spatial transform is measured on the first matched frame (the
 release), not on the deposit: aligning deposits would absorb a runout error of
