@@ -1116,15 +1116,25 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
 
         exp_f.resize(None)
 
+        caches: dict[tuple, _FrameCache] = {}
+        cell_x, cell_y = abs(float(x[1] - x[0])), abs(float(y[1] - y[0]))
+
         def cost(off: float) -> float:
             r = read_at(off)
             if r is None:
                 return math.inf
-            mf = _FrameCache(model, x, y, *r[0], same_grid=not on_exp, size=None)
-            return _offset_cost(exp_f, exp.time, mf, model.time, off, tol)
+            # the model moved by that translation, its frames kept while the translation stays within
+            # a hundredth of a cell (the misfit does not see less; the last two kept)
+            key = (round(r[0][0] / cell_x * 100), round(r[0][1] / cell_y * 100), round(r[0][2] * 1e5))
+            if key not in caches:
+                if len(caches) >= 2:
+                    caches.pop(next(iter(caches)))
+                caches[key] = _FrameCache(model, x, y, *r[0], same_grid=not on_exp, size=None)
+            return _offset_cost(exp_f, exp.time, caches[key], model.time, off, tol)
 
         offset = _search_offsets(cost, exp.time, model.time, search)
         exp_f.resize(4)
+        caches.clear()
         r = read_at(offset)
         if r is not None:
             (sx, sy, rot), align_frame, align_note, measured, ref_time = r
