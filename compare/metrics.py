@@ -345,10 +345,13 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     One definition for both sides (the simulator's own time to rest counts
     velocities, which a measurement does not have), applied to each movie's
     own frames on its own clock. Between the last frame where the front is
-    farther than the tolerance and the next, the distance is interpolated
-    linearly in time, so that the result does not depend on the sampling
-    (a front that arrives at 0.995 s gives 0.995 s from frames every 0.04 s or
-    every 0.1 s, not 1.00 and 1.0 or the time of whichever frame was paired).
+    farther than the tolerance and the next, the front is taken to approach its
+    rest position at the larger of its mean speeds over that interval and over
+    the one before (it does not speed up while it stops), so that the result
+    does not depend on the sampling (a front that arrives at 0.995 s gives
+    0.995 s from frames every 0.04 s or every 0.1 s, not 1.00 and 1.0 or the
+    time of whichever frame was paired, also when it comes to rest between two
+    frames).
 
     Parameters
     ----------
@@ -379,9 +382,16 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
         return float(t[-1])
     if not np.isfinite(dist[k]):  # no front in that frame: nothing to interpolate
         return float(t[k + 1])
-    # dist falls from dist[k] > tol to dist[k+1] <= tol: where it crosses the tolerance
-    w = (dist[k] - tolerance_m) / (dist[k] - dist[k + 1])
-    return float(t[k] + w * (t[k + 1] - t[k]))
+    # dist falls from dist[k] > tol to dist[k+1] <= tol: where it crosses the tolerance. The front
+    # approaches at least at the interval's mean speed, and at its speed over the interval before
+    # when that is larger: a front that stops inside the interval (a stop between frames) does not
+    # speed up while stopping, so the mean over the whole interval, which counts its time at rest,
+    # placed the arrest up to most of a frame late (QA qa9 F14: the same flow 0.910 s from frames
+    # every 0.04 s, 0.950 s every 0.1 s)
+    speed = (dist[k] - dist[k + 1]) / (t[k + 1] - t[k])
+    if k >= 1 and np.isfinite(dist[k - 1]):
+        speed = max(speed, (dist[k - 1] - dist[k]) / (t[k] - t[k - 1]))
+    return float(t[k] + (dist[k] - tolerance_m) / speed)
 
 
 def _deposit_region(h: np.ndarray, valid: np.ndarray, contour_m: float) -> np.ndarray | None:

@@ -319,3 +319,21 @@ def test_notes_for_an_empty_side_an_unknown_rest_and_a_far_offset():
                        time_offset_search_s=10.0)
     assert s["alignment"]["time_offset_s"] >= 10.0 - 1.2 - 0.05  # a model frame at rest paired with 10 s
     assert s["contours"][0]["jaccard"] == pytest.approx(1.0, abs=1e-9)
+
+
+# --- F14: front_stop_s from frames of any sampling --------------------------------------------------
+def test_front_stop_does_not_depend_on_the_sampling_when_the_front_stops_between_frames():
+    """QA F14: the same flow coming to rest at 0.92 s: 0.910 s from frames every 0.04 s, 0.950 s
+    every 0.1 s (the last interval's mean speed counted the time at rest), +4.4 %."""
+    from compare.metrics import front_stop_time
+
+    for t_rest in (0.92, 0.95, 0.97, 1.0):
+        front = lambda t: 0.04 + 0.21 * np.clip(t, 0, t_rest)  # noqa: E731  (m; 0.21 m/s, then at rest)
+        truth = t_rest - 1e-3 / 0.21
+        for dt in (0.04, 0.1, 0.25):
+            tt = np.round(np.arange(0, int(round(2 / dt)) + 1) * dt, 10)
+            assert front_stop_time(tt, front(tt), 1e-3) == pytest.approx(truth, abs=1e-9), (t_rest, dt)
+    # a front that slows down over its last intervals: never later than the interval's mean speed gives
+    t = np.arange(6) * 0.5
+    f = np.array([0.0, 0.2, 0.3, 0.34, 0.35, 0.35])
+    assert 1.5 < front_stop_time(t, f, 1e-3) <= 1.5 + 0.5 * (0.01 - 1e-3) / 0.01
