@@ -521,6 +521,8 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
         f"({model.kind}, {model.shape[0]} frames, {model.shape[2]}&times;{model.shape[1]} cells)<br>"
         f"Plane angle {exp.angle_deg:g} deg. Scores: <a href='scores.json'>scores.json</a>.</p>",
         *(f"<p><b>Note:</b> {html.escape(n)}.</p>" for n in scores.get("notes", [])),
+        *(f"<p><b>The {side}'s own notes</b> (from the file): {html.escape(v['notes'])}.</p>"
+          for side, v in scores.get("inputs", {}).items() if v.get("notes")),
         "<h2>Alignment (applied to the model)</h2>",
         _table(["shift x", "shift y", "rotation", "time offset", "measured on t", "grid",
                 "largest time between paired frames"],
@@ -728,9 +730,11 @@ def write_report(exp_path: str | os.PathLike, model_path: str | os.PathLike, out
         pair, scores, score_opts = _aligned_scores(exp, model, opts,
                                                    names=(f"the experiment {exp_path}", f"the model {model_path}"))
         names = (str(exp_path), str(model_path)) if labels is None else (str(labels[0]), str(labels[1]))
+        # each input's own notes (moire process's: a misregistered reference, folded harmonics, an
+        # unmeasured outline) travel with the scores they qualify
         scores["inputs"] = json_ready({
             side: {"path": name, "kind": m.kind, "angle_deg": m.angle_deg, "frames": m.shape[0],
-                   "ny": m.shape[1], "nx": m.shape[2]}
+                   "ny": m.shape[1], "nx": m.shape[2], "notes": str(m.attrs.get("notes") or "")}
             for side, name, m in (("experiment", names[0], exp), ("model", names[1], model))
         })
         figs = _figures(pair, scores, exp, model, tmp / "figures", score_opts["level_step_m"])

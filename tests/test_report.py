@@ -158,3 +158,21 @@ def test_bad_input_exits_2_with_one_line_and_no_report(files, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and reason in err and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model.h5"]  # nothing written
+
+
+def test_the_inputs_own_notes_travel_with_the_scores(files, tmp_path):
+    # moire process's notes (a misregistered reference, folded harmonics) qualify every score of
+    # the comparison; they were left behind in the experiment's file
+    import shutil
+
+    import h5py
+
+    exp = tmp_path / "exp.h5"
+    shutil.copy(files / "exp.h5", exp)
+    note = "the bare plane around the mass reads +0.34 to +0.35 mm in 4 of the 4 frames where it is in view"
+    with h5py.File(exp, "r+") as f:
+        f.attrs["notes"] = note
+    s = write_report(exp, files / "model.h5", tmp_path / "r")
+    assert s["inputs"]["experiment"]["notes"] == note and s["inputs"]["model"]["notes"] == ""
+    assert f"<b>The experiment's own notes</b> (from the file): {note}" in (tmp_path / "r" / "index.html").read_text()
+    assert json.loads((tmp_path / "r" / "scores.json").read_text())["inputs"]["experiment"]["notes"] == note
