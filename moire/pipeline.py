@@ -294,15 +294,9 @@ def _mass_outline(outline: np.ndarray, h: np.ndarray, valid: np.ndarray, contour
     """The outline's connected regions (8-connectivity) that hold a trusted thickness above the
     contour: the mass, without intensity changes that hold no relief (a burned-in timestamp, light
     changing in a corner). With none such, the whole outline (``fallback``) or nothing."""
-    labels, n = ndimage.label(outline, structure=np.ones((3, 3), dtype=bool))
-    if n == 0:
-        return outline
     measured = valid & (np.where(valid, h, 0.0) > contour_m)
-    hit = np.bincount(labels[measured], minlength=n + 1) > 0
-    hit[0] = False
-    if not hit.any():
-        return outline if fallback else np.zeros_like(outline)
-    return hit[labels]
+    regions = _regions_touching(outline, measured, none=False)
+    return outline if fallback and not regions.any() else regions
 
 
 def _regions_touching(outline: np.ndarray, mass: np.ndarray, *, none: bool = True) -> np.ndarray:
@@ -322,8 +316,7 @@ def _footprint_centre(footprint: np.ndarray, resample) -> tuple[float, float]:
     return float(resample.cols[cc].mean()), float(resample.rows[rr].mean())
 
 
-def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptions,
-                   h: np.ndarray | None = None) -> list[str]:
+def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, options: ProcessOptions) -> list[str]:
     """Notes on the last frame's mass: much of it unmeasured, or reaching the image border.
 
     Both make the deposit figures (from the measured thickness) describe part of the mass only; QA
@@ -332,8 +325,7 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, options: ProcessOptio
     timestamp box in a corner is no mass at the border).
     """
     notes = []
-    if h is not None:
-        outline = _mass_outline(outline, h, valid, options.contour_m)
+    outline = _mass_outline(outline, h, valid, options.contour_m)
     n = int(outline.sum())
     if n < options.release_min_px:
         return notes
@@ -1029,9 +1021,7 @@ def process(
             start_writer()
         while pending:
             emit(*_unspill(pending.popleft()))
-        if last_written is not None:
-            lv, lo, lh = last_written
-            notes += _deposit_notes(lv, lo, options, lh)
+        notes += _deposit_notes(*last_written, options) if last_written is not None else []
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,

@@ -360,20 +360,21 @@ def test_deposit_notes_say_when_the_mass_is_unmeasured_or_at_the_border():
     outline = np.zeros((100, 100), bool)
     outline[30:70, 20:60] = True  # 1600 samples, inside the field
     valid = outline.copy()
-    assert _deposit_notes(valid, outline, opts) == []
+    h = np.full(outline.shape, 2e-3)  # 2 mm where measured: the outline holds measured mass
+    assert _deposit_notes(valid, outline, h, opts) == []
     valid[30:70, 20:32] = False  # 30 % of the outline unmeasured
-    (note,) = _deposit_notes(valid, outline, opts)
+    (note,) = _deposit_notes(valid, outline, h, opts)
     assert note.startswith("30 % of the last frame's mass outline is not measured")
     valid[30:70, 20:32] = True
     valid[30:70, 20:26] = False  # 15 %: below the 20 % that is noted
-    assert _deposit_notes(valid, outline, opts) == []
+    assert _deposit_notes(valid, outline, h, opts) == []
     outline[30:70, 60:] = True  # reaches the downslope border
-    notes = _deposit_notes(outline.copy(), outline, opts)
+    notes = _deposit_notes(outline.copy(), outline, h, opts)
     assert len(notes) == 1 and "reaches the image border" in notes[0]
     # a mass smaller than the release's pixel count is not judged
     small = np.zeros((100, 100), bool)
     small[0:5, 0:5] = True
-    assert _deposit_notes(small & False, small, opts) == []
+    assert _deposit_notes(small & False, small, h, opts) == []
 
 
 @pytest.mark.parametrize("flag", ["--max-frequency-shift=0", "--max-frequency-shift=0.6", "--release-threshold-mm=-1",
