@@ -169,15 +169,15 @@ def mass_phase_sign(dphi: np.ndarray, what: str = "calibration", *, min_rad: flo
     med = float(np.median(d))
     noise = 1.4826 * float(np.median(np.abs(d - med)))
     ex = d - med
-    big = np.abs(ex) > max(6.0 * noise, min_rad, 1e-6)
+    lim = max(6.0 * noise, min_rad, 1e-6)
+    big = np.abs(ex) > lim
     total = float(np.sum(ex[big]))
     if np.count_nonzero(big) < max(min_samples, 1) or total == 0.0:
         if min_samples > 1:
             return 0
         raise InputError(f"{what}: the frame shows no phase change to orient the calibration by")
     if min_samples > 1:
-        big0 = np.abs(d) > max(6.0 * noise, min_rad, 1e-6)
-        if abs(total) < 0.25 * abs(float(np.sum(d[big0]))):
+        if abs(total) < 0.25 * abs(float(np.sum(d[np.abs(d) > lim]))):
             return 0
     return 1 if total > 0 else -1
 

@@ -1242,9 +1242,8 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     creep = None
     extent = max(float(np.ptp(xn)), float(np.ptp(yn)), 1e-300)
 
-    def frozen() -> bool:
+    def frozen(speed: float) -> bool:
         moved = max(float(np.max(np.abs(xn - creep[1]))), float(np.max(np.abs(yn - creep[2]))))
-        speed = max(float(np.max(np.abs(un))), float(np.max(np.abs(vn))))
         dv = max(float(np.max(np.abs(un - creep[3]))), float(np.max(np.abs(vn - creep[4]))))
         return moved <= POSITION_FROZEN_REL * extent and (speed <= U_ROUNDOFF or dv <= Q_FROZEN_REL * speed)
 
@@ -1274,14 +1273,12 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             rest_t = steps * dt if fixed else t + clock[0] - clock[1]
             t = rest_t
             break
-        t_out = steps * dt if fixed else target  # (whole steps: the fixed step's times are exact multiples)
-        slow = max(float(np.max(np.abs(un))), float(np.max(np.abs(vn)))) < U_CREEP
-        if slow and creep is not None and frozen():
+        t = steps * dt if fixed else target  # (whole steps: the fixed step's times are exact multiples)
+        speed = max(float(np.max(np.abs(un))), float(np.max(np.abs(vn))))
+        if speed < U_CREEP and creep is not None and frozen(speed):
             rest_t = creep[0]  # at rest from the last output, which showed this state already
-            t = t_out
             break
-        creep = (t_out, xn.copy(), yn.copy(), un.copy(), vn.copy()) if slow else None
-        t = t_out
+        creep = (t, xn.copy(), yn.copy(), un.copy(), vn.copy()) if speed < U_CREEP else None
         k += 1
         _call_progress(progress, t, t_end)
         if make_frames:
