@@ -103,7 +103,10 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
     the region, origin, options and carrier parse, the plate lists match, the plate regions and
     reference frames lie in the movie. ``moire batch`` runs it on every experiment before any
     runs (InputError: one line, exit 2)."""
+    import math
+
     from moire.frames import Roi, open_frames, parse_frame_range
+    from moire.fringe import Carrier
     from moire.pipeline import ProcessOptions
 
     source = open_frames(args.frames, bit_depth=args.bit_depth)
@@ -135,14 +138,15 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
         if source.n_frames is not None and ref_frames[-1] >= source.n_frames:
             raise InputError(f"reference frame {ref_frames[-1]} is beyond the end of the movie "
                              f"({source.n_frames} frames)")
-    carrier_vals = None
+    carrier = None
     if args.carrier:
         try:
-            carrier_vals = [float(v) for v in args.carrier.split(",")]
+            vals = [float(v) for v in args.carrier.split(",")]
         except ValueError:
             raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}") from None
-        if len(carrier_vals) not in (1, 2):
+        if len(vals) not in (1, 2):
             raise InputError(f"--carrier expects PERIOD_PX[,DIRECTION_DEG], got {args.carrier!r}")
+        carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
     if not args.plate and (args.plate_roi or args.plate_thickness_mm or args.plate_cycles):
         raise InputError("--plate-roi, --plate-thickness-mm and --plate-cycles belong to --plate "
                          "(not to --geometry-mm)")
@@ -163,7 +167,7 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
         if len(cycles) != len(args.plate):
             raise InputError("give one --plate-cycles per --plate")
     return argparse.Namespace(source=source, shape=shape, roi=roi, offset=(x0, y0), options=options,
-                              reference_frames=ref_frames, carrier_vals=carrier_vals, plate_thicknesses_mm=thicknesses,
+                              reference_frames=ref_frames, carrier=carrier, plate_thicknesses_mm=thicknesses,
                               plate_rois=rois, plate_cycles=cycles)
 
 
@@ -180,7 +184,7 @@ def _run_process(args: argparse.Namespace) -> int:
 
     from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
     from moire.frames import open_frames, read_image, reference_from_frames
-    from moire.fringe import Carrier, carrier_power_fraction, detect_carrier
+    from moire.fringe import carrier_power_fraction, detect_carrier
     from moire.pipeline import process
 
     out = check_output_file(args.output, [*args.frames, args.reference, *(args.plate or [])])
@@ -201,9 +205,8 @@ def _run_process(args: argparse.Namespace) -> int:
     if tuple(ref.shape) != shape:
         raise InputError(f"frames are {shape[1]}x{shape[0]} px but the reference is {ref.shape[1]}x{ref.shape[0]} px")
     ref = crop(ref)
-    if setup.carrier_vals is not None:
-        vals = setup.carrier_vals
-        carrier = Carrier.from_period(vals[0], math.radians(vals[1]) if len(vals) == 2 else 0.0)
+    carrier = setup.carrier
+    if carrier is not None:
         if carrier_power_fraction(ref, carrier) < STATED_CARRIER_MIN_POWER:
             # QA: a wrong --carrier went on to the plate finder, whose refusals pointed at the plate
             # ("no plate found", "plate tilted"), or was accepted with 2.7x the error (20 deg off)
@@ -244,15 +247,18 @@ def _run_process(args: argparse.Namespace) -> int:
             calibration = calibration.with_projector_side(args.projector_side, carrier)
     defects = None
     if not args.no_defects:
+        from dataclasses import replace
+
         from moire.defects import DefectDetector, DefectParams
 
         # per-frame glints and stuck pixels, plus the reference's own; no margin here: the pipeline's
         # quality mask already removes one fringe period around every untrusted sample. Float images
         # have no top code to saturate at (their full scale is a guess from the first frame: QA, a
         # brightening float movie lost its brightest pixels as 'saturated'); specks are still found
-        defects = DefectDetector.from_reference(
-            ref, float(source.full_scale), carrier.period_px,
-            DefectParams(margin_periods=0.0, saturation_level=0.995 if source.bit_depth is not None else None))
+        params = DefectParams(margin_periods=0.0)
+        if source.bit_depth is None:
+            params = replace(params, saturation_level=None)
+        defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px, params)
 
     frames = (crop(f) for f in source)
     res = process(frames, ref, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
