@@ -827,7 +827,31 @@ def _file_path(scene: Scene) -> Path:
     return path
 
 
+#: The last file release read (key: the file's path, size and modification time, the frame and the
+#: grid) and what _read_file_release made of it: loading a scene, choosing its scheme, its release's
+#: box and its initial field each ask for it, and each read (a movie frame, a biharmonic fill of up
+#: to seconds, the file's SHA-256) was done again.
+_LAST_FILE_RELEASE: dict = {}
+
+
 def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
+    """:func:`_read_file_release`, read once per file, frame and grid (the array is read-only)."""
+    path = _file_path(scene)
+    if not path.is_file():
+        raise InputError(f"release file not found: {path}")
+    st = path.stat()
+    p = scene.plane
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino, scene.release.frame, scene.ny, scene.nx,
+           p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m, scene.numerics.dx_m)
+    if _LAST_FILE_RELEASE.get("key") != key:
+        h, info = _read_file_release(scene)
+        h.setflags(write=False)
+        _LAST_FILE_RELEASE.clear()
+        _LAST_FILE_RELEASE.update(key=key, h=h, info=info)
+    return _LAST_FILE_RELEASE["h"], dict(_LAST_FILE_RELEASE["info"])
+
+
+def _read_file_release(scene: Scene) -> tuple[np.ndarray, dict]:
     """The release of ``shape = "file"`` on the scene's grid (m), and what was done to it.
 
     An .npy array is the grid itself; a movie frame is resampled (bilinear) onto the grid, NaN
