@@ -28,12 +28,18 @@ def _axes(g, n=N, x0_px=80):
     return x, y
 
 
-def run_case(hs, g=synth.FringeGeometry(), cam=synth.CameraModel(), *, seed=3, opts=None):
-    """Render, calibrate, process; return (result, truths, plate error)."""
+def recording(hs, g=synth.FringeGeometry(), cam=synth.CameraModel(), *, seed=3):
+    """Render a reference, a 10 mm plate and the movie of ``hs``; calibrate on the plate.
+    Returns (reference render, calibration, frame renders)."""
     ref = synth.render(None, g, cam, shape=(N, N), seed=seed)
     plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, cam, seed=seed, frame_seed=seed + 77)
     cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
-    truths = list(synth.render_movie(hs, g, cam, seed=seed))
+    return ref, cal, list(synth.render_movie(hs, g, cam, seed=seed))
+
+
+def run_case(hs, g=synth.FringeGeometry(), cam=synth.CameraModel(), *, seed=3, opts=None):
+    """Render, calibrate, process; return (result, truths, plate error)."""
+    ref, cal, truths = recording(hs, g, cam, seed=seed)
     options = opts or ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
     res = process([t.image for t in truths], ref.image, cal, options, progress=False)
     return res, truths, cal.phase_per_m / g.phase_per_m - 1.0
@@ -400,10 +406,8 @@ def test_a_reference_shifted_against_the_movie_is_noted():
     g = synth.FringeGeometry()
     x, y = _axes(g)
     hs = [np.zeros((N, N))] * 2 + [synth.spreading_release(x, y, tau) for tau in (0.3, 0.6)]
-    ref = synth.render(None, g, shape=(N, N), seed=3)
-    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, seed=3, frame_seed=80)
-    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
-    frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
+    ref, cal, truths = recording(hs, g)
+    frames = [t.image for t in truths]
     opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
     shift_px = 0.3
     offset_mm = 2 * np.pi * shift_px / g.period_px / g.phase_per_m * 1e3
@@ -446,10 +450,8 @@ def test_release_is_found_when_the_first_frame_could_not_measure_the_resting_mas
         return 3e-3 * np.exp(-((xx - cx) ** 2 + (yy - 128) ** 2) / (2 * 15.0 ** 2))
 
     hs = [mound(100.0)] * 4 + [mound(100.0 + 6 * k) for k in range(1, 4)]
-    ref = synth.render(None, g, shape=(N, N), seed=3)
-    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, seed=3, frame_seed=80)
-    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
-    frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
+    ref, cal, truths = recording(hs, g)
+    frames = [t.image for t in truths]
     lost = hs[0] > 2e-4
     seen = []
 
@@ -473,10 +475,8 @@ def test_a_burned_in_timestamp_moves_neither_the_origin_nor_the_notes():
     g = synth.FringeGeometry()
     x, y = _axes(g)
     hs = [np.zeros((N, N))] * 2 + [synth.spreading_release(x, y, tau) for tau in (0.0, 0.3, 0.6)]
-    ref = synth.render(None, g, shape=(N, N), seed=3)
-    plate = synth.render(synth.plate_profile((N, N), PLATE_BOX, 0.01), g, seed=3, frame_seed=80)
-    cal = calibrate_plate(ref.image, [(plate.image, 0.01)])
-    frames = [t.image for t in synth.render_movie(hs, g, seed=3)]
+    ref, cal, truths = recording(hs, g)
+    frames = [t.image for t in truths]
     stamped = []
     for i, f in enumerate(frames):
         f = f.copy()
