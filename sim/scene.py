@@ -38,6 +38,7 @@ __all__ = [
     "scene_from_dict",
     "parse_overrides",
     "apply_overrides",
+    "frame_cell_means",
     "CAP_SIZE_KEYS",
     "grid",
     "initial_thickness",
@@ -90,7 +91,7 @@ _FILL_MAX_CELLS = 200_000
 NEGATIVE_NOISE_M = -1e-3
 #: A movie release with more than this share of its measured volume outside the scene's domain
 #: is refused (as a cap or a box across the edge is); below it, round-off specks and the tail of
-#: a bilinear stencil are let go.
+#: a cell straddling the domain's edge are let go.
 OUTSIDE_VOLUME_TOLERANCE = 1e-3
 
 #: A CFL step below this (s) is a time-step collapse (sim.run reports it as a blow-up); a fixed
@@ -151,8 +152,8 @@ class Release:
     ``shape = "box"``: thickness ``thickness_m`` over ``-length_m <= x <= 0``
     (the gate at x = 0) and ``|y| <= width_m / 2`` (default: the whole domain
     width). ``shape = "file"``: ``path`` to an .npy array [ny, nx] on the
-    scene's grid (m), or a thickness movie (.h5) whose frame ``frame`` is
-    resampled onto the grid; its unmeasured (NaN) cells touching the mass are
+    scene's grid (m), or a thickness movie (.h5) whose frame ``frame``'s
+    cell means are taken on the grid (:func:`frame_cell_means`); its unmeasured (NaN) cells touching the mass are
     filled and its noise below 0 (down to -1 mm) clipped, as the resolved
     scene's ``file_*`` keys record (:func:`_file_release_and_info`).
     ``shape = "none"``: nothing released.
@@ -854,8 +855,9 @@ def _file_release_and_info(scene: Scene) -> tuple[np.ndarray, dict]:
 def _read_file_release(scene: Scene) -> tuple[np.ndarray, dict]:
     """The release of ``shape = "file"`` on the scene's grid (m), and what was done to it.
 
-    An .npy array is the grid itself; a movie frame is resampled (bilinear) onto the grid, NaN
-    where its stencil touches an unmeasured pixel (NaN, or ``valid`` 0). Either way the NaN
+    An .npy array is the grid itself; a movie frame's cell means are taken on the grid
+    (:func:`frame_cell_means`: the frame's volume inside the domain is kept), NaN in a cell that
+    overlaps an unmeasured pixel (NaN, or ``valid`` 0). Either way the NaN
     cells are then filled by :func:`fill_unmeasured` (the same rule for both): a file release
     never takes an unmeasured cell in or next to the mass for bare plane. The info dict holds the
     keys the resolved scene stores (``file_...``).
@@ -889,8 +891,6 @@ def _read_file_release(scene: Scene) -> tuple[np.ndarray, dict]:
         k = 0 if rel.frame is None else rel.frame
         if not (-n <= k < n):
             raise InputError(f"release.frame = {k} but {path} has {n} frames")
-        from scipy.interpolate import RegularGridInterpolator
-
         mv = read_movie(path, frames=[k % n])  # that frame only, not the whole movie
         src = np.asarray(mv.thickness[0], dtype=np.float64)
         if "valid" in mv.fields:  # a pixel the phase did not trust is unmeasured, whatever it holds
@@ -898,12 +898,9 @@ def _read_file_release(scene: Scene) -> tuple[np.ndarray, dict]:
         src = np.where(np.isinf(src), np.nan, src)
         _refuse_far_below_zero(path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))
         _refuse_mass_outside(scene, path, src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64))
-        # NaN propagates to every cell whose bilinear stencil touches an unmeasured pixel; beyond
-        # the movie's field of view the plane is bare (fill_value 0)
-        interp = RegularGridInterpolator((mv.y, mv.x), src, bounds_error=False, fill_value=0.0)
         x, y = grid(scene)
-        Y, X = np.meshgrid(y, x, indexing="ij")
-        h = interp(np.stack([Y.ravel(), X.ravel()], axis=1)).reshape(ny, nx)
+        h = frame_cell_means(src, np.asarray(mv.x, dtype=np.float64), np.asarray(mv.y, dtype=np.float64), x, y,
+                             scene.numerics.dx_m)
     h, fill = fill_unmeasured(h)
     area = scene.numerics.dx_m ** 2
     info = {"file_sha256": file_sha256(path), "file_unmeasured_fraction": fill["footprint_fraction"],
@@ -1039,6 +1036,48 @@ def layer_thickness(scene: Scene) -> float:
             return float(h_stop(scene.plane.angle_rad, scene.material))
         return 0.0
     return float(lay)
+
+
+def _overlap_matrix(c_cells: np.ndarray, d_cells: float, c_pix: np.ndarray, d_pix: float) -> np.ndarray:
+    """Share of each cell (rows) covered by each pixel (columns) along one axis, [n_cells, n_pix].
+
+    Cells ``[c - d/2, c + d/2]`` of both sets; a row sums to the cell's share inside the pixels' span.
+    """
+    lo = np.maximum(c_cells[:, None] - d_cells / 2, c_pix[None, :] - d_pix / 2)
+    hi = np.minimum(c_cells[:, None] + d_cells / 2, c_pix[None, :] + d_pix / 2)
+    return np.clip(hi - lo, 0.0, None) / d_cells
+
+
+def frame_cell_means(src: np.ndarray, xs: np.ndarray, ys: np.ndarray, x: np.ndarray, y: np.ndarray,
+                     dx: float) -> np.ndarray:
+    """Mean of a thickness frame over each cell of a grid (exact pixel-cell overlaps), m.
+
+    Parameters
+    ----------
+    src : ndarray [nys, nxs]
+        The frame's thickness, m, NaN where unmeasured; its pixels are cells of the spacing of
+        ``xs``, ``ys`` (m, pixel centres, either order) centred on them.
+    x, y : ndarray
+        Centres of the grid's cells, m; ``dx`` their size, m.
+
+    Returns
+    -------
+    h : ndarray [y.size, x.size]
+        Each cell's mean over the pixels it overlaps, weighted by the overlap's area (the plane
+        beyond the frame's field of view counts as bare, 0), so that ``h.sum() dx^2`` is the
+        frame's volume inside the grid whatever the two spacings (point sampling of a frame finer
+        than the cells was off by the rim's share). NaN where a cell overlaps an unmeasured pixel.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dxs = float(np.median(np.abs(np.diff(xs)))) if xs.size > 1 else dx
+    dys = float(np.median(np.abs(np.diff(ys)))) if ys.size > 1 else dx
+    ax = _overlap_matrix(np.asarray(x, dtype=np.float64), dx, np.asarray(xs, dtype=np.float64), dxs)
+    ay = _overlap_matrix(np.asarray(y, dtype=np.float64), dx, np.asarray(ys, dtype=np.float64), dys)
+    bad = ~np.isfinite(src)
+    h = ay @ np.where(bad, 0.0, src) @ ax.T
+    if bad.any():
+        h[(ay @ bad.astype(np.float64) @ ax.T) > 0.0] = np.nan
+    return h
 
 
 def _overlap(c: np.ndarray, d: float, lo: float, hi: float) -> np.ndarray:

@@ -207,3 +207,54 @@ def test_box_release_holds_its_volume_wherever_its_faces_fall(length, width):
     assert h0.sum() * 4e-6 == pytest.approx(length * width * 0.01, rel=1e-12)
     assert np.array_equal(h0, h0[::-1])  # y -> -y symmetric to the bit
     assert h0.max() == 0.01 and h0.min() == 0.0
+
+
+def test_movie_frame_release_keeps_the_frame_volume_on_any_grid(tmp_path):
+    """A movie frame's release is the cell means of its pixels: the volume inside the domain is
+    the frame's to round-off on cells coarser and finer than its pixels (point sampling missed
+    a ridge narrower than a cell, +14 % at 3 mm here), and a ridge along y keeps y -> -y symmetry."""
+    from moire.movie import MovieWriter
+    from sim.scene import grid, initial_thickness, scene_from_dict
+
+    ps = 0.6e-3
+    xs = np.arange(-0.10, 0.34, ps) + ps / 2
+    ys = (np.arange(-0.12, 0.12, ps) + ps / 2)[::-1]  # rows from +y to -y, as a camera may store them
+    X, Y = np.meshgrid(xs, ys)
+    r2 = (X - 0.05) ** 2 + Y ** 2
+    h = np.where(r2 < 0.05 ** 2, 0.004 * np.sqrt(np.clip(1 - r2 / 0.05 ** 2, 0, None)), 0.0)
+    h += np.where((np.abs(X - 0.2) < 0.0008) & (np.abs(Y) < 0.05), 0.002, 0.0)  # 1.6 mm wide
+    h = h.astype(np.float32)
+    with MovieWriter(tmp_path / "rel.h5", xs, ys, kind="experiment", angle_deg=23.0, parameters={}) as w:
+        w.append(0.0, h)
+    inside = (xs > -0.1) & (xs < 0.32)
+    volume = float(h.astype(np.float64)[np.abs(ys) < 0.105][:, inside].sum()) * ps * ps
+    for dx in (3e-3, 1.5e-3, 0.7e-3):
+        scene = scene_from_dict({
+            "plane": {"angle_deg": 23.0, "x_min_m": -0.1, "x_max_m": 0.32, "y_min_m": -0.105, "y_max_m": 0.105},
+            "release": {"shape": "file", "path": str(tmp_path / "rel.h5")}, "numerics": {"dx_m": dx}})
+        h0 = initial_thickness(scene)
+        assert h0.sum() * dx * dx == pytest.approx(volume, rel=1e-12)
+        x, _ = grid(scene)
+        ridge = h0[:, (x > 0.19) & (x < 0.21)].sum(axis=1) * dx  # the ridge's cross-section, m^2
+        assert ridge.max() == pytest.approx(0.002 * ps * np.count_nonzero(np.abs(xs - 0.2) < 0.0008), rel=1e-6)
+        np.testing.assert_allclose(h0, h0[::-1], rtol=0, atol=1e-12 * h0.max())
+
+
+def test_frame_cell_means_marks_cells_over_unmeasured_pixels():
+    """A cell overlapping a NaN pixel is NaN (then filled with the rule of fill_unmeasured); the
+    others are the overlap-weighted means, and the plane beyond the frame counts as bare."""
+    from sim.scene import frame_cell_means
+
+    xs = np.arange(8) * 1.0 + 0.5  # pixels of 1 m on [0, 8]
+    ys = np.arange(4) * 1.0 + 0.5
+    src = np.tile(np.arange(8, dtype=float), (4, 1))
+    src[1, 5] = np.nan
+    x = np.array([1.0, 3.0, 5.0, 7.0, 9.0])  # cells of 2 m; the last one half beyond the frame
+    y = np.array([1.0, 3.0])
+    h = frame_cell_means(src, xs, ys, x, y, 2.0)
+    assert np.isnan(h[0, 2]) and np.isfinite(h[1, 2])
+    np.testing.assert_allclose(h[:, :2], [[0.5, 2.5], [0.5, 2.5]])
+    assert h[1, 2] == pytest.approx(4.5) and h[0, 3] == pytest.approx(6.5)
+    assert h[0, 4] == pytest.approx(0.0)  # pixels 8.. do not exist: bare plane
+    x2 = np.array([8.0])  # a cell straddling the frame's edge: half of pixel 7, half bare plane
+    assert frame_cell_means(src, xs, ys, x2, y, 1.0)[0, 0] == pytest.approx(3.5)

@@ -307,10 +307,11 @@ def test_a_measured_frame_with_noise_about_the_bare_plane_is_a_release(tmp_path)
     assert h0.min() == 0.0
     info = s.to_dict()["release"]
     assert info["file_negative_cells"] > 0.2 * h0.size
-    assert -3e-4 <= info["file_negative_min_m"] < -1e-4
-    # the cap plus the positive half of the noise: sigma / sqrt(2 pi) per cell, resampled (smoother)
-    noise = (h0.size - np.count_nonzero(h0 > 1e-3)) * 9e-6 * 5e-5 / math.sqrt(2 * math.pi)
-    assert V < h0.sum() * 9e-6 < V + 1.5 * noise + 5e-3 * V
+    # each 3 mm cell is the mean of 3 x 3 pixels of 1 mm: the noise's std there is sigma / 3
+    assert -6 * 5e-5 / 3 <= info["file_negative_min_m"] < -2 * 5e-5 / 3
+    # the cap plus the positive half of the noise: (sigma / 3) / sqrt(2 pi) per cell
+    noise = (h0.size - np.count_nonzero(h0 > 1e-3)) * 9e-6 * 5e-5 / 3 / math.sqrt(2 * math.pi)
+    assert V < h0.sum() * 9e-6 < V + 1.2 * noise + 5e-3 * V
     # the NaN flanks were filled, not left to the noise: the mass is the one touching the cap
     assert 0.1 < info["file_unmeasured_fraction"] < 0.3
     notes = release_notes(s)
