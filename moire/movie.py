@@ -56,6 +56,8 @@ __all__ = [
     "deposit_region",
     "json_ready",
     "DEFAULT_CONTOUR_M",
+    "MAX_THICKNESS_M",
+    "thickness_limit_m",
 ]
 
 SOFTWARE_VERSION = "0.1.0"
@@ -79,6 +81,28 @@ class InputError(ValueError):
     impossible parameters. Lives here because this module is the one piece all
     packages may import.
     """
+
+
+#: No granular layer in a laboratory is thicker than this (m): the friction law's L is 0.65 mm,
+#: the paper's largest cap 4 cm high, and a thickness written in mm and read as m reaches it
+#: from 1 mm up.
+MAX_THICKNESS_M = 1.0
+#: ... nor thicker than this share of its plane's longer side: a layer as thick as half its
+#: plane is long is no shallow (depth-averaged) layer. A cap never reaches it: its height is at
+#: most its footprint's radius.
+MAX_THICKNESS_EXTENT_SHARE = 0.5
+
+
+def thickness_limit_m(extent_m: float | None) -> float:
+    """Largest thickness (m) a layer on a plane whose longer side is ``extent_m`` (m) can have.
+
+    ``min(MAX_THICKNESS_M, MAX_THICKNESS_EXTENT_SHARE * extent_m)``; MAX_THICKNESS_M when the
+    plane is unbounded (``None``: a periodic domain is one period of a layer). A larger value is
+    a unit slip (mm read as m), which scenes and movie readers refuse.
+    """
+    if extent_m is None:
+        return MAX_THICKNESS_M
+    return min(MAX_THICKNESS_M, MAX_THICKNESS_EXTENT_SHARE * extent_m)
 
 
 def check_output_file(path: str | os.PathLike, inputs: Sequence[str | os.PathLike] = ()) -> Path:
@@ -776,10 +800,33 @@ def read_movie(
         thickness *= np.float32(scale["thickness"])
     if thickness.shape[0] == 0:
         raise InputError(f"empty thickness movie (no frames): {path}")
+    num = params.get("numerics") if isinstance(params, dict) else None
+    periodic = isinstance(num, dict) and "periodic" in (num.get("boundary_x"), num.get("boundary_y"))
+    _refuse_implausible_thickness(thickness, x, y, path, periodic)
     return ThicknessMovie(
         thickness=thickness, time=time, x=x, y=y, kind=kind, angle_deg=angle,
         parameters=params, fields=fields, attrs=attrs, field_specs=specs,
     )
+
+
+def _refuse_implausible_thickness(thickness: np.ndarray, x: np.ndarray, y: np.ndarray, path,
+                                  periodic: bool) -> None:
+    """InputError when a movie's thickness (m, after its units) exceeds :func:`thickness_limit_m` of its field.
+
+    The field's longer side counts its pixels whole (n times the spacing; unbounded for a model
+    run with a periodic boundary, as its scene was checked). A thickness stored in mm under
+    ``units = "m"`` (or with no units) is 1000 times too large and lands here instead of in
+    every figure downstream.
+    """
+    top = float(np.max(thickness, initial=-np.inf, where=np.isfinite(thickness)))
+    extents = [abs(float(c[-1] - c[0])) * c.size / (c.size - 1) for c in (x, y) if c.size > 1]
+    extent = max(extents) if extents and not periodic else None
+    limit = thickness_limit_m(extent)
+    if top > limit:
+        side = f", half its field's longer side of {extent:.3g} m" if extent is not None and limit < MAX_THICKNESS_M else ""
+        raise InputError(f"thickness movie {path} holds a thickness of {top:.3g} m, more than a granular layer on "
+                         f"its plane can have (at most {limit:.3g} m{side}): is it in mm? the thickness dataset's "
+                         f"units attribute must say so (m, cm, mm, um)")
 
 
 def iter_frames(path: str | os.PathLike) -> Iterator[tuple[float, np.ndarray]]:

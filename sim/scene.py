@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from moire.movie import InputError
+from moire.movie import MAX_THICKNESS_M, InputError, thickness_limit_m
 from sim.friction import FRICTION_KINDS, G, Material, h_stop
 
 __all__ = [
@@ -66,14 +66,6 @@ CAP_PRESETS: dict[str, dict[str, float]] = {
 #: A release narrower than this many cells is refused (not resolved).
 MIN_CELLS_ACROSS_RELEASE = 10
 
-#: No release or layer is thicker than this (m): a laboratory tool (the friction law's L is
-#: 0.65 mm, the paper's largest cap 4 cm high), and a thickness written in mm and read as m
-#: reaches it from 1 mm up.
-MAX_THICKNESS_M = 1.0
-#: ... nor thicker than this share of the domain's longer side: a layer as thick as half its
-#: plane is long cannot spread as a shallow (depth-averaged) layer in it. A cap never reaches it:
-#: its height is at most its footprint's radius, at most half the domain.
-MAX_THICKNESS_DOMAIN_SHARE = 0.5
 #: Bulk densities of granular materials, kg/m^3: from expanded-polystyrene beads (about 10-20)
 #: to tungsten powder packs (about 12000); a mass in g read as kg (x 1000) or a density in
 #: g/cm^3 (x 1/1000) falls outside.
@@ -345,7 +337,7 @@ def _check_thickness(name: str, value: float, plane: Plane, num: Numerics) -> No
     """
     extent = max(plane.x_max_m - plane.x_min_m, plane.y_max_m - plane.y_min_m)
     periodic = "periodic" in (num.boundary_x, num.boundary_y)
-    limit = MAX_THICKNESS_M if periodic else min(MAX_THICKNESS_M, MAX_THICKNESS_DOMAIN_SHARE * extent)
+    limit = thickness_limit_m(None if periodic else extent)
     if value > limit:
         why = f"{MAX_THICKNESS_M:g} m" + ("" if periodic else f", and half the domain's {extent:g} m")
         raise InputError(f"{name} = {value:.3g} m is no granular layer on this plane (at most {limit:.3g} m: "

@@ -97,3 +97,30 @@ def test_malformed_files_are_input_errors_not_tracebacks(tmp_path, capsys):
         assert read_movie(hand(tmp_path / "ok.h5", attrs={"complete": v})).shape == (3, 30, 60)
     with pytest.raises(InputError, match="incomplete"):
         read_movie(hand(tmp_path / "no.h5", attrs={"complete": np.uint8(0)}))
+
+
+def test_a_thickness_in_mm_stored_as_m_is_refused_by_every_reader(tmp_path, capsys):
+    """Note 8 section 4: a thickness in mm under units = "m" (or none) was read as metres (3.0 m on a
+    6 cm field: every deposit figure 1000x off). It exceeds what a layer on that plane can be
+    (half its longer side, 3 cm; 1 m at most): refused in one line by read_movie, moire compare and
+    a scene's file release; the same thickness in m, and a periodic model's, still read."""
+    for units in ("m", None):
+        p = hand(tmp_path / f"mm_{units}.h5", scale={"thickness": 1e3}, units={} if units is None else {"thickness": units})
+        with pytest.raises(InputError, match=r"thickness of 3 m, more than .*at most 0\.03 m, half its field's longer "
+                                             r"side of 0\.06 m.*in mm\?"):
+            read_movie(p)
+    good = read_movie(hand(tmp_path / "m.h5", units={"thickness": "m"}))
+    assert float(good.thickness.max()) == pytest.approx(2.9985e-3, rel=1e-6)
+    assert main(["compare", str(tmp_path / "mm_m.h5"), str(tmp_path / "m.h5"), "-o", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "in mm?" in err[0] and not (tmp_path / "rep").exists()
+    from sim.scene import scene_from_dict
+
+    with pytest.raises(InputError, match="in mm"):
+        scene_from_dict({"plane": {"angle_deg": 23.0, "x_min_m": -0.02, "x_max_m": 0.04, "y_min_m": -0.015,
+                                   "y_max_m": 0.015},
+                         "release": {"shape": "file", "path": str(tmp_path / "mm_m.h5")}, "numerics": {"dx_m": 1e-3}})
+    # a model run on a periodic domain: one period of an unbounded layer, thicker than half its side
+    thick = hand(tmp_path / "periodic.h5", scale={"thickness": 20.0},
+                 attrs={"parameters": '{"numerics": {"boundary_x": "periodic", "boundary_y": "open"}}'})
+    assert float(read_movie(thick).thickness.max()) == pytest.approx(0.05997, rel=1e-4)
