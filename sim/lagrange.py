@@ -51,7 +51,8 @@ Discretisation
   profile coefficient). By default each step is 0.9 (``numerics.lagrange_cfl``) of the mesh's
   stability bound at its start, at most 0.9 of the initial mesh's, and shortened to end on the
   output times; a fixed step (appendix
-  A's 5e-4 s: ``numerics.lagrange_dt_s = 5e-4``) is checked against the bound
+  A's 5e-4 s: ``numerics.lagrange_dt_s = 5e-4``; also shortened to end on the output times
+  and t_end, where it does not divide them) is checked against the bound
   ``dt <= min_e A_e / (d_e sqrt(K g cos(theta) h_e))`` (``d_e`` the longer diagonal), the
   limit of the symplectic scheme for the element's gravity waves, tightened where the
   viscosity acts to ``4 (w_e dt)^2 + 2 gam dt <= 4`` (``w_e`` the inverse of the bound above,
@@ -657,6 +658,8 @@ def advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt, n_
         if fraction > 0.0:
             # within the bound at this step's geometry and velocities by construction
             dt = min(cap, fraction * bound, t_span - elapsed)
+        elif t_span > 0.0:
+            dt = min(cap, t_span - elapsed)  # a fixed step, the last one shortened to end on the span
         # --- node pass: gravity + pressure + viscosity, friction (regime from the start of the step)
         moving = 0
         for j in range(nny):
@@ -1209,18 +1212,10 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     fric = np.ascontiguousarray(fric, dtype=np.float64)
     frames = []
     make_frames = x is not None and y is not None
-    fixed = fraction <= 0.0
-    if fixed:
-        # whole steps: frames every ``every`` steps (the nearest count to the output interval),
-        # the run ends after the last whole step before t_end
-        n_total = int(math.floor(t_end / dt + 1e-9))
-        every = (max(1, int(round((output_every if output_every else t_end) / dt))) if make_frames
-                 else max(1, min(n_total, 2000)))
-        interval, t_stop = every * dt, n_total * dt
-    else:
-        # adaptive steps: the last step of each interval is shortened to end on its output time
-        interval = output_every if (make_frames and output_every) else t_end
-        t_stop = t_end
+    # fixed or adaptive steps, the last step of each interval is shortened to end on its output
+    # time (frames at the output times, the run's end at t_end, as the finite-volume scheme's)
+    interval = output_every if (make_frames and output_every) else t_end
+    t_stop = t_end
 
     def emit(t, frame=None):
         # ``frame``: an already rasterised (h, u, v) of the current state
@@ -1253,9 +1248,7 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
     wall0 = _time.perf_counter()
     while t < t_stop * (1 - 1e-12):
         target = min((k + 1) * interval, t_stop)
-        # whole steps are counted, not summed (a sum of dt drifts from the interval); adaptive
-        # ones run until the interval has passed
-        n, span = (int(round((target - t) / dt)), 0.0) if fixed else (2 ** 62, target - t)
+        n, span = 2 ** 62, target - t  # steps until the interval has passed
         clock[:] = 0.0
         t0 = _time.perf_counter()
         status, done, ej, ei = advance(xn, yn, un, vn, vol, area0, mass, sym, fric, angle_rad, K, g, dt,
@@ -1263,17 +1256,17 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
         if compile_s is None:
             compile_s = _time.perf_counter() - t0
         if status in _FAIL_WORDS:
-            raise _failure(status, t + clock[0], ej, ei, xn, yn, vol, area0, dt if fixed else clock[1], angle_rad,
+            raise _failure(status, t + clock[0], ej, ei, xn, yn, vol, area0, dt if fraction <= 0.0 else clock[1], angle_rad,
                            K, visc, mesh.symmetric, fric)
         steps += done
         if status == _AT_REST:
             # the last step moved nothing (every new velocity is 0): the state has not changed
             # since the start of that step, which is the time to rest (as in sim.run)
             steps -= 1
-            rest_t = steps * dt if fixed else t + clock[0] - clock[1]
+            rest_t = t + clock[0] - clock[1]
             t = rest_t
             break
-        t = steps * dt if fixed else target  # (whole steps: the fixed step's times are exact multiples)
+        t = target
         speed = max(float(np.max(np.abs(un))), float(np.max(np.abs(vn))))
         if speed < U_CREEP and creep is not None and frozen(speed):
             rest_t = creep[0]  # at rest from the last output, which showed this state already
@@ -1295,7 +1288,7 @@ def run_mesh(mesh: LagrangeMesh, *, angle_rad: float, K: float, fric: np.ndarray
             k = int(math.floor(rest_t / interval + 1e-9)) + 1
             t_out = None
             while k * interval <= t_stop * (1 + 1e-12):
-                t_out = k * every * dt if fixed else k * interval
+                t_out = k * interval
                 emit(t_out, rest_frame)
                 k += 1
             if t_out is None or t_out < t_stop * (1 - 1e-12):

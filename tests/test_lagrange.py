@@ -148,6 +148,22 @@ def test_last_frame_at_t_end_when_the_interval_does_not_divide_it():
     assert np.array_equal(r["frames"][-1][1], r["frames"][-2][1])  # the resting state
 
 
+def test_a_fixed_step_that_divides_neither_the_interval_nor_t_end_ends_on_both():
+    # note 8: with lagrange_dt_s = 7e-4, 0.05 s frames and t_end 0.33 s, the frames came every
+    # 71 steps (0.0497 s: frame 6 at 0.2982 s) and the run stopped at 471 steps, 0.3297 s
+    scene = _coarse_cap(t_end_s=0.33, output_every_s=0.05, lagrange_dt_s=7e-4, stop_at_rest=False)
+    res = lg.simulate_lagrange(scene)
+    np.testing.assert_allclose(res.movie.time, list(0.05 * np.arange(7)) + [0.33], rtol=0, atol=1e-12)
+    assert res.figures["t_end_s"] == pytest.approx(0.33, abs=1e-12)
+    # 0.33 / 7e-4 = 471.4: 471 whole steps and 7 shortened ones (one per interval, 0.05 / 7e-4 = 71.4)
+    assert res.figures["n_steps"] == 6 * 72 + 43
+    # the same physics as the whole-step run up to the first frame (72 steps, the last 0.3 of one)
+    ref = lg.simulate_lagrange(_coarse_cap(t_end_s=0.05, output_every_s=0.05, lagrange_dt_s=0.05 / 72,
+                                           stop_at_rest=False))
+    np.testing.assert_allclose(res.movie.thickness[1], ref.movie.thickness[1], rtol=0,
+                               atol=0.02 * float(ref.movie.thickness[1].max()))
+
+
 def test_frames_after_rest_reuse_one_rasterisation_and_are_the_resting_state(monkeypatch):
     # stop_at_rest = False: once every node is at rest the nodes cannot move again (the static
     # rule keeps the velocities exactly 0), so the frames left are one rasterisation of the
