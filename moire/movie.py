@@ -680,6 +680,25 @@ def _to_si(d: Any, name: str, path: str | os.PathLike) -> float:
     return table[key]
 
 
+def _fill_values(d: h5py.Dataset) -> list[float]:
+    """The values dataset ``d`` declares as "not measured": its ``_FillValue`` and ``missing_value``
+    attributes (the netCDF/CF way, which xarray honours), NaN ones dropped (NaN is the contract's own)."""
+    out = []
+    for key in ("_FillValue", "missing_value"):
+        if key in d.attrs:
+            for v in np.ravel(np.asarray(d.attrs[key], dtype=np.float64)):
+                if np.isfinite(v):
+                    out.append(float(v))
+    return out
+
+
+def _unmeasured_to_nan(h: np.ndarray, fills: list[float]) -> np.ndarray:
+    """``h`` with the samples equal to a declared fill value set to NaN (in place; ``h`` is float32)."""
+    for v in fills:
+        h[h == np.float32(v)] = np.nan
+    return h
+
+
 def _dataset(f: h5py.File, name: str, path: str | os.PathLike) -> h5py.Dataset:
     """``f[name]``, refused (InputError) when it is not a dataset (a group, a link to nothing)."""
     try:
@@ -744,13 +763,16 @@ def read_movie(
     ThicknessMovie
         In SI units: ``thickness``, ``x``, ``y`` (m), ``time`` (s) and the velocities (m/s) are
         converted from their datasets' ``units`` attribute (m, cm, mm, um; s, ms; m/s, cm/s, mm/s;
-        a dataset without one is taken to be in the contract's units).
+        a dataset without one is taken to be in the contract's units). Thickness samples equal
+        to the dataset's ``_FillValue`` or ``missing_value`` attribute are NaN (not measured).
 
     Raises
     ------
     InputError
         Missing, corrupt, not a thickness movie (a required name that is not a dataset), empty,
-        incomplete (``complete`` 0; a value other than 1 or 0 is refused), or units it does not know.
+        incomplete (``complete`` 0; a value other than 1 or 0 is refused), units it does not know,
+        or a thickness no layer on its plane can have, above or below 0 (:func:`thickness_limit_m`:
+        mm stored as m, or an undeclared fill value such as -9999).
     """
     with _open(path) as f:
         attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
@@ -774,7 +796,8 @@ def read_movie(
         scale = {k: _to_si(d, k, path) for k, d in main.items()}
         try:
             time = np.asarray(main["time"][sel], dtype=np.float64)
-            thickness = np.asarray(main["thickness"][sel], dtype=np.float32)
+            thickness = _unmeasured_to_nan(np.array(main["thickness"][sel], dtype=np.float32),
+                                           _fill_values(main["thickness"]))
             x = np.asarray(main["x"][()], dtype=np.float64)
             y = np.asarray(main["y"][()], dtype=np.float64)
             fields = {}
@@ -811,17 +834,25 @@ def read_movie(
 
 def _refuse_implausible_thickness(thickness: np.ndarray, x: np.ndarray, y: np.ndarray, path,
                                   periodic: bool) -> None:
-    """InputError when a movie's thickness (m, after its units) exceeds :func:`thickness_limit_m` of its field.
+    """InputError when a movie's |thickness| (m, after its units) exceeds :func:`thickness_limit_m` of its field.
 
     The field's longer side counts its pixels whole (n times the spacing; unbounded for a model
     run with a periodic boundary, as its scene was checked). A thickness stored in mm under
     ``units = "m"`` (or with no units) is 1000 times too large and lands here instead of in
     every figure downstream.
     """
-    top = float(np.max(thickness, initial=-np.inf, where=np.isfinite(thickness)))
+    finite = np.isfinite(thickness)
+    top = float(np.max(thickness, initial=-np.inf, where=finite))
+    bottom = float(np.min(thickness, initial=np.inf, where=finite))
     extents = [abs(float(c[-1] - c[0])) * c.size / (c.size - 1) for c in (x, y) if c.size > 1]
     extent = max(extents) if extents and not periodic else None
     limit = thickness_limit_m(extent)
+    if bottom < -limit:
+        # a measurement's error below the plane is at most what a layer could be above it; a value
+        # beyond that is a fill value standing for "not measured" (-9999, -1), not a thickness
+        raise InputError(f"thickness movie {path} holds a thickness of {bottom:.5g} m, below -{limit:.3g} m: "
+                         f"a fill value for unmeasured pixels? store them as NaN, or declare the value in the "
+                         f"thickness dataset's _FillValue attribute")
     if top > limit:
         side = f", half its field's longer side of {extent:.3g} m" if extent is not None and limit < MAX_THICKNESS_M else ""
         raise InputError(f"thickness movie {path} holds a thickness of {top:.3g} m, more than a granular layer on "
@@ -834,7 +865,8 @@ def iter_frames(path: str | os.PathLike) -> Iterator[tuple[float, np.ndarray]]:
     with _open(path) as f:
         d_t, d_h = _dataset(f, "time", path), _dataset(f, "thickness", path)
         kt, kh = _to_si(d_t, "time", path), np.float32(_to_si(d_h, "thickness", path))
+        fills = _fill_values(d_h)
         times = d_t[()]
         for i, t in enumerate(times):
-            h = np.asarray(d_h[i], dtype=np.float32)
+            h = _unmeasured_to_nan(np.array(d_h[i], dtype=np.float32), fills)
             yield float(t) * kt, (h * kh if kh != 1 else h)

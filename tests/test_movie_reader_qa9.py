@@ -124,3 +124,35 @@ def test_a_thickness_in_mm_stored_as_m_is_refused_by_every_reader(tmp_path, caps
     thick = hand(tmp_path / "periodic.h5", scale={"thickness": 20.0},
                  attrs={"parameters": '{"numerics": {"boundary_x": "periodic", "boundary_y": "open"}}'})
     assert float(read_movie(thick).thickness.max()) == pytest.approx(0.05997, rel=1e-4)
+
+
+def test_fill_values_are_unmeasured_and_an_undeclared_one_is_refused(tmp_path, capsys):
+    """QA round 4 (qa10_compare F1): unmeasured pixels stored as -9999 (with or without _FillValue,
+    the netCDF way xarray honours) were read as a thickness of -9999 m: moire compare gave a volume
+    of -43 m^3, exit 0. A declared fill value (_FillValue or missing_value) is NaN now; an undeclared
+    one, below minus what a layer on the plane can be, is refused in one line."""
+    truth = frames()
+    for key in ("_FillValue", "missing_value"):
+        p = hand(tmp_path / f"{key}.h5")
+        with h5py.File(p, "r+") as f:
+            d = f["thickness"]
+            d[...] = np.where(truth > 0, truth, np.float32(-9999.0))
+            d.attrs[key] = np.float32(-9999.0)
+        m = read_movie(p)
+        np.testing.assert_array_equal(np.isnan(m.thickness), truth <= 0)
+        np.testing.assert_array_equal(m.thickness[truth > 0], truth[truth > 0])
+        (t0, h0), = list(iter_frames(p))[:1]
+        np.testing.assert_array_equal(np.isnan(h0), truth[0] <= 0)
+    p = hand(tmp_path / "undeclared.h5")
+    with h5py.File(p, "r+") as f:
+        f["thickness"][...] = np.where(truth > 0, truth, np.float32(-9999.0))
+    with pytest.raises(InputError, match=r"thickness of -9999 m, below -0\.03 m: a fill value"):
+        read_movie(p)
+    assert main(["compare", str(p), str(tmp_path / "_FillValue.h5"), "-o", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "_FillValue" in err[0] and not (tmp_path / "rep").exists()
+    # a measurement's noise and unwrapping errors below the plane (a few mm) still read
+    q = hand(tmp_path / "noise.h5")
+    with h5py.File(q, "r+") as f:
+        f["thickness"][0, 3, 4] = np.float32(-6e-3)
+    assert float(np.nanmin(read_movie(q).thickness)) == pytest.approx(-6e-3)
