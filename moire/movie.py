@@ -825,23 +825,26 @@ def read_movie(
         raise InputError(f"empty thickness movie (no frames): {path}")
     num = params.get("numerics") if isinstance(params, dict) else None
     periodic = isinstance(num, dict) and "periodic" in (num.get("boundary_x"), num.get("boundary_y"))
-    _refuse_implausible_thickness(thickness, x, y, path, periodic)
+    _refuse_implausible_thickness(thickness, fields.get("valid"), x, y, path, periodic)
     return ThicknessMovie(
         thickness=thickness, time=time, x=x, y=y, kind=kind, angle_deg=angle,
         parameters=params, fields=fields, attrs=attrs, field_specs=specs,
     )
 
 
-def _refuse_implausible_thickness(thickness: np.ndarray, x: np.ndarray, y: np.ndarray, path,
-                                  periodic: bool) -> None:
+def _refuse_implausible_thickness(thickness: np.ndarray, valid: np.ndarray | None, x: np.ndarray, y: np.ndarray,
+                                  path, periodic: bool) -> None:
     """InputError when a movie's |thickness| (m, after its units) exceeds :func:`thickness_limit_m` of its field.
 
     The field's longer side counts its pixels whole (n times the spacing; unbounded for a model
     run with a periodic boundary, as its scene was checked). A thickness stored in mm under
     ``units = "m"`` (or with no units) is 1000 times too large and lands here instead of in
-    every figure downstream.
+    every figure downstream. Samples the movie's ``valid`` field marks untrusted (0) are not
+    looked at: every reader leaves them out.
     """
     finite = np.isfinite(thickness)
+    if valid is not None and valid.shape == thickness.shape:
+        finite &= valid != 0
     top = float(np.max(thickness, initial=-np.inf, where=finite))
     bottom = float(np.min(thickness, initial=np.inf, where=finite))
     extents = [abs(float(c[-1] - c[0])) * c.size / (c.size - 1) for c in (x, y) if c.size > 1]

@@ -156,3 +156,24 @@ def test_fill_values_are_unmeasured_and_an_undeclared_one_is_refused(tmp_path, c
     with h5py.File(q, "r+") as f:
         f["thickness"][0, 3, 4] = np.float32(-6e-3)
     assert float(np.nanmin(read_movie(q).thickness)) == pytest.approx(-6e-3)
+
+
+def test_untrusted_samples_do_not_count_as_implausible_thickness(tmp_path):
+    """QA round 4 (qa10_compare F4): values under valid = 0 (an unwrapping failure's 0.2 m, another
+    tool's 9999) made the reader refuse the movie as "in mm?"; only trusted samples are checked."""
+    truth = frames()
+    valid = np.ones(truth.shape, np.uint8)
+    valid[:, 10:14, 20:24] = 0
+    for bad in (9999.0, 0.2, -9999.0):
+        p = hand(tmp_path / f"v{bad}.h5")
+        with h5py.File(p, "r+") as f:
+            h = truth.copy()
+            h[valid == 0] = bad
+            f["thickness"][...] = h
+            f.create_dataset("valid", data=valid)
+        m = read_movie(p)
+        assert float(m.thickness[m.fields["valid"] == 1].max()) == pytest.approx(float(truth[valid == 1].max()))
+        with h5py.File(p, "r+") as f:
+            f["valid"][...] = 1  # the same values trusted: refused
+        with pytest.raises(InputError, match="in mm|fill value"):
+            read_movie(p)
