@@ -608,6 +608,7 @@ def process(
     defects: Any = None,
     parameters: dict | None = None,
     writer: Any = None,
+    input_notes: Iterable[str] = (),
 ) -> ProcessResult:
     """Turn camera frames into a thickness movie.
 
@@ -637,6 +638,9 @@ def process(
     writer : object, optional
         A sink with ``append(t, thickness, valid=..., outline=...)`` and
         ``set_attrs(**attrs)`` used instead of a file or an in-memory movie.
+    input_notes : iterable of str
+        Notes on how the input was read (e.g. reference images left out of the
+        frames' folder), put first among the report's and the file's notes.
 
     Returns
     -------
@@ -939,7 +943,7 @@ def process(
             bar.update(1)
         if i < 0:
             raise InputError("no frames to process")
-        notes = []
+        notes = list(input_notes)
         folded = fold_note(carrier, fold_est, radius_fraction=radius_fraction, bounded=isinstance(fold, FoldBound))
         if folded:
             notes.append(folded)
