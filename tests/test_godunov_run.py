@@ -276,3 +276,18 @@ def test_simulate_names_the_filled_part_of_a_measured_release(tmp_path, capsys):
     assert note.startswith("moire simulate: note: release file h0.npy:")
     measured = float(note.split("volume ")[1].split(" m^3")[0])
     assert measured == pytest.approx(float(np.nansum(h)) * 0.006 ** 2, rel=1e-3)
+
+
+def test_shipped_dam_break_scene_is_the_similarity_solution_at_its_end():
+    """QA round 4 (qa10_sim F2): the shipped scene's 20 cm reservoir left the similarity solution at
+    0.24 s (h max 15.4 mm at t_end for 20 mm). Its 50 cm reservoir holds to t_end: the plateau at
+    h0 and the profile within the 2 mm grid's L1 error of the validation (0.0085)."""
+    from sim.analytic import mangeney_dam_break
+
+    scene = load_scene(SCENES / "mangeney_dam_break.toml", ["numerics.dx_m=2e-3"])
+    res = simulate(scene)
+    h = res.final_h.mean(axis=0)
+    ha = mangeney_dam_break(res.x, scene.numerics.t_end_s, 0.02, math.radians(30.0), math.radians(21.0))
+    window = res.x > -0.25
+    assert float(h.max()) == pytest.approx(0.02, rel=1e-6)
+    assert np.abs(h - ha)[window].sum() / ha[window].sum() < 0.012
