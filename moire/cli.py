@@ -109,7 +109,10 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
     from moire.fringe import Carrier
     from moire.pipeline import ProcessOptions
 
-    source = open_frames(args.frames, bit_depth=args.bit_depth)
+    # the reference and plate images are not frames, even in the frames' folder (QA: a reference.png
+    # beside f_000.png ... sorted after them and became the movie's deposit, exit 0)
+    not_frames = [args.reference, *(args.plate or [])]
+    source = open_frames(args.frames, bit_depth=args.bit_depth, exclude=not_frames)
     shape = tuple(source.shape)
     roi = Roi.parse(list(args.roi)).check(shape) if args.roi else None
     x0, y0 = (roi.x0, roi.y0) if roi else (0, 0)
@@ -168,7 +171,7 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
             raise InputError("give one --plate-cycles per --plate")
     return argparse.Namespace(source=source, shape=shape, roi=roi, offset=(x0, y0), options=options,
                               reference_frames=ref_frames, carrier=carrier, plate_thicknesses_mm=thicknesses,
-                              plate_rois=rois, plate_cycles=cycles)
+                              plate_rois=rois, plate_cycles=cycles, not_frames=not_frames)
 
 
 def check_process_argv(argv: Sequence[str]) -> None:
@@ -179,11 +182,12 @@ def check_process_argv(argv: Sequence[str]) -> None:
 
 def _run_process(args: argparse.Namespace) -> int:
     import math
+    import os
 
     import numpy as np
 
     from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
-    from moire.frames import open_frames, read_image, reference_from_frames
+    from moire.frames import open_frames, read_image, reference_from_frames, stray_note
     from moire.fringe import carrier_power_fraction, detect_carrier
     from moire.pipeline import process
 
@@ -199,7 +203,7 @@ def _run_process(args: argparse.Namespace) -> int:
         ref = read_image(args.reference, like=source)
         if source.depth_guessed and ref.max() > 4095:
             # the reference (same camera, same type) disproves the 12 bits guessed from a dim first frame
-            source = open_frames(args.frames, bit_depth=16)
+            source = open_frames(args.frames, bit_depth=16, exclude=setup.not_frames)
     else:
         ref = reference_from_frames(source, setup.reference_frames)
     if tuple(ref.shape) != shape:
@@ -260,10 +264,31 @@ def _run_process(args: argparse.Namespace) -> int:
             params = replace(params, saturation_level=None)
         defects = DefectDetector.from_reference(ref, float(source.full_scale), carrier.period_px, params)
 
+    input_notes = []
+    if source.excluded:
+        given = [(args.reference, "--reference"), *((q, "--plate") for q in args.plate or [])]
+
+        def role(p):
+            for q, r in given:
+                try:
+                    if q and os.path.samefile(p, q):
+                        return r
+                except OSError:
+                    pass
+            return "--reference/--plate"
+
+        named = ", ".join(f"{os.path.basename(p)} (the {role(p)} image)" for p in source.excluded)
+        one = len(source.excluded) == 1
+        input_notes.append(f"{named} {'lies' if one else 'lie'} among the frames given and {'was' if one else 'were'} "
+                           f"left out of the movie ({source.n_frames} frames read)")
+    stray = stray_note(source)
+    if stray:
+        input_notes.append(stray)
     frames = (crop(f) for f in source)
     res = process(frames, ref, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
-                  n_frames=source.n_frames, defects=defects,
-                  parameters={"sources": [str(s) for s in args.frames], "roi_px": list(args.roi) if args.roi else None})
+                  n_frames=source.n_frames, defects=defects, input_notes=input_notes,
+                  parameters={"sources": [str(s) for s in args.frames], "roi_px": list(args.roi) if args.roi else None,
+                              "excluded_from_frames": [str(p) for p in source.excluded]})
     rep = res.report
     for note in rep.get("notes", []):
         print(f"moire: note: {note}", file=sys.stderr)

@@ -62,6 +62,7 @@ __all__ = [
     "numeric_sort",
     "parse_frame_range",
     "reference_from_frames",
+    "stray_note",
     "to_gray",
 ]
 
@@ -368,12 +369,22 @@ class FrameSource:
         Number of frames; None for a video until it has been read to its end.
     name : str
         The source as given, for messages.
+    excluded : tuple of str
+        Image files of the given folders or lists left out because they were named in
+        ``open_frames(..., exclude=...)`` (the reference and plate images kept beside the frames).
+    strays : tuple of (int, str, str)
+        ``(frame index, file, the others' pattern)`` for each file of a folder whose name does not
+        follow the numbered pattern most of the folder's images share (``dark.png`` among
+        ``f_000.png ... f_011.png``, read as frame 12): kept as frames, for a note (:func:`stray_note`).
     """
 
     def __init__(self, kind: str, name: str, *, items: Sequence[_Item] = (), video: str | None = None,
-                 stack: tuple[str, str] | None = None, bit_depth: int | None = None, strict: bool = True) -> None:
+                 stack: tuple[str, str] | None = None, bit_depth: int | None = None, strict: bool = True,
+                 excluded: Sequence[str] = (), strays: Sequence[tuple[int, str, str]] = ()) -> None:
         self.kind = kind
         self.name = name
+        self.excluded: tuple[str, ...] = tuple(excluded)
+        self.strays: tuple[tuple[int, str, str], ...] = tuple(strays)
         self._items = tuple(items)
         self._video = video
         self._stack = stack
@@ -673,8 +684,59 @@ def _tiff_pages(path: str) -> int:
         return len(tf.pages)
 
 
+def _file_key(path: str) -> tuple:
+    """What identifies a file whatever the path that names it (relative, through a link): its device
+    and inode, or its resolved path where the system gives none."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return ("path", os.path.normcase(os.path.realpath(path)))
+    if st.st_ino:
+        return ("inode", st.st_dev, st.st_ino)
+    return ("path", os.path.normcase(os.path.realpath(path)))
+
+
+def _name_pattern(path: str) -> str:
+    """A file's base name with each run of digits as ``#`` (``f_007.png`` -> ``f_#.png``)."""
+    return _DIGITS.sub("#", os.path.basename(path).lower())
+
+
+def _strays(folder_files: list[str]) -> list[tuple[str, str]]:
+    """``(file, pattern)`` for the files of one folder whose names do not follow the numbered pattern
+    that most of them share (a strict majority of at least 2 files with digits in their names)."""
+    pats = [_name_pattern(f) for f in folder_files]
+    counts: dict[str, int] = {}
+    for p in pats:
+        counts[p] = counts.get(p, 0) + 1
+    top = max(counts, key=lambda p: (counts[p], p))
+    n = counts[top]
+    if "#" not in top or n < 2 or 2 * n <= len(pats):
+        return []
+    return [(f, top) for f, p in zip(folder_files, pats) if p != top]
+
+
+def stray_note(source: FrameSource, limit: int = 3) -> str | None:
+    """A note on the images read as frames whose names do not follow their folder's numbered
+    pattern (:attr:`FrameSource.strays`), or None.
+
+    Such a file sorts among the frames by its name alone: a ``dark.png`` or ``background.png`` kept
+    beside ``f_000.png ... f_011.png`` comes after them and is read as the movie's last frame (the
+    deposit), so it is named with the frame it became.
+    """
+    if not source.strays:
+        return None
+    shown = ", ".join(f"{os.path.basename(f)} (frame {k})" for k, f, _ in source.strays[:limit])
+    more = f" and {len(source.strays) - limit} more" if len(source.strays) > limit else ""
+    pattern = source.strays[0][2].replace("#", "N")
+    if len(source.strays) == 1:
+        return (f"{shown} does not follow the numbered names of the other frames ({pattern}) and was read as "
+                "a frame where its name sorts; move it out of the frames folder if it is not one")
+    return (f"{shown}{more} do not follow the numbered names of the other frames ({pattern}) and were read as "
+            "frames where their names sort; move them out of the frames folder if they are not frames")
+
+
 def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit_depth: int | None = None,
-                strict: bool = True) -> FrameSource:
+                strict: bool = True, exclude: Sequence[str | os.PathLike | None] = ()) -> FrameSource:
     """Open camera frames for sequential, streamed reading.
 
     Parameters
@@ -689,6 +751,14 @@ def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit
     strict : bool
         For videos: raise InputError when reading stops far short of the frame
         count the container announces (a truncated file).
+    exclude : sequence of path-like (None entries ignored)
+        Image files that are not frames even where a folder or a list given
+        holds them: the reference and plate images, often written by the camera
+        into the frames' folder. Matched as files (device and inode), whatever
+        the path that names them; left out and listed in
+        :attr:`FrameSource.excluded`. (Kept in, a reference named
+        ``reference.png`` sorts after ``f_000.png ...`` and became the movie's
+        last frame: a flat plane as the deposit.)
 
     Returns
     -------
@@ -698,7 +768,8 @@ def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit
     ------
     InputError
         No sources, missing paths, an empty folder, a video mixed with other
-        sources, an unreadable video or image.
+        sources, an unreadable video or image, nothing left once ``exclude``
+        is left out.
     """
     if isinstance(sources, (str, os.PathLike)):
         sources = [sources]
@@ -719,6 +790,9 @@ def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit
             raise InputError(f"no such file or folder: {p}")
     name = paths[0] if len(paths) == 1 else f"{paths[0]} ... ({len(paths)} files)"
 
+    skip = {_file_key(os.fspath(e)) for e in exclude if e is not None}
+    excluded: list[str] = []
+    stray_files: dict[str, str] = {}
     files: list[str] = []
     for p in paths:
         if os.path.isdir(p):
@@ -726,9 +800,19 @@ def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit
                      and not q.name.startswith(".")]
             if not found:
                 raise InputError(f"folder holds no images ({', '.join(IMAGE_SUFFIXES)}): {p}")
-            files.extend(numeric_sort(found))
+            kept = [f for f in found if _file_key(f) not in skip]
+            excluded.extend(numeric_sort(f for f in found if _file_key(f) in skip))
+            if not kept:
+                raise InputError(f"folder holds no images but the reference / plate image(s) given: {p}")
+            kept = numeric_sort(kept)
+            stray_files.update(_strays(kept))
+            files.extend(kept)
+        elif skip and p.lower().endswith(IMAGE_SUFFIXES) and _file_key(p) in skip:
+            excluded.append(p)
         else:
             files.append(p)
+    if not files:
+        raise InputError(f"no frames left once the reference / plate image(s) are left out: {name}")
 
     videos = [f for f in files if not f.lower().endswith(IMAGE_SUFFIXES)]
     if videos:
@@ -739,12 +823,16 @@ def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit
     if not any(os.path.isdir(p) for p in paths):
         files = numeric_sort(files)
     items: list[_Item] = []
+    strays: list[tuple[int, str, str]] = []
     for f in files:
         n = _tiff_pages(f) if f.lower().endswith(_TIFF_SUFFIXES) else 1
         if n == 0:
             raise InputError(f"TIFF file has no pages: {f}")
+        if f in stray_files:
+            strays.append((len(items), f, stray_files[f]))
         items.extend(_Item(f, k) for k in range(n))
-    return FrameSource("images", name, items=items, bit_depth=bit_depth, strict=strict)
+    return FrameSource("images", name, items=items, bit_depth=bit_depth, strict=strict, excluded=excluded,
+                       strays=strays)
 
 
 def parse_frame_range(text: str) -> range:
