@@ -310,6 +310,86 @@ def _regions_touching(outline: np.ndarray, mass: np.ndarray, *, none: bool = Tru
     return mass if none else np.zeros_like(outline)
 
 
+#: A sample counts as bare plane lost to a fresh mass only if its modulation stayed at least this
+#: multiple of ``min_modulation`` in every earlier frame (a dim area near the threshold flickers).
+LOST_CLEAR_MODULATION = 1.5
+
+
+class _PlaneWatch:
+    """Samples of the bare plane that a fresh mass makes untrusted (coarse grid).
+
+    A fresh mass whose grains are as bright as the plane and whose flanks are too steep to unwrap
+    is all NaN and has no intensity outline: QA (qa10 F1) found t = 0 and the origin moved to the
+    first frame that measured it, 0.1-0.2 s and 4-9.5 px off, silently. The evidence is in the
+    trust mask: a region trusted bare plane in every earlier frame turns untrusted. Counted only
+    samples that every earlier frame trusted with a clear modulation and read below the contour,
+    more than a margin (about a fringe period) plus one sample from any sample untrusted in an
+    earlier frame (a resting mass's flickering flanks), and not marked this frame by the defect
+    or folded-harmonic masks (a glint, or a harmonic estimate that settles, is no mass). The
+    region must hold a core that survives an erosion by the margin (an isolated sample's failure
+    spreads over the margin's diamond, whose core is that sample alone) of at least
+    ``min_core_px`` output pixels.
+    """
+
+    def __init__(self, margin: int, min_modulation: float, contour_m: float, min_core_samples: int):
+        self.margin = int(margin)
+        self.min_modulation = float(min_modulation)
+        self.contour_m = float(contour_m)
+        self.min_core_samples = max(1, int(min_core_samples))
+        self.trusted = None  # trusted in every earlier frame
+        self.mod = None  # the smallest modulation ratio of the earlier frames
+        self.hmax = None  # the largest |thickness| of the earlier frames
+
+    def add(self, q: np.ndarray, mod: np.ndarray, hc: np.ndarray) -> None:
+        """Take a frame (trust mask, modulation ratio, thickness NaN where untrusted) as an earlier one."""
+        a = np.where(q, np.abs(hc), np.float32(np.inf)).astype(np.float32)
+        if self.trusted is None:
+            self.trusted, self.mod, self.hmax = q.copy(), mod.astype(np.float32), a
+        else:
+            self.trusted &= q
+            np.minimum(self.mod, mod, out=self.mod)
+            np.maximum(self.hmax, a, out=self.hmax)
+
+    def lost(self, q: np.ndarray, excused: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """The lost region (coarse bool: its connected parts that hold a core) and its core, or None."""
+        if self.trusted is None:
+            return None
+        import cv2
+
+        cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+        m = self.margin
+        pre = cv2.erode(self.trusted.view(np.uint8), cross, iterations=m + 1, borderType=cv2.BORDER_CONSTANT,
+                        borderValue=1).view(bool)
+        lost = pre & ~q & (self.mod >= LOST_CLEAR_MODULATION * self.min_modulation) & (self.hmax < self.contour_m)
+        if excused is not None:
+            lost &= ~cv2.dilate(excused.view(np.uint8), cross, iterations=m + 1, borderType=cv2.BORDER_CONSTANT,
+                                borderValue=0).view(bool)
+        if np.count_nonzero(lost) < self.min_core_samples:
+            return None
+        # outside the image counts as lost: a mass entering through the border keeps its core
+        core = cv2.erode(lost.view(np.uint8), cross, iterations=m, borderType=cv2.BORDER_CONSTANT,
+                         borderValue=1).view(bool)
+        if np.count_nonzero(core) < self.min_core_samples:
+            return None
+        return _regions_touching(lost, core, none=False), core
+
+
+def _lost_alone(lost: np.ndarray, core: np.ndarray, outline: np.ndarray) -> np.ndarray | None:
+    """The lost regions (output grid) whose core the outline covers less than half of: there the lost
+    samples stand for the mass (QA qa10 F1: grains of the plane's colour, no outline, or only a 64 px
+    patch on the lee side of an 8 mm mound, whose centre moved the origin 16 px). Where the outline
+    covers the core (a shadow, a darker mass) the outline decides: the lost region reaches a margin
+    beyond it. None if no region is left."""
+    labels, n = ndimage.label(lost, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return None
+    idx = np.arange(1, n + 1)
+    n_core = ndimage.sum_labels(core, labels, idx)
+    n_covered = ndimage.sum_labels(core & outline, labels, idx)
+    keep = idx[(n_core > 0) & (n_covered < 0.5 * n_core)]
+    return np.isin(labels, keep) if keep.size else None
+
+
 def _footprint_centre(footprint: np.ndarray, resample) -> tuple[float, float]:
     """Centroid of a footprint on the output grid, in image pixels (x, y)."""
     rr, cc = np.nonzero(footprint)
@@ -708,6 +788,18 @@ def process(
     first_h = None
     first_level = None  # median thickness of the first frame's trusted pixels (the plane, mostly)
     first_outline = None  # the outline of the first frame with one (the origin's candidate)
+    # bare plane newly untrusted against the earlier frames: a fresh mass all NaN, without outline
+    watch = None
+    if options.release_frame is None or options.origin_px is None:
+        sy_w, sx_w = demod.step
+        watch = _PlaneWatch(max(1, int(np.ceil(carrier.period_px / float(np.sqrt(sy_w * sx_w))))),
+                            options.min_modulation, options.contour_m,
+                            int(np.ceil(max(options.release_min_px, carrier.period_px ** 2) / (sy_w * sx_w))))
+    release_lost = None  # the release frame, when only lost samples made it one
+    measured_at = None  # then: the first frame with a measured change
+    first_lost = None  # the part of first_outline that is lost samples only
+    origin_lost = None  # (frame lost, frame with relief, fraction of the origin's footprint lost samples only)
+    lost_frame = None  # the first frame whose lost samples joined first_outline
     plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
     plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
@@ -782,6 +874,7 @@ def process(
             lit_unfolded = lit  # (before the folded-harmonic mask: for the sign of a mass, below)
             if fold is not None:
                 lit = lit & fold_ok
+            badc = None
             if defects is not None:
                 bad = defects(frame)
                 if bad is not None and np.any(bad):
@@ -878,6 +971,14 @@ def process(
                 if abs(level) > PLANE_LEVEL_NOTE_M:
                     plane_levels[i] = level
             # release and origin
+            lost = None  # bare plane newly untrusted (output grid): a fresh mass with no measurement
+            if watch is not None and (release is None or origin is None):
+                excused = None if fold is None else ~fold_ok
+                if badc is not None:
+                    excused = badc if excused is None else excused | badc
+                found = watch.lost(q, None if excused is None else np.ascontiguousarray(excused, dtype=bool))
+                if found is not None:
+                    lost, lost_core = (resample.nearest(a.view(np.uint8)).astype(bool) for a in found)
             if first_h is None and release is None:  # only the release detection needs them
                 first_h = np.where(valid, h, np.float32(0.0))
                 first_valid = valid
@@ -888,7 +989,7 @@ def process(
                     np.ascontiguousarray(outline).view(np.uint8), cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)),
                     iterations=max(1, int(np.ceil(carrier.period_px / int(options.decimate)))),
                     borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
-            if release is None:
+            if release is None or (release_lost is not None and measured_at is None):
                 # measured change where both frames are trusted (a pixel trusted now but not in the
                 # first frame, e.g. on a steep flank whose modulation flickers, is no evidence of
                 # motion), or a change of intensity where the phase is not trusted (a thick cap)
@@ -898,9 +999,16 @@ def process(
                 # beyond a band of one fringe period around the first outline: the intensity test
                 # flickers with the sensor noise along edges of low contrast (a thin rim, a shadow)
                 changed |= outline & ~first_outline_band & ~both
-                if changed.sum() >= options.release_min_px:
+                measured = int(changed.sum()) >= options.release_min_px
+                if release is not None:  # the release rests on lost samples: when is a change measured?
+                    if measured:
+                        measured_at = i
+                elif measured or lost is not None:
+                    # or the bare plane newly lost (_PlaneWatch: a region a fringe period across or more)
                     release = i
-                else:
+                    if not measured:
+                        release_lost = i
+                if release is None or (release_lost is not None and measured_at is None):
                     # each pixel's baseline is its first trusted value: a resting mass untrusted in
                     # the first frame (QA: at 4-5 px, the whole cap while the harmonic estimate
                     # settles) is compared with the frame that first measured it, not left to the
@@ -909,18 +1017,36 @@ def process(
                     if newly.any():
                         first_h = np.where(newly, h, first_h)
                         first_valid = first_valid | newly
-            if origin is None and outline.sum() >= options.release_min_px:
+            if watch is not None and (release is None or i < release):
+                watch.add(q, mod, hc)  # an earlier frame for the next ones' lost samples
+            # the lost regions that the outline does not cover (grains of the plane's colour, no
+            # shadow) stand for the mass in the origin's footprint; where it covers them it decides
+            lost_alone = None if origin is not None or lost is None else _lost_alone(lost, lost_core, outline)
+            seen = outline if lost_alone is None else outline | lost_alone
+            if origin is None and seen.sum() >= options.release_min_px:
                 # centre of the mass's footprint in the first frame with mass (a cap's centre): that
                 # frame's outline regions that the first frame with measured relief shows to be mass
                 # (QA: a camera's burned-in timestamp, an intensity change with no relief, pulled the
                 # origin 17-41 px; a fresh thick cap is all outline and no trusted relief)
                 if first_outline is None:
-                    first_outline = outline.copy()
+                    first_outline = seen.copy()
+                    first_lost = np.zeros_like(seen) if lost_alone is None else lost_alone.copy()
+                    lost_frame = None if lost_alone is None else i
                 else:  # regions that appear later join as they first appear (a cap after a timestamp)
-                    first_outline |= outline & ~_regions_touching(outline, first_outline, none=False)
-                relief = _mass_outline(outline, h, valid, options.contour_m, fallback=False)
+                    new = seen & ~_regions_touching(seen, first_outline, none=False)
+                    first_outline |= new
+                    if lost_alone is not None and (new & lost_alone).any():
+                        first_lost |= new & lost_alone
+                        lost_frame = i if lost_frame is None else lost_frame
+                relief = _mass_outline(seen, h, valid, options.contour_m, fallback=False)
+                if lost_alone is not None:
+                    relief = relief | lost_alone  # lost bare plane is mass (_PlaneWatch)
                 if relief.sum() >= options.release_min_px:
-                    origin = _footprint_centre(_regions_touching(first_outline, relief), resample)
+                    footprint = _regions_touching(first_outline, relief)
+                    origin = _footprint_centre(footprint, resample)
+                    n_lost = int(np.count_nonzero(footprint & first_lost))
+                    if n_lost:
+                        origin_lost = (lost_frame, i, n_lost / max(int(np.count_nonzero(footprint)), 1))
             if writer is None and release is not None and origin is not None:
                 start_writer()
                 while pending:
@@ -1015,6 +1141,21 @@ def process(
             notes.append(f"no release detected (no change of {options.release_threshold_m * 1e3:g} mm over "
                          f"{options.release_min_px} px): t = 0 at the first frame; --release-frame states it, "
                          "--release-threshold-mm lowers the threshold for thin flows")
+        if release_lost is not None and options.release_frame is None:
+            # QA (qa10 F1): a fresh mass as bright as the plane, wholly untrusted in its first frames,
+            # moved t = 0 to the frame that measured it (0.1-0.2 s late), silently
+            later = (f"frame {measured_at} is the first to measure one" if measured_at is not None
+                     else "no frame measures one")
+            notes.append(f"t = 0 (frame {release_lost}) rests on untrusted samples only: there the bare plane of the "
+                         "earlier frames turned untrusted (a fresh mass too steep to unwrap, of the plane's colour, "
+                         f"casting no shadow), with no measured change of {options.release_threshold_m * 1e3:g} mm "
+                         f"over {options.release_min_px} px ({later}); --release-frame states it")
+        if origin_lost is not None and options.origin_px is None:
+            fl, _, frac = origin_lost
+            notes.append(f"the origin rests {'wholly' if frac > 0.99 else f'{100 * frac:.0f} %'} on untrusted samples: "
+                         f"the region of bare plane that turned untrusted in frame {fl}, with no thickness or "
+                         "intensity outline of the mass there (its centre is the mass's to within about a fringe "
+                         "period); --origin-px states it")
         if origin is None and first_outline is not None:
             origin = _footprint_centre(first_outline, resample)  # no frame showed relief: the outline alone
         if origin is None:
