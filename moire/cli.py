@@ -330,6 +330,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
         bar.close()
     if res.scheme != scheme:
         print(f"moire simulate: ran {res.scheme} ({res.scheme_reason})", file=sys.stderr)
+    for note in res.notes:
+        print(f"moire simulate: note: {note}", file=sys.stderr)
     import math
 
     figures = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in res.figures.items()}

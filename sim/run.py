@@ -92,6 +92,8 @@ class SimulationResult:
         Final thickness (m) and velocities (m/s).
     x, y : ndarray
         Cell centres (m).
+    notes : list of str
+        What the figures cannot show (:func:`boundary_notes`): mass through open edges.
     """
 
     movie: ThicknessMovie | None
@@ -104,6 +106,7 @@ class SimulationResult:
     x: np.ndarray
     y: np.ndarray
     stats: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
 
 
 def _lagrange_available() -> bool:
@@ -398,6 +401,52 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
                 cell_updates=cell_updates, wall_s=wall, frames=frames)
 
 
+#: Share of the released volume (relative) that must leave through open edges to be noted.
+OUTFLOW_NOTE_SHARE = 1e-6
+
+
+def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray) -> list[str]:
+    """Notes on a run's open edges: the final deposit touching one, volume that left through them.
+
+    Parameters
+    ----------
+    scene : Scene
+    h0, h : ndarray [ny, nx]
+        Initial and final thickness, m.
+
+    Returns
+    -------
+    list of str
+        One line each: the open edges the final deposit (:func:`moire.movie.deposit_region`)
+        reaches -- its length, width and runout are then bounds, and a deposit arriving slowly
+        is held back there (the edge's ghost cell copies the edge cell, so no thickness gradient
+        drives mass out of a cell at rest: the edge acts as a wall for it); not for a layer
+        scene, whose deposit is the layer up to every edge -- and the share of the volume that
+        left the domain (above OUTFLOW_NOTE_SHARE).
+    """
+    from moire.movie import deposit_region
+
+    num, p = scene.numerics, scene.plane
+    notes = []
+    edges = []
+    region = deposit_region(h) if layer_thickness(scene) <= 0 else None  # None: no deposit
+    if region is not None:
+        sides = ((num.boundary_x, f"x = {p.x_min_m:g} m", region[:, 0]),
+                 (num.boundary_x, f"x = {p.x_max_m:g} m", region[:, -1]),
+                 (num.boundary_y, f"y = {p.y_min_m:g} m", region[0, :]),
+                 (num.boundary_y, f"y = {p.y_max_m:g} m", region[-1, :]))
+        edges = [name for kind, name, cells in sides if kind == "open" and cells.any()]
+    if edges:
+        notes.append(f"the final deposit reaches the domain's open edge {' and '.join(edges)}: its length, width "
+                     f"and runout are bounds, and an open edge holds a slowly arriving deposit back like a wall "
+                     f"(no thickness gradient drives mass out of an edge cell at rest): extend the plane")
+    v0, v1 = float(np.sum(h0)), float(np.sum(h))
+    if v0 > 0 and (v0 - v1) > OUTFLOW_NOTE_SHARE * v0:
+        notes.append(f"{100 * (v0 - v1) / v0:.3g} % of the released volume left the domain through its open edges "
+                     f"(the figures are of what stayed)")
+    return notes
+
+
 def _figures(h, x, y, time_to_rest_s, extra):
     fig = deposit_figures(h, x, y, time_to_rest_s=time_to_rest_s)
     fig.update(extra)
@@ -441,7 +490,15 @@ class _Counting:
 
 
 def _run_scheme(scene: Scene, scheme: str, reason: str, writer, progress) -> SimulationResult:
-    """Run ``scene`` with the named scheme (no choice, no fallback)."""
+    """Run ``scene`` with the named scheme (no choice, no fallback), with its :func:`boundary_notes`."""
+    res = _run_scheme_alone(scene, scheme, reason, writer, progress)
+    res.notes = boundary_notes(scene, initial_thickness(scene), res.final_h)
+    if res.movie is not None:
+        res.movie.attrs["notes"] = "; ".join(res.notes)
+    return res
+
+
+def _run_scheme_alone(scene: Scene, scheme: str, reason: str, writer, progress) -> SimulationResult:
     if scheme == "lagrange":
         import sim.lagrange as lg
 
@@ -572,6 +629,6 @@ def run_to_file(scene: Scene, path, progress=None) -> SimulationResult:
     except BaseException as exc:
         writer.abort(f"{type(exc).__name__}: {exc}", keep=True)
         raise
-    writer.set_attrs(**res.figures, scheme=res.scheme, scheme_reason=res.scheme_reason)
+    writer.set_attrs(**res.figures, scheme=res.scheme, scheme_reason=res.scheme_reason, notes="; ".join(res.notes))
     writer.close()
     return res
