@@ -396,13 +396,34 @@ def _footprint_centre(footprint: np.ndarray, resample) -> tuple[float, float]:
     return float(resample.cols[cc].mean()), float(resample.rows[rr].mean())
 
 
-def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, options: ProcessOptions) -> list[str]:
+def _touches_unmeasured_border(mass: np.ndarray, valid: np.ndarray, band_px: int) -> bool:
+    """Whether ``mass`` borders on untrusted samples that reach the image border within a band of
+    ``band_px`` along it (the FFT's border band, where the joint with the opposite border spoils
+    the phase): there the mass may go on to the border unseen (QA qa10 F4: a mass leaving the
+    field, of the plane's colour, measured to column 239 of 256, the band beyond it NaN and no
+    intensity outline: its deposit figures were lower bounds without the note)."""
+    b = int(band_px)
+    if b < 1 or not mass.any():
+        return False
+    strip = np.zeros(valid.shape, dtype=bool)
+    strip[:b], strip[-b:], strip[:, :b], strip[:, -b:] = True, True, True, True
+    bad = strip & ~valid
+    edge = np.zeros(valid.shape, dtype=bool)
+    edge[0], edge[-1], edge[:, 0], edge[:, -1] = True, True, True, True
+    from_border = _regions_touching(bad, bad & edge, none=False)
+    return bool((ndimage.binary_dilation(mass, structure=np.ones((3, 3), dtype=bool)) & from_border).any())
+
+
+def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, options: ProcessOptions, *,
+                   border_band_px: int = 0) -> list[str]:
     """Notes on the last frame's mass: much of it unmeasured, or reaching the image border.
 
     Both make the deposit figures (from the measured thickness) describe part of the mass only; QA
     found them silent: an 8 mm cap's steep flanks masked (length 37 of 73 mm), and a mass leaving
     the field measured 27 % short. Only the outline's regions that hold measured mass count (a
-    timestamp box in a corner is no mass at the border).
+    timestamp box in a corner is no mass at the border). The mass also reaches the border where it
+    borders on untrusted samples connected to the border within ``border_band_px`` of it (px; 0:
+    the outline alone decides).
     """
     notes = []
     outline = _mass_outline(outline, h, valid, options.contour_m)
@@ -411,6 +432,7 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, option
         return notes
     lost = float((outline & ~valid).sum()) / n
     at_border = bool(outline[:2].any() or outline[-2:].any() or outline[:, :2].any() or outline[:, -2:].any())
+    via_band = not at_border and _touches_unmeasured_border(outline, valid, border_band_px)
     if lost > UNMEASURED_OUTLINE_NOTE:
         # at the border a band about a fringe period deep is not measured (the FFT joins opposite borders)
         why = "the band along the image border, steep flanks, shadows, glints or light too dim" if at_border else \
@@ -421,6 +443,10 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, option
     if at_border:
         notes.append("the mass reaches the image border in the last frame: it may go on beyond the field of view "
                      "(its length, width and runout are then lower bounds)")
+    elif via_band:
+        notes.append("the mass reaches the image border in the last frame, or the unmeasured band along it (where "
+                     "the FFT joins the opposite borders; no intensity outline shows how far it goes): it may go on "
+                     "beyond the field of view (its length, width, runout and volume are then lower bounds)")
     return notes
 
 
@@ -1166,7 +1192,9 @@ def process(
             start_writer()
         while pending:
             emit(*_unspill(pending.popleft()))
-        notes += _deposit_notes(*last_written, options) if last_written is not None else []
+        # the FFT's border band: the seam's margin and the quality mask's erosion, about 2 periods deep
+        notes += _deposit_notes(*last_written, options, border_band_px=int(np.ceil(
+            3 * carrier.period_px / int(options.decimate)))) if last_written is not None else []
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,
