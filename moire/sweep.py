@@ -242,27 +242,6 @@ def _get_dotted(table: Mapping, key: str) -> Any:
     return node
 
 
-def _check_key_exists(resolved: Mapping, key: str, where: str) -> None:
-    """Second safety net after the scene loader: the key must appear in the resolved scene."""
-    parts = key.split(".")
-    node: Any = resolved
-    for depth, part in enumerate(parts):
-        if not isinstance(node, Mapping):
-            return  # the loader accepted it and the resolved form is not nested further
-        if part not in node:
-            prefix = ".".join(parts[:depth])
-            options = [f"{prefix}.{k}" if prefix else k for k in node]
-            raise InputError(f"{where}: no scene key {key!r}{_suggest(key, options)}")
-        node = node[part]
-
-
-def _same_number(a: Any, b: Any) -> bool:
-    """Numbers equal after the loader's coercion (an integer given for a float key)."""
-    nums = (int, float)
-    return (isinstance(a, nums) and isinstance(b, nums) and not isinstance(a, bool) and not isinstance(b, bool)
-            and float(a) == float(b))
-
-
 def _render_template(template: str, values: Mapping[str, Any], where: str) -> str:
     """Fill ``{dotted.key}`` (or ``{dotted.key:fmt}``) fields of an experiment path."""
 
@@ -342,7 +321,7 @@ def load_sweep(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Sweep:
 
 def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str = "sweep") -> Sweep:
     """Validate a sweep given as a mapping (the parsed TOML); see :func:`load_sweep`."""
-    from sim.scene import apply_overrides, scene_from_dict
+    from sim.scene import apply_overrides, check_overrides_reach, scene_from_dict
 
     where = Path(name).name
     base_dir = Path(base_dir).resolve()
@@ -441,12 +420,11 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
                 base_checked = {}
             raise InputError(f"{cwhere}: {exc}") from None
         resolved = _jsonable(scene.to_dict())
-        for key, value in list(common.items()) + list(values):
-            _check_key_exists(resolved, key, cwhere)
-            got = _maybe(resolved, key)
-            if _jsonable(got) != _jsonable(value) and not _same_number(got, value):
-                # e.g. a key the loader reads but derives (layer.thickness_m), or a preset of a box release
-                raise InputError(f"{cwhere}: {key} = {value!r} does not reach the scene (it resolves to {got!r})")
+        both = sorted(set(common) & {k for k, _ in values})
+        if both:
+            raise InputError(f"{cwhere}: {both[0]} is set in [set] and varied too: keep one")
+        # e.g. a key the loader reads but derives (layer.thickness_m), or a preset of a box release
+        check_overrides_reach(scene, {**common, **dict(values)}, cwhere)
         stem = _safe(str(meta["name"])) if "name" in meta else case_name(values, shorts)
         if stem in names:
             names[stem] += 1

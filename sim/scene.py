@@ -14,6 +14,7 @@ centre of a cap's footprint, or the downslope edge (the gate) of a box.
 from __future__ import annotations
 
 import difflib
+import json
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -38,6 +39,7 @@ __all__ = [
     "scene_from_dict",
     "parse_overrides",
     "apply_overrides",
+    "check_overrides_reach",
     "frame_cell_means",
     "CAP_SIZE_KEYS",
     "grid",
@@ -66,6 +68,10 @@ CAP_PRESETS: dict[str, dict[str, float]] = {
 #: A release narrower than this many cells is refused (not resolved).
 MIN_CELLS_ACROSS_RELEASE = 10
 
+#: The friction law's L (m) is of the order of the grain size (Pouliquen & Forterre: 0.65 mm for
+#: 0.5 mm glass beads): above this, the law is Coulomb friction at delta2 for every lab thickness,
+#: and a value in mm read as m (0.65) lands here.
+MAX_L_M = 0.05
 #: Bulk densities of granular materials, kg/m^3: from expanded-polystyrene beads (about 10-20)
 #: to tungsten powder packs (about 12000); a mass in g read as kg (x 1000) or a density in
 #: g/cm^3 (x 1/1000) falls outside.
@@ -423,6 +429,9 @@ def _validate(scene: Scene) -> Scene:
     for key in ("L_m", "beta", "gamma"):
         if getattr(m, key) <= 0:
             raise InputError(f"material.{key} must be > 0, got {getattr(m, key):g}")
+    if m.L_m > MAX_L_M:
+        raise InputError(f"material.L_m = {m.L_m:g} m: L is a grain-scale length (the paper's beads: 0.65e-3 m), at "
+                         f"most {MAX_L_M:g} m; it is in m, not mm")
     for key in ("delta1_deg", "delta2_deg", "delta3_deg", "coulomb_deg"):
         if not (0.0 <= getattr(m, key) < 90.0):
             raise InputError(f"material.{key} must be in [0, 90), got {getattr(m, key):g}")
@@ -679,7 +688,39 @@ def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
         if section not in _SECTIONS:
             raise InputError(f"unknown section [{section}] in --set{_suggest(section, _SECTIONS)}")
         dotted.update({f"{section}.{k}": v for k, v in kv.items()})
-    return scene_from_dict(apply_overrides(d, dotted), base_dir=p.parent)
+    if isinstance(dotted.get("release.path"), str) and not Path(dotted["release.path"]).is_absolute():
+        # a path typed on the command line is relative to the working folder, not the scene's
+        dotted["release.path"] = str(Path(dotted["release.path"]).resolve())
+    scene = scene_from_dict(apply_overrides(d, dotted), base_dir=p.parent.resolve())
+    check_overrides_reach(scene, dotted, "--set")
+    return scene
+
+
+def check_overrides_reach(scene: Scene, overrides: Mapping[str, Any], where: str) -> None:
+    """InputError unless every ``section.key`` override holds its value in the resolved scene.
+
+    A key the scene's release shape does not use (``release.preset`` of a box) is dropped by the
+    loader and would run another scene than the one asked for; so is a key the loader derives
+    (``layer.thickness_m``). Numbers compare after the loader's coercion (1 for 1.0).
+    """
+    from moire.movie import json_ready
+
+    resolved = json.loads(json.dumps(json_ready(scene.to_dict())))
+    for key, value in overrides.items():
+        section, _, name = key.partition(".")
+        node = resolved.get(section)
+        if not isinstance(node, Mapping) or name not in node:
+            hint = (f" (release.shape = {scene.release.shape!r} does not use it)" if section == "release"
+                    else _suggest(key, [f"{section}.{k}" for k in node] if isinstance(node, Mapping) else []))
+            raise InputError(f"{where}: {key} = {value!r} does not reach the scene{hint}")
+        got = node[name]
+        want = json.loads(json.dumps(json_ready(value)))
+        same_number = (isinstance(got, (int, float)) and isinstance(want, (int, float)) and not isinstance(got, bool)
+                       and not isinstance(want, bool) and float(got) == float(want))
+        if got != want and not same_number:
+            hint = (f"; release.shape = {scene.release.shape!r} does not use it" if section == "release" and got is None
+                    else "")
+            raise InputError(f"{where}: {key} = {value!r} does not reach the scene (it resolves to {got!r}{hint})")
 
 
 # ----------------------------------------------------------------------------------

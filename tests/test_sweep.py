@@ -156,6 +156,9 @@ BAD_SWEEPS = {
     "derived key": ('[vary]\n"layer.thickness_m" = [1e-3, 2e-3]\n', "does not reach the scene"),
     "no effect": ('[set]\n"release.shape" = "box"\n"release.length_m" = 0.09\n"release.thickness_m" = 0.01\n'
                   '[vary]\n"release.preset" = ["small", "large"]\n', "release.preset = 'small' does not reach"),
+    # QA qa10_sim: the same key in [set] and [vary] was blamed on the [set] value "not reaching the scene"
+    "set and varied": ('[set]\n"plane.angle_deg" = 30.0\n[vary]\n"plane.angle_deg" = [22.0, 23.0]\n',
+                       "plane.angle_deg is set in [set] and varied too"),
 }
 
 
