@@ -6,7 +6,15 @@
   region is unwrapped on its own; its 2 pi offset is fixed so that its
   lowest part sits at the plane's level, and regions that do not reach the
   image border with pixels at the plane's level (where the bare plane is) are
-  reported as unreliable (their offset is a guess).
+  reported as unreliable (their offset is a guess). With the direction of
+  positive thickness given and no bare plane anywhere in view (a layer over
+  the whole field), a region that reaches the border takes the whole cycles
+  that put its lowest part in [0, 2 pi) that way: right for a layer thinner
+  than one fringe's worth of thickness.
+* :func:`unwrap_first` - the first frame of a movie, from the reference
+  (phase 0): as :func:`unwrap_temporal` from a zero phase when the bare plane
+  is in view; with none in view (the paper's layer experiments), the layer's
+  whole cycles as above.
 * :func:`unwrap_temporal` - for movies: accumulate the wrapped frame-to-frame
   differences, ``phi_t = phi_{t-1} + wrap(w_t - w_{t-1})``, exact while the
   phase changes by less than pi between frames. Where that fails - tears
@@ -33,6 +41,7 @@ __all__ = [
     "wrap",
     "unwrap_spatial",
     "unwrap_temporal",
+    "unwrap_first",
     "TemporalReport",
     "quality_mask",
     "tears",
@@ -72,7 +81,7 @@ def tears(phase: np.ndarray, mask: np.ndarray, limit: float = np.pi) -> np.ndarr
 
 
 def unwrap_spatial(wrapped: np.ndarray, mask: np.ndarray | None = None, *, plane_level_rad: float = 0.5,
-                   min_region: int = 4) -> tuple[np.ndarray, np.ndarray]:
+                   min_region: int = 4, positive_sign: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Masked, quality-guided spatial unwrapping of one wrapped phase map.
 
     Parameters
@@ -87,38 +96,66 @@ def unwrap_spatial(wrapped: np.ndarray, mask: np.ndarray | None = None, *, plane
         plane) after its offset is fixed.
     min_region : int
         Regions smaller than this (pixels) are left out (NaN).
+    positive_sign : {0, +1, -1}
+        Sign of the phase of a positive thickness, if known (0: not known,
+        the behaviour above). Known, a region anchors only if the plane's
+        level is its lowest part that way (its 2 % lowest samples no more than
+        ``plane_level_rad`` below 0: a thickness is >= 0), unless a fifth of
+        it lies at the plane's level; and when no region of the map anchors
+        (no bare plane in view), every region that reaches the border takes
+        the whole cycles that put its lowest part in [0, 2 pi) that way and
+        counts as reliable: right for a layer thinner than one fringe's worth.
 
     Returns
     -------
     unwrapped : ndarray float32 (ny, nx)
         NaN outside the mask.
     reliable : ndarray bool (ny, nx)
-        Pixels of anchored regions (their absolute phase is known).
+        Pixels of anchored regions (their absolute phase is known), and of
+        regions placed by the layer's rule (``positive_sign``).
     """
+    out, anchored, placed = _unwrap_regions(wrapped, mask, plane_level_rad=plane_level_rad, min_region=min_region,
+                                            positive_sign=positive_sign)
+    return out, anchored | placed
+
+
+#: With the direction of positive thickness known, a region a fifth of which lies at the plane's
+#: level is anchored whatever its lowest part does (a mass read below the plane there is the
+#: calibration's sign being wrong, which the pipeline refuses, not a layer).
+PLANE_FRACTION_ANCHORS = 0.2
+
+
+def _unwrap_regions(wrapped, mask, *, plane_level_rad: float = 0.5, min_region: int = 4,
+                    positive_sign: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`unwrap_spatial`'s work: (unwrapped, anchored, placed by the layer's rule)."""
     from skimage.restoration import unwrap_phase
 
+    s = int(np.sign(positive_sign))
     w = np.asarray(wrapped, dtype=np.float64)
     m = np.isfinite(w) if mask is None else (np.asarray(mask, dtype=bool) & np.isfinite(w))
     out = np.full(w.shape, np.nan, dtype=np.float32)
     reliable = np.zeros(w.shape, dtype=bool)
+    placed = np.zeros(w.shape, dtype=bool)
     if m.sum() < min_region:
-        return out, reliable
+        return out, reliable, placed
     labels, n = ndimage.label(m)
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     keep = m & (sizes[labels] >= min_region)
     if not keep.any():
-        return out, reliable
+        return out, reliable, placed
     # scikit-image hangs on NaN: give it a masked array with finite data everywhere
     data = np.where(keep, w, 0.0)
     u = np.asarray(unwrap_phase(np.ma.masked_array(data, mask=~keep)).filled(np.nan), dtype=np.float64)
     objs = ndimage.find_objects(labels)
+    border_regions = []
     for lab, sl in enumerate(objs, start=1):
         if sl is None or sizes[lab] < min_region:
             continue
         reg = labels[sl] == lab
         vals = u[sl][reg]
-        # the lowest part of a region is taken at the plane's level (thickness >= 0)
-        low = np.percentile(vals, 2.0)
+        # the lowest part of a region is taken at the plane's level (thickness >= 0); with the
+        # direction of positive thickness known, lowest that way
+        low = np.percentile(vals, 2.0) if s >= 0 else -np.percentile(-vals, 2.0)
         n2pi = np.round(low / TWO_PI)
         vals = vals - n2pi * TWO_PI
         sub = out[sl]
@@ -126,9 +163,27 @@ def unwrap_spatial(wrapped: np.ndarray, mask: np.ndarray | None = None, *, plane
         # anchored: it reaches the image border (where the bare plane is) with pixels at the
         # plane's level; an island inside the frame (cut off by a shadow) keeps a guessed offset
         on_border = (sl[0].start == 0 or sl[1].start == 0 or sl[0].stop == w.shape[0] or sl[1].stop == w.shape[1])
-        if on_border and np.mean(np.abs(vals) < plane_level_rad) >= 0.01:
+        at_plane = float(np.mean(np.abs(vals) < plane_level_rad))
+        anchors = on_border and at_plane >= 0.01
+        if anchors and s != 0 and at_plane < PLANE_FRACTION_ANCHORS:
+            # the plane's level must be the region's bottom: a layer half a fringe or more thick
+            # wraps below 0 and a mass on it crosses 0 (QA qa10 F5: a 2.7 mm layer at 3.37 rad
+            # wrapped to -2.91 rad, the mound's flank at 0 anchored it, read -2.34 mm)
+            anchors = float(np.percentile(s * vals, 2.0)) >= -plane_level_rad
+        if anchors:
             reliable[sl][reg] = True
-    return out, reliable
+        elif on_border:
+            border_regions.append((sl, reg))
+    if s != 0 and not reliable.any():
+        # no bare plane in view (a layer over the whole field): the region's lowest part is the
+        # layer, >= 0 and, as assumed here, thinner than one fringe's worth: in [0, 2 pi) that way
+        for sl, reg in border_regions:
+            sub = out[sl]
+            vals = sub[reg].astype(np.float64)
+            low = float(np.percentile(s * vals, 2.0))
+            sub[reg] = (vals - s * np.floor(low / TWO_PI) * TWO_PI).astype(np.float32)
+            placed[sl][reg] = True
+    return out, reliable, placed
 
 
 @dataclass
@@ -150,6 +205,11 @@ class TemporalReport:
     where : ndarray bool or None
         Samples that needed the fallback or were left untrusted (None when
         temporal unwrapping sufficed).
+    no_plane : bool
+        (:func:`unwrap_first`) No bare plane in view: a layer covers the field.
+    n_placed : int
+        Samples whose whole cycles come from the layer's rule (lowest part of
+        their region in [0, 2 pi) in the direction of positive thickness).
     """
 
     fallback: bool = False
@@ -158,10 +218,13 @@ class TemporalReport:
     reason: str = ""
     max_step_rad: float = 0.0
     where: np.ndarray | None = field(default=None, repr=False)
+    no_plane: bool = False
+    n_placed: int = 0
 
 
 def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrapped: np.ndarray, mask: np.ndarray,
-                    *, step_limit_rad: float = 0.6 * np.pi, plane_level_rad: float = 0.5) -> tuple[np.ndarray, np.ndarray, TemporalReport]:
+                    *, step_limit_rad: float = 0.6 * np.pi, plane_level_rad: float = 0.5,
+                    positive_sign: int = 0) -> tuple[np.ndarray, np.ndarray, TemporalReport]:
     """Unwrap a frame from the previous one, falling back to spatial unwrapping.
 
     Parameters
@@ -179,6 +242,10 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
         beyond pi aliases to a smaller one; near pi the two cannot be told).
     plane_level_rad : float
         Pixels within this of 0 are at the plane's level (anchor a region).
+    positive_sign : {0, +1, -1}
+        For the spatial fallback (:func:`unwrap_spatial`): the sign of a
+        positive thickness's phase when no bare plane is in view (a layer
+        movie), 0 otherwise.
 
     Returns
     -------
@@ -218,7 +285,9 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
         return cand.astype(np.float32), hist, rep
     good &= ~isolated
     # fallback: unwrap the frame spatially, align each region to the temporal estimate where it is good
-    spatial, reliable = unwrap_spatial(wrapped, mask)
+    spatial, reliable, placed = _unwrap_regions(wrapped, mask, plane_level_rad=plane_level_rad,
+                                                positive_sign=positive_sign)
+    reliable = reliable | placed
     labels, n = ndimage.label(mask & np.isfinite(spatial))
     out = np.full(mask.shape, np.nan)
     ok = np.zeros(mask.shape, dtype=bool)
@@ -245,6 +314,7 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
             out[sl][reg] = s[reg]
             ok[sl][reg] = True
             rep.n_fallback += int(reg.sum())
+            rep.n_placed += int((placed[sl] & reg).sum())
             where[sl] |= reg
         else:
             rep.n_unreliable += int(reg.sum())
@@ -266,6 +336,67 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
         why.append(f"{why_isolated} px cut off by lost pixels")
     rep.reason = ", ".join(why)
     return out.astype(np.float32), ok, rep
+
+
+def unwrap_first(wrapped: np.ndarray, mask: np.ndarray, *, positive_sign: int = 0,
+                 step_limit_rad: float = 0.6 * np.pi, plane_level_rad: float = 0.5,
+                 spatial: bool = False) -> tuple[np.ndarray, np.ndarray, TemporalReport]:
+    """Unwrap a movie's first frame, whose history is the reference (phase 0 everywhere).
+
+    With the bare plane in view this is :func:`unwrap_temporal` from a zero phase (or
+    :func:`unwrap_spatial`, ``spatial``), unchanged. With none in view - no region of the frame
+    anchored at the plane's level (:func:`unwrap_spatial` with ``positive_sign``), as when a layer
+    covers the whole field (the paper's second set of experiments, a cap released on a static
+    layer) - the phase from 0 means nothing: a layer of more than ``step_limit_rad`` was left
+    untrusted and one of more than pi read negative. Then, with the direction of positive
+    thickness known, each region that reaches the border is unwrapped spatially and takes the
+    whole cycles that put its lowest part (the layer) in [0, 2 pi) that way; the report says so
+    (``no_plane``, ``n_placed``). Without the direction, the result is the one above, with
+    ``no_plane`` set (the caller refuses).
+
+    Parameters
+    ----------
+    wrapped : ndarray (ny, nx)
+        Wrapped phase of the first frame against the reference, rad.
+    mask : ndarray bool
+        Samples measured in it.
+    positive_sign : {0, +1, -1}
+        Sign of the phase of a positive thickness (0: not known).
+    step_limit_rad, plane_level_rad : float
+        As :func:`unwrap_temporal`'s.
+    spatial : bool
+        The movie is unwrapped spatially frame by frame (no temporal step).
+
+    Returns
+    -------
+    unwrapped : ndarray float32
+    ok : ndarray bool
+    report : TemporalReport
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if spatial:
+        u, ok = unwrap_spatial(wrapped, mask, plane_level_rad=plane_level_rad)
+        rep = TemporalReport()
+    else:
+        zero = np.zeros(mask.shape, dtype=np.float32)
+        u, ok, rep = unwrap_temporal(zero, zero, wrapped, mask, step_limit_rad=step_limit_rad,
+                                     plane_level_rad=plane_level_rad)
+    su, anchored, placed = _unwrap_regions(wrapped, mask, plane_level_rad=plane_level_rad,
+                                           positive_sign=positive_sign)
+    if anchored.any() or not np.isfinite(su).any():
+        return u, ok, rep  # the bare plane is in view (or nothing is measured)
+    rep.no_plane = True
+    if positive_sign == 0 or not placed.any():
+        return u, ok, rep
+    n = int(placed.sum())
+    rep.fallback = True
+    rep.n_fallback = n
+    rep.n_placed = n
+    rep.n_unreliable = int((mask & np.isfinite(su) & ~placed).sum())
+    rep.where = placed | (mask & np.isfinite(su) & ~placed)
+    why = "no bare plane in view: the layer's whole cycles put it between 0 and one fringe thick"
+    rep.reason = why if not rep.reason else f"{rep.reason}; {why}"
+    return np.where(placed, su, np.float32(np.nan)).astype(np.float32), placed, rep
 
 
 @numba.njit(cache=True, nogil=True)
