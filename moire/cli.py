@@ -98,6 +98,11 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_run_process)
 
 
+#: Thickness of a calibration plate, mm: from a 0.2 mm shim to a 20 cm block. A thickness in m
+#: or cm given as mm falls outside (a plate of 0.01 "mm" made every thickness 1000x too small).
+PLATE_THICKNESS_RANGE_MM = (0.2, 200.0)
+
+
 def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
     """What ``moire process`` checks before it reads more than the first frame: the frames open,
     the region, origin, options and carrier parse, the plate lists match, the plate regions and
@@ -130,7 +135,11 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
         offset_px=(x0, y0), max_frequency_shift=args.max_frequency_shift,
         release_threshold_m=args.release_threshold_mm * 1e-3,
     )
-    options.check(source.n_frames)  # before the reference and the calibration are read
+    options.check(source.n_frames, shape)  # before the reference and the calibration are read
+    if options.fps is None and source.n_frames != 1:
+        # known now, from the source and the options (the frame loop found it only at its second
+        # frame, after the reference and the calibration; moire batch only when the task ran)
+        raise InputError("no frame rate: give --fps (the source has none)")
     given = [v is not None for v in (args.reference, args.reference_frame, args.reference_frames)]
     if sum(given) != 1:
         raise InputError("give exactly one of --reference, --reference-frame N, --reference-frames A:B")
@@ -160,6 +169,11 @@ def _process_setup(args: argparse.Namespace) -> argparse.Namespace:
             thicknesses = thicknesses * len(args.plate)
         if len(thicknesses) != len(args.plate):
             raise InputError("give one --plate-thickness-mm per --plate (or one for all)")
+        lo, hi = PLATE_THICKNESS_RANGE_MM
+        for t_mm in thicknesses:
+            if not lo <= t_mm <= hi:
+                raise InputError(f"--plate-thickness-mm {t_mm:g}: a calibration plate is {lo:g} to {hi:g} mm thick "
+                                 f"(the paper's: 10 mm); the thickness is in mm")
         rois = args.plate_roi or [None] * len(args.plate)
         if len(rois) != len(args.plate):
             raise InputError("give one --plate-roi per --plate")
