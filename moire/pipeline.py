@@ -12,7 +12,9 @@ Per frame (:func:`process`):
    ``|A| / |A_ref|``;
 3. temporal unwrapping from the previous frame (the reference is the frame
    before the first: phase 0), with spatial fallback where the step is too
-   large, reported per frame (:func:`moire.phase.unwrap_temporal`);
+   large, reported per frame (:func:`moire.phase.unwrap_temporal`); a first
+   frame with no bare plane in view (a layer over the whole field) takes the
+   layer's whole cycles from the calibration (:func:`moire.phase.unwrap_first`);
 4. quality mask (modulation, local frequency inside the band, a margin, and
    the bands along the image borders where the FFT's wrap-around joins
    unequal phases - :func:`moire.phase.seam_mask`): thickness NaN and
@@ -36,9 +38,11 @@ would only wait for a core.
 Release time ``t = 0`` is the first frame whose thickness differs from the
 first frame's (each pixel's first trusted value) by more than
 ``release_threshold_m`` over ``release_min_px`` pixels, counting pixels whose
-outline appears where the phase is not trusted (or ``release_frame``); the origin of plane coordinates is the
-centroid of the mass's outline (footprint) in the first frame with mass (or
-``origin_px``). Frames before the release are held (at most
+outline appears where the phase is not trusted, and regions of bare plane that turn untrusted
+(:class:`_PlaneWatch`: a fresh mass too steep to unwrap, as bright as the plane), or
+``release_frame``; the origin of plane coordinates is the
+centroid of the mass's outline (footprint; with those regions where no outline covers them) in
+the first frame with mass (or ``origin_px``). Frames before the release are held (at most
 ``max_pre_release_in_memory`` of them in memory, the rest spilled to a
 temporary folder on disk) until ``t = 0`` and the origin are known, so memory
 does not grow with the movie.
@@ -64,7 +68,7 @@ from moire.fringe import Carrier, Demodulator, default_radius_fraction, detect_c
 from moire.geometry import mass_phase_sign, side_name
 from moire.harmonics import FoldBound, FoldCorrector, fold_note
 from moire.movie import InputError, MovieWriter, ThicknessMovie
-from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_spatial, unwrap_temporal
+from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_first, unwrap_spatial, unwrap_temporal
 
 __all__ = ["ProcessOptions", "ProcessResult", "process", "DOWNSLOPE_CHOICES"]
 
@@ -480,6 +484,50 @@ def _mass_sign(trusted: np.ndarray, dphi: np.ndarray, lim_rad: float) -> int:
     return mass_phase_sign(np.where(trusted, dphi, np.nan), "calibration", min_rad=lim_rad, min_samples=16)
 
 
+def _layer_direction(calibration: Any, carrier: Carrier) -> tuple[int, float | None]:
+    """The sign of a positive thickness's phase and the thickness of one fringe (a 2 pi step, m) of
+    a calibration, or (0, None) where it does not know them: a plate calibration knows both; a
+    geometric one once its projector's side is stated (not learned later from a mass); a plate
+    whose sign waits for the movie, neither. A layer over the whole field needs both
+    (:func:`moire.phase.unwrap_first`)."""
+    if isinstance(calibration, PlateCalibration):
+        sign = int(np.sign(calibration.phase_per_m))
+    elif hasattr(calibration, "side") and getattr(calibration, "side_from", "") == "given":
+        sign = -int(calibration.side)  # a positive height's phase has the sign of -side (moire.geometry)
+    else:
+        return 0, None
+    if sign == 0:
+        return 0, None
+    with np.errstate(all="ignore"):
+        fringe = float(np.ravel(calibration.thickness(np.array([sign * 2 * np.pi], dtype=np.float32), carrier))[0])
+    return (sign, fringe) if np.isfinite(fringe) and fringe > 0 else (sign, None)
+
+
+def _layer_joint(coarse_shape: tuple[int, int], carrier: Carrier, image_shape: tuple[int, int],
+                 band: int) -> np.ndarray:
+    """Coarse samples within ``band`` of the borders across whose joint the grid does not tile.
+
+    The FFT joins opposite borders; where the grid's phase does not run a whole number of cycles
+    across the image, the joint is a jump whose band-passed ripple differs between a frame shifted
+    by a uniform phase and the reference: the error grows with the shift, sin(dphi), and
+    :func:`moire.phase.seam_mask` cannot see it (the phase is the same at both borders). A bare
+    plane has no shift there; a layer over the whole field has (QA qa10 F5: a 4 mm layer read 4.5
+    mm along the first period of the left border, vertical lines, 19.2 periods across).
+    """
+    bad = np.zeros(coarse_shape, dtype=bool)
+    b = max(1, int(band))
+    for k, n, axis in ((carrier.kx, image_shape[1], 1), (carrier.ky, image_shape[0], 0)):
+        cycles = abs(k) * n
+        if abs(cycles - round(cycles)) > 0.02:
+            if axis == 1:
+                bad[:, :b] = True
+                bad[:, -b:] = True
+            else:
+                bad[:b] = True
+                bad[-b:] = True
+    return bad
+
+
 def _on_the_joint(b_ref: np.ndarray, drop: float = 0.25) -> np.ndarray:
     """Coarse samples of the first row and column that the FFT's periodic joint spoils.
 
@@ -821,11 +869,18 @@ def process(
     # is checked on the first frame with a mass, which is thicker than the plane: a wrongly stated
     # side read -31 mm, with exit 0
     check_sign = isinstance(calibration, PlateCalibration) or getattr(calibration, "side_from", "") == "given"
+    # a layer over the whole field (no bare plane in the first frame, the paper's second set of
+    # experiments): the calibration's direction and fringe place its whole cycles (QA qa10 F5)
+    layer_sign, layer_fringe_m = _layer_direction(calibration, carrier)
+    layer_m = None  # the layer's thickness, read in the first frame (m); None: the bare plane is in view
+    later_sign = 0  # the sign the later frames' spatial unwrapping places regions by (a layer movie)
+    layer_joint = None  # then: the borders' bands that the FFT's joint spoils (_layer_joint)
 
     prev_u = np.zeros(demod.coarse_shape, dtype=np.float32)
     prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
     fallbacks: list[dict] = []
     pending: deque = deque()
+    mass0 = None  # (samples above the contour, largest thickness m) of the first frame
     dropped = 0  # frames spilled to disk while waiting for the release
     spill_dir = None
     first_h = None
@@ -926,11 +981,26 @@ def process(
                     badc = cv2.resize(bad.astype(np.float32), demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
                     lit = lit & ~badc
                     lit_unfolded = lit_unfolded & ~badc
-            if options.unwrap == "spatial":
-                u, ok = unwrap_spatial(w, lit)
+            if i == 0:
+                # its history is the reference (phase 0); with no bare plane in view a layer covers the
+                # field: from 1.88 rad it was all NaN, beyond pi negative (QA qa10 F5)
+                u, ok, rep = unwrap_first(w, lit, positive_sign=layer_sign if layer_fringe_m else 0,
+                                          step_limit_rad=options.step_limit_rad, spatial=options.unwrap == "spatial")
+                if rep.no_plane and rep.n_placed:
+                    later_sign = layer_sign
+                elif rep.no_plane and not (layer_sign and layer_fringe_m) and \
+                        np.count_nonzero(ok) < 0.5 * np.count_nonzero(lit):
+                    what = "the thickness of one fringe" if layer_sign else "the direction of positive thickness"
+                    raise InputError(f"the first frame shows no bare plane (a layer over the whole field?) and the "
+                                     f"calibration does not give {what}, which a layer's whole cycles need: give "
+                                     "--projector-side (or --plate-cycles), or --reference-frame 0 (thickness "
+                                     "above the first frame)")
+            elif options.unwrap == "spatial":
+                u, ok = unwrap_spatial(w, lit, positive_sign=later_sign)
                 rep = TemporalReport()
             else:
-                u, ok, rep = unwrap_temporal(prev_u, prev_w, w, lit, step_limit_rad=options.step_limit_rad)
+                u, ok, rep = unwrap_temporal(prev_u, prev_w, w, lit, step_limit_rad=options.step_limit_rad,
+                                             positive_sign=later_sign)
             if rep.fallback:
                 entry = {"frame": i, "n_fallback_px": rep.n_fallback * int(round(sy * sx)),
                          "n_unreliable_px": rep.n_unreliable * int(round(sy * sx)), "reason": rep.reason}
@@ -951,6 +1021,11 @@ def process(
             # the FFT joins opposite borders: a mass near one of them spoils both (about a period deep)
             q &= ~seam_mask(u, q, margin)
             q &= ~joint
+            if later_sign:
+                # a layer over the whole field: its uniform shift spoils the joint's band (_layer_joint)
+                if layer_joint is None:
+                    layer_joint = _layer_joint(q.shape, carrier, ref.shape, margin + 1)
+                q &= ~layer_joint
             # 0.3 rad: 30x the phase noise, reached by a 2 mm layer already (moire-io: at 1 rad, frames
             # of a thinner first layer were measured with the wrong sign before the orientation)
             qo, uo, lim = q, u, 0.3
@@ -1008,6 +1083,24 @@ def process(
             kept_den += int(valid.size)
             if i == 0 and n_valid >= PLANE_LEVEL_MIN_FRACTION * valid.size:
                 first_level = float(np.median(h[valid]))
+                if later_sign:
+                    layer_m = first_level
+            if origin is None and layer_m is not None:
+            if i == 0:
+                # the first frame's measured mass (a recording that starts after the release, below)
+                m0 = valid & (np.where(valid, h, np.float32(0.0)) > options.contour_m)
+                mass0 = (int(np.count_nonzero(m0)), float(h[m0].max()) if m0.any() else 0.0)
+                # a layer covers the field: the mass is what stands above it (a cap resting on it) or
+                # the untrusted hole it makes in the layer (a fresh cap's steep flanks), not the whole
+                # field's outline, whose centroid is the image's (QA qa10 F5: 53 mm off)
+                at_layer = valid & (h - np.float32(layer_m) < options.contour_m)
+                above = (ndimage.binary_fill_holes(at_layer) & ~at_layer) | (valid & ~at_layer)
+                lab, n_lab = ndimage.label(above, structure=np.ones((3, 3), dtype=bool))
+                if n_lab:
+                    sizes = np.bincount(lab.ravel())
+                    above = (sizes >= options.release_min_px)[lab] & (lab > 0)
+                    if np.count_nonzero(above) >= options.release_min_px:
+                        origin = _footprint_centre(above, resample)
             level = _bare_plane_level(h, valid, outline, carrier.period_px / int(options.decimate))
             if level is not None:
                 plane_seen.add(i)
@@ -1066,7 +1159,7 @@ def process(
             # shadow) stand for the mass in the origin's footprint; where it covers them it decides
             lost_alone = None if origin is not None or lost is None else _lost_alone(lost, lost_core, outline)
             seen = outline if lost_alone is None else outline | lost_alone
-            if origin is None and seen.sum() >= options.release_min_px:
+            if origin is None and layer_m is None and seen.sum() >= options.release_min_px:
                 # centre of the mass's footprint in the first frame with mass (a cap's centre): that
                 # frame's outline regions that the first frame with measured relief shows to be mass
                 # (QA: a camera's burned-in timestamp, an intensity change with no relief, pulled the
@@ -1169,7 +1262,25 @@ def process(
                          f"the {len(plane_seen)} frames where it is in view (median; first frame {ks[0]}): the reference "
                          "is not registered with those frames (the camera or the projector moved, the grid drifted), "
                          "or a layer thinner than the contour covers the plane; their thicknesses are offset by as much")
-        if 0 not in plane_seen and first_level is not None and abs(first_level) > PLANE_LEVEL_NOTE_M:
+        if layer_m is not None:
+            # no bare plane in the first frame: its whole cycles are an assumption (QA qa10 F5)
+            notes.append(f"the first frame reads {layer_m * 1e3:+.2f} mm over most of its trusted area (median) with no "
+                         "bare plane in view: a layer on the plane (or a reference not registered with the movie, "
+                         "which offsets every thickness); its whole cycles were taken to make it between 0 and one "
+                         f"fringe's thickness, {layer_fringe_m * 1e3:.2f} mm: a layer thicker by a whole fringe "
+        if options.release_frame is None and release == 1 and mass0 is not None and \
+                options.release_min_px <= mass0[0] < 0.5 * resample.rows.size * resample.cols.size:
+            # QA (qa10 F10): frames 3-11 of a movie, the mound flowing from the first one, got t = 0 at
+            # frame 1 and the origin at the frame-0 mass (times 0.2 s early, origin 4 px off), silently
+            notes.append(f"the first frame already shows a mass ({mass0[0]} px above the {options.contour_m * 1e3:g} mm "
+                         f"contour, up to {mass0[1] * 1e3:.1f} mm) that changes from the next frame on: if the "
+                         "recording started after the release, every time is early by at least a frame interval "
+                         "and the origin (the centre of the first frame's mass) is not the release point; "
+                         "--release-frame and --origin-px state them (a mass resting in the first frame and "
+                         "released just after it gives the same picture)")
+                         f"({(layer_m + layer_fringe_m) * 1e3:.2f} mm) would read the same; the origin is the centre "
+                         "of the first relief above it")
+        elif 0 not in plane_seen and first_level is not None and abs(first_level) > PLANE_LEVEL_NOTE_M:
             # the first frame is mostly bare plane (h = 0) unless a layer covers it: a reference shifted
             # by a fraction of a fringe against the movie (the camera or the grid moved; QA: 0.3 px at a
             # 10 px period read +0.34 mm everywhere, with every sample trusted) offsets every thickness

@@ -8,7 +8,7 @@ the intensity outlines it: frames 2 (and 3) are all NaN over the mound. The rele
 origin used to move to the first frame that measured it (release 3 for 2, origin 74.0 px for
 70; the 8 mm mound: origin 86.5 px, the centre of a 64 px intensity patch on its lee side). A
 region of bare plane newly untrusted against the earlier frames now counts as the change and as
-the footprint, with a note.
+the footprint, with a note. And a recording that starts after the release (F10) is noted.
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ def test_a_darker_mass_keeps_its_outline_and_gets_no_note():
     assert rep["release_frame"] == 2
     assert np.hypot(rep["origin_px"][0] - CX, rep["origin_px"][1] - CY) < 1.5
     assert notes_on_lost(rep) == []
+    assert not any(n.startswith("the first frame already shows a mass") for n in rep["notes"])
 
 
 def test_a_speck_appearing_on_the_bare_plane_is_no_release():
@@ -101,3 +102,23 @@ def test_a_speck_appearing_on_the_bare_plane_is_no_release():
     assert res.report["release_frame"] == 0
     assert any(n.startswith("no release detected") for n in res.report["notes"]), res.report["notes"]
     assert notes_on_lost(res.report) == []
+
+
+def test_a_recording_that_starts_after_the_release_is_noted():
+    # QA qa10 F10: frames 3-11 of a movie (the mass flowing from the first one) got t = 0 at frame 1 and
+    # the origin at the first frame's mass, with no note. Now a note says that the times may be early
+    # and the origin not the release point; a mass resting in the first frames, or a bare start, gets none
+    g = synth.FringeGeometry()
+    x = (np.arange(N) - 80) * g.pixel_size_m
+    y = (np.arange(N) - N / 2) * g.pixel_size_m
+    flowing = [synth.spreading_release(x, y, tau) for tau in (0.2, 0.35, 0.5, 0.65)]
+    resting = [synth.spreading_release(x, y, 0.0)] * 3 + [synth.spreading_release(x, y, 0.15)]
+    late = [n for n in notes_of(flowing, release=1) if n.startswith("the first frame already shows a mass")]
+    assert len(late) == 1 and "--release-frame and --origin-px" in late[0]
+    assert not any(n.startswith("the first frame already shows a mass") for n in notes_of(resting, release=3))
+
+
+def notes_of(hs, release):
+    res = measure(hs, 0.7, 0.8)
+    assert res.report["release_frame"] == release
+    return res.report["notes"]
