@@ -29,7 +29,12 @@ By default the spatial transform is measured on the first matched frame (the
 release), not on the deposit: aligning deposits would absorb a runout error of
 the model into the "registration" and hide exactly what the comparison is
 meant to show. ``align_on="deposit"`` is there for movies that do not show the
-release.
+release. A release frame that does not determine the translation is passed over
+for the first matched frame that does (or else the deposits): one in which the
+experiment measured less than half of the model's footprint, or whose measured
+pixels hold less than a tenth of the model's translation signal (its squared
+thickness gradient, :func:`translation_information`; a flat-topped box whose
+steep walls are masked fits every shift within the masked band alike).
 
 The transform is applied to the model and reported (:class:`Alignment`).
 """
@@ -57,6 +62,7 @@ __all__ = [
     "transform_field",
     "estimate_translation",
     "estimate_transform",
+    "translation_information",
     "match_times",
     "search_time_offset",
     "align_movies",
@@ -126,6 +132,14 @@ class AlignOptions:
         are all masked out (a box) shows nothing to align on: the first
         matched frame that holds enough is used instead, or the deposits when
         none does (``AlignedPair.align_note`` says so).
+    min_release_gradient : float
+        With ``align_on="release"``: the least fraction of the model's translation signal (its
+        squared thickness gradient, in the direction where the experiment holds least of it; see
+        :func:`translation_information`) that must fall on pixels the experiment measured, in the
+        frame the translation is read on. A flat-topped box whose steep walls are unmeasured
+        carries its position in those walls only: every shift within the masked band fits the
+        trusted pixels as well, and the translation read there was off by up to 6.8 mm (QA qa10
+        F2). The first matched frame that holds enough is used instead, or the deposits.
     """
 
     grid: str = "experiment"
@@ -137,6 +151,7 @@ class AlignOptions:
     time_offset_search_s: float | None = None
     time_tolerance_s: float | None = None
     min_release_measured: float = 0.5
+    min_release_gradient: float = 0.1
 
 
 @dataclass
@@ -175,8 +190,15 @@ class AlignedPair:
         holding enough measured mass (``AlignOptions.min_release_measured``), or the deposits.
     release_measured_fraction : float
         Measured fraction of the model's footprint in the first matched frame (NaN if not checked).
+    release_gradient_fraction : float
+        :func:`translation_information` of the first matched frame at the translation read on it
+        (NaN if not checked: its measured footprint was already too small, or not the release mode).
+    aligned_gradient_fraction : float
+        :func:`translation_information` of the frame (or the deposits) the translation was read on
+        (NaN with ``align_on="none"``).
     align_note : str or None
-        Why the release was not used, when it was not.
+        Why the release was not used, when it was not (and when the frame used does not
+        determine the translation either).
     model_own : FrameSeq (nt_m, ny_m, nx_m) or None
         Every model frame on the model's own grid, unresampled (m, NaN where unknown).
     x_model, y_model : ndarray or None
@@ -206,6 +228,8 @@ class AlignedPair:
     align_frame: str = "release"
     release_measured_fraction: float = float("nan")
     align_note: str | None = None
+    release_gradient_fraction: float = float("nan")
+    aligned_gradient_fraction: float = float("nan")
     model_own: "FrameSeq | None" = None
     x_model: np.ndarray | None = None
     y_model: np.ndarray | None = None
@@ -504,6 +528,45 @@ def _overlap_score(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sum(a * b) / den) if den > 0 else 0.0
 
 
+def _correlation_window(h_exp: np.ndarray, valid_exp: np.ndarray, x: np.ndarray, y: np.ndarray,
+                        h_model: np.ndarray, x_model: np.ndarray, y_model: np.ndarray, window_margin_m: float,
+                        rotation_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The window the translation is read in: the experiment's trusted thickness (0 elsewhere, m), its
+    trusted pixels and the window's cell centres (m), around both masses and the release point,
+    reaching past the experiment's field to hold the model's mass beyond it (moved by up to
+    ``window_margin_m`` and rotated by up to ``rotation_deg``)."""
+    dx = float(x[1] - x[0])
+    dy = float(y[1] - y[0])
+    mask = np.asarray(valid_exp, bool) & np.isfinite(h_exp)
+    a = np.where(mask, h_exp, 0.0)
+    b0 = transform_field(h_model, x_model, y_model, x, y)
+    rs, cs = _window(a, np.nan_to_num(b0, nan=0.0), x, y, window_margin_m)
+    a_w = a[rs, cs]
+    m_w = mask[rs, cs]
+    xw, yw = x[cs], y[rs]
+    # The model's mass beyond the experiment's field takes part too (the experiment 0 there, and
+    # untrusted for the misfit below): sampled on the field only, the unmoved model lost its part
+    # outside it and the correlation leaned into the field (QA qa9 F11: a release 8 mm past the
+    # camera's upslope edge, 12 mm read as 10.76 mm).
+    hm = np.nan_to_num(np.asarray(h_model, dtype=np.float64), nan=0.0)
+    if (hm > 0).any():
+        cols = np.flatnonzero((hm > 0).any(axis=0))
+        rows = np.flatnonzero((hm > 0).any(axis=1))
+        reach = window_margin_m + float(np.hypot(np.ptp(x_model), np.ptp(y_model))) * math.sin(
+            math.radians(rotation_deg))
+        ext = [max(0, math.ceil((x[0] - (x_model[cols[0]] - reach)) / dx)) if cs.start in (0, None) else 0,
+               max(0, math.ceil((x_model[cols[-1]] + reach - x[-1]) / dx)) if cs.stop in (None, x.size) else 0,
+               max(0, math.ceil((y[0] - (y_model[rows[0]] - reach)) / dy)) if rs.start in (0, None) else 0,
+               max(0, math.ceil((y_model[rows[-1]] + reach - y[-1]) / dy)) if rs.stop in (None, y.size) else 0]
+        if any(ext):
+            xw = np.concatenate([x[0] - dx * np.arange(ext[0], 0, -1), xw, x[-1] + dx * np.arange(1, ext[1] + 1)])
+            yw = np.concatenate([y[0] - dy * np.arange(ext[2], 0, -1), yw, y[-1] + dy * np.arange(1, ext[3] + 1)])
+            pad = ((ext[2], ext[3]), (ext[0], ext[1]))
+            a_w = np.pad(a_w, pad)
+            m_w = np.pad(m_w, pad, constant_values=False)
+    return a_w, m_w, xw, yw
+
+
 def estimate_transform(
     h_exp: np.ndarray,
     valid_exp: np.ndarray,
@@ -541,33 +604,8 @@ def estimate_transform(
     """
     dx = float(x[1] - x[0])
     dy = float(y[1] - y[0])
-    mask = np.asarray(valid_exp, bool) & np.isfinite(h_exp)
-    a = np.where(mask, h_exp, 0.0)
-    b0 = transform_field(h_model, x_model, y_model, x, y)
-    rs, cs = _window(a, np.nan_to_num(b0, nan=0.0), x, y, window_margin_m)
-    a_w = a[rs, cs]
-    m_w = mask[rs, cs]
-    xw, yw = x[cs], y[rs]
-    # The model's mass beyond the experiment's field takes part too (the experiment 0 there, and
-    # untrusted for the misfit below): sampled on the field only, the unmoved model lost its part
-    # outside it and the correlation leaned into the field (QA qa9 F11: a release 8 mm past the
-    # camera's upslope edge, 12 mm read as 10.76 mm).
-    hm = np.nan_to_num(np.asarray(h_model, dtype=np.float64), nan=0.0)
-    if (hm > 0).any():
-        cols = np.flatnonzero((hm > 0).any(axis=0))
-        rows = np.flatnonzero((hm > 0).any(axis=1))
-        reach = window_margin_m + float(np.hypot(np.ptp(x_model), np.ptp(y_model))) * math.sin(
-            math.radians(max_rotation_deg) if rotation else abs(fixed_rotation_rad))
-        ext = [max(0, math.ceil((x[0] - (x_model[cols[0]] - reach)) / dx)) if cs.start in (0, None) else 0,
-               max(0, math.ceil((x_model[cols[-1]] + reach - x[-1]) / dx)) if cs.stop in (None, x.size) else 0,
-               max(0, math.ceil((y[0] - (y_model[rows[0]] - reach)) / dy)) if rs.start in (0, None) else 0,
-               max(0, math.ceil((y_model[rows[-1]] + reach - y[-1]) / dy)) if rs.stop in (None, y.size) else 0]
-        if any(ext):
-            xw = np.concatenate([x[0] - dx * np.arange(ext[0], 0, -1), xw, x[-1] + dx * np.arange(1, ext[1] + 1)])
-            yw = np.concatenate([y[0] - dy * np.arange(ext[2], 0, -1), yw, y[-1] + dy * np.arange(1, ext[3] + 1)])
-            pad = ((ext[2], ext[3]), (ext[0], ext[1]))
-            a_w = np.pad(a_w, pad)
-            m_w = np.pad(m_w, pad, constant_values=False)
+    a_w, m_w, xw, yw = _correlation_window(h_exp, valid_exp, x, y, h_model, x_model, y_model, window_margin_m,
+                                           max_rotation_deg if rotation else math.degrees(abs(fixed_rotation_rad)))
 
     # Seed: the overlap sum_X h_exp(X) h_model(X - s) over trusted pixels, i.e. the
     # plain cross-correlation of the masked experiment with the whole model.
@@ -610,6 +648,72 @@ def estimate_transform(
                                      "maxiter": 300})
     q = res.x
     return float(q[0] * dx), float(q[1] * dy), float(q[2] * rot_unit) if rotation else rot
+
+
+def translation_information(
+    h_exp: np.ndarray,
+    valid_exp: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    h_model: np.ndarray,
+    x_model: np.ndarray,
+    y_model: np.ndarray,
+    shift_x_m: float = 0.0,
+    shift_y_m: float = 0.0,
+    rotation_rad: float = 0.0,
+    *,
+    window_margin_m: float = 0.02,
+) -> float:
+    """How much of the model's translation signal the experiment measured, 0 to 1.
+
+    Moving the model by a small ``d`` changes the misfit over a set P of pixels by
+    ``d^T I_P d``, with ``I_P = sum_P grad h grad h^T`` (h the model moved by the given
+    transform): a translation is read only where the model's thickness changes (its walls,
+    flanks and front), and only on the pixels the experiment trusts. The fraction returned is
+    the least, over directions, of ``I_trusted / I_all`` (the smallest generalised eigenvalue of
+    the pair), the pixels beyond the experiment's field counted as not trusted. 1: every pixel
+    where the model's thickness changes was measured; near 0: in some direction the trusted
+    pixels see the same thing whatever the shift (a flat top with its walls masked), so the
+    overlap is flat there and the translation is not determined by this frame.
+
+    Parameters
+    ----------
+    h_exp, valid_exp : ndarray (ny, nx)
+        Experiment thickness (m) and trusted pixels on grid (x, y) (m).
+    h_model : ndarray
+        Model thickness on its own grid (x_model, y_model), m, NaN where unknown.
+    shift_x_m, shift_y_m, rotation_rad : float
+        The transform of the model (as :func:`estimate_transform` returns it).
+    window_margin_m : float
+        Margin of the window (as :func:`estimate_transform`), m.
+
+    Returns
+    -------
+    float
+        The fraction; NaN when the model's thickness changes nowhere (no mass).
+    """
+    _, m_w, xw, yw = _correlation_window(h_exp, valid_exp, x, y, h_model, x_model, y_model, window_margin_m,
+                                         math.degrees(abs(rotation_rad)))
+    if xw.size < 2 or yw.size < 2:
+        return float("nan")
+    # NaN beyond the model's grid and where it is unknown: the step at its border is no signal
+    b = transform_field(h_model, x_model, y_model, xw, yw, shift_x_m, shift_y_m, rotation_rad)
+    gy, gx = np.gradient(b, float(yw[1] - yw[0]), float(xw[1] - xw[0]))
+    known = np.isfinite(gx) & np.isfinite(gy)
+
+    def info(sel):
+        return np.array([[np.sum(gx[sel] ** 2), np.sum(gx[sel] * gy[sel])],
+                         [np.sum(gx[sel] * gy[sel]), np.sum(gy[sel] ** 2)]])
+
+    whole, seen = info(known), info(known & m_w)
+    lam, vec = np.linalg.eigh(whole)
+    if not lam[-1] > 0:
+        return float("nan")
+    # directions in which the model itself carries no signal (a strip across the whole window) say
+    # nothing about the measurement: left out
+    keep = lam > 1e-9 * lam[-1]
+    w = vec[:, keep] / np.sqrt(lam[keep])
+    return float(np.clip(np.min(np.linalg.eigvalsh(w.T @ seen @ w)), 0.0, 1.0))
 
 
 # --- time -------------------------------------------------------------------------
@@ -948,29 +1052,54 @@ def _measured_fraction(h_exp: np.ndarray, h_model: np.ndarray, model: ThicknessM
     return float(np.isfinite(h_exp)[foot].sum() / n) if n else float("nan")
 
 
-def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, offset, ie, tol, least: float):
+def _terms_information(terms, T, model: ThicknessMovie, x, y, margin_m: float) -> float:
+    """:func:`translation_information` of a release moment's frames at translation ``T``: the least
+    of its frames' (NaN when none has a signal)."""
+    vals = [translation_information(he, np.isfinite(he), x, y, hm, model.x, model.y, *T, window_margin_m=margin_m)
+            for _, he, hm in terms]
+    vals = [v for v in vals if math.isfinite(v)]
+    return min(vals) if vals else float("nan")
+
+
+def _release_pair(exp_f, exp: ThicknessMovie, model: ThicknessMovie, x, y, offset, ie, tol, least: float,
+                  shift_of=None, least_gradient: float = 0.0, margin_m: float = 0.02):
     """The first release moment (:func:`_release_candidates`) at which every experiment frame taking
-    part measured at least ``least`` of the model's footprint. Returns ``(k, first, t_first, found)``:
+    part measured at least ``least`` of the model's footprint and, with ``shift_of`` (terms ->
+    translation), at least ``least_gradient`` of its translation signal at the translation read
+    there (:func:`translation_information`). Returns ``(k, first, t_first, found, info_first)``:
     k its rank (None: none did), the fraction measured at the first moment (the least of its
-    frames'), that moment's time, and ``(t_exp, terms, alternative)`` (None when none did):
-    when the moment is the two releases' pair, ``alternative`` is the first acceptable moment at
-    equal times (``(t_exp, terms)``, or None), for :func:`align_movies` to choose between."""
-    first, t_first = float("nan"), float("nan")
-    found = None
+    frames'), that moment's time, ``(t_exp, terms, alternative, T, info)`` (None when none did;
+    T the translation read, None without ``shift_of``, and info its gradient fraction): when the
+    moment is the two releases' pair, ``alternative`` is the first acceptable moment at equal
+    times (``(t_exp, terms, T, info)``, or None), for :func:`align_movies` to choose between; and
+    the gradient fraction of the first moment (NaN when not checked)."""
+    first, t_first, info_first = float("nan"), float("nan"), float("nan")
+    found, found_T = None, (None, float("nan"))
     for k, (t, terms, how) in enumerate(_release_candidates(exp_f, exp, model, offset, ie, tol, x, y)):
         f = min(_measured_fraction(he, hm, model, x, y) for _, he, hm in terms)
         if found is None and k == 0:
             first, t_first = f, t
         if not f >= least:  # NaN (no footprint) is not enough either
             continue
+        T, info = None, float("nan")
+        if shift_of is not None:
+            # a frame whose measured pixels do not see the model's thickness change (a box's walls
+            # masked) fits every shift within the masked band alike: it does not fix the translation
+            T = shift_of(terms)
+            info = _terms_information(terms, T, model, x, y, margin_m)
+            if found is None and k == 0:
+                info_first = info
+            if not info >= least_gradient:
+                continue
         if found is not None:  # the equal-times alternative to the releases' pair
-            return found[0], first, t_first, (*found[1], (t, terms))
+            return found[0], first, t_first, (*found[1], (t, terms, T, info), *found_T), info_first
         if how != "releases":
-            return k, first, t_first, (t, terms, None)
+            return k, first, t_first, (t, terms, None, T, info), info_first
         found = (k, (t, terms))
+        found_T = (T, info)
     if found is not None:
-        return found[0], first, t_first, (*found[1], None)
-    return None, first, t_first, None
+        return found[0], first, t_first, (*found[1], None, *found_T), info_first
+    return None, first, t_first, None, info_first
 
 
 def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptions | None = None) -> AlignedPair:
@@ -1018,6 +1147,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     x, y = (exp.x, exp.y) if on_exp else (model.x, model.y)
     exp_f = _FrameCache(exp, x, y, same_grid=on_exp)
     align_frame, align_note, measured = opt.align_on, None, float("nan")
+    info_first = info_used = float("nan")
     # spatial transform, measured on the release (first matched frame) or the deposits
     if opt.align_on == "none":
         sx = sy = rot = 0.0
@@ -1028,11 +1158,6 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         read_dep = (float(exp.time[last_e]),
                     [(1.0, exp_f[last_e], np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan))])
         read = read_dep
-        if opt.align_on == "release" and ie.size:
-            k, measured, t_first, found = _release_pair(exp_f, exp, model, x, y, 0.0, ie,
-                                                        opt.time_tolerance_s, opt.min_release_measured)
-            if found is not None:
-                read = found
         common = dict(max_rotation_deg=opt.max_rotation_deg, upsample=opt.upsample,
                       window_margin_m=opt.window_margin_m)
         rot = 0.0
@@ -1055,30 +1180,49 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
                     rotation=opt.rotation and opt.align_on != "release", fixed_rotation_rad=rot, **common))
             return float(out[0]), float(out[1]), float(out[2])
 
+        def release_pair(off, ie_):
+            return _release_pair(exp_f, exp, model, x, y, off, ie_, opt.time_tolerance_s, opt.min_release_measured,
+                                 shift_of=lambda terms: shift_at(terms, rot), least_gradient=opt.min_release_gradient,
+                                 margin_m=opt.window_margin_m)
+
         def settle(read, rot):
-            """The translation of a read and the experiment time it was read at. The two releases'
-            pair gives way to the first pair at equal times when that overlaps better: an
-            experiment whose clock starts after its release (its t = 0 frame shows the flow) has
-            no release frame to match the model's."""
+            """The translation of a read, the experiment time it was read at and its gradient fraction
+            (:func:`translation_information`). The two releases' pair gives way to the first pair at
+            equal times when that overlaps better: an experiment whose clock starts after its
+            release (its t = 0 frame shows the flow) has no release frame to match the model's."""
             t0, terms = read[0], read[1]
-            best = shift_at(terms, rot)
+            if len(read) > 3 and read[3] is not None:
+                best, info = read[3], read[4]
+            else:
+                best = shift_at(terms, rot)
+                info = _terms_information(terms, best, model, x, y, opt.window_margin_m)
             alt = read[2] if len(read) > 2 else None
             if alt is None:
-                return best, t0
+                return best, t0, info
 
             def overlap(T, terms):
                 return sum(w * _overlap_score(np.where(np.isfinite(he), he, 0.0),
                                               transform_field(hm, model.x, model.y, x, y, *T))
                            for w, he, hm in terms)
 
-            other = shift_at(alt[1], rot)
+            other = alt[2] if alt[2] is not None else shift_at(alt[1], rot)
             if overlap(other, alt[1]) > overlap(best, terms):
-                return other, alt[0]
-            return best, t0
+                return other, alt[0], alt[3]
+            return best, t0, info
 
-        (sx, sy, rot), ref_time = settle(read, rot)
         if opt.align_on == "release" and ie.size:
-            align_frame, align_note = _release_choice(k, measured, t_first, ref_time, opt.min_release_measured)
+            k, measured, t_first, found, info_first = release_pair(0.0, ie)
+            if found is not None:
+                read = found
+        (sx, sy, rot), ref_time, info_used = settle(read, rot)
+        if opt.align_on == "release" and ie.size:
+            align_frame, align_note = _release_choice(k, measured, t_first, ref_time, opt.min_release_measured,
+                                                      info_first, info_used, opt.min_release_gradient)
+        elif opt.align_on == "deposit" and not info_used >= opt.min_release_gradient:
+            align_note = (f"the deposits do not determine the translation well: the experiment measured "
+                          f"{_percent(info_used)} of the model's translation signal (its thickness gradient) there, "
+                          f"in the direction it holds least of it (at least {100 * opt.min_release_gradient:.0f} % "
+                          "wanted): the translation is uncertain")
     model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     offset = 0.0
     if search is not None and opt.align_on != "release":
@@ -1098,7 +1242,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         tol = _default_tolerance(exp.time, model.time) if opt.time_tolerance_s is None else float(opt.time_tolerance_s)
         reads: dict[float, tuple | None] = {}
         if ie.size:  # offset 0, read above
-            reads[0.0] = ((sx, sy, rot), align_frame, align_note, measured, ref_time)
+            reads[0.0] = ((sx, sy, rot), align_frame, align_note, measured, ref_time, info_first, info_used)
 
         def read_at(off: float):
             if off not in reads:
@@ -1106,12 +1250,12 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
                 if ie_.size == 0:
                     reads[off] = None
                 else:
-                    k_, meas_, t_first_, found_ = _release_pair(exp_f, exp, model, x, y, off, ie_, opt.time_tolerance_s,
-                                                                opt.min_release_measured)
+                    k_, meas_, t_first_, found_, info_first_ = release_pair(off, ie_)
                     used = found_ if found_ is not None else read_dep
-                    T, t_used = settle(used, rot)
-                    frame_, note_ = _release_choice(k_, meas_, t_first_, t_used, opt.min_release_measured)
-                    reads[off] = (T, frame_, note_, meas_, t_used)
+                    T, t_used, info_used_ = settle(used, rot)
+                    frame_, note_ = _release_choice(k_, meas_, t_first_, t_used, opt.min_release_measured,
+                                                    info_first_, info_used_, opt.min_release_gradient)
+                    reads[off] = (T, frame_, note_, meas_, t_used, info_first_, info_used_)
             return reads[off]
 
         exp_f.resize(None)
@@ -1137,7 +1281,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         caches.clear()
         r = read_at(offset)
         if r is not None:
-            (sx, sy, rot), align_frame, align_note, measured, ref_time = r
+            (sx, sy, rot), align_frame, align_note, measured, ref_time, info_first, info_used = r
             model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
     if search is not None:
         ie, im = match_times(exp.time, model.time, offset, opt.time_tolerance_s)
@@ -1170,6 +1314,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         x_full=x_full, y_full=y_full, field=field,
         model_all=FrameSeq(lambda k: model_full_f[k], model.time.size, (y_full.size, x_full.size)),
         align_frame=align_frame, release_measured_fraction=float(measured), align_note=align_note,
+        release_gradient_fraction=float(info_first), aligned_gradient_fraction=float(info_used),
         model_own=FrameSeq(lambda k: np.where(_frame_valid(model, k), model.thickness[k], np.nan).astype(np.float32),
                            model.time.size, (model.y.size, model.x.size)),
         x_model=None if rot != 0.0 else np.asarray(model.x, dtype=np.float64) + float(sx),
@@ -1177,20 +1322,41 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     )
 
 
-def _release_choice(k: int | None, measured: float, t_first: float, t_used: float,
-                    least: float) -> tuple[str, str | None]:
+def _percent(f: float) -> str:
+    """A fraction as a percentage for a note: whole percents, or "under 1 %" (not "0 %" for 0.3 %)."""
+    if not math.isfinite(f):
+        return "none"
+    return f"{100 * f:.0f} %" if f >= 0.01 or f == 0.0 else "under 1 %"
+
+
+def _release_choice(k: int | None, measured: float, t_first: float, t_used: float, least: float,
+                    info_first: float = float("nan"), info_used: float = float("nan"),
+                    least_gradient: float = 0.0) -> tuple[str, str | None]:
     """``align_frame`` and the note of :func:`align_movies` for the release frame found (``k``: index
-    of the matched pair used, None: none measured enough)."""
+    of the matched pair used, None: none measured enough). ``info_first``, ``info_used``: the
+    gradient fractions (:func:`translation_information`) of the first matched frame (NaN when its
+    footprint already was not measured enough) and of the frame used."""
     if k == 0:
         return "release", None
     if not math.isfinite(measured):  # no footprint to measure (QA qa9 F9: "measured nan %")
         what = (f"the model has no mass above 0.5 mm on the compared grid in its first matched frame "
                 f"(t = {float(t_first):g} s on the experiment's clock)")
+    elif measured >= least and not info_first >= least_gradient:
+        # the footprint was measured, not the walls that place it (QA qa10 F2)
+        what = (f"the experiment's first matched frame (t = {float(t_first):g} s) does not determine the "
+                f"translation: it measured {100 * measured:.0f} % of the model's release footprint but "
+                f"{_percent(info_first)} of its translation signal (its thickness gradient, in the direction it "
+                f"holds least of it; at least {100 * least_gradient:.0f} % needed), as when a box's steep walls "
+                "are unmeasured")
     else:
         what = (f"the experiment measured {100 * measured:.0f} % of the model's release footprint in its "
                 f"first matched frame (t = {float(t_first):g} s; at least {100 * least:.0f} % needed)")
     if k is None:
-        return "deposit", what + ": no matched frame did, so the deposits were aligned instead"
+        note = what + ": no matched frame did, so the deposits were aligned instead"
+        if not info_used >= least_gradient:
+            note += (f", which do not determine it well either ({_percent(info_used)} of the model's translation "
+                     "signal measured there): the translation is uncertain")
+        return "deposit", note
     return "first measured", what + f": aligned on the first matched frame that did, t = {float(t_used):g} s"
 
 

@@ -139,6 +139,45 @@ def _same_figures(a: dict, b: dict, cell_m: float) -> bool:
     return a.keys() == b.keys() and all(same(k, a[k], b[k]) for k in a)
 
 
+#: Thinner than this fraction of the outline (0.5 um of 0.5 mm) is round-off, not mass (m / m).
+_FILM_M = 1e-3
+
+
+def _like_mass(h: np.ndarray, valid: np.ndarray, own_valid: np.ndarray, field: tuple[slice, slice],
+               contour_m: float) -> np.ndarray:
+    """The cells of the model's last frame ``h`` (on the extended common grid) that a like-for-like
+    volume counts: its known cells inside the experiment's field (``valid``: without the pixels the
+    experiment lacks), and beyond the field its deposit (:func:`moire.movie.deposit_region`) with
+    the rim around it (the cells above round-off connected to it beyond the field), but not a layer
+    or film there: mass beyond the field that is not connected to the deposit, or that reaches the
+    border of the model's known cells (``own_valid``; a layer over the whole plane, whose cells
+    under the deposit alone count)."""
+    from scipy import ndimage
+
+    from moire.movie import deposit_region
+
+    inside = np.zeros(h.shape, dtype=bool)
+    inside[field] = True
+    beyond = valid & ~inside
+    if not beyond.any():
+        return valid.copy()
+    hv = np.where(valid, h, np.nan)
+    region = deposit_region(hv, contour_m)
+    region = np.zeros(h.shape, dtype=bool) if region is None else region
+    wet = beyond & (np.nan_to_num(hv, nan=0.0) > _FILM_M * contour_m)
+    eight = np.ones((3, 3), dtype=bool)
+    labels, n = ndimage.label(wet, structure=eight)
+    if n:
+        near = ndimage.binary_dilation(region, structure=eight)
+        touching = np.unique(labels[near & wet])
+        border = own_valid & ~ndimage.binary_erosion(own_valid, structure=eight, border_value=0)
+        spread = np.unique(labels[border & wet])
+        rim = np.isin(labels, np.setdiff1d(touching[touching > 0], spread))
+    else:
+        rim = np.zeros(h.shape, dtype=bool)
+    return (valid & inside) | (beyond & region) | rim
+
+
 def _fronts(frames, x: np.ndarray, y: np.ndarray, contour_m: float, field=None) -> np.ndarray:
     """Front (runout, m) of every frame of a movie."""
     out = []
@@ -246,6 +285,17 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     like_valid[pair.field] &= pair.deposit_valid
     like = deposit_figures(np.where(like_valid, model_last, np.nan), x_full, y_full, contour_m=contour_m,
                            time_to_rest_s=time_to_rest_s[1])
+    # The experiment's volume is the volume within its field: the model's mass beyond it that is no
+    # part of its deposit (a layer or film under the contour on a simulated plane larger than the
+    # camera's view) is left out of the like-for-like volume and maximum; its deposit beyond the field
+    # (a longer runout) and that deposit's rim stay (QA qa10 F3: an identical flow on a 0.3 mm film
+    # scored volume +46 %, its 0.02 mm film +5.4 %)
+    counted = _like_mass(model_last, like_valid, own_valid, pair.field, contour_m)
+    cell_area = abs(float(x_full[1] - x_full[0]) * float(y_full[1] - y_full[0]))
+    film_m3 = float(np.sum(model_last[like_valid & ~counted])) * cell_area
+    if film_m3 > 0.0:
+        like["volume_m3"] = float(np.sum(model_last[counted])) * cell_area
+        like["max_thickness_m"] = float(np.max(model_last[counted])) if counted.any() else float("nan")
     edges = {"experiment": deposit_edges(pair.exp_deposit, pair.deposit_valid, contour_m=contour_m),
              "model": (deposit_edges(own_last, np.isfinite(own_last), contour_m=contour_m) if on_own_grid
                        else deposit_edges(model_last, own_valid, contour_m=contour_m))}
@@ -295,6 +345,12 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         # cuts a peak: 2.760 mm for the demo model's 2.789), the front's arrest like for like
         other = {**like, **{k: own[k] for k in _OWN_FIGURES if k in own}}
         other_bounds = truncated_figures(edges_like)
+    elif use_like and film_m3 > 0.0 and _same_figures(static({**like, "volume_m3": common["volume_m3"]}),
+                                                      static(common), cell):
+        # only mass beyond the field outside the deposit is left out: the volume within, the rest
+        # as above (the maximum its own: the film beyond does not hold it)
+        other = {**like, **{k: own[k] for k in _OWN_FIGURES if k in own and k != "volume_m3"}}
+        other_bounds = truncated_figures(edges_like)
     elif use_like:
         other, other_bounds = like, truncated_figures(edges_like)
     else:
@@ -330,9 +386,21 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         notes.append(f"the model's mass extends beyond the compared region (its front at x = {own['runout_m']:.4g} m, "
                      f"{in_field['runout_m']:.4g} m within it): deposit.model holds its figures on its whole grid, "
                      "deposit.model_in_field within the region")
-    elif differs:
+    # the pixels the experiment lacks where the model has mass, inside the field
+    lacking = ~pair.deposit_valid & np.isfinite(pair.model_deposit)
+    hm_lack = np.where(lacking, pair.model_deposit, 0.0)
+    if not outside and (hm_lack > contour_m).any():
         notes.append("the experiment lacks pixels under the model's deposit: deposit.model holds the model's figures "
                      "on all its cells, deposit.model_in_field without those pixels (like for like)")
+    elif not outside and differs and (hm_lack > _FILM_M * contour_m).any():
+        notes.append(f"the experiment lacks pixels where the model has mass under its "
+                     f"{contour_m * 1e3:g} mm outline: deposit.model holds the model's figures on all its cells, "
+                     "deposit.model_in_field without those pixels (like for like)")
+    if film_m3 > _SAME_RTOL * abs(common["volume_m3"]):
+        notes.append(f"the model has {film_m3:.3g} m3 ({100 * film_m3 / common['volume_m3']:.3g} % of its volume) "
+                     f"beyond the compared region outside its deposit (a layer or film under the "
+                     f"{contour_m * 1e3:g} mm outline, where the experiment has no pixels): that mass is left out "
+                     "of the volume compared (like for like); deposit.model holds the figures of its whole grid")
     if use_like and not _same_figures({"front_stop_s": like.get("front_stop_s")},
                                       {"front_stop_s": common.get("front_stop_s")}, cell):
         notes.append(f"the experiment lacks pixels on the model's front's path: the model's front_stop_s without them, "
@@ -349,7 +417,9 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     alignment["max_time_mismatch_s"] = float(mismatch.max()) if mismatch.size else float("nan")
     if options is not None:
         alignment.update(grid=options.grid, align_on=options.align_on)
-    alignment.update(aligned_on_frame=pair.align_frame, release_measured_fraction=pair.release_measured_fraction)
+    alignment.update(aligned_on_frame=pair.align_frame, release_measured_fraction=pair.release_measured_fraction,
+                     release_gradient_fraction=pair.release_gradient_fraction,
+                     aligned_gradient_fraction=pair.aligned_gradient_fraction)
     if pair.align_note is not None:
         notes.insert(0, pair.align_note)
     return json_ready({
