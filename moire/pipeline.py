@@ -880,7 +880,6 @@ def process(
     prev_w = np.zeros(demod.coarse_shape, dtype=np.float32)
     fallbacks: list[dict] = []
     pending: deque = deque()
-    mass0 = None  # (samples above the contour, largest thickness m) of the first frame
     dropped = 0  # frames spilled to disk while waiting for the release
     spill_dir = None
     first_h = None
@@ -898,6 +897,7 @@ def process(
     first_lost = None  # the part of first_outline that is lost samples only
     origin_lost = None  # (frame lost, frame with relief, fraction of the origin's footprint lost samples only)
     lost_frame = None  # the first frame whose lost samples joined first_outline
+    mass0 = None  # (samples above the contour, largest thickness m) of the first frame
     plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
     plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
@@ -1086,10 +1086,6 @@ def process(
                 if later_sign:
                     layer_m = first_level
             if origin is None and layer_m is not None:
-            if i == 0:
-                # the first frame's measured mass (a recording that starts after the release, below)
-                m0 = valid & (np.where(valid, h, np.float32(0.0)) > options.contour_m)
-                mass0 = (int(np.count_nonzero(m0)), float(h[m0].max()) if m0.any() else 0.0)
                 # a layer covers the field: the mass is what stands above it (a cap resting on it) or
                 # the untrusted hole it makes in the layer (a fresh cap's steep flanks), not the whole
                 # field's outline, whose centroid is the image's (QA qa10 F5: 53 mm off)
@@ -1107,6 +1103,10 @@ def process(
                 if abs(level) > PLANE_LEVEL_NOTE_M:
                     plane_levels[i] = level
             # release and origin
+            if i == 0:
+                # the first frame's measured mass (a recording that starts after the release, below)
+                m0 = valid & (np.where(valid, h, np.float32(0.0)) > options.contour_m)
+                mass0 = (int(np.count_nonzero(m0)), float(h[m0].max()) if m0.any() else 0.0)
             lost = None  # bare plane newly untrusted (output grid): a fresh mass with no measurement
             if watch is not None and (release is None or origin is None):
                 excused = None if fold is None else ~fold_ok
@@ -1268,16 +1268,6 @@ def process(
                          "bare plane in view: a layer on the plane (or a reference not registered with the movie, "
                          "which offsets every thickness); its whole cycles were taken to make it between 0 and one "
                          f"fringe's thickness, {layer_fringe_m * 1e3:.2f} mm: a layer thicker by a whole fringe "
-        if options.release_frame is None and release == 1 and mass0 is not None and \
-                options.release_min_px <= mass0[0] < 0.5 * resample.rows.size * resample.cols.size:
-            # QA (qa10 F10): frames 3-11 of a movie, the mound flowing from the first one, got t = 0 at
-            # frame 1 and the origin at the frame-0 mass (times 0.2 s early, origin 4 px off), silently
-            notes.append(f"the first frame already shows a mass ({mass0[0]} px above the {options.contour_m * 1e3:g} mm "
-                         f"contour, up to {mass0[1] * 1e3:.1f} mm) that changes from the next frame on: if the "
-                         "recording started after the release, every time is early by at least a frame interval "
-                         "and the origin (the centre of the first frame's mass) is not the release point; "
-                         "--release-frame and --origin-px state them (a mass resting in the first frame and "
-                         "released just after it gives the same picture)")
                          f"({(layer_m + layer_fringe_m) * 1e3:.2f} mm) would read the same; the origin is the centre "
                          "of the first relief above it")
         elif 0 not in plane_seen and first_level is not None and abs(first_level) > PLANE_LEVEL_NOTE_M:
@@ -1295,6 +1285,16 @@ def process(
             notes.append(f"no release detected (no change of {options.release_threshold_m * 1e3:g} mm over "
                          f"{options.release_min_px} px): t = 0 at the first frame; --release-frame states it, "
                          "--release-threshold-mm lowers the threshold for thin flows")
+        if options.release_frame is None and release == 1 and mass0 is not None and \
+                options.release_min_px <= mass0[0] < 0.5 * resample.rows.size * resample.cols.size:
+            # QA (qa10 F10): frames 3-11 of a movie, the mound flowing from the first one, got t = 0 at
+            # frame 1 and the origin at the frame-0 mass (times 0.2 s early, origin 4 px off), silently
+            notes.append(f"the first frame already shows a mass ({mass0[0]} px above the {options.contour_m * 1e3:g} mm "
+                         f"contour, up to {mass0[1] * 1e3:.1f} mm) that changes from the next frame on: if the "
+                         "recording started after the release, every time is early by at least a frame interval "
+                         "and the origin (the centre of the first frame's mass) is not the release point; "
+                         "--release-frame and --origin-px state them (a mass resting in the first frame and "
+                         "released just after it gives the same picture)")
         if release_lost is not None and options.release_frame is None:
             # QA (qa10 F1): a fresh mass as bright as the plane, wholly untrusted in its first frames,
             # moved t = 0 to the frame that measured it (0.1-0.2 s late), silently
