@@ -802,8 +802,20 @@ def read_movie(
             y = np.asarray(main["y"][()], dtype=np.float64)
             fields = {}
             specs = {}
+            grid_shape = tuple(main["thickness"].shape)
             for name, d in f.items():
-                if name in ("time", "x", "y", "thickness") or not isinstance(d, h5py.Dataset) or d.ndim != 3:
+                if name in ("time", "x", "y", "thickness") or not isinstance(d, h5py.Dataset):
+                    continue
+                if name == "valid" and tuple(d.shape) == grid_shape[1:]:
+                    # one mask for the whole movie (a camera's dust, a bolt): it holds in every frame
+                    fields[name] = np.broadcast_to(np.asarray(d[()]), thickness.shape).copy()
+                    continue
+                if name not in FIELD_SPECS and tuple(d.shape) != grid_shape:
+                    continue  # another tool's data beside the movie (the raw camera frames): not a field of it
+                if d.ndim != 3:
+                    if name in FIELD_SPECS:
+                        raise InputError(f"field {name!r} has shape {tuple(d.shape)}, expected {grid_shape} "
+                                         f"[time, y, x]{' or [y, x]' if name == 'valid' else ''}: {path}")
                     continue
                 fields[name] = np.asarray(d[sel])
                 if name in _DATASET_UNITS:

@@ -177,3 +177,29 @@ def test_untrusted_samples_do_not_count_as_implausible_thickness(tmp_path):
             f["valid"][...] = 1  # the same values trusted: refused
         with pytest.raises(InputError, match="in mm|fill value"):
             read_movie(p)
+
+
+def test_a_static_valid_mask_holds_in_every_frame_and_other_data_is_left_alone(tmp_path):
+    """QA round 4 (qa10_compare F7, F9): a 2-D valid mask [y, x] was dropped (the 30 mm of garbage
+    under it scored: deposit Jaccard 0.34, exit 0); a dataset beside the movie that is not on its
+    grid (the raw camera frames) made the whole file unreadable (exit 2)."""
+    truth = frames()
+    p = hand(tmp_path / "v2d.h5")
+    mask = np.ones(truth.shape[1:], np.uint8)
+    mask[10:15, 30:35] = 0
+    with h5py.File(p, "r+") as f:
+        h = truth.copy()
+        h[:, mask == 0] = 0.03
+        f["thickness"][...] = h
+        f.create_dataset("valid", data=mask)
+        f.create_dataset("raw_frames", data=np.zeros((3, 60, 120), np.uint8))
+        f.create_dataset("dark_frame", data=np.zeros((60, 120), np.uint8))
+    m = read_movie(p)
+    assert m.fields["valid"].shape == truth.shape and set(m.fields) == {"valid"}
+    assert np.all(m.fields["valid"][:, mask == 0] == 0)
+    assert float(m.thickness[m.fields["valid"] == 1].max()) == pytest.approx(float(truth.max()))
+    q = hand(tmp_path / "bad.h5")
+    with h5py.File(q, "r+") as f:
+        f.create_dataset("valid", data=np.ones((5, 5), np.uint8))
+    with pytest.raises(InputError, match=r"field 'valid' has shape \(5, 5\), expected \(3, 30, 60\)"):
+        read_movie(q)
