@@ -21,10 +21,16 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
 2. **Hancock predictor.** The face values of each cell advance half a step with the
    physical fluxes of its own face values and half the sources (gravity ``g sin(theta) h``,
    friction with the stop-but-never-reverse rule, regime from the start of the step):
-   ``U_f += -(dt/2dx)(G^x(U_E) - G^x(U_W) + G^y(U_N) - G^y(U_S)) + (dt/2) S``, the same
-   increment for the four faces; its mean, the cell's mid-step state ``U^{n+1/2}``, is kept for
-   the sources. A predicted face thickness below 0 sets that cell's slopes to zero (then the
-   fluxes cancel and the predictor keeps ``h``).
+   ``dU = -(dt/2dx)(G^x(U_E) - G^x(U_W) + G^y(U_N) - G^y(U_S)) + (dt/2) S``; the cell's
+   mid-step state ``U^{n+1/2} = U^n + dU`` is kept for the sources. Each face's thickness
+   advances by the mean's ``dh`` and its velocity by the change of the mean's velocity
+   ``du = q^{n+1/2} / h^{n+1/2} - u^n`` (face momentum ``(h_f + dh)(u_f + du)``; the same
+   increment as ``q_f + dq`` to second order). Adding the mean's ``dq`` itself to every face,
+   as the plain conservative Hancock step does, gave a face much thinner than its cell a
+   velocity ``dq / h_f``: next to a film a 158 um cell's face predicted at 6.7e-9 m carried
+   118 m/s into it (QA qa10 F1). A cell without slopes has face values equal to its mean,
+   where both forms are the same. A predicted face thickness below 0 sets that cell's slopes
+   to zero (then the fluxes cancel and the predictor keeps ``h``).
 3. **Corrector.** HLL fluxes (``sim.godunov._hll``, Davis speeds) between the predicted face
    values; the conservative update of appendix B with the gravity source at mid-step,
    ``dt g sin(theta) h^{n+1/2}``, and the friction impulse ``dt mu g cos(theta) h^{n+1/2}``
@@ -47,6 +53,20 @@ being the source ``g sin(theta) h``). static_pass weighs the force with first-or
 fluxes; a cell it lets start but whose friction impulse ``dt mu_start g cos h`` then holds
 against the second-order force did not start either: the step is redone with it staying
 (else HLL's diffusion would move mass between two cells at rest, every step, for ever).
+
+**Fronts next to cells at rest.** A face whose two cells stay carries no mass, but HLL still
+puts momentum through it: between a dry cell and a wet one at rest, half the wet cell's
+pressure, ``k h^2 / 4`` (the flux of the dam break that the static rule prevents). The cell at
+rest takes it (its force balance stays first order's); the dry cell has nothing for it to
+push, and when the same step brings it a film through another face it went to that film: at
+the small cap's rim (dx 3 mm, 23 deg) a 0.94 um film got -13.7 m/s, 30 times the flow's speed,
+and the adaptive step fell 15-fold for a few steps while a fixed one failed the CFL check (QA
+qa10 F1: 2-26 m/s in films of 0.2-30 um within the first steps on 21 of 36 caps, cells and
+angles). So a cell dry at the start of the step takes momentum only through the faces that
+bring it mass (with first order's fluxes, the same cell got its mass and momentum through one
+face from a rim cell that started; here that rim cell was held by the second-order friction,
+and the step redone with it staying turned the face into one that carried pressure alone).
+Only cells that were dry see a difference, and mass is untouched.
 
 Near rest: a cell still moving where ``tan(theta) + K |grad h|`` lies between
 ``mu_stop(h)`` and ``mu_start(h)`` keeps moving under the law (with gamma = 1e-3,
@@ -247,18 +267,38 @@ def _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha
                     break
                 # a face would run dry within the half step: this cell goes first order
                 dhx = dux = dvx = dhy = duy = dvy = 0.0
-            P[_XM, j - ja, i - ia] = h0 + dh
-            P[_XM + 1, j - ja, i - ia] = h0 * u0 + dqx
-            P[_XM + 2, j - ja, i - ia] = h0 * v0 + dqy
-            P[_XP, j - ja, i - ia] = h1 + dh
-            P[_XP + 1, j - ja, i - ia] = h1 * u1 + dqx
-            P[_XP + 2, j - ja, i - ia] = h1 * v1 + dqy
-            P[_YM, j - ja, i - ia] = h2 + dh
-            P[_YM + 1, j - ja, i - ia] = h2 * u2 + dqx
-            P[_YM + 2, j - ja, i - ia] = h2 * v2 + dqy
-            P[_YP, j - ja, i - ia] = h3 + dh
-            P[_YP + 1, j - ja, i - ia] = h3 * u3 + dqx
-            P[_YP + 2, j - ja, i - ia] = h3 * v3 + dqy
+            hm = hc + dh
+            if (dhx != 0.0 or dux != 0.0 or dvx != 0.0 or dhy != 0.0 or duy != 0.0 or dvy != 0.0) and hm > H_DRY:
+                # reconstructed: each face's velocity advances by the change of the cell's mean
+                # velocity, its thickness by the mean's dh (module doc, "Hancock predictor": the
+                # mean's dq added to a face much thinner than the mean gave it dq / h_face, 118 m/s)
+                du = (qxc + dqx) / hm - uc
+                dv = (qyc + dqy) / hm - vc
+                P[_XM, j - ja, i - ia] = h0 + dh
+                P[_XM + 1, j - ja, i - ia] = (h0 + dh) * (u0 + du)
+                P[_XM + 2, j - ja, i - ia] = (h0 + dh) * (v0 + dv)
+                P[_XP, j - ja, i - ia] = h1 + dh
+                P[_XP + 1, j - ja, i - ia] = (h1 + dh) * (u1 + du)
+                P[_XP + 2, j - ja, i - ia] = (h1 + dh) * (v1 + dv)
+                P[_YM, j - ja, i - ia] = h2 + dh
+                P[_YM + 1, j - ja, i - ia] = (h2 + dh) * (u2 + du)
+                P[_YM + 2, j - ja, i - ia] = (h2 + dh) * (v2 + dv)
+                P[_YP, j - ja, i - ia] = h3 + dh
+                P[_YP + 1, j - ja, i - ia] = (h3 + dh) * (u3 + du)
+                P[_YP + 2, j - ja, i - ia] = (h3 + dh) * (v3 + dv)
+            else:
+                P[_XM, j - ja, i - ia] = h0 + dh
+                P[_XM + 1, j - ja, i - ia] = h0 * u0 + dqx
+                P[_XM + 2, j - ja, i - ia] = h0 * v0 + dqy
+                P[_XP, j - ja, i - ia] = h1 + dh
+                P[_XP + 1, j - ja, i - ia] = h1 * u1 + dqx
+                P[_XP + 2, j - ja, i - ia] = h1 * v1 + dqy
+                P[_YM, j - ja, i - ia] = h2 + dh
+                P[_YM + 1, j - ja, i - ia] = h2 * u2 + dqx
+                P[_YM + 2, j - ja, i - ia] = h2 * v2 + dqy
+                P[_YP, j - ja, i - ia] = h3 + dh
+                P[_YP + 1, j - ja, i - ia] = h3 * u3 + dqx
+                P[_YP + 2, j - ja, i - ia] = h3 * v3 + dqy
             P[_MID, j - ja, i - ia] = hc + dh
             P[_MID + 1, j - ja, i - ia] = qxc + dqx
             P[_MID + 2, j - ja, i - ia] = qyc + dqy
@@ -318,8 +358,8 @@ def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp,
-             hthin):
+def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, px, py, dt, dx, gsin, gcos,
+             fp, hthin):
     """Step 3: conservative update with mid-step sources, friction, thin films, dry cells.
 
     ``info[j - j0]``: first and last changed column (nx, -1 if none), status (1 non-finite),
@@ -328,8 +368,10 @@ def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0,
     mu_start) but whose friction impulse here holds it at rest (the second-order force is
     below mu_start) is marked ``stay = 2``: it did not start, and :func:`_step` redoes the
     step with it staying, else HLL's diffusion would move mass between cells at rest.
+    A cell dry at the start takes no momentum through a face that carries no mass (to a
+    neighbour that stays too: module doc, "Fronts next to cells at rest").
     """
-    nx = h.shape[1]
+    ny, nx = h.shape
     lam = dt / dx
     ht2 = hthin * hthin
     for j in prange(j0, j1):
@@ -347,8 +389,25 @@ def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0,
             qyc = hv[j, i]
             wet0 = hc > H_DRY
             hnew = hc - lam * (FX[0, r, q + 1] - FX[0, r, q]) - lam * (GY[0, r + 1, q] - GY[0, r, q])
-            qx = qxc - lam * (FX[1, r, q + 1] - FX[1, r, q]) - lam * (GY[2, r + 1, q] - GY[2, r, q])
-            qy = qyc - lam * (FX[2, r, q + 1] - FX[2, r, q]) - lam * (GY[1, r + 1, q] - GY[1, r, q])
+            # faces' weights in the momentum update: 1, except for a cell dry at the start (it
+            # stays), whose faces to a neighbour that stays (dry, or wet and held at rest) carry no
+            # mass; the momentum HLL puts through such a face (half the resting neighbour's
+            # pressure, k h^2 / 4) has no mass to push, and with a film brought in through another
+            # face it gave that film 2-26 m/s (module doc)
+            ww = we = wn = ws = 1.0
+            if not wet0:
+                if stay[j, _nb(i - 1, nx, px)] == 1:
+                    ww = 0.0
+                if stay[j, _nb(i + 1, nx, px)] == 1:
+                    we = 0.0
+                if stay[_nb(j - 1, ny, py), i] == 1:
+                    wn = 0.0
+                if stay[_nb(j + 1, ny, py), i] == 1:
+                    ws = 0.0
+            qx = qxc - lam * (we * FX[1, r, q + 1] - ww * FX[1, r, q]) - lam * (ws * GY[2, r + 1, q]
+                                                                          - wn * GY[2, r, q])
+            qy = qyc - lam * (we * FX[2, r, q + 1] - ww * FX[2, r, q]) - lam * (ws * GY[1, r + 1, q]
+                                                                          - wn * GY[1, r, q])
             if wet0:
                 hm = P[_MID, j - oj, i - oi]
                 qm = math.sqrt(P[_MID + 1, j - oj, i - oi] ** 2 + P[_MID + 2, j - oj, i - oi] ** 2)
@@ -433,8 +492,8 @@ def _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py,
         _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin,
                  th)
         _fluxes(stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
-        _correct(h, hu, hv, stay, P, ja, ia, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, dt, dx, gsin, gcos, fp,
-                 hthin)
+        _correct(h, hu, hv, stay, P, ja, ia, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, px, py, dt, dx, gsin, gcos,
+                 fp, hthin)
         for r in range(j1 - j0):
             if info[r, _RSTAT] != 0:
                 return 1, j0 + r, int(info[r, _RBAD]), nfo
