@@ -396,7 +396,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         notes.append(f"the experiment lacks pixels where the model has mass under its "
                      f"{contour_m * 1e3:g} mm outline: deposit.model holds the model's figures on all its cells, "
                      "deposit.model_in_field without those pixels (like for like)")
-    if film_m3 > _SAME_RTOL * abs(common["volume_m3"]):
+    if film_m3 > 1e-3 * abs(common["volume_m3"]):  # left out silently below a thousandth of the volume
         notes.append(f"the model has {film_m3:.3g} m3 ({100 * film_m3 / common['volume_m3']:.3g} % of its volume) "
                      f"beyond the compared region outside its deposit (a layer or film under the "
                      f"{contour_m * 1e3:g} mm outline, where the experiment has no pixels): that mass is left out "
