@@ -291,19 +291,38 @@ def _plate_from_intensity(plate_img: np.ndarray, ref_img: np.ndarray, trusted: n
 
 
 def _refuse_a_second_plate(plate_img: np.ndarray, ref_img: np.ndarray, trusted: np.ndarray, carrier: Carrier,
-                           plate: np.ndarray) -> None:
-    """Refuse an image with another plate-sized region of changed brightness away from the plate found.
+                           plate: np.ndarray, wrapped: np.ndarray, tolerance_rad: float = 0.35) -> None:
+    """Refuse an image with another plate-sized region away from the plate found: of changed
+    brightness, or of uniform phase clearly off the plane's zero (:func:`find_plate`'s rule).
 
     Which plate a thickness label means is not for the larger region to decide (QA: a 10 mm plate,
-    its step near whole cycles, beside a 5 mm one: the 5 mm one was taken for 10, thicknesses 2x).
+    its step near whole cycles, beside a 5 mm one: the 5 mm one was taken for 10, thicknesses 2x;
+    a 5 mm and a 14 mm plate as bright as the plane: the 5 mm one taken for 14, thicknesses x2.8).
     """
-    labels, sizes = _changed_regions(plate_img, ref_img, trusted, carrier)
-    near = ndimage.binary_dilation(plate, iterations=int(np.ceil(4 * carrier.period_px)))  # its rim and shadow
-    touching = set(np.unique(labels[near]).tolist())
-    for lab in np.flatnonzero(sizes >= 0.5 * plate.sum()):
-        if int(lab) in touching:
-            continue
-        if _core_of(labels == lab, carrier.period_px, trusted).sum() >= 0.5 * plate.sum():
+    least = 0.5 * plate.sum()
+    by_brightness, _ = _changed_regions(plate_img, ref_img, trusted, carrier)
+    # the phase smoothed over half a period (its noise down), off zero by more than the tolerance: a
+    # plate whose step is near whole cycles (-0.7 rad) still shows whole
+    s = max(1.0, carrier.period_px / 2)
+    smooth = np.angle(ndimage.gaussian_filter(np.cos(wrapped), s) + 1j * ndimage.gaussian_filter(np.sin(wrapped), s))
+    by_phase, _ = ndimage.label(trusted & (np.abs(smooth) > tolerance_rad))
+    for labels in (by_brightness, by_phase):
+        # the plate's own region: its rim and shadow (brightness), its rim around the core (phase)
+        near = ndimage.binary_dilation(plate, iterations=int(np.ceil((4 if labels is by_brightness else 2.5)
+                                                                     * carrier.period_px)))
+        sizes = np.bincount(labels.ravel())
+        sizes[0] = 0
+        touching = set(np.unique(labels[plate]).tolist()) if labels is by_phase else set(np.unique(labels[near]).tolist())
+        for lab in np.flatnonzero(sizes >= least):
+            if int(lab) in touching:
+                continue
+            core = _core_of(labels == lab, carrier.period_px, trusted)
+            if core.sum() < least:
+                continue
+            if labels is by_phase:
+                z = np.exp(1j * wrapped[core])
+                if np.abs(np.angle(z * np.conj(z.mean()))).mean() > tolerance_rad:
+                    continue  # not of one phase: a plane's defect, not a plate
             raise InputError("the plate image shows two plates (or a plate and something else of plate size): give "
                              "--plate-roi for the one --plate-thickness-mm means")
 
@@ -837,7 +856,7 @@ def measure_plate(reference: np.ndarray, plate_image: np.ndarray, thickness_m: f
             # a step within a fraction of a radian of whole cycles is invisible in the wrapped phase;
             # the plate still shows in the image's intensity (its own reflectance)
             plate = _plate_from_intensity(img, ref, trusted, carrier)
-        _refuse_a_second_plate(img, ref, trusted, carrier, plate)
+        _refuse_a_second_plate(img, ref, trusted, carrier, plate, w)
     # the plane's level: all the bare plane, away from the plate's edge (its step rings out to a few
     # periods) - a narrow ring next to the plate would take in that ringing
     near = ndimage.binary_dilation(plate, iterations=int(np.ceil(2.5 * margin)))
