@@ -340,7 +340,7 @@ def unwrap_temporal(prev_unwrapped: np.ndarray, prev_wrapped: np.ndarray, wrappe
 
 def unwrap_first(wrapped: np.ndarray, mask: np.ndarray, *, positive_sign: int = 0,
                  step_limit_rad: float = 0.6 * np.pi, plane_level_rad: float = 0.5,
-                 spatial: bool = False) -> tuple[np.ndarray, np.ndarray, TemporalReport]:
+                 spatial: bool = False, min_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray, TemporalReport]:
     """Unwrap a movie's first frame, whose history is the reference (phase 0 everywhere).
 
     With the bare plane in view this is :func:`unwrap_temporal` from a zero phase (or
@@ -366,6 +366,9 @@ def unwrap_first(wrapped: np.ndarray, mask: np.ndarray, *, positive_sign: int = 
         As :func:`unwrap_temporal`'s.
     spatial : bool
         The movie is unwrapped spatially frame by frame (no temporal step).
+    min_fraction : float
+        A frame measured over less than this fraction of its samples says nothing of a layer (a
+        dark first frame): as with the plane in view.
 
     Returns
     -------
@@ -383,8 +386,8 @@ def unwrap_first(wrapped: np.ndarray, mask: np.ndarray, *, positive_sign: int = 
                                      plane_level_rad=plane_level_rad)
     su, anchored, placed = _unwrap_regions(wrapped, mask, plane_level_rad=plane_level_rad,
                                            positive_sign=positive_sign)
-    if anchored.any() or not np.isfinite(su).any():
-        return u, ok, rep  # the bare plane is in view (or nothing is measured)
+    if anchored.any() or np.count_nonzero(np.isfinite(su)) < min_fraction * su.size:
+        return u, ok, rep  # the bare plane is in view (or too little is measured to tell)
     rep.no_plane = True
     if positive_sign == 0 or not placed.any():
         return u, ok, rep

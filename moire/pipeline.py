@@ -988,8 +988,9 @@ def process(
                                           step_limit_rad=options.step_limit_rad, spatial=options.unwrap == "spatial")
                 if rep.no_plane and rep.n_placed:
                     later_sign = layer_sign
-                elif rep.no_plane and not (layer_sign and layer_fringe_m) and \
-                        np.count_nonzero(ok) < 0.5 * np.count_nonzero(lit):
+                elif rep.no_plane and not (layer_sign and layer_fringe_m):
+                    # (a layer under 1.88 rad was read from 0, with a sign of its own and the whole
+                    # field's centroid for the origin)
                     what = "the thickness of one fringe" if layer_sign else "the direction of positive thickness"
                     raise InputError(f"the first frame shows no bare plane (a layer over the whole field?) and the "
                                      f"calibration does not give {what}, which a layer's whole cycles need: give "

@@ -138,11 +138,30 @@ def test_unwrap_places_a_layer_without_plane_in_0_to_2pi_of_positive_thickness()
         assert not r1.no_plane and r1.n_placed == 0
 
 
-def test_a_layer_with_no_known_direction_is_refused_in_one_line():
+def test_a_first_frame_too_dark_to_tell_is_no_layer():
+    # a dark first frame lit over a small patch only (a lamp warming up): nothing to say of a layer,
+    # so no refusal for a calibration without the direction, and the patch is unwrapped as before
+    w = np.full((64, 64), 2.5, dtype=np.float32)
+    mask = np.zeros((64, 64), dtype=bool)
+    mask[20:40, 20:40] = True
+    u0, ok0, r0 = unwrap_first(w, mask)
+    assert not r0.no_plane and r0.n_placed == 0
+    u1, ok1, r1 = unwrap_first(w, mask, positive_sign=1)
+    assert not r1.no_plane and r1.n_placed == 0
+    np.testing.assert_array_equal(ok1, ok0)
+    # lit over half the frame: the layer's rule applies
+    mask[:, :32] = True
+    u2, ok2, r2 = unwrap_first(w, mask, positive_sign=1)
+    assert r2.no_plane and ok2[mask].all() and np.allclose(u2[mask], 2.5)
+
+
+@pytest.mark.parametrize("layer_m", [2.7e-3, 4e-3])
+def test_a_layer_with_no_known_direction_is_refused_in_one_line(layer_m):
     # a geometric calibration whose projector side is to be learned from a mass cannot place a
-    # layer's whole cycles: refused, naming --projector-side (it was all NaN, exit 0)
+    # layer's whole cycles: refused, naming --projector-side (4 mm was all NaN, exit 0; 2.7 mm, 1.49
+    # rad, was read from the reference's 0, the origin the whole field's centroid)
     g = synth.FringeGeometry()
-    hs = [np.full((N, N), 4e-3)] * 2
+    hs = [np.full((N, N), layer_m) + mound(MOUND_X)] * 2
     ref, _, frames = record(hs, g)
     geo = GeometryCalibration(L_m=0.8, D_m=0.1, pixel_size_m=g.pixel_size_m, axis_x_px=N / 2, axis_y_px=N / 2)
     with pytest.raises(InputError, match="no bare plane.*--projector-side"):
