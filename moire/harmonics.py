@@ -914,6 +914,20 @@ class BoundParams:
     relief_rad : float
         A frame shows relief where its smoothed phase difference exceeds this (rad) beyond 3 times
         its noise (frames with relief kept before any content was measured are counted).
+    min_design : float
+        Smallest eigenvalue of the fit's Gram matrix ``X^T X / n`` (regressors 1, ``cos n Psi``,
+        ``sin n Psi``; ideally 1 and 1/2) for a frame's fit to count: below it the samples take too few
+        phases to tell the orders apart (a straight front: 1e-4), and the frame is not measured.
+        0.14-0.48 on the slopes of mounds at 6-10 px.
+    misfit_ratio, misfit_floor : float
+        A block of the fit's samples (``block_periods``) is left out where the mean square of what
+        the fit leaves exceeds ``misfit_ratio`` times (its sensor noise + the reference's leftover
+        profile, :func:`profile_rest`) + ``misfit_floor ** 2`` (relative to the fundamental's
+        amplitude): the pixels there are not the profile at the band-passed phase (a front's phase
+        step; module doc). Only with the reference's leftover known (:class:`FoldBound` built with
+        the reference image).
+    misfit_rounds : int
+        Refits after blocks were left out; a frame whose fit still fails is not measured.
     max_fit_error_rad : float
         Largest phase error (rad) of the highest folded harmonic, ``N + 1`` times the fundamental's
         worst-case error, at the samples of a fit that includes samples where the band-pass passes
@@ -939,6 +953,10 @@ class BoundParams:
     max_fit_gain: float = 0.3
     relief_rad: float = 0.05
     decide_std: float = 0.002
+    min_design: float = 0.05
+    misfit_ratio: float = 2.0
+    misfit_floor: float = 0.07
+    misfit_rounds: int = 2
 
 
 @dataclass(frozen=True)
@@ -1017,7 +1035,8 @@ class Unmeasured:
 
 
 def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan: FoldPlan,
-                      bp: BoundParams = BoundParams(), *, local=None) -> HarmonicContent | None:
+                      bp: BoundParams = BoundParams(), *, local=None, rest: float | None = None
+                      ) -> HarmonicContent | None:
     """The grid's folded harmonics ``c_n / c_1`` (n = N - 1, N + 1) from a frame's pixels.
 
     Where a layer has a slope, the band-pass removes the folded terms (they move ``1 +- N`` times as
@@ -1045,6 +1064,10 @@ def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan
     bp : BoundParams
     local : ((gy, gx), gains), optional
         The local frequency offset and window gains of ``b`` if already at hand.
+    rest : float, optional
+        The reference's leftover profile (:func:`profile_rest`): blocks of samples whose residual
+        exceeds it and their noise (``bp.misfit_ratio``, ``bp.misfit_floor``) are left out. None: no
+        such test.
 
     Returns
     -------
@@ -1068,7 +1091,7 @@ def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan
     # HarmonicContent.upper adds back), and the ripple dims the fitted harmonics (second order,
     # J0 of (N + 1) times the phase error: within the margin while below bp.max_fit_error_rad)
     for tier in (bp.fit_gain, bp.max_fit_gain):
-        got = _fit_profile(frame, b, base & (gmax <= tier), plan, bp, tier)
+        got = _fit_profile(frame, b, base & (gmax <= tier), plan, bp, tier, rest)
         if got is None:
             continue
         up = got.upper(bp.margin)
@@ -1080,11 +1103,10 @@ def measure_harmonics(frame: np.ndarray, b: np.ndarray, usable: np.ndarray, plan
 
 
 def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPlan, bp: BoundParams,
-                 gain: float = 0.0) -> HarmonicContent | None:
+                 gain: float = 0.0, rest: float | None = None) -> HarmonicContent | None:
     """The regression of :func:`measure_harmonics` on the coarse samples ``sel`` (None: too few),
-    ``gain`` the largest window gain of a folded term there."""
-    import cv2
-
+    ``gain`` the largest window gain of a folded term there, ``rest`` the reference's share of the
+    profile that the fit leaves in its residual (:func:`profile_rest`; None: no misfit test)."""
     c = plan.carrier
     n_fit = plan.order + 1
     sy, sx = plan.step
@@ -1109,6 +1131,122 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     n_par = 7
     if py.size < 64 * n_par:
         return None
+    P = c.period_px
+    s_f, s_m, s_d = bp.flat_periods * P, bp.mean_periods * P, bp.demod_periods * P
+    pad = int(math.ceil(3 * (s_f + s_m + s_d)))
+    y0, y1 = max(int(py.min()) - pad, 0), min(int(py.max()) + pad + 1, ny)
+    x0, x1 = max(int(px.min()) - pad, 0), min(int(px.max()) + pad + 1, nx)
+    dev, zh, thp, y0, x0 = _local_fundamental(frame, b, plan, bp, (y0, y1, x0, x1))
+    ly, lx = py - y0, px - x0
+    z = np.empty(py.size, np.complex128)
+    t_base = np.empty(py.size, np.float64)
+    _at_pixels_nb(zh, thp, ly.astype(np.intp), lx.astype(np.intp), z, t_base)
+    amp = 2 * np.abs(z)
+    ok = amp > 0
+    base = t_base + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px)
+    psi = (base + np.angle(z))[ok]
+    yv = (dev[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0))[ok]
+    noise = None
+    if rest is not None:
+        # the sensor noise of yv at each pixel, from its second difference along the fringe lines
+        noise = (_line_noise(dev, plan)[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0) ** 2)[ok]
+    py, px = py[ok], px[ok]
+    # the fundamental and the two folded harmonics; the others, orthogonal to these where the relief
+    # makes Psi run through many cycles, are left in the residual (fewer unknowns: a narrow ring of
+    # slope, as on a steep young cap, still gives enough independent blocks)
+    orders = np.array([1, plan.order - 1, plan.order + 1])
+    ph = psi[:, None] * orders[None, :]
+    X_all = np.concatenate([np.ones((psi.size, 1)), np.cos(ph), np.sin(ph)], axis=1)
+    B = max(2, int(round(bp.block_periods * c.period_px)))
+    nbx = (nx + B - 1) // B
+    cell = (py // B) * nbx + px // B
+    keep = np.ones(psi.size, bool)
+    for _ in range(bp.misfit_rounds + 1):
+        if keep.sum() < 64 * n_par:
+            return None
+        X, yk = X_all[keep], yv[keep]
+        XtX = X.T @ X
+        # The orders are told apart only where Psi runs through many values over the samples: then
+        # the regressors are orthogonal (their Gram matrix, XtX / n, is diag(1, 1/2, ..., 1/2)).
+        # Where the samples take few phases - a straight front across the image (a layer flowing in
+        # through its edge) gives a strip a few pixels wide, the same in every row: one phase per
+        # column - the orders fold onto each other as at the bare plane's pixels, the Gram matrix
+        # loses its rank, and the front's phase step is fitted as harmonics (QA qa10 F2: |c9/c1| =
+        # 0.67 on a pure cosine grid at 10 px, smallest eigenvalue 1e-4; the whole movie was then
+        # marked). Measured >= 0.14 on the slopes of mounds.
+        if np.linalg.eigvalsh(XtX / yk.size).min() < bp.min_design:
+            return None
+        try:
+            bread = np.linalg.inv(XtX)
+        except np.linalg.LinAlgError:
+            return None
+        beta = bread @ (X.T @ yk)
+        e = yk - X @ beta
+        _, blk = np.unique(cell[keep], return_inverse=True)
+        n_blk = int(blk.max()) + 1
+        if n_blk < n_par:
+            return None  # too few independent pieces of the image for the covariance
+        if rest is None:
+            break
+        # The model's check: what the fit leaves must be what the plane's pixels leave - the
+        # profile's other harmonics (the reference's, ``rest``) and the sensor noise - in every
+        # block. Where the band-pass cannot follow the phase at the pixels (a front's step of 2.2
+        # rad within a pixel or two, which it spreads over two periods), the pixels do not show
+        # the profile at Psi: residuals of 0.12-0.34 of the fundamental (0.01-0.06 on mounds) and
+        # |c11/c1| = 0.19 read on a pure cosine at a front 10 degrees off the lines (QA qa10 F2).
+        # Such blocks are left out and the rest fitted again; a frame still failing is not measured.
+        cnt = np.bincount(blk, minlength=n_blk)
+        e2 = np.bincount(blk, weights=e * e, minlength=n_blk) / cnt
+        nz = np.bincount(blk, weights=noise[keep], minlength=n_blk) / cnt
+        bad = e2 > bp.misfit_ratio * (nz + rest) + bp.misfit_floor ** 2
+        if not bad.any():
+            break
+        idx = np.flatnonzero(keep)
+        keep[idx[bad[blk]]] = False
+    else:
+        return None
+    psi_k = psi[keep]
+    S = np.stack([np.bincount(blk, weights=X[:, k] * e, minlength=n_blk) for k in range(n_par)], axis=1)
+    corr = n_blk / (n_blk - 1) * (psi_k.size - 1) / max(psi_k.size - n_par, 1)
+    cov = corr * bread @ (S.T @ S) @ bread
+    k = orders.size
+    a = beta[1:k + 1] - 1j * beta[k + 1:]  # 2 c_n / |c1| for the orders
+    va = np.diag(cov)[1:k + 1] + np.diag(cov)[k + 1:]
+    ratio = np.zeros(n_fit + 1, np.complex128)
+    var = np.full(n_fit + 1, np.inf)  # orders not fitted: unknown
+    ratio[orders] = a / a[0]
+    var[orders] = va / abs(a[0]) ** 2
+    var[1] = 0.0
+    ratio[0] = 2 * beta[0] / a[0]
+    var[0] = 0.0
+    return HarmonicContent(ratio=ratio, var=var, order=plan.order, n_pixels=int(psi_k.size), gain=float(gain))
+
+
+def _local_fundamental(frame: np.ndarray, b: np.ndarray, plan: FoldPlan, bp: BoundParams,
+                       box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """The flattened frame and its fundamental, by local demodulation, in a box of the frame.
+
+    Returns
+    -------
+    dev : ndarray float32 (box)
+        The frame divided by its local mean, less its local mean.
+    zh : ndarray float32 (half box, 2)
+        ``z = G * (dev exp(-i base))`` on the 2 x 2 means (half-pixel ``(j, i)`` centred on pixel
+        ``(2 j + 0.5, 2 i + 0.5)`` of the box): the fundamental's amplitude is ``2 |z|``, its phase
+        ``base + arg z``.
+    thp : ndarray float32 (box, 2)
+        The band-passed phasor smoothed over ``bp.phase_periods`` at the box's pixels (``base`` is
+        its angle plus the demodulation's carrier).
+    y0, x0 : int
+        The box's first row and column (the box is made even: it may grow by one up or left).
+    """
+    import cv2
+
+    y0, y1, x0, x1 = box
+    ny, nx = frame.shape
+    sy, sx = plan.step
+    P = plan.carrier.period_px
+    s_f, s_m, s_d = bp.flat_periods * P, bp.mean_periods * P, bp.demod_periods * P
     # The profile is read from the frame flattened by its local mean (a fine Gaussian: the
     # reflectance multiplies the fringes, and the edge of a mass darker or brighter than the plane
     # is a step in it), less its mean, over the fundamental's amplitude and at its phase as a local
@@ -1118,11 +1256,6 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     # window's edge, where the folded terms' beat lies at the fit's samples) and against a mean
     # over a period, grains of 0.6 of the plane's reflectance at 10 px read as |c9/c1| = 0.01-0.02
     # on a pure sinusoid (QA) and the resting deposit was marked untrusted.
-    P = c.period_px
-    s_f, s_m, s_d = bp.flat_periods * P, bp.mean_periods * P, bp.demod_periods * P
-    pad = int(math.ceil(3 * (s_f + s_m + s_d)))
-    y0, y1 = max(int(py.min()) - pad, 0), min(int(py.max()) + pad + 1, ny)
-    x0, x1 = max(int(px.min()) - pad, 0), min(int(px.max()) + pad + 1, nx)
     # an even box (the smooth fields below live on its 2 x 2 means): grown inside the frame, or
     # its last row / column repeated
     y1, y0 = (y1 + 1, y0) if (y1 - y0) % 2 and y1 < ny else ((y1, y0 - 1) if (y1 - y0) % 2 and y0 > 0 else (y1, y0))
@@ -1170,49 +1303,91 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     # z = G * (dev exp(-i base)) is smooth (sigma s_d, at least 6 px): on the half grid, read
     # bilinearly at the pixels
     zh = np.ascontiguousarray(blur(half(dz), s_d / 2), np.float32)
-    ly, lx = py - y0, px - x0
-    z = np.empty(py.size, np.complex128)
-    t_base = np.empty(py.size, np.float64)
-    _at_pixels_nb(zh, thp, ly.astype(np.intp), lx.astype(np.intp), z, t_base)
+    return dev, zh, thp, y0, x0
+
+
+def _line_step(plan: FoldPlan) -> tuple[int, int]:
+    """The pixel step (dy, dx) along which the carrier's phase changes least (modulo a cycle): about
+    along the fringe lines."""
+    kx, ky = plan.carrier.kx, plan.carrier.ky
+    steps = ((1, 0), (0, 1), (1, 1), (1, -1))
+    return min(steps, key=lambda s: abs((ky * s[0] + kx * s[1] + 0.5) % 1.0 - 0.5))
+
+
+def _line_noise(dev: np.ndarray, plan: FoldPlan, lag: int = 3) -> np.ndarray:
+    """The noise variance of ``dev`` per pixel, from its second difference along the fringe lines
+    at ``lag`` pixels (``var(d2) = 6 sigma^2``; the profile changes little along them; 3 px: a camera's
+    blur or the grains' texture correlate neighbouring pixels, whose difference then misses most of
+    the noise - 1 px read a third of a 10 % texture's), smoothed over a period."""
+    import cv2
+
+    dy, dx = _line_step(plan)
+    dy, dx = lag * dy, lag * dx
+    L = int(lag)
+    a = np.pad(np.asarray(dev, np.float32), L, mode="edge")
+    ny, nx = dev.shape
+    mid = a[L:ny + L, L:nx + L]
+    fwd = a[L + dy:ny + L + dy, L + dx:nx + L + dx]
+    bwd = a[L - dy:ny + L - dy, L - dx:nx + L - dx]
+    d2 = (fwd - 2 * mid + bwd) ** 2 / 6.0
+    sig = plan.carrier.period_px
+    k = 2 * int(math.ceil(3 * sig)) + 1
+    return cv2.GaussianBlur(np.ascontiguousarray(d2, np.float32), (k, k), sigmaX=sig, sigmaY=sig,
+                            borderType=cv2.BORDER_REFLECT)
+
+
+def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: BoundParams = BoundParams()) -> float:
+    """What the fundamental leaves of the plane's pixels, less the sensor noise: the share (of the
+    fundamental's amplitude, squared) of the line profile's harmonics that :func:`measure_harmonics`
+    leaves in its residual.
+
+    At the reference's pixels the folded harmonics ``N -+ 1`` beat with the fundamental and are part
+    of it (at a coincident period they are the same frequency there); every other harmonic is left
+    over, as on the slopes where the frames' fit has ``N -+ 1`` among its regressors. The median over
+    blocks of ``bp.block_periods`` periods, a band of 4 periods along the borders left out.
+
+    Parameters
+    ----------
+    reference : ndarray (ny, nx)
+        The reference image (pixels).
+    b_ref : ndarray complex (coarse)
+        Its band-passed analytic image on the plan's grid.
+    plan : FoldPlan
+    bp : BoundParams
+
+    Returns
+    -------
+    float
+        ``max(mean (y - cos psi)^2 - noise, 0)`` with ``y`` the flattened pixels over the
+        fundamental's amplitude and ``psi`` its phase.
+    """
+    import cv2
+
+    ref = np.asarray(reference, np.float32)
+    ny, nx = ref.shape
+    dev, zh, thp, y0, x0 = _local_fundamental(ref, b_ref, plan, bp, (0, ny, 0, nx))
+    h, w = dev.shape
+    zf = cv2.resize(zh, (w, h), interpolation=cv2.INTER_LINEAR)
+    z = zf[..., 0] + 1j * zf[..., 1]
     amp = 2 * np.abs(z)
-    ok = amp > 0
-    base = t_base + 2 * np.pi * (plan.demodulation[0] * py + plan.demodulation[1] * px)
-    psi = (base + np.angle(z))[ok]
-    yv = (dev[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0))[ok]
-    py, px = py[ok], px[ok]
-    # the fundamental and the two folded harmonics; the others, orthogonal to these where the relief
-    # makes Psi run through many cycles, are left in the residual (fewer unknowns: a narrow ring of
-    # slope, as on a steep young cap, still gives enough independent blocks)
-    orders = np.array([1, plan.order - 1, plan.order + 1])
-    ph = psi[:, None] * orders[None, :]
-    X = np.concatenate([np.ones((psi.size, 1)), np.cos(ph), np.sin(ph)], axis=1)
-    try:
-        bread = np.linalg.inv(X.T @ X)
-    except np.linalg.LinAlgError:
-        return None
-    beta = bread @ (X.T @ yv)
-    e = yv - X @ beta
-    # cluster-robust covariance: the summed scores of each block (with the small-sample factor)
-    B = max(2, int(round(bp.block_periods * c.period_px)))
-    nbx = (nx + B - 1) // B
-    _, blk = np.unique((py // B) * nbx + px // B, return_inverse=True)
-    n_blk = int(blk.max()) + 1
-    if n_blk < n_par:
-        return None  # too few independent pieces of the image for the covariance
-    S = np.stack([np.bincount(blk, weights=X[:, k] * e, minlength=n_blk) for k in range(n_par)], axis=1)
-    corr = n_blk / (n_blk - 1) * (psi.size - 1) / max(psi.size - n_par, 1)
-    cov = corr * bread @ (S.T @ S) @ bread
-    k = orders.size
-    a = beta[1:k + 1] - 1j * beta[k + 1:]  # 2 c_n / |c1| for the orders
-    va = np.diag(cov)[1:k + 1] + np.diag(cov)[k + 1:]
-    ratio = np.zeros(n_fit + 1, np.complex128)
-    var = np.full(n_fit + 1, np.inf)  # orders not fitted: unknown
-    ratio[orders] = a / a[0]
-    var[orders] = va / abs(a[0]) ** 2
-    var[1] = 0.0
-    ratio[0] = 2 * beta[0] / a[0]
-    var[0] = 0.0
-    return HarmonicContent(ratio=ratio, var=var, order=plan.order, n_pixels=int(psi.size), gain=float(gain))
+    ry_, rx_ = y0 + np.arange(h), x0 + np.arange(w)
+    base = (np.arctan2(thp[..., 1], thp[..., 0]) + 2 * np.pi * (plan.demodulation[0] * ry_[:, None]
+                                                                + plan.demodulation[1] * rx_[None, :]))
+    ok = amp > 1e-6 * max(float(amp.max()), 1e-30)
+    r2 = np.where(ok, (dev / np.where(ok, amp, 1.0) - np.cos(base + np.angle(z))) ** 2, np.nan)
+    nz = np.where(ok, _line_noise(dev, plan) / np.where(ok, amp, 1.0) ** 2, np.nan)
+    m = int(math.ceil(4 * plan.carrier.period_px))
+    B = max(2, int(round(bp.block_periods * plan.carrier.period_px)))
+    r2, nz = r2[m:h - m, m:w - m], nz[m:h - m, m:w - m]
+    if r2.shape[0] < B or r2.shape[1] < B:
+        return float(max(np.nanmedian(r2) - np.nanmedian(nz), 0.0))
+    hb, wb = r2.shape[0] // B, r2.shape[1] // B
+
+    def blocks(a):
+        return np.nanmean(a[:hb * B, :wb * B].reshape(hb, B, wb, B), axis=(1, 3))
+
+    with np.errstate(all="ignore"):
+        return float(max(np.nanmedian(blocks(r2) - blocks(nz)), 0.0))
 
 
 @njit(cache=True, nogil=True)
@@ -1444,13 +1619,15 @@ class FoldBound:
     min_modulation: float = 0.5
     params: BoundParams = BoundParams()
     ref_gain_max: tuple = (math.inf, math.inf)  # largest gains_ref[+1], gains_ref[-1] (the quick test)
+    rest: float | None = None  # the reference's leftover profile (profile_rest), None if not given
 
     @classmethod
     def for_demodulator(cls, demod, b_ref: np.ndarray, *, min_modulation: float = 0.5,
-                        params: BoundParams = BoundParams(), fold_params: FoldParams = FoldParams()
-                        ) -> "FoldBound | None":
+                        params: BoundParams = BoundParams(), fold_params: FoldParams = FoldParams(),
+                        reference: np.ndarray | None = None) -> "FoldBound | None":
         """The bound for a :class:`moire.fringe.Demodulator`'s grid, or None if nothing folds or the
-        order is corrected (:class:`FoldCorrector`)."""
+        order is corrected (:class:`FoldCorrector`). With the ``reference`` image (pixels), the
+        harmonic fits are checked against the profile the plane shows (:func:`profile_rest`)."""
         found = fold_order(demod.carrier, radius_fraction=demod.radius_fraction, n_max=fold_params.n_max)
         if found is None or not fold_params.max_order < found[0] <= params.max_order:
             return None
@@ -1467,9 +1644,10 @@ class FoldBound:
                                       (cs / plan.step[0], cs / plan.step[1]))).astype(np.float32)
         mag = np.abs(b_ref)
         unit_ref = np.where(mag > 0, b_ref / np.maximum(mag, 1e-30), 1.0).astype(np.complex64)
+        rest = None if reference is None else profile_rest(reference, b_ref, plan, params)
         return cls(plan=plan, b_ref=b_ref, gains_ref=gains_ref, theta_ref=theta_ref, unit_ref=unit_ref,
                    min_modulation=float(min_modulation), params=params,
-                   ref_gain_max=(float(gains_ref[1].max()), float(gains_ref[-1].max())))
+                   ref_gain_max=(float(gains_ref[1].max()), float(gains_ref[-1].max())), rest=rest)
 
     def __call__(self, b: np.ndarray, ok: np.ndarray | None = None,
                  prior: "HarmonicContent | Unmeasured | None" = None, *, frame: np.ndarray | None = None
@@ -1498,7 +1676,8 @@ class FoldBound:
                 return b, np.ones(b.shape, bool), content
         gains = window_gains(plan, *offset)
         if frame is not None and not settled:
-            content = _combine(known, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains)),
+            content = _combine(known, measure_harmonics(np.asarray(frame), b, ok, plan, bp, local=(offset, gains),
+                                                        rest=self.rest),
                                bp.memory)
         precise = True
         if content is not None:

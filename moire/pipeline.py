@@ -844,7 +844,7 @@ def process(
     # grid harmonics that the sampling folds onto the carrier (e.g. at 4 px): estimated per frame, removed
     fold = FoldCorrector.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
     if fold is None:  # an order not corrected (6, 8, 10 px): its error bounded, samples beyond it marked
-        fold = FoldBound.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
+        fold = FoldBound.for_demodulator(demod, b_ref, min_modulation=options.min_modulation, reference=ref)
     fold_est = None
     resample = _Resampler(demod, options.decimate)
     # the calibration's phase is normalised to the carrier's frequency (crossed axes: the grid drifts)
