@@ -77,7 +77,18 @@ at the window's edge, where the beat lies at the fit's samples, and through a me
 frame is therefore divided by a fine local mean (the reflectance out) and the fundamental's
 amplitude and phase at the pixels come from a local Gaussian demodulation (0.8 periods, no
 ringing) about the band-passed phase smoothed over a period: 0.002-0.005 on the same frames, as
-with grains of the plane's colour. Per sample, :func:`fold_error_bound` gives the worst-case phase
+with grains of the plane's colour. The fit assumes that the pixels show the line profile at the
+band-passed phase and that this phase runs through many values over its samples; a layer's front
+breaks both (QA: a 4 mm layer entering through the image's edge on a pure cosine at 10 px read
+|c9/c1| = 0.67 and marked every sample of the movie). Its phase steps by 2.2 rad within a pixel or
+two, which the band-pass spreads over two periods into a ramp that passes for a slope; a straight
+front gives a strip that takes one phase per column, where the orders fold onto each other as at
+the plane's pixels. A fit therefore needs a well-conditioned design (``BoundParams.min_design``),
+and, given the reference image, each block of its samples must leave no more than twice its own
+noise (from second differences along the fringe lines) and the plane's leftover profile
+(:func:`profile_rest`: what the fundamental leaves of the reference's pixels, the harmonics other
+than the folded ones), plus ``misfit_floor ** 2``; other blocks are left out and the rest refitted.
+Per sample, :func:`fold_error_bound` gives the worst-case phase
 error those ratios (upper bounds: measured + allowance + 2 sigma) can cause against the reference
 (:func:`fold_error_bound`, the worst case over the beat; :func:`predicted_fold_error`, the error
 the measured complex ratios predict, with its uncertainty; the smaller holds); samples beyond
@@ -112,7 +123,7 @@ from moire.fringe import Carrier, band_radius, band_window
 
 __all__ = ["FoldParams", "FoldPlan", "FoldEstimate", "plan_folding", "fold_order", "estimate_fold",
            "correct_phase", "FoldCorrector", "BoundParams", "HarmonicContent", "measure_harmonics",
-           "fold_error_bound", "predicted_fold_error", "Unmeasured", "FoldBound", "fold_note"]
+           "fold_error_bound", "predicted_fold_error", "Unmeasured", "FoldBound", "fold_note", "profile_rest"]
 
 
 @dataclass(frozen=True)

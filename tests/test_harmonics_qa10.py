@@ -45,7 +45,6 @@ def _front(i, layer_m=4e-3, angle_deg=0.0, speed_px=20.0, x0_px=10.0, width_px=1
 
 def _render(h_sub, *, seed, harmonics=None, contrast=0.8, ss=3, noise=0.008):
     """One 8-bit frame of the sub-pixel thickness ``h_sub`` (m)."""
-    y = np.repeat(np.arange(NY), ss)[:, None] * np.ones((1, NX * ss))
     x = (np.arange(NX)[:, None] + ((np.arange(ss) + 0.5) / ss - 0.5)[None, :]).ravel()[None, :] * np.ones((NY * ss, 1))
     phi = 2 * np.pi * (x - h_sub * TAN_A / PIX_M) / PERIOD + 0.7
     prof = np.cos(phi) + sum(a * np.cos(n * phi) for n, a in (harmonics or {}).items())
