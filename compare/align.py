@@ -1357,7 +1357,9 @@ def _release_choice(k: int | None, measured: float, t_first: float, t_used: floa
             note += (f", which do not determine it well either ({_percent(info_used)} of the model's translation "
                      "signal measured there): the translation is uncertain")
         return "deposit", note
-    return "first measured", what + f": aligned on the first matched frame that did, t = {float(t_used):g} s"
+    return "first measured", what + (f": aligned on the first matched frame that measured enough of both the "
+                                     f"model's footprint and its translation signal ({_percent(info_used)}), "
+                                     f"t = {float(t_used):g} s")
 
 
 def _extended_grid(x: np.ndarray, y: np.ndarray, model: ThicknessMovie, sx: float, sy: float,

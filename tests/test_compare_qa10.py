@@ -94,7 +94,8 @@ def test_a_release_that_does_not_fix_the_translation_is_not_aligned_on(grow_px):
     a = s["alignment"]
     assert a["aligned_on_frame"] == "first measured" and a["release_gradient_fraction"] < 0.01
     assert "does not determine the translation" in s["notes"][0]
-    assert "aligned on the first matched frame that did, t = 0.1 s" in s["notes"][0]
+    assert "aligned on the first matched frame that measured enough of both the model's footprint and its " \
+           "translation signal (100 %), t = 0.1 s" in s["notes"][0]
     assert s["contours"][0]["jaccard"] > 0.999
     assert s["deposit"]["relative_error"]["runout_m"] == pytest.approx(0.0, abs=1e-9)
     assert s["deposit_difference_m"]["rear_m"] == pytest.approx(0.0, abs=1e-9)
@@ -114,6 +115,28 @@ def test_when_no_frame_fixes_the_translation_the_deposits_are_aligned_and_the_no
     assert 0.3 < pair.aligned_gradient_fraction < 0.6
     assert "no matched frame did, so the deposits were aligned instead" in pair.align_note
     assert "the translation is uncertain" in pair.align_note
+
+
+def test_a_frame_whose_mass_is_cut_by_the_fields_upslope_edge_is_not_aligned_on():
+    """QA F10: a camera downstream of the release (its field starts at x = 3 cm; the 2 cm cap released
+    at the origin is out of it, the front enters at ~0.1 s): the first frame with mass in the field
+    shows the front's tip only, the rest of the model's mass and of its outline beyond the field.
+    Before: (-4, -2) mm read as (-2.50, +2.13) mm there (t = 0.1 s), runout +2.2 %, Jaccard 0.848."""
+    t = np.round(np.arange(0, 13) * 0.1, 10)
+    xe, ye = grid(0.03, 0.14, 1e-3), grid(-0.06, 0.06, 1e-3)
+    xm, ym = grid(-0.06, 0.18, 1.5e-3), grid(-0.09, 0.09, 1.5e-3)
+    he = np.stack([flow(xe, ye, tt) for tt in t]).astype(np.float32)
+    exp = ThicknessMovie(he, t, xe, ye, "experiment", 23.0, fields={"valid": np.ones(he.shape, np.uint8)})
+    hm = np.stack([flow(xm - 0.004, ym - 0.002, tt) for tt in t]).astype(np.float32)  # released at (4, 2) mm
+    model = ThicknessMovie(hm, t, xm, ym, "simulation", 23.0, attrs={"time_to_rest_s": 1.0})
+    s = compare_movies(exp, model)
+    a = s["alignment"]
+    assert a["shift_x_m"] == pytest.approx(-0.004, abs=5e-5) and a["shift_y_m"] == pytest.approx(-0.002, abs=5e-5)
+    assert a["aligned_on_frame"] == "first measured" and a["frame_time_s"] > 0.15
+    assert a["aligned_gradient_fraction"] >= 0.1
+    assert s["contours"][0]["jaccard"] > 0.999
+    for k in ("runout_m", "deposit_width_m"):
+        assert s["deposit"]["relative_error"][k] == pytest.approx(0.0, abs=1e-9), k
 
 
 # --- F3: the model's film beyond the camera's field ---------------------------------------------
