@@ -289,6 +289,10 @@ PLANE_LEVEL_NOTE_M = 1e-4
 PLANE_LEVEL_MIN_FRACTION = 0.2
 
 
+#: Reference fringe amplitude, as a fraction of the lit field's (90th percentile), below which the
+#: reference shows no fringes to measure against (a dark surround): not measured, not outlined.
+DARK_REFERENCE_FRACTION = 0.1
+
 #: Fraction of the last frame's mass outline left unmeasured above which the notes say so.
 UNMEASURED_OUTLINE_NOTE = 0.2
 
@@ -841,6 +845,15 @@ def process(
     if not np.median(amp_ref) > 0:
         raise InputError("no fringes found in the reference image")
     inv_amp_ref = (1.0 / np.maximum(amp_ref, 1e-12)).astype(np.float32)
+    # where the reference itself shows (almost) no fringes - a dark surround beyond the plane, in the
+    # frames alike - the relative modulation test passes noise (QA qa10 F8: a black band trusted at
+    # -1.2..+1.0 mm, the origin put in it): an absolute floor against the lit field's fringes, over
+    # regions two fringe periods across or more (the FFT's joint between a bright and a dim border
+    # dips a single column to 0.07 of the lit amplitude: measured, it keeps its phase)
+    dark = amp_ref < DARK_REFERENCE_FRACTION * np.percentile(amp_ref, 90)
+    if dark.any():
+        side = 2 * max(1, int(np.ceil(carrier.period_px / float(np.sqrt(demod.step[0] * demod.step[1]))))) + 1
+        dark = ndimage.binary_opening(dark, structure=np.ones((side, side), dtype=bool))
     # grid harmonics that the sampling folds onto the carrier (e.g. at 4 px): estimated per frame, removed
     fold = FoldCorrector.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
     if fold is None:  # an order not corrected (6, 8, 10 px): its error bounded, samples beyond it marked
@@ -968,7 +981,7 @@ def process(
                 b, fold_ok, fold_est = fold(b, prior=fold_est, frame=frame)
             w = np.angle(b * np.conj(b_ref)).astype(np.float32)
             mod = np.abs(b) * inv_amp_ref
-            lit = mod >= options.min_modulation
+            lit = (mod >= options.min_modulation) & ~dark
             lit_unfolded = lit  # (before the folded-harmonic mask: for the sign of a mass, below)
             if fold is not None:
                 lit = lit & fold_ok
@@ -1064,7 +1077,7 @@ def process(
                 uq = uq * freq_norm
             hc = calibration.thickness(uq, carrier)
             ratio = mean / np.maximum(mean_ref, 1e-12)
-            outline_c = np.where(q, hc >= options.contour_m, np.abs(ratio - 1.0) > options.outline_change)
+            outline_c = np.where(q, hc >= options.contour_m, (np.abs(ratio - 1.0) > options.outline_change) & ~dark)
             if not q.all():
                 # where the fringes stretch to near zero frequency (a steep lee side) they leak into
                 # the mean intensity: holes in the outline there, not holes in the mass
@@ -1296,6 +1309,11 @@ def process(
                          "and the origin (the centre of the first frame's mass) is not the release point; "
                          "--release-frame and --origin-px state them (a mass resting in the first frame and "
                          "released just after it gives the same picture)")
+        dark_fraction = float(np.count_nonzero(dark)) / dark.size
+        if dark_fraction > 0.01:
+            notes.append(f"{100 * dark_fraction:.0f} % of the field shows (almost) no fringes in the reference (under "
+                         f"{DARK_REFERENCE_FRACTION:g} of the lit field's fringe amplitude: a dark surround, the "
+                         "plane's edge, a wall): not measured; --roi leaves it out")
         if release_lost is not None and options.release_frame is None:
             # QA (qa10 F1): a fresh mass as bright as the plane, wholly untrusted in its first frames,
             # moved t = 0 to the frame that measured it (0.1-0.2 s late), silently
