@@ -249,6 +249,40 @@ def _fastest_cell(h, hu, hv, box, alpha, k) -> tuple[int, int]:
     return j, i0 + int(np.argmax(cols))
 
 
+#: A cell thinner than this share of the deepest is a film (:func:`_film_outlier`).
+FILM_SHARE = 0.01
+
+
+def _film_outlier(h, hu, hv, box, bj, bi, dt, dx, alpha, k) -> str:
+    """What to add to a fixed step's CFL failure when the violating speed is a film's outlier.
+
+    When the fastest cell (bj, bi) is thinner than FILM_SHARE of the deepest cell of the box
+    and the cells at least that thick all meet the CFL condition at ``dt``, the step suits the
+    flow and the film's speed is a numerical outlier at a front (QA qa10 F1: second order gave
+    micrometre films at a cap's rim 5-14 m/s, and the message blamed the user's step): the text
+    says so. Else ``""``: the step is too large for the flow itself.
+    """
+    j0, j1, i0, i1 = (int(b) for b in box)
+    hb = h[j0:j1, i0:i1]
+    wet = hb > gd.H_DRY
+    hs = np.where(wet, hb, 1.0)
+    u = np.where(wet, hu[j0:j1, i0:i1] / hs, 0.0)
+    v = np.where(wet, hv[j0:j1, i0:i1] / hs, 0.0)
+    a2 = alpha * alpha - alpha
+    s = np.where(wet, alpha * np.abs(u) + np.sqrt(a2 * u * u + k * hb) + alpha * np.abs(v)
+                 + np.sqrt(a2 * v * v + k * hb), 0.0)
+    thick = hb >= FILM_SHARE * hb.max()
+    hc = float(h[bj, bi])
+    sb = float(s[thick].max())
+    if hc >= FILM_SHARE * hb.max() or dt * sb / dx > 1.0:
+        return ""
+    sp = float(np.hypot(u[bj - j0, bi - i0], v[bj - j0, bi - i0]))
+    return (f"; that speed is a film's ({hc * 1e6:.3g} um thick at {sp:.3g} m/s), while the cells thicker than "
+            f"{FILM_SHARE:.0%} of the deepest have wave speeds up to {sb:.3g} m/s, which this step meets (dt <= "
+            f"{dx / sb:.3g} s): a numerical outlier of the scheme at a front rather than a step too large for the "
+            f"flow (without numerics.dt_s the adaptive step shrinks for it)")
+
+
 def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | None = None,
                      active: bool = True) -> dict:
     """The finite-volume time loop (module doc). Returns a dict of the final state and statistics.
@@ -353,7 +387,8 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
                 if code == gd.ADV_CFL:
                     raise SimulationBlowUp(
                         f"fixed numerics.dt_s = {dt:g} s breaks the CFL condition at t = {t:.4f} s {where} "
-                        f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.6g} s)", t, (bj, bi))
+                        f"(wave speed {smax:.3g} m/s at dx = {dx:g} m needs dt <= {dx / smax:.6g} s)"
+                        + _film_outlier(h, hu, hv, boxa, bj, bi, dt, dx, alpha, k), t, (bj, bi))
                 raise SimulationBlowUp(
                     f"time step collapsed to {dt:.3g} s at t = {t:.5f} s {where} (wave speed {smax:.3g} m/s)",
                     t, (bj, bi))

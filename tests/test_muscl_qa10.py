@@ -110,3 +110,36 @@ def test_fixed_steps_qa_listed_run_to_the_end(what, plane, dt_s):
     u = max(np.abs(np.array(w.u)).max(), np.abs(np.array(w.v)).max())
     assert 0.3 < u < 0.7, (what, u)  # the flow's own speeds (first order: 0.37-0.48 m/s)
     assert np.all(out["h"] >= 0.0)
+
+
+def test_fixed_step_message_names_a_film_outlier_and_still_blames_a_step_too_large():
+    """A fixed step's CFL failure whose speed is a film's (thinner than 1 % of the deepest cell,
+    the rest of the flow within the bound) says so; before, QA's o2fix.toml read only "fixed
+    numerics.dt_s = 0.001 s breaks the CFL condition ... (wave speed 4.95 m/s ...)" for a 0.3 um
+    film at the rim, the cells holding the mass needing dt <= 3.45 ms. A flow too fast for the
+    step is still told so."""
+    from sim.run import SimulationBlowUp, _film_outlier
+
+    k = G * math.cos(math.radians(23.0))
+    h = np.zeros((10, 10))
+    h[4:6, 4:6] = 0.02  # a pile at rest: wave speed 2 sqrt(k h) = 0.850 m/s
+    h[5, 3] = 1e-6     # a film at its rim, at -14 m/s
+    hu, hv = np.zeros_like(h), np.zeros_like(h)
+    hu[5, 3] = -14.0 * 1e-6
+    box = np.array([0, 10, 0, 10])
+    note = _film_outlier(h, hu, hv, box, 5, 3, 1e-3, 3e-3, 1.0, k)
+    assert "a film's (1 um thick at 14 m/s)" in note and "up to 0.85 m/s" in note and "dt <= 0.00353 s" in note
+    assert "numerical outlier" in note
+    hu[4:6, 4:6] = 3.0 * 0.02  # the mass itself moving at 3 m/s: the step (Courant 1.28) is too large
+    assert _film_outlier(h, hu, hv, box, 5, 3, 1e-3, 3e-3, 1.0, k) == ""
+    assert _film_outlier(h, hu, hv, box, 5, 4, 1e-3, 3e-3, 1.0, k) == ""  # not a film
+    # QA's fixdt3.py at 34 deg, 0.9 of the accepted bound: the flow's own 0.92 m/s breaks it (both orders)
+    scene = scene_from_dict({
+        "plane": {"angle_deg": 34.0, "x_min_m": -0.06, "x_max_m": 1.2, "y_min_m": -0.09, "y_max_m": 0.09},
+        "release": {"shape": "cap", "preset": "small"},
+        "numerics": {"scheme": "godunov", "order": 2, "dx_m": 3e-3, "dt_s": 3.27296e-3, "t_end_s": 0.5}})
+    with pytest.raises(SimulationBlowUp) as exc:
+        simulate_godunov(scene, writer=FrameList())
+    msg = str(exc.value)
+    assert "breaks the CFL condition" in msg and "film" not in msg
+    assert 0.9 < float(msg.split("wave speed ")[1].split(" m/s")[0]) < 1.0
