@@ -1160,7 +1160,7 @@ def _fit_profile(frame: np.ndarray, b: np.ndarray, sel: np.ndarray, plan: FoldPl
     noise = None
     if rest is not None:
         # the sensor noise of yv at each pixel, from its second difference along the fringe lines
-        noise = (_line_noise(dev, plan)[ly, lx].astype(np.float64) / np.where(ok, amp, 1.0) ** 2)[ok]
+        noise = (_line_noise(dev, plan, (ly, lx)) / np.where(ok, amp, 1.0) ** 2)[ok]
     py, px = py[ok], px[ok]
     # the fundamental and the two folded harmonics; the others, orthogonal to these where the relief
     # makes Psi run through many cycles, are left in the residual (fewer unknowns: a narrow ring of
@@ -1325,29 +1325,28 @@ def _line_step(plan: FoldPlan) -> tuple[int, int]:
     return min(steps, key=lambda s: abs((ky * s[0] + kx * s[1] + 0.5) % 1.0 - 0.5))
 
 
-def _line_noise(dev: np.ndarray, plan: FoldPlan, lag: int = 3) -> np.ndarray:
-    """The noise variance of ``dev`` per pixel, from its second difference along the fringe lines
-    at ``lag`` pixels (``var(d2) = 6 sigma^2``; the profile changes little along them; 3 px: a camera's
-    blur or the grains' texture correlate neighbouring pixels, whose difference then misses most of
-    the noise - 1 px read a third of a 10 % texture's), smoothed over a period."""
-    import cv2
-
+def _line_noise(dev: np.ndarray, plan: FoldPlan, at: tuple[np.ndarray, np.ndarray] | None = None,
+                lag: int = 3) -> np.ndarray:
+    """The noise variance of ``dev``, ``d2^2 / 6`` per pixel with ``d2`` its second difference along
+    the fringe lines at ``lag`` pixels (``var(d2) = 6 sigma^2`` for white noise; the profile changes
+    little along the lines). 3 px: a camera's blur or the grains' texture correlate neighbouring
+    pixels, whose difference then misses most of their noise (1 px read a third of a 10 % texture's).
+    Unsmoothed: the callers average it over blocks. ``at`` = (rows, columns): only there."""
     dy, dx = _line_step(plan)
     dy, dx = lag * dy, lag * dx
-    L = int(lag)
-    a = np.pad(np.asarray(dev, np.float32), L, mode="edge")
     ny, nx = dev.shape
-    mid = a[L:ny + L, L:nx + L]
-    fwd = a[L + dy:ny + L + dy, L + dx:nx + L + dx]
-    bwd = a[L - dy:ny + L - dy, L - dx:nx + L - dx]
-    d2 = (fwd - 2 * mid + bwd) ** 2 / 6.0
-    sig = plan.carrier.period_px
-    k = 2 * int(math.ceil(3 * sig)) + 1
-    return cv2.GaussianBlur(np.ascontiguousarray(d2, np.float32), (k, k), sigmaX=sig, sigmaY=sig,
-                            borderType=cv2.BORDER_REFLECT)
+    if at is None:
+        rows, cols = np.mgrid[0:ny, 0:nx]
+    else:
+        rows, cols = at
+    f = dev[np.clip(rows + dy, 0, ny - 1), np.clip(cols + dx, 0, nx - 1)]
+    b = dev[np.clip(rows - dy, 0, ny - 1), np.clip(cols - dx, 0, nx - 1)]
+    d2 = f.astype(np.float64) - 2 * dev[rows, cols] + b
+    return d2 * d2 / 6.0
 
 
-def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: BoundParams = BoundParams()) -> float:
+def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: BoundParams = BoundParams(),
+                 box_px: int = 384) -> float:
     """What the fundamental leaves of the plane's pixels, less the sensor noise: the share (of the
     fundamental's amplitude, squared) of the line profile's harmonics that :func:`measure_harmonics`
     leaves in its residual.
@@ -1355,7 +1354,8 @@ def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: B
     At the reference's pixels the folded harmonics ``N -+ 1`` beat with the fundamental and are part
     of it (at a coincident period they are the same frequency there); every other harmonic is left
     over, as on the slopes where the frames' fit has ``N -+ 1`` among its regressors. The median over
-    blocks of ``bp.block_periods`` periods, a band of 4 periods along the borders left out.
+    blocks of ``bp.block_periods`` periods in a central box of at most ``box_px`` (the profile is the
+    grid's, the same everywhere; a band of 4 periods along the borders stays out).
 
     Parameters
     ----------
@@ -1365,6 +1365,8 @@ def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: B
         Its band-passed analytic image on the plan's grid.
     plan : FoldPlan
     bp : BoundParams
+    box_px : int
+        Side of the central box read (px), within the border band.
 
     Returns
     -------
@@ -1376,7 +1378,10 @@ def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: B
 
     ref = np.asarray(reference, np.float32)
     ny, nx = ref.shape
-    dev, zh, thp, y0, x0 = _local_fundamental(ref, b_ref, plan, bp, (0, ny, 0, nx))
+    m = int(math.ceil(4 * plan.carrier.period_px))
+    hy, hx = min(ny, box_px + 2 * m), min(nx, box_px + 2 * m)
+    by0, bx0 = (ny - hy) // 2, (nx - hx) // 2
+    dev, zh, thp, y0, x0 = _local_fundamental(ref, b_ref, plan, bp, (by0, by0 + hy, bx0, bx0 + hx))
     h, w = dev.shape
     zf = cv2.resize(zh, (w, h), interpolation=cv2.INTER_LINEAR)
     z = zf[..., 0] + 1j * zf[..., 1]
@@ -1387,7 +1392,7 @@ def profile_rest(reference: np.ndarray, b_ref: np.ndarray, plan: FoldPlan, bp: B
     ok = amp > 1e-6 * max(float(amp.max()), 1e-30)
     r2 = np.where(ok, (dev / np.where(ok, amp, 1.0) - np.cos(base + np.angle(z))) ** 2, np.nan)
     nz = np.where(ok, _line_noise(dev, plan) / np.where(ok, amp, 1.0) ** 2, np.nan)
-    m = int(math.ceil(4 * plan.carrier.period_px))
+    # (m from the box's edges: the image's border band, or the box's own, where its smoothing reflects)
     B = max(2, int(round(bp.block_periods * plan.carrier.period_px)))
     r2, nz = r2[m:h - m, m:w - m], nz[m:h - m, m:w - m]
     if r2.shape[0] < B or r2.shape[1] < B:
