@@ -22,15 +22,17 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
    physical fluxes of its own face values and half the sources (gravity ``g sin(theta) h``,
    friction with the stop-but-never-reverse rule, regime from the start of the step):
    ``dU = -(dt/2dx)(G^x(U_E) - G^x(U_W) + G^y(U_N) - G^y(U_S)) + (dt/2) S``; the cell's
-   mid-step state ``U^{n+1/2} = U^n + dU`` is kept for the sources. Each face's thickness
-   advances by the mean's ``dh`` and its velocity by the change of the mean's velocity
-   ``du = q^{n+1/2} / h^{n+1/2} - u^n`` (face momentum ``(h_f + dh)(u_f + du)``; the same
-   increment as ``q_f + dq`` to second order). Adding the mean's ``dq`` itself to every face,
-   as the plain conservative Hancock step does, gave a face much thinner than its cell a
-   velocity ``dq / h_f``: next to a film a 158 um cell's face predicted at 6.7e-9 m carried
-   118 m/s into it (QA qa10 F1). A cell without slopes has face values equal to its mean,
-   where both forms are the same. A predicted face thickness below 0 sets that cell's slopes
-   to zero (then the fluxes cancel and the predictor keeps ``h``).
+   mid-step state ``U^{n+1/2} = U^n + dU`` is kept for the sources, and each face advances by
+   the same ``dU``: ``U_f += dU``. Near a front that is not enough: a face predicted much
+   thinner than its cell got a velocity ``dq / h_f``, and next to a film a 158 um cell's face
+   predicted at 6.7e-9 m carried 118 m/s into it (QA qa10 F1). So in a cell one of whose faces
+   is predicted below half the mean, ``h_f + dh < h^{n+1/2} / 2``, each face's thickness
+   advances by ``dh`` and its velocity by the change of the mean's, ``du = q^{n+1/2} /
+   h^{n+1/2} - u^n`` (face momentum ``(h_f + dh)(u_f + du)``, the same to second order). With
+   every face at least half the mean, ``q_f + dq`` gives a face velocity within about one
+   ``du`` of that, and is kept (the smooth wave is bit for bit as before, the dam break within 2 %). A
+   predicted face thickness below 0 sets that cell's slopes to zero (then the fluxes cancel
+   and the predictor keeps ``h``).
 3. **Corrector.** HLL fluxes (``sim.godunov._hll``, Davis speeds) between the predicted face
    values; the conservative update of appendix B with the gravity source at mid-step,
    ``dt g sin(theta) h^{n+1/2}``, and the friction impulse ``dt mu g cos(theta) h^{n+1/2}``
@@ -268,10 +270,11 @@ def _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha
                 # a face would run dry within the half step: this cell goes first order
                 dhx = dux = dvx = dhy = duy = dvy = 0.0
             hm = hc + dh
-            if (dhx != 0.0 or dux != 0.0 or dvx != 0.0 or dhy != 0.0 or duy != 0.0 or dvy != 0.0) and hm > H_DRY:
-                # reconstructed: each face's velocity advances by the change of the cell's mean
-                # velocity, its thickness by the mean's dh (module doc, "Hancock predictor": the
-                # mean's dq added to a face much thinner than the mean gave it dq / h_face, 118 m/s)
+            if hm > H_DRY and min(min(h0, h1), min(h2, h3)) + dh < 0.5 * hm:
+                # a face predicted thinner than half the mean: its velocity advances by the change
+                # of the cell's mean velocity, its thickness by the mean's dh (module doc, "Hancock
+                # predictor": the mean's dq added to a face much thinner than the mean gave it
+                # dq / h_face, 118 m/s). A cell without slopes has every face at the mean: never here
                 du = (qxc + dqx) / hm - uc
                 dv = (qyc + dqy) / hm - vc
                 P[_XM, j - ja, i - ia] = h0 + dh
