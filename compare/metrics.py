@@ -37,6 +37,7 @@ __all__ = [
     "relative_errors",
     "deposit_comparison",
     "frame_scores",
+    "front_stop",
     "front_stop_time",
     "deposit_edges",
     "truncated_figures",
@@ -45,7 +46,7 @@ __all__ = [
 
 #: Figures that a deposit reaching an edge of the region it is measured in may truncate, by
 #: edge ("lower": the true value may be larger, "upper": smaller). Along the other axis the
-#: figures are taken as measured. ``peak``: the thickest cell lies on the edge.
+#: figures are taken as measured. ``peak``: every thickest cell (ties included) lies on the edge.
 EDGE_FIGURES = {
     "x_max": {"runout_m": "lower", "deposit_length_m": "lower", "volume_m3": "lower", "front_stop_s": "lower"},
     "x_min": {"rear_m": "upper", "deposit_length_m": "lower", "volume_m3": "lower"},
@@ -339,8 +340,10 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
 _TOLERANCE_SLACK = 1e-6
 
 
-def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float) -> float:
-    """Time from which the front stays within ``tolerance_m`` of its last position, s.
+def front_stop(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float, *,
+               at_rest: bool = False) -> tuple[float, str | None]:
+    """Time from which the front stays within ``tolerance_m`` of its last position, s, and whether
+    the frames show that it stays there.
 
     One definition for both sides (the simulator's own time to rest counts
     velocities, which a measurement does not have), applied to each movie's
@@ -353,35 +356,52 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     time of whichever frame was paired, also when it comes to rest between two
     frames).
 
+    Frames without a front (NaN: nothing measured there, a dropped camera frame)
+    say nothing of where it is: they are skipped, not counted as motion.
+
+    A front still moving over the last frames has not arrested within the movie:
+    when the first frame within the tolerance is the last one (it moved more
+    than the tolerance over the last interval), or when the frames after the
+    crossing span less than the time the front takes to cover twice the
+    tolerance at its speed there (a front moving on at that speed is within the
+    tolerance of its last position for exactly one tolerance's worth of time),
+    the result is the last frame's time as a lower bound. ``at_rest`` (the movie
+    says it is at rest in its last frame: a simulation's ``time_to_rest_s``)
+    keeps the crossing as the arrest.
+
     Parameters
     ----------
     times_s, front_m : ndarray
         Frame times (s) and front positions (m, NaN where there is no front).
     tolerance_m : float
         e.g. one cell, m; a distance equal to it (up to a relative 1e-6, round-off) is within it.
+    at_rest : bool
+        The last frame is known to be at rest.
 
     Returns
     -------
-    float
-        NaN when there is no front in the last frame; the first time when it
+    (time_s, bound) : (float, str or None)
+        ``bound`` None for an arrest the frames show, ``"lower"`` for a front
+        still moving (``time_s`` the last frame with a front). ``time_s`` NaN when
+        there is no front in the last frame; the first time with a front when it
         never moved.
     """
     t = np.asarray(times_s, dtype=np.float64)
     f = np.asarray(front_m, dtype=np.float64)
     if t.size == 0 or not np.isfinite(f[-1]):
-        return float("nan")
+        return float("nan"), None
+    # a frame without a front is no evidence of motion (QA qa10 F14: one dropped frame at 1.5 s put
+    # the arrest of a front at rest from 0.98 s at 1.6 s, the frame after it, on both sides alike)
+    known = np.isfinite(f)
+    t, f = t[known], f[known]
     dist = np.abs(f - f[-1])
     # fronts step by whole cells: a step of exactly the tolerance (one cell) must count as within it
     # whatever the round-off of the grid's coordinates (0.0012 against a cell of 0.00119999999999999)
     tol = tolerance_m * (1.0 + _TOLERANCE_SLACK)
-    off = ~(dist <= tol)  # NaN counts as away
+    off = dist > tol
     if not off.any():
-        return float(t[0])
+        return float(t[0]), None
     k = int(np.flatnonzero(off)[-1])
-    if k + 1 >= t.size:
-        return float(t[-1])
-    if not np.isfinite(dist[k]):  # no front in that frame: nothing to interpolate
-        return float(t[k + 1])
     # dist falls from dist[k] > tol to dist[k+1] <= tol: where it crosses the tolerance. The front
     # approaches at least at the interval's mean speed, and at its speed over the interval before
     # when that is larger: a front that stops inside the interval (a stop between frames) does not
@@ -389,9 +409,22 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
     # placed the arrest up to most of a frame late (QA qa9 F14: the same flow 0.910 s from frames
     # every 0.04 s, 0.950 s every 0.1 s)
     speed = (dist[k] - dist[k + 1]) / (t[k + 1] - t[k])
-    if k >= 1 and np.isfinite(dist[k - 1]):
+    if k >= 1:
         speed = max(speed, (dist[k - 1] - dist[k]) / (t[k] - t[k - 1]))
-    return float(t[k] + (dist[k] - tolerance_m) / speed)
+    stop = float(t[k] + (dist[k] - tolerance_m) / speed)
+    # a front moving on at `speed` is within the tolerance of its last position for tolerance/speed
+    # before the last frame, and the crossing puts it there: frames that do not outlast that (with a
+    # factor 2 for fronts stepping by whole cells) cannot tell an arrest from motion (QA qa10 F8: a
+    # movie cut at 0.6 s while its front moved 2.9 mm a frame gave an "arrest" at 0.58 s, +69 %)
+    if not at_rest and (k + 2 == t.size or t[-1] - stop < 2.0 * tolerance_m / speed):
+        return float(t[-1]), "lower"
+    return stop, None
+
+
+def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float, *,
+                    at_rest: bool = False) -> float:
+    """The time of :func:`front_stop` (s), without saying whether it is a bound."""
+    return front_stop(times_s, front_m, tolerance_m, at_rest=at_rest)[0]
 
 
 def _deposit_region(h: np.ndarray, valid: np.ndarray, contour_m: float) -> np.ndarray | None:
@@ -439,6 +472,11 @@ def _cutting_unknown(h: np.ndarray, known: np.ndarray, contour_m: float):
     return cut
 
 
+#: Relative round-off within which cells tie with a deposit's maximum for :func:`deposit_edges`'s
+#: ``peak`` (float32 storage and resampling of one plateau value).
+_PEAK_RTOL = 1e-6
+
+
 def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
                   contour_m: float = DEFAULT_CONTOUR_M) -> list[str]:
     """Edges of the region it is measured in that a deposit reaches (and may be cut by).
@@ -447,8 +485,8 @@ def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
     grid's border or unknown cells that may hide more of the deposit. The deposit
     reaches the downslope edge (``x_max``) when one of its cells in its furthest
     downslope column has its downslope neighbour off the grid or unknown (it may
-    go on there), and likewise ``x_min``, ``y_min``, ``y_max``; ``peak`` when its
-    thickest cell has an off-grid or unknown neighbour. A hole inside the
+    go on there), and likewise ``x_min``, ``y_min``, ``y_max``; ``peak`` when every
+    cell reaching its maximum (ties within a relative 1e-6) has an off-grid or unknown neighbour. A hole inside the
     deposit, away from its extremes, is no edge. Unknown cells next to an
     extreme count only where they belong to unknown cells reaching the grid's
     border (the field ends there), or where the first known cell beyond them,
@@ -490,9 +528,15 @@ def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
         c = np.flatnonzero(region[r0])
         if cut(np.full(c.size, r0 + step), c, (step, 0)).any():
             out.append(name)
+    # the maximum is cut only when every cell that reaches it (up to round-off) has an off-grid or
+    # unknown neighbour: a flat top that fills the field's width (a flume) also reaches it inside
+    # (QA qa10 F11: np.argmax took the first of the tied cells, on row 0, and h max went unscored)
     hr = np.where(region, h, -np.inf)
-    r, c = np.unravel_index(int(np.argmax(hr)), hr.shape)
-    if not all(kp[r + 1 + a, c + 1 + b] for a, b in ((0, 1), (0, -1), (1, 0), (-1, 0))):
+    top = hr >= hr.max() - _PEAK_RTOL * abs(hr.max())
+    inner = np.ones_like(known)
+    for a, b in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        inner &= kp[1 + a: 1 + a + h.shape[0], 1 + b: 1 + b + h.shape[1]]
+    if not (top & inner).any():
         out.append("peak")
     return out
 

@@ -199,3 +199,42 @@ def test_a_model_running_out_of_the_field_keeps_the_rim_of_its_deposit_in_its_vo
     assert dep["relative_error"]["volume_m3"] == pytest.approx(0.0, abs=1e-3)
     assert dep["relative_error"]["runout_m"] > 0.1
     assert "left out of the volume compared" not in " ".join(s["notes"])
+
+
+# --- F14: a frame without a front after the arrest ------------------------------------------------
+def test_a_frame_without_a_front_does_not_move_the_arrest():
+    from compare.metrics import front_stop_time
+
+    t = np.round(np.arange(20) * 0.1, 10)
+    front = 0.05 + 0.1 * np.minimum(t, 1.0)  # 1 cm per frame until it rests at 1.0 s
+    # the last frame away (0.9 s, 1 cm off) and its speed: within 1 mm at 0.99 s
+    assert front_stop_time(t, front, 1e-3) == pytest.approx(0.99, abs=1e-9)
+    for gone in ([15], [12, 13], [5]):  # unmeasured frames: no front there
+        f = front.copy()
+        f[gone] = np.nan
+        assert front_stop_time(t, f, 1e-3) == pytest.approx(0.99, abs=1e-9), gone  # before: 1.6, 1.4 s
+    f = front.copy()
+    f[-1] = np.nan
+    assert np.isnan(front_stop_time(t, f, 1e-3))  # no front at the end: no arrest to read
+
+
+def test_a_dropped_experiment_frame_after_the_arrest_keeps_a_faster_models_error():
+    """QA F14: the experiment's 1.5 s frame wholly unmeasured put its arrest at 1.6 s, and a model
+    at rest 30 % earlier scored 0.0 (its like-for-like fronts were cut by the same frame)."""
+    t = np.round(np.arange(20) * 0.1, 10)
+    xe, ye = grid(-0.04, 0.14, 1e-3), grid(-0.06, 0.06, 1e-3)
+    xm, ym = grid(-0.06, 0.18, 1.5e-3), grid(-0.09, 0.09, 1.5e-3)
+    he = np.stack([flow(xe, ye, tt) for tt in t]).astype(np.float32)
+    valid = np.ones(he.shape, np.uint8)
+    valid[15] = 0
+    he[15] = np.nan
+    exp = ThicknessMovie(he, t, xe, ye, "experiment", 23.0, fields={"valid": valid})
+    runs = {}
+    for rest in (1.0, 0.7):  # the same deposit, reached at 1.0 s or at 0.7 s
+        hm = np.stack([flow(xm, ym, tt / rest) for tt in t]).astype(np.float32)
+        model = ThicknessMovie(hm, t, xm, ym, "simulation", 23.0, attrs={"time_to_rest_s": rest})
+        runs[rest] = compare_movies(exp, model)["deposit"]
+    stop = runs[1.0]["experiment"]["front_stop_s"]
+    assert 0.9 < stop < 1.0  # before: 1.6 s
+    assert runs[1.0]["relative_error"]["front_stop_s"] == pytest.approx(0.0, abs=0.02)
+    assert runs[0.7]["relative_error"]["front_stop_s"] == pytest.approx(-0.3, abs=0.03)  # before: 0.0
