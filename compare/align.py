@@ -199,6 +199,8 @@ class AlignedPair:
     align_note : str or None
         Why the release was not used, when it was not (and when the frame used does not
         determine the translation either).
+    offset_note : str or None
+        When the time offset found lies at the bound of the range searched.
     model_own : FrameSeq (nt_m, ny_m, nx_m) or None
         Every model frame on the model's own grid, unresampled (m, NaN where unknown).
     x_model, y_model : ndarray or None
@@ -230,6 +232,7 @@ class AlignedPair:
     align_note: str | None = None
     release_gradient_fraction: float = float("nan")
     aligned_gradient_fraction: float = float("nan")
+    offset_note: str | None = None
     model_own: "FrameSeq | None" = None
     x_model: np.ndarray | None = None
     y_model: np.ndarray | None = None
@@ -1136,6 +1139,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         # qa9 F9: the bound was the two spans' sum, 1.2 s, for a deposit-only experiment at 10 s
         # against a model of 0..1.2 s, which needs -8.8 s)
         reach = max(abs(float(exp.time[0] - model.time[-1])), abs(float(exp.time[-1] - model.time[0])))
+        asked = float(search)
         search = min(float(search), reach + _default_tolerance(exp.time, model.time))
     ie, im = match_times(exp.time, model.time, 0.0, opt.time_tolerance_s)
     if ie.size == 0 and search is None:
@@ -1283,10 +1287,17 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         if r is not None:
             (sx, sy, rot), align_frame, align_note, measured, ref_time, info_first, info_used = r
             model_f = _FrameCache(model, x, y, sx, sy, rot, same_grid=not on_exp)
+    offset_note = None
     if search is not None:
         ie, im = match_times(exp.time, model.time, offset, opt.time_tolerance_s)
         if ie.size == 0:
             raise InputError("movies do not overlap in time for any offset searched")
+        steps = [float(np.median(np.diff(t))) for t in (exp.time, model.time) if t.size > 1]
+        if search == asked and search > 0 and abs(offset) >= search - 1e-3 * min(steps, default=search):
+            # the least misfit at the end of the range searched: the true offset may lie beyond it (QA
+            # qa10 F12: -0.35 s searched within 0.3 s gave -0.300 s and a 2 mm shift, no note)
+            offset_note = (f"the time offset found, {offset:+.4g} s, is at the bound of the range searched "
+                           f"(+-{search:g} s): the best offset may lie beyond it (widen --time-offset-search-s)")
     exp_dep = exp_f[exp.time.size - 1]
     model_dep = model_f[model.time.size - 1]
     dep_valid = np.isfinite(exp_dep) & np.isfinite(model_dep)
@@ -1315,6 +1326,7 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         model_all=FrameSeq(lambda k: model_full_f[k], model.time.size, (y_full.size, x_full.size)),
         align_frame=align_frame, release_measured_fraction=float(measured), align_note=align_note,
         release_gradient_fraction=float(info_first), aligned_gradient_fraction=float(info_used),
+        offset_note=offset_note,
         model_own=FrameSeq(lambda k: np.where(_frame_valid(model, k), model.thickness[k], np.nan).astype(np.float32),
                            model.time.size, (model.y.size, model.x.size)),
         x_model=None if rot != 0.0 else np.asarray(model.x, dtype=np.float64) + float(sx),

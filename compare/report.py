@@ -44,7 +44,7 @@ from compare.metrics import (
     deposit_comparison,
     deposit_edges,
     frame_scores,
-    front_stop_time,
+    front_stop,
     relative_errors,
     level_scores,
     profile_errors,
@@ -304,17 +304,34 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
 
     # the front's arrest on each movie's own clock, from all its frames (not the paired ones)
     cell = max(abs(float(x[1] - x[0])), abs(float(y[1] - y[0])))
+    # a front still moving over a movie's last frames has not arrested in it: its front_stop_s is a lower
+    # bound (the last frame's time), unless the movie says it is at rest then (a simulation's
+    # time_to_rest_s); {which: (front's advance over its last frames m, from s, to s)} (QA qa10 F8)
+    moving: dict[str, tuple[float, float, float]] = {}
+
+    def stop(name, times_s, fronts, tol, rest):
+        t_all = np.asarray(times_s, dtype=np.float64)
+        value, bound = front_stop(t_all, fronts, tol, at_rest=rest is not None and rest <= t_all[-1] + 1e-9)
+        if bound is not None:
+            k = np.flatnonzero(np.isfinite(fronts))
+            moving[name] = (float(fronts[k[-1]] - fronts[k[-2]]) if k.size > 1 else float("nan"),
+                            float(t_all[k[-2]]) if k.size > 1 else float("nan"), value)
+        return value
+
     if pair.exp_all is not None:
-        dep["experiment"]["front_stop_s"] = front_stop_time(pair.exp_time_all_s,
-                                                            _fronts(pair.exp_all, x, y, contour_m), cell)
-        common["front_stop_s"] = front_stop_time(
-            pair.model_time_all_s, _fronts(pair.model_all, x_full, y_full, contour_m), cell)
+        dep["experiment"]["front_stop_s"] = stop("experiment", pair.exp_time_all_s,
+                                                 _fronts(pair.exp_all, x, y, contour_m), cell, time_to_rest_s[0])
+        common["front_stop_s"] = stop("common", pair.model_time_all_s,
+                                      _fronts(pair.model_all, x_full, y_full, contour_m), cell, time_to_rest_s[1])
         if on_own_grid:  # its own frames, within one of its own cells
             own_cell = max(abs(float(pair.x_model[1] - pair.x_model[0])), abs(float(pair.y_model[1] - pair.y_model[0])))
-            own["front_stop_s"] = front_stop_time(
-                pair.model_time_all_s, _fronts(pair.model_own, pair.x_model, pair.y_model, contour_m), own_cell)
+            own["front_stop_s"] = stop("model", pair.model_time_all_s,
+                                       _fronts(pair.model_own, pair.x_model, pair.y_model, contour_m), own_cell,
+                                       time_to_rest_s[1])
         else:
             own["front_stop_s"] = common["front_stop_s"]
+            if "common" in moving:
+                moving["model"] = moving["common"]
         # like for like: each model frame without the pixels the experiment lacks at that time (its
         # nearest frame), as the deposit figures leave out those of its last frame (QA qa9 F3: a
         # shadow past an identical model's front: the experiment's front stopped at 0.900 s, the
@@ -323,8 +340,10 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         for h in _without_unmeasured(pair):
             fl.append(deposit_figures(h, x_full, y_full, contour_m=contour_m)["runout_m"])
             ff.append(deposit_figures(h[pair.field], x, y, contour_m=contour_m)["runout_m"])
-        like["front_stop_s"] = front_stop_time(pair.model_time_all_s, np.array(fl, dtype=np.float64), cell)
-        in_field["front_stop_s"] = front_stop_time(pair.model_time_all_s, np.array(ff, dtype=np.float64), cell)
+        like["front_stop_s"] = stop("like", pair.model_time_all_s, np.array(fl, dtype=np.float64), cell,
+                                    time_to_rest_s[1])
+        in_field["front_stop_s"] = stop("model_in_field", pair.model_time_all_s, np.array(ff, dtype=np.float64),
+                                        cell, time_to_rest_s[1])
     # mass of the model's deposit outside the field (not merely under pixels the experiment lacks)
     region = _deposit_region(model_last, own_valid, contour_m)
     outside = region is not None and bool(region.sum() > region[pair.field].sum())
@@ -336,6 +355,10 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     if differs:
         dep["model_in_field"] = in_field
     bounds = {side: truncated_figures(e) for side, e in edges.items()}
+    edge_bounds = {side: dict(b) for side, b in bounds.items()}  # for the edge notes
+    for side in bounds:
+        if side in moving:
+            bounds[side]["front_stop_s"] = "lower"
     # like for like: an experiment cut by an edge is compared with the model cut by the same region
     use_like = not (edges["experiment"] and differs)
     if use_like and _same_figures(static(like), static(common), cell):
@@ -355,6 +378,9 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         other, other_bounds = like, truncated_figures(edges_like)
     else:
         other, other_bounds = in_field, truncated_figures(edges_in_field)
+    other_moving = moving.get("model_in_field" if other is in_field else "like")
+    if other_moving is not None:
+        other_bounds["front_stop_s"] = "lower"
     off = pair.alignment.time_offset_s
     other = {k: (v + off if k in _TIME_FIGURES and isinstance(v, float) else v) for k, v in other.items()}
     rel = relative_errors(dep["experiment"], other)
@@ -375,13 +401,22 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     if differs:
         edges["model_in_field"] = edges_in_field
         bounds["model_in_field"] = truncated_figures(edges_in_field)
+        if "model_in_field" in moving:
+            bounds["model_in_field"]["front_stop_s"] = "lower"
     dep["edges"] = edges
     dep["bounds"] = bounds
     notes = []
     if edges["experiment"]:
-        notes.append(_edge_note("experiment", edges["experiment"], dep["experiment"], bounds["experiment"]))
+        notes.append(_edge_note("experiment", edges["experiment"], dep["experiment"], edge_bounds["experiment"]))
     if edges["model"]:
-        notes.append(_edge_note("model", edges["model"], own, bounds["model"], "its own grid"))
+        notes.append(_edge_note("model", edges["model"], own, edge_bounds["model"], "its own grid"))
+    for what, mv in (("the experiment's front", moving.get("experiment")), ("the model's front", moving.get("model")),
+                     ("the model's front as compared (without the pixels the experiment lacks)",
+                      other_moving if "model" not in moving else None)):
+        if mv is not None:
+            notes.append(f"{what} was still moving over its last frames ({mv[0] * 1e3:.3g} mm from t = {mv[1]:g} to "
+                         f"{mv[2]:g} s, its own clock): it had not come to rest, so its front_stop_s is a lower bound "
+                         f"(>= {mv[2]:g} s), not scored (relative_error null; deposit.bounds)")
     if outside:
         notes.append(f"the model's mass extends beyond the compared region (its front at x = {own['runout_m']:.4g} m, "
                      f"{in_field['runout_m']:.4g} m within it): deposit.model holds its figures on its whole grid, "
@@ -420,6 +455,8 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     alignment.update(aligned_on_frame=pair.align_frame, release_measured_fraction=pair.release_measured_fraction,
                      release_gradient_fraction=pair.release_gradient_fraction,
                      aligned_gradient_fraction=pair.aligned_gradient_fraction)
+    if pair.offset_note is not None:
+        notes.insert(0, pair.offset_note)
     if pair.align_note is not None:
         notes.insert(0, pair.align_note)
     return json_ready({

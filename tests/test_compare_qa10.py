@@ -238,3 +238,23 @@ def test_a_dropped_experiment_frame_after_the_arrest_keeps_a_faster_models_error
     assert 0.9 < stop < 1.0  # before: 1.6 s
     assert runs[1.0]["relative_error"]["front_stop_s"] == pytest.approx(0.0, abs=0.02)
     assert runs[0.7]["relative_error"]["front_stop_s"] == pytest.approx(-0.3, abs=0.03)  # before: 0.0
+
+
+# --- F12: a time offset at the bound of its search ------------------------------------------------
+def test_an_offset_at_the_bound_of_the_search_is_noted():
+    """QA F12: the experiment's clock starts 0.35 s after the release; searched within 0.3 s the
+    offset came out as the bound, -0.300 s, with a spurious shift and no note."""
+    te = np.round(np.arange(0, 26) * 0.05, 10)
+    tm = np.round(np.arange(0, 21) * 0.1, 10)
+    xe, ye = grid(-0.04, 0.14, 2e-3), grid(-0.06, 0.06, 2e-3)
+    xm, ym = grid(-0.06, 0.18, 3e-3), grid(-0.09, 0.09, 3e-3)
+    he = np.stack([flow(xe, ye, tt + 0.35) for tt in te]).astype(np.float32)
+    exp = ThicknessMovie(he, te, xe, ye, "experiment", 23.0, fields={"valid": np.ones(he.shape, np.uint8)})
+    hm = np.stack([flow(xm, ym, tt) for tt in tm]).astype(np.float32)
+    model = ThicknessMovie(hm, tm, xm, ym, "simulation", 23.0, attrs={"time_to_rest_s": 1.0})
+    s = compare_movies(exp, model, time_offset_search_s=0.3)
+    assert s["alignment"]["time_offset_s"] == pytest.approx(-0.3, abs=1e-4)
+    assert any("is at the bound of the range searched (+-0.3 s)" in n for n in s["notes"])
+    s = compare_movies(exp, model, time_offset_search_s=0.5)
+    assert s["alignment"]["time_offset_s"] == pytest.approx(-0.35, abs=2e-3)
+    assert not any("bound of the range searched" in n for n in s["notes"])
