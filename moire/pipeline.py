@@ -1055,7 +1055,13 @@ def process(
                 oriented = True
                 oriented_at = i
                 params["calibration"] = calibration.to_dict()
-            sign = _mass_sign(q, u, 0.3) if check_sign and _shows_mass(q, u, 0.3) else 0
+            uc = u
+            if later_sign and check_sign and q.any():
+                # over a layer the mass stands out of the layer, not of 0 (which mass_phase_sign weighs
+                # a layer's phase against, so that a layer alone tells no sign): a stated side or a
+                # plate sign that makes the mound a hole in the layer was taken, exit 0
+                uc = u - np.float32(np.median(u[q]))
+            sign = _mass_sign(q, uc, 0.3) if check_sign and _shows_mass(q, uc, 0.3) else 0
             if sign != 0:
                 # the sign a mass's phase has: the plate step's, or -side of a geometry (moire.geometry)
                 expected = np.sign(calibration.phase_per_m) if isinstance(calibration, PlateCalibration) \

@@ -166,3 +166,18 @@ def test_a_layer_with_no_known_direction_is_refused_in_one_line(layer_m):
     geo = GeometryCalibration(L_m=0.8, D_m=0.1, pixel_size_m=g.pixel_size_m, axis_x_px=N / 2, axis_y_px=N / 2)
     with pytest.raises(InputError, match="no bare plane.*--projector-side"):
         process(frames, ref, geo, ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0), progress=False)
+
+
+def test_a_sign_that_makes_the_mound_a_hole_in_the_layer_is_refused():
+    # the mass stands out of the layer, not of 0: a plate factor (or a stated projector side) of the
+    # wrong sign made the resting mound a 4 mm hole in a layer read 7.4 mm, origin at the image
+    # centre, exit 0; as on a bare plane, it is refused; the right sign is not
+    from dataclasses import replace
+
+    g = synth.FringeGeometry()
+    ref, cal, frames = record(layer_movie(4e-3, n_rest=2, n_move=0), g)
+    opts = ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0)
+    with pytest.raises(InputError, match="makes the mass of frame 0 thinner than the plane"):
+        process(frames, ref, replace(cal, phase_per_m=-cal.phase_per_m), opts, progress=False)
+    rep = process(frames, ref, cal, opts, progress=False).report
+    assert abs(rep["origin_px"][0] - MOUND_X) < 2.0 and abs(rep["origin_px"][1] - MOUND_Y) < 2.0
