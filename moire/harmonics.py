@@ -742,8 +742,21 @@ def estimate_fold(images: list[np.ndarray], masks: list[np.ndarray], plan: FoldP
 
 
 # ----------------------------------------------------------------------------- correction
-def correct_phase(b: np.ndarray, plan: FoldPlan, est: FoldEstimate):
+def correct_phase(b: np.ndarray, plan: FoldPlan, est: FoldEstimate, *, against: np.ndarray | None = None):
     """Remove the folded harmonics from an analytic image.
+
+    Parameters
+    ----------
+    b : ndarray complex (coarse)
+    plan : FoldPlan
+    est : FoldEstimate
+    against : ndarray float, optional
+        The reference's smoothed corrected phase (``terms[2]`` of its own call): the error
+        prediction's terms are then taken at the frame's smoothed phase with its difference to the
+        reference shrunk by the noise of that difference (3 sigma), so that the bare plane, where
+        frame and reference agree up to their noise, is predicted no error whatever ``r``'s
+        uncertainty (at 5 px, N = 5 times the smoothed phase's noise times the first frames'
+        uninformative ratios marked half of a flat first frame, QA qa10 F13).
 
     Returns
     -------
@@ -752,8 +765,9 @@ def correct_phase(b: np.ndarray, plan: FoldPlan, est: FoldEstimate):
     slope : ndarray float32
         ``d theta / d psi``: the measured phase's sensitivity to the true one (small: the
         correction amplifies the noise ``1 / slope`` times; negative: ambiguous).
-    terms : (dict j -> ndarray complex, ndarray complex)
-        ``gain_j e^{i j chi}`` and ``G`` at the smoothed phase (for the error prediction).
+    terms : (dict j -> ndarray complex, ndarray complex, ndarray float)
+        ``gain_j e^{i j chi}`` and ``G`` at the smoothed phase (for the error prediction), and that
+        phase.
     """
     b = np.asarray(b, np.complex64)
     psi, G, t, slope, _, goff = _solve(np.angle(b).astype(np.float32), plan, est.r, plan.params.newton_steps,
@@ -761,9 +775,22 @@ def correct_phase(b: np.ndarray, plan: FoldPlan, est: FoldEstimate):
     # the error prediction at the smoothed phase: the sensor noise moves the measured chi, not the
     # true one (on the bare plane chi = chi_ref exactly and r does not matter)
     cs = plan.params.chi_smooth_periods * plan.carrier.period_px
-    psi_s = np.angle(_smooth2(np.exp(1j * psi).astype(np.complex64), (cs / plan.step[0], cs / plan.step[1])))
-    Gs, ts, _ = _model(est.r, psi_s, plan, *goff)
-    return (b / G).astype(np.complex64), slope, (ts, Gs)
+    sig = (cs / plan.step[0], cs / plan.step[1])
+    psi_s = np.angle(_smooth2(np.exp(1j * psi).astype(np.complex64), sig))
+    at = psi_s
+    if against is not None:
+        # the noise of the smoothed difference: its robust deviation over the frame (mostly the bare
+        # plane's), at most 3 times what the samples' own deviation from their smoothing gives over
+        # the root of the samples the Gaussian averages (4 pi sy sx; neighbours share the band-
+        # pass's noise, so that is a lower end), for frame and reference (sqrt 2)
+        dlt = np.angle(np.exp(1j * (psi_s - against)))
+        dev = np.abs(np.angle(np.exp(1j * (psi - psi_s))))
+        low = 1.4826 * float(np.median(dev)) * math.sqrt(2.0 / max(4 * math.pi * sig[0] * sig[1], 1.0))
+        s_n = min(1.4826 * float(np.median(np.abs(dlt))), 3 * low)
+        dlt = np.sign(dlt) * np.maximum(np.abs(dlt) - 3 * s_n, 0.0)
+        at = (against + dlt).astype(np.float32)
+    Gs, ts, _ = _model(est.r, at, plan, *goff)
+    return (b / G).astype(np.complex64), slope, (ts, Gs, psi_s)
 
 
 def _predicted_error(est: FoldEstimate, tg, tg_ref) -> np.ndarray:
@@ -772,7 +799,7 @@ def _predicted_error(est: FoldEstimate, tg, tg_ref) -> np.ndarray:
     The phase error is ``d eps - d eps_ref`` with ``d eps = Im(sum_j dr_j t_j / G)``, linear in
     (Re, Im) of ``dr_j`` with the covariance ``est.cov``.
     """
-    (t, G), (tr, Gr) = tg, tg_ref
+    (t, G), (tr, Gr) = tg[:2], tg_ref[:2]
     J = []
     for j in (1, -1):
         d = t[j] / G - tr[j] / Gr
@@ -854,7 +881,7 @@ class FoldCorrector:
         if est.reference is None:
             est = replace(est, reference=correct_phase(self.b_ref, self.plan, est))
         rc, slope_r, tg_r = est.reference
-        bc, slope, tg = correct_phase(b, self.plan, est)
+        bc, slope, tg = correct_phase(b, self.plan, est, against=tg_r[2])
         err = _predicted_error(est, tg, tg_r)
         pp = self.plan.params
         good = (slope > pp.min_slope) & (slope_r > pp.min_slope) & (2 * err <= pp.max_error_rad)

@@ -148,3 +148,37 @@ def test_profile_rest_is_the_plane_s_harmonics_that_the_fit_leaves():
         got = mh.profile_rest(ref, d(ref.astype(np.float32)), fb.plan)
         print(harmonics, got, want)
         assert got == pytest.approx(want, rel=0.15, abs=5e-4)
+
+
+def test_flat_first_frames_at_5_px_are_not_marked_for_the_unknown_ratios():
+    # QA qa10 F13: at 5.0 px (the 4th and 6th harmonics fold; corrected) the first frames, flat, came
+    # out 44 % and 84 % trusted and the bare plane of the release frame 13 %: the error predicted from
+    # the ratios' uncertainty (still the uninformative prior, 0.15) was taken at the frame's noisy
+    # smoothed phase, N = 5 times its noise off the reference's. Where frame and reference agree
+    # within their noise the correction changes nothing, whatever the ratios.
+    period = 5.0
+    yy, xx = np.mgrid[0:NY, 0:NX].astype(float)
+
+    def render(h, seed):
+        phi = 2 * np.pi * (xx - h * TAN_A / PIX_M) / period + 0.7
+        img = 0.55 * (1 + 0.8 * np.cos(phi)) + 0.008 * np.random.default_rng(seed).standard_normal((NY, NX))
+        return np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)
+
+    r2 = ((xx - 70) ** 2 + (yy - NY / 2) ** 2) / 30.0 ** 2
+    mound = np.where(r2 < 1, 6e-3 * (1 - r2) ** 2, 0.0)
+    hs = [0 * mound, 0 * mound, mound]
+    ref = render(0 * mound, 7)
+    imgs = [render(h, 60 + i) for i, h in enumerate(hs)]
+    car = detect_carrier(ref)
+    k = 2 * np.pi * TAN_A / (period * PIX_M)
+    cal = PlateCalibration(phase_per_m=-k, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(), carrier=car)
+    o = ProcessOptions(pixel_size_m=PIX_M, fps=10.0, origin_px=(70.0, NY / 2), release_frame=2)
+    res = process(imgs, ref, cal, o, carrier=car, progress=False)
+    valid = res.movie.fields["valid"].astype(bool)
+    bare = r2 > 2.0  # the plane, a period beyond the mound's toe
+    kept = [valid[i][bare].mean() for i in range(len(hs))]
+    print("bare plane trusted per frame", np.round(kept, 3), res.report["notes"][0][:160])
+    assert "[4, 6] fold" in res.report["notes"][0]
+    assert min(kept) > 0.9  # before: 0.93, 0.97, 0.52 (QA's movie: 0.44, 0.84, 0.13 of the frames)
+    e = res.movie.thickness[:2][valid[:2]]
+    assert np.abs(e).max() < 0.1e-3
