@@ -858,6 +858,27 @@ def parse_frame_range(text: str) -> range:
     return r
 
 
+#: Fraction of the image where a reference frame may differ from the first one beyond the noise.
+REFERENCE_CHANGE_FRACTION = 0.005
+
+
+def _differs_from(frame: np.ndarray, first: np.ndarray, k_sigma: float = 6.0) -> float:
+    """Fraction of the pixels where ``frame`` differs from ``first`` by more than ``k_sigma`` times the
+    noise of their difference (its robust deviation, MAD), once ``frame`` is scaled to ``first``'s
+    brightness (lamp flicker changes it). Two frames of the same flat plane differ by their noise
+    alone (about 1e-9 of the pixels beyond 6 sigma); a mass that moves the fringes changes its whole
+    footprint by up to the fringes' amplitude."""
+    a = np.asarray(first, np.float64)
+    b = np.asarray(frame, np.float64)
+    g = float(np.vdot(a, b) / max(float(np.vdot(a, a)), 1e-30))
+    d = b - g * a
+    d -= np.median(d)
+    mad = 1.4826 * float(np.median(np.abs(d)))
+    if not mad > 0:
+        return float(np.mean(d != 0)) if np.any(d != 0) else 0.0
+    return float(np.mean(np.abs(d) > k_sigma * mad))
+
+
 def reference_from_frames(source: FrameSource, indices: int | Sequence[int] | range | slice) -> np.ndarray:
     """Average flat frames of the movie itself into a reference image.
 
@@ -880,7 +901,10 @@ def reference_from_frames(source: FrameSource, indices: int | Sequence[int] | ra
     Raises
     ------
     InputError
-        An index beyond the end of the movie, or a negative one.
+        An index beyond the end of the movie, or a negative one; a selected frame that is not of the
+        same flat plane as the first selected one (:func:`_differs_from`: a mass in view, QA: frames
+        0-3 of a movie whose mass appears at frame 2 averaged into a reference, and the refusal that
+        followed blamed the plate).
     """
     if isinstance(indices, slice):
         if indices.stop is None:
@@ -901,9 +925,19 @@ def reference_from_frames(source: FrameSource, indices: int | Sequence[int] | ra
     got = 0
     want = set(wanted)
     last = -1
+    first = None
     for k, f in source.frames(slice(wanted[0], wanted[-1] + 1)):
         last = k
         if k in want:
+            if first is None:
+                first = f
+            else:
+                frac = _differs_from(f, first)
+                if frac > REFERENCE_CHANGE_FRACTION:
+                    raise InputError(
+                        f"reference frame {k} is not of the same flat plane as frame {wanted[0]}: they differ beyond "
+                        f"the noise over {100 * frac:.1f} % of the image (a mass in view, or the camera moved); "
+                        f"average frames before the release only (e.g. --reference-frames {wanted[0]}:{k})")
             acc += f
             got += 1
     if got != len(wanted):

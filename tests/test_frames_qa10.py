@@ -110,3 +110,52 @@ def test_moire_process_on_a_folder_holding_the_reference_and_the_plate(tmp_path,
     assert note in err and note in m.attrs["notes"]
     assert sorted(os.path.basename(p) for p in m.parameters["excluded_from_frames"]) == ["plate.png",
                                                                                        "reference.png"]
+
+
+def _synth_movie(d, n_flat=2):
+    """Reference, plate and a movie (n_flat flat frames, then a spreading release) of moire.synth."""
+    g = synth.FringeGeometry()
+    d.mkdir(exist_ok=True)
+    ref = synth.render(None, g, shape=(N, N), seed=7)
+    cv2.imwrite(str(d / "reference.png"), ref.image)
+    plate = synth.render(synth.plate_profile((N, N), (30, 30, 98, 98), 0.01), g, seed=7, frame_seed=40)
+    cv2.imwrite(str(d / "plate.png"), plate.image)
+    x = (np.arange(N) - 50) * g.pixel_size_m
+    y = (np.arange(N) - N / 2) * g.pixel_size_m
+    hs = [np.zeros((N, N))] * n_flat + [synth.spreading_release(x, y, t, volume_m3=4e-6, start_radius_m=0.02,
+                                                                  end_semi_axes_m=(0.035, 0.03), travel_m=0.01)
+                                        for t in (0.6, 0.8, 1.0)]
+    (d / "frames").mkdir(exist_ok=True)
+    for i, fr in enumerate(synth.render_movie(hs, g, seed=7)):
+        cv2.imwrite(str(d / "frames" / f"f_{i:03d}.png"), fr.image)
+    return hs
+
+
+def test_reference_frames_holding_the_mass_are_refused_naming_the_frame(tmp_path, capsys):
+    # QA qa10 F9: --reference-frames 0:4 of a movie whose mass appears at frame 2 averaged it into the
+    # reference; the run then stopped blaming the plate ("its step has the wrong sign", "not flat")
+    d = tmp_path / "rf"
+    _synth_movie(d)
+    out = tmp_path / "rf.h5"
+    base = ["process", "--quiet", str(d / "frames"), f"--plate={d / 'plate.png'}", "--pixel-size-mm=0.8", "--fps=10",
+            f"-o={out}"]
+    assert main(base + ["--reference-frames=0:4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "reference frame 2 is not of the same flat plane as frame 0" in err[0]
+    assert "--reference-frames 0:2" in err[0] and not out.exists()
+    assert main(base + ["--reference-frames=0:2"]) == 0
+    m = read_movie(out)
+    assert m.thickness.shape[0] == 5 and m.attrs["release_frame"] == 2
+
+
+def test_flat_reference_frames_with_flicker_and_noise_are_averaged(tmp_path):
+    g = synth.FringeGeometry()
+    d = tmp_path / "flat"
+    d.mkdir()
+    for i, gain in enumerate((1.0, 1.04, 0.97)):  # lamp flicker: +4 %, -3 %
+        img = synth.render(None, g, shape=(N, N), seed=7, frame_seed=200 + i).image.astype(np.float64) * gain
+        cv2.imwrite(str(d / f"f_{i:03d}.png"), np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    src = open_frames(d)
+    ref = mframes.reference_from_frames(src, range(0, 3))
+    assert ref.shape == (N, N)
+    assert mframes._differs_from(list(src)[1], list(src)[0]) < 1e-3
