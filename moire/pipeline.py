@@ -421,6 +421,75 @@ def _footprint_centre(footprint: np.ndarray, resample) -> tuple[float, float]:
     return float(resample.cols[cc].mean()), float(resample.rows[rr].mean())
 
 
+#: A footprint that fills at least this fraction of its bounding box is a box release's (a cap's
+#: disc fills pi/4 = 0.785, 0.81-0.84 after _gate's opening; a rectangle whose corners the
+#: band-pass rounds 0.95-0.99).
+BOX_FILL = 0.93
+
+
+def _gate(footprint: np.ndarray, h: np.ndarray, valid: np.ndarray, resample, downslope: str,
+          side: int) -> tuple[float, float] | None:
+    """The gate of a box release (DESIGN: its downslope edge is the origin), in image pixels (x, y),
+    or None when the footprint is not a rectangle along the image axes (a cap: its centre).
+
+    The footprint is first opened by a square of ``side`` output pixels (about a fringe period),
+    which keeps a rectangle whole and cuts the necks that join it to other parts (an intensity
+    outline along the FFT's border band, where the low-pass of a darker box near the border wraps
+    around); its largest part is then judged, if it is 3 ``side`` across or more both ways (a
+    disc opened so fills 0.81-0.84 of its box while its radius is 1.5 ``side`` or more). Along each row of its middle half (across the slope) the gate is
+    where the measured thickness falls to half the box's (its median), interpolated: the band-pass
+    blurs a wall symmetrically about it, while the contour and the intensity outline lie several
+    pixels out. Where the wall is not measured, the footprint's last pixel (plus half a pixel).
+    The median over the rows; across the slope, the footprint's centre. QA (qa10 F7): a box
+    released from x 20-80 px got its centroid, 32.5 px (26 mm) upslope of the gate.
+    """
+    body = ndimage.binary_opening(footprint, structure=np.ones((side, side), dtype=bool))
+    labels, n = ndimage.label(body)
+    if n == 0:
+        return None
+    body = labels == 1 + int(np.argmax(ndimage.sum_labels(body, labels, np.arange(1, n + 1))))
+    rr, cc = np.nonzero(body)
+    r0, r1, c0, c1 = rr.min(), rr.max(), cc.min(), cc.max()
+    if min(r1 - r0, c1 - c0) + 1 < 3 * side or rr.size < BOX_FILL * (r1 - r0 + 1) * (c1 - c0 + 1):
+        return None
+    along_rows = downslope in ("+x", "-x")  # downslope runs along the image's rows
+    t = (lambda a: a) if along_rows else (lambda a: a.T)
+    fb, hv, vv = t(body), t(np.where(valid, h, np.float32(np.nan))), t(valid)
+    inside = hv[fb & vv]
+    half = 0.5 * float(np.median(inside)) if inside.size else np.nan
+    gate = _half_edge(fb, hv, vv, half, downslope in ("+x", "+y"))
+    # across the slope: the middle of both sides' edges (the outline lies out by the low-pass's
+    # spread and a shadow's width on one side)
+    across = 0.5 * (_half_edge(fb.T, hv.T, vv.T, half, True) + _half_edge(fb.T, hv.T, vv.T, half, False))
+    step = float(resample.d)
+    # output index -> image pixel: index * d + (d - 1) / 2 (as _Resampler's rows and cols)
+    g, c = (v * step + (step - 1) / 2.0 for v in (gate, across))
+    return (g, c) if along_rows else (c, g)
+
+
+def _half_edge(fb: np.ndarray, hv: np.ndarray, vv: np.ndarray, half: float, forward: bool) -> float:
+    """Median over the middle half of the rows of ``fb`` of the position (fractional column index)
+    where the thickness ``hv`` falls to ``half`` at the far end of the row's footprint (``forward``:
+    towards larger indices), interpolated; where the fall is not measured (``vv`` false), the
+    footprint's last column plus half a column."""
+    rows = np.nonzero(fb.any(axis=1))[0]
+    rows = rows[len(rows) // 4: max(len(rows) // 4 + 1, 3 * len(rows) // 4)]
+    n = fb.shape[1]
+    edges = []
+    for r in rows:
+        idx = np.nonzero(fb[r])[0]
+        line, ok = (hv[r], vv[r]) if forward else (hv[r][::-1], vv[r][::-1])
+        last = idx.max() if forward else n - 1 - idx.min()
+        above = np.nonzero(ok[:last + 1] & (line[:last + 1] >= half))[0] if np.isfinite(half) else []
+        k = int(above.max()) if len(above) else -1
+        if 0 <= k < n - 1 and ok[k:min(last + 2, n)].all() and line[k + 1] < half:
+            e = k + (line[k] - half) / (line[k] - line[k + 1])  # the half-height crossing
+        else:
+            e = last + 0.5  # the wall is not measured: the footprint's edge
+        edges.append(e if forward else n - 1 - e)
+    return float(np.median(edges))
+
+
 def _touches_unmeasured_border(mass: np.ndarray, valid: np.ndarray, band_px: int) -> bool:
     """Whether ``mass`` borders on untrusted samples that reach the image border within a band of
     ``band_px`` along it (the FFT's border band, where the joint with the opposite border spoils
@@ -911,6 +980,7 @@ def process(
     origin_lost = None  # (frame lost, frame with relief, fraction of the origin's footprint lost samples only)
     lost_frame = None  # the first frame whose lost samples joined first_outline
     mass0 = None  # (samples above the contour, largest thickness m) of the first frame
+    origin_box = None  # (centroid, gate) when the origin is a box release's gate
     plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
     plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
@@ -1200,6 +1270,11 @@ def process(
                 if relief.sum() >= options.release_min_px:
                     footprint = _regions_touching(first_outline, relief)
                     origin = _footprint_centre(footprint, resample)
+                    gate = _gate(footprint, h, valid, resample, options.downslope,
+                                 2 * int(np.ceil(carrier.period_px / int(options.decimate) / 2)) + 1)
+                    if gate is not None:
+                        origin_box = (origin, gate)
+                        origin = gate
                     n_lost = int(np.count_nonzero(footprint & first_lost))
                     if n_lost:
                         origin_lost = (lost_frame, i, n_lost / max(int(np.count_nonzero(footprint)), 1))
@@ -1320,6 +1395,14 @@ def process(
             notes.append(f"{100 * dark_fraction:.0f} % of the field shows (almost) no fringes in the reference (under "
                          f"{DARK_REFERENCE_FRACTION:g} of the lit field's fringe amplitude: a dark surround, the "
                          "plane's edge, a wall): not measured; --roi leaves it out")
+        if origin_box is not None and options.origin_px is None:
+            (cx_, cy_), (gx_, gy_) = origin_box
+            d_m = float(np.hypot(gx_ - cx_, gy_ - cy_)) * options.pixel_size_m
+            notes.append(f"the first mass's footprint is a rectangle (a box release): the origin is its gate, the "
+                         f"downslope edge, at image pixel ({gx_:.1f}, {gy_:.1f}), {d_m * 1e3:.1f} mm from the "
+                         f"footprint's centre ({cx_:.1f}, {cy_:.1f}), where its wall falls to half the box's thickness "
+                         "(where the wall is not measured, the outline's edge, a few pixels out); --origin-px "
+                         "states it")
         if release_lost is not None and options.release_frame is None:
             # QA (qa10 F1): a fresh mass as bright as the plane, wholly untrusted in its first frames,
             # moved t = 0 to the frame that measured it (0.1-0.2 s late), silently

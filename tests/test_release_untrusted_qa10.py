@@ -122,3 +122,37 @@ def notes_of(hs, release):
     res = measure(hs, 0.7, 0.8)
     assert res.report["release_frame"] == release
     return res.report["notes"]
+
+
+def box_movie(wall_px=3.0, n_rest=2, n_move=3):
+    """A 5 mm box release, x 20-80 px (the gate at 80), y 68-188 px, resting, then spreading downslope."""
+    yy, xx = np.mgrid[0:N, 0:N].astype(float)
+
+    def sm(z, w):
+        return 0.5 * (1.0 + np.tanh(z / w))
+
+    across = sm(yy - 68.0, wall_px) * sm(188.0 - yy, wall_px)
+    hs = [5e-3 * sm(xx - 20.0, wall_px) * sm(80.0 - xx, wall_px) * across] * n_rest
+    for k in range(1, n_move + 1):
+        length = 60.0 + 12.0 * k
+        hs.append(5e-3 * 60.0 / length * sm(xx - 20.0, 2 * wall_px) * sm(20.0 + length - xx, wall_px + k) * across)
+    return hs
+
+
+@pytest.mark.parametrize("downslope, gate_x", [("+x", 80.0), ("-x", 20.0)])
+def test_a_box_release_has_its_origin_at_the_gate(downslope, gate_x):
+    # QA qa10 F7: the contract's origin of a box release is its gate (the downslope edge), but the
+    # footprint's centroid was taken: 32.5 px (26 mm) upslope of it. The gate is where the wall falls
+    # to half the box's thickness (the band-pass blurs it symmetrically; the outline lies ~7 px out)
+    g = synth.FringeGeometry(period_px=12.0, projector_angle_rad=float(np.arctan(0.5)))
+    cam = synth.CameraModel(grain_reflectance=0.75)
+    ref = synth.render(None, g, cam, shape=(N, N), seed=9)
+    cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(),
+                           carrier=detect_carrier(ref.image))
+    frames = [f.image for f in synth.render_movie(box_movie(), g, cam, seed=9)]
+    res = process(frames, ref.image, cal, ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0, downslope=downslope),
+                  progress=False)
+    ox, oy = res.report["origin_px"]
+    print(f"box, downslope {downslope}: origin ({ox:.2f}, {oy:.2f}) for ({gate_x}, 128)")
+    assert abs(ox - gate_x) < 1.5 and abs(oy - 128.0) < 1.5  # was (47-50, 128): the centroid
+    assert any(n.startswith("the first mass's footprint is a rectangle (a box release)") for n in res.report["notes"])
