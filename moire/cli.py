@@ -78,7 +78,8 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--roi", type=_pixel_box, help="X0,Y0,X1,Y1: process only this region (pixels)")
     p.add_argument("--fps", type=float, help="frame rate (default: from the video container)")
     p.add_argument("--angle-deg", type=float, default=0.0, help="plane inclination (degrees)")
-    p.add_argument("--origin-px", help="X,Y: release point in pixels (default: centre of the first mass seen)")
+    p.add_argument("--origin-px", help="X,Y: release point in pixels (default: centre of the first mass seen; "
+                   "a box release's gate, its downslope edge)")
     p.add_argument("--downslope", default="+x", choices=_DIRECTIONS,
                    help="image direction pointing downslope (default +x: columns increase downslope)")
     p.add_argument("--decimate", type=int, default=1, help="output every N-th pixel (default 1: the camera's grid)")
