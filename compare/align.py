@@ -172,10 +172,12 @@ class AlignedPair:
     model_time_s : ndarray (n,)
         Model times (before the offset) of the matched frames, s.
     exp_deposit, model_deposit, deposit_valid : ndarray (ny, nx)
-        Last frame of each movie on the common grid (model transformed).
+        Last frame of each movie on the common grid (model transformed); the experiment's last
+        frame holding a trusted pixel.
     alignment : Alignment
     exp_time_all_s, exp_all : ndarray (nt_e,), FrameSeq (nt_e, ny, nx)
-        Every experiment frame on the common grid, on the experiment's clock (s).
+        Every experiment frame on the common grid, on the experiment's clock (s), up to its deposit
+        (last frames holding no trusted pixel left out).
     model_time_all_s : ndarray (nt_m,)
         Every model frame's time on the model's own clock, s.
     x_full, y_full : ndarray
@@ -198,7 +200,8 @@ class AlignedPair:
         (NaN with ``align_on="none"``).
     align_note : str or None
         Why the release was not used, when it was not (and when the frame used does not
-        determine the translation either).
+        determine the translation either); and when the experiment's last frames hold no trusted
+        pixel (its deposit is then its last frame that does).
     offset_note : str or None
         When the time offset found lies at the bound of the range searched.
     model_own : FrameSeq (nt_m, ny_m, nx_m) or None
@@ -1152,12 +1155,24 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     exp_f = _FrameCache(exp, x, y, same_grid=on_exp)
     align_frame, align_note, measured = opt.align_on, None, float("nan")
     info_first = info_used = float("nan")
+    # The experiment's deposit: its last frame holding a trusted pixel. A dropped or blacked-out last
+    # camera frame (every pixel valid = 0) refused the pair as not overlapping in space (QA qa10 F13);
+    # the frames after it say nothing and are left out of its frames through time too.
+    last_e = exp.time.size - 1
+    while last_e > 0 and not _frame_valid(exp, last_e).any():
+        last_e -= 1
+    deposit_note = None
+    if last_e < exp.time.size - 1:
+        n_blank = exp.time.size - 1 - last_e
+        deposit_note = (f"the experiment's last {'frame' if n_blank == 1 else f'{n_blank} frames'} (from "
+                        f"t = {float(exp.time[last_e + 1]):g} s) {'holds' if n_blank == 1 else 'hold'} no trusted "
+                        f"pixel: its deposit is its frame at t = {float(exp.time[last_e]):g} s")
     # spatial transform, measured on the release (first matched frame) or the deposits
     if opt.align_on == "none":
         sx = sy = rot = 0.0
         ref_time = float(exp.time[0 if ie.size == 0 else int(ie[0])])
     else:
-        last_e, last_m = exp.time.size - 1, model.time.size - 1
+        last_m = model.time.size - 1
         # the deposits, unless the release is used
         read_dep = (float(exp.time[last_e]),
                     [(1.0, exp_f[last_e], np.where(_frame_valid(model, last_m), model.thickness[last_m], np.nan))])
@@ -1298,7 +1313,9 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             # qa10 F12: -0.35 s searched within 0.3 s gave -0.300 s and a 2 mm shift, no note)
             offset_note = (f"the time offset found, {offset:+.4g} s, is at the bound of the range searched "
                            f"(+-{search:g} s): the best offset may lie beyond it (widen --time-offset-search-s)")
-    exp_dep = exp_f[exp.time.size - 1]
+    if deposit_note is not None:
+        align_note = deposit_note if align_note is None else f"{align_note}; {deposit_note}"
+    exp_dep = exp_f[last_e]
     model_dep = model_f[model.time.size - 1]
     dep_valid = np.isfinite(exp_dep) & np.isfinite(model_dep)
     if not dep_valid.any():
@@ -1319,8 +1336,8 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
         time_s=exp.time[ie].copy(), model_time_s=model.time[im].copy(),
         exp_deposit=exp_dep, model_deposit=model_dep, deposit_valid=dep_valid,
         alignment=alignment,
-        exp_time_all_s=np.asarray(exp.time, dtype=np.float64).copy(),
-        exp_all=FrameSeq(lambda k: exp_f[k], exp.time.size, shape2d),
+        exp_time_all_s=np.asarray(exp.time[:last_e + 1], dtype=np.float64).copy(),
+        exp_all=FrameSeq(lambda k: exp_f[k], last_e + 1, shape2d),
         model_time_all_s=np.asarray(model.time, dtype=np.float64).copy(),
         x_full=x_full, y_full=y_full, field=field,
         model_all=FrameSeq(lambda k: model_full_f[k], model.time.size, (y_full.size, x_full.size)),

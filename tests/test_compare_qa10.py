@@ -258,3 +258,33 @@ def test_an_offset_at_the_bound_of_the_search_is_noted():
     s = compare_movies(exp, model, time_offset_search_s=0.5)
     assert s["alignment"]["time_offset_s"] == pytest.approx(-0.35, abs=2e-3)
     assert not any("bound of the range searched" in n for n in s["notes"])
+
+
+# --- F13: a blacked-out last camera frame ----------------------------------------------------------
+@pytest.mark.parametrize("blank", [[19], [18, 19]])
+def test_an_experiment_whose_last_frames_hold_no_trusted_pixel_is_scored_on_its_last_measured_one(blank):
+    """QA F13: every pixel of the last frame (or two) valid = 0 refused the pair as "movies do not
+    overlap in space (no pixel known on both sides)"; the deposit (at rest from 1 s) is the frame
+    before them."""
+    t = np.round(np.arange(20) * 0.1, 10)
+    xe, ye = grid(-0.04, 0.14, 1e-3), grid(-0.06, 0.06, 1e-3)
+    xm, ym = grid(-0.06, 0.18, 1.5e-3), grid(-0.09, 0.09, 1.5e-3)
+    he = np.stack([flow(xe, ye, tt) for tt in t]).astype(np.float32)
+    valid = np.ones(he.shape, np.uint8)
+    valid[blank] = 0
+    he[blank] = np.nan
+    exp = ThicknessMovie(he, t, xe, ye, "experiment", 23.0, fields={"valid": valid})
+    hm = np.stack([flow(xm - 0.004, ym - 0.002, tt) for tt in t]).astype(np.float32)
+    model = ThicknessMovie(hm, t, xm, ym, "simulation", 23.0, attrs={"time_to_rest_s": 1.0})
+    s = compare_movies(exp, model)
+    a = s["alignment"]
+    assert a["shift_x_m"] == pytest.approx(-0.004, abs=5e-5) and a["shift_y_m"] == pytest.approx(-0.002, abs=5e-5)
+    rel = s["deposit"]["relative_error"]
+    for k in ("runout_m", "deposit_length_m", "deposit_width_m"):
+        assert rel[k] == pytest.approx(0.0, abs=1e-9), k
+    assert rel["volume_m3"] == pytest.approx(0.0, abs=1e-3)
+    assert rel["front_stop_s"] == pytest.approx(0.0, abs=0.02)  # read on the frames up to the deposit
+    assert s["contours"][0]["jaccard"] > 0.998  # the 1.5 mm model resampled on 1 mm pixels
+    last = float(t[blank[0] - 1])
+    assert any(f"hold{'s' if len(blank) == 1 else ''} no trusted pixel: its deposit is its frame at t = {last:g} s"
+               in n for n in s["notes"])
