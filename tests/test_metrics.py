@@ -128,7 +128,9 @@ def test_front_stop_time():
     assert front_stop_time(t, np.full(6, 0.2), 1e-3) == 0.0
     assert math.isnan(front_stop_time(t, np.r_[np.zeros(5), np.nan], 1e-3))
     assert front_stop_time(t, np.array([0.3, np.nan, 0.1, 0.3, 0.3, 0.3]), 1e-3) == pytest.approx(1.4975, abs=1e-12)
-    assert front_stop_time(t, np.array([0.3, 0.3, 0.3, np.nan, 0.3, 0.3]), 1e-3) == 2.0  # no front: next frame
+    # a frame without a front says nothing of it: skipped, the front at rest throughout (QA qa10 F14: it was 2.0,
+    # the frame after it)
+    assert front_stop_time(t, np.array([0.3, 0.3, 0.3, np.nan, 0.3, 0.3]), 1e-3) == 0.0
     # a front arriving linearly at 0.995238 s (within 1 mm of its rest position): the same from any sampling
     front = lambda tt: 0.04 + 0.21 * np.clip(tt, 0, 1)  # noqa: E731
     for dt in (0.04, 0.1, 0.25):

@@ -61,9 +61,12 @@ def test_notes_say_when_the_deposits_are_not_deposits():
         m.attrs["time_to_rest_s"] = t_rest
         return m
 
-    assert compare_movies(make(), at_rest(make("simulation"), 2.0))["notes"] == []
+    # the spreading flow's front moves 2 cm a frame up to its last frame: not arrested, a lower bound
+    notes = compare_movies(make(), at_rest(make("simulation"), 2.0))["notes"]
+    assert len(notes) == 1 and "experiment's front was still moving" in notes[0] and "(>= 2 s)" in notes[0]
     notes = compare_movies(make(), make("simulation"))["notes"]  # no time_to_rest_s: never at rest
-    assert len(notes) == 1 and "had not come to rest by its last frame (t = 2 s)" in notes[0]
+    assert len(notes) == 3 and "had not come to rest by its last frame (t = 2 s)" in notes[0]
+    assert "experiment's front was still moving" in notes[1] and "model's front was still moving" in notes[2]
     single = make(t=T[:1])  # the experiment's only frame is the release
     notes = compare_movies(single, at_rest(make("simulation"), 2.0))["notes"]
     assert len(notes) == 1 and "last frame (t = 0 s)" in notes[0] and "(t = 2 s)" in notes[0]
@@ -73,7 +76,10 @@ def test_scores_follow_the_contract_and_see_a_longer_runout():
     s = compare_movies(make(), make("simulation", speed=0.06))
     assert {"shift_x_m", "shift_y_m", "time_offset_s"} <= set(s["alignment"])
     assert set(s["deposit"]) == {"experiment", "model", "relative_error", "edges", "bounds"}  # nothing cut
-    assert s["deposit"]["edges"] == {"experiment": [], "model": []} and s["deposit"]["bounds"]["experiment"] == {}
+    assert s["deposit"]["edges"] == {"experiment": [], "model": []}
+    # the flow spreads up to its last frame: its front's arrest is a lower bound, no edge cuts anything
+    assert s["deposit"]["bounds"]["experiment"] == {"front_stop_s": "lower"}
+    assert s["deposit"]["experiment"]["front_stop_s"] == 2.0 and s["deposit"]["relative_error"]["front_stop_s"] is None
     assert {"level_m", "jaccard", "mean_distance_m", "hausdorff_m"} <= set(s["contours"][0])
     assert set(s["profile"]) == {"rmse_m", "max_error_m"}
     assert {"time_s", "jaccard", "profile_rmse_m", "front_x_m"} <= set(s["times"][0])
