@@ -230,6 +230,7 @@ def figure_time_evolution(
     release_radius_m: float | None = None,
     profile: Callable[[np.ndarray], np.ndarray] | None = None,
     model_times_s: Sequence[float] | None = None,
+    release_centre_m: tuple[float, float] = (0.0, 0.0),
 ) -> Figure:
     """The paper's fig. 5: experiment contours, model contours, y = 0 profiles.
 
@@ -251,6 +252,9 @@ def figure_time_evolution(
         The model frames' own times, s (default: ``times_s``). Model panels are
         titled with them: a model frame paired with the nearest experiment
         frame, or moved by a time offset, is at another time of its own clock.
+    release_centre_m : (float, float)
+        Centre of the cap's footprint, m: the release point moved like the model frames drawn
+        (the alignment's translation; the origin when they are not moved).
 
     Returns
     -------
@@ -285,7 +289,7 @@ def figure_time_evolution(
             axes[r, k].set_xlim(xl[0] * CM, xl[1] * CM)
             axes[r, k].set_ylim(yl[0] * CM, yl[1] * CM)
     if release_radius_m:
-        draw_release(axes[1, 0], release_radius_m)
+        draw_release(axes[1, 0], release_radius_m, centre_m=release_centre_m)
     if cs is not None:
         _level_colorbar(fig, axes[:2, -1], vmax, step_m)
     return fig

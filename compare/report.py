@@ -565,7 +565,10 @@ def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: Thickn
     fig = F.figure_time_evolution([float(pair.time_s[i]) for i in idx], [pair.exp[i] for i in idx],
                                   [pair.model[i] for i in idx], pair.x, pair.y,
                                   step_m=level_step_m, release_radius_m=_release_radius(model.parameters),
-                                  profile=prof, model_times_s=[float(pair.model_time_s[i]) for i in idx])
+                                  profile=prof, model_times_s=[float(pair.model_time_s[i]) for i in idx],
+                                  # the release moved like the model frames drawn (QA qa10 F5: the circle sat
+                                  # at the origin, off a model moved by 6.4 / 4.1 mm)
+                                  release_centre_m=(pair.alignment.shift_x_m, pair.alignment.shift_y_m))
     out.append(("time_evolution", "Time evolution: experiment contours (top), model contours (middle, "
                 "titled with the model's own time), "
                 "thickness along y = 0 (bottom; solid experiment, dotted model), contours every "
@@ -664,8 +667,7 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
     parts.append(_table(["figure", "experiment", "model"] + (["model within the compared region"] if in_field else [])
                         + ["relative error", "difference (model - exp.)"], rows))
     if bounds.get("experiment") or bounds.get("model"):
-        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there (front_stop_s: or "
-                     "the front was still moving over the movie's last frames), so the figure is a "
+        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there, so the figure is a "
                      "lower / upper bound and its relative error is not given.</p>")
     p = scores["profile"]
     parts.append(f"<p>Centre line y = 0: RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "

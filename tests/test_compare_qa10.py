@@ -288,3 +288,32 @@ def test_an_experiment_whose_last_frames_hold_no_trusted_pixel_is_scored_on_its_
     last = float(t[blank[0] - 1])
     assert any(f"hold{'s' if len(blank) == 1 else ''} no trusted pixel: its deposit is its frame at t = {last:g} s"
                in n for n in s["notes"])
+
+
+# --- F5: the release circle of the time-evolution figure -----------------------------------------
+def test_the_release_circle_is_drawn_where_the_aligned_model_was_released(tmp_path, monkeypatch):
+    """QA F5: the cap's footprint circle on the first model panel sat at the origin while the model
+    drawn there had been moved by the alignment's translation."""
+    from compare import figures as F
+    from compare.report import write_report
+    from moire.movie import write_movie
+
+    t = np.round(np.arange(0, 13) * 0.1, 10)
+    xe, ye = grid(-0.04, 0.14, 2e-3), grid(-0.06, 0.06, 2e-3)
+    he = np.stack([flow(xe - 0.006, ye - 0.004, tt) for tt in t]).astype(np.float32)  # released at (6, 4) mm
+    exp = ThicknessMovie(he, t, xe, ye, "experiment", 23.0, fields={"valid": np.ones(he.shape, np.uint8)})
+    hm = np.stack([flow(xe, ye, tt) for tt in t]).astype(np.float32)
+    cap = {"release": {"shape": "cap", "height_m": 0.012, "sphere_radius_m": (4e-4 + 1.44e-4) / 0.024}}
+    model = ThicknessMovie(hm, t, xe, ye, "simulation", 23.0, parameters=cap, attrs={"time_to_rest_s": 1.0})
+    write_movie(exp, tmp_path / "e.h5")
+    write_movie(model, tmp_path / "m.h5")
+    drawn = []
+    real = F.draw_release
+    monkeypatch.setattr(F, "draw_release", lambda ax, r, centre_m=(0.0, 0.0): drawn.append((r, centre_m))
+                        or real(ax, r, centre_m))
+    s = write_report(tmp_path / "e.h5", tmp_path / "m.h5", tmp_path / "out")
+    assert s["alignment"]["shift_x_m"] == pytest.approx(0.006, abs=1e-4)
+    assert len(drawn) == 1
+    r, (cx, cy) = drawn[0]
+    assert r == pytest.approx(0.02, rel=1e-9)  # the cap's footprint radius
+    assert (cx, cy) == (s["alignment"]["shift_x_m"], s["alignment"]["shift_y_m"])  # before: (0, 0)
