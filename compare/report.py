@@ -667,7 +667,8 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
     parts.append(_table(["figure", "experiment", "model"] + (["model within the compared region"] if in_field else [])
                         + ["relative error", "difference (model - exp.)"], rows))
     if bounds.get("experiment") or bounds.get("model"):
-        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there, so the figure is a "
+        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there (front_stop_s: or "
+                     "the front was still moving over the movie's last frames), so the figure is a "
                      "lower / upper bound and its relative error is not given.</p>")
     p = scores["profile"]
     parts.append(f"<p>Centre line y = 0: RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "
