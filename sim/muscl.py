@@ -30,7 +30,7 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
    advances by ``dh`` and its velocity by the change of the mean's, ``du = q^{n+1/2} /
    h^{n+1/2} - u^n`` (face momentum ``(h_f + dh)(u_f + du)``, the same to second order). With
    every face at least half the mean, ``q_f + dq`` gives a face velocity within about one
-   ``du`` of that, and is kept (the smooth wave is bit for bit as before, the dam break within 2 %). A
+   ``du`` of that, and is kept (the smooth wave is bit for bit as before, the dam break within 2.3 %). A
    predicted face thickness below 0 sets that cell's slopes to zero (then the fluxes cancel
    and the predictor keeps ``h``).
 3. **Corrector.** HLL fluxes (``sim.godunov._hll``, Davis speeds) between the predicted face
