@@ -203,6 +203,24 @@ def _without_unmeasured(pair: AlignedPair) -> Iterator[np.ndarray]:
         yield h
 
 
+def _frames_text(times_s: np.ndarray, ks: list[int]) -> str:
+    """The matched frames ``ks`` (indices into ``times_s``, s, increasing) in words: "from t = a s on"
+    when they run to the last frame, else their runs ("at t = a to b s, c s"), not "from" the first of
+    them (QA qa10 F6: a release frame flagged alone read "from t = -0.06 s on", the next 27 not)."""
+    runs, start = [], ks[0]
+    for prev, k in zip(ks, ks[1:] + [None]):
+        if k != prev + 1:
+            runs.append((start, prev))
+            start = k
+    if len(runs) == 1 and runs[0][1] == len(times_s) - 1:
+        return f"from t = {float(times_s[runs[0][0]]):g} s on"
+    parts = [f"{float(times_s[a]):g} s" if a == b else f"{float(times_s[a]):g} to {float(times_s[b]):g} s"
+             for a, b in runs]
+    if runs[-1][1] == len(times_s) - 1:
+        parts[-1] = f"from {float(times_s[runs[-1][0]]):g} s on"
+    return "at t = " + ", ".join(parts)
+
+
 def _edge_note(side: str, edges: list[str], fig: dict, bounds: dict, region: str = "the compared region") -> str:
     where = ", ".join(_EDGE_WORDS[e] for e in edges)
     at = f", front at x = {fig['runout_m']:.4g} m" if "x_max" in edges and fig.get("runout_m") is not None else ""
@@ -249,7 +267,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     contours = level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m), contour_m=contour_m)
     prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
     times = []
-    first_at_edge = {"experiment": None, "model": None}
+    at_edge_k = {"experiment": [], "model": []}
     for k, t in enumerate(pair.time_s):
         ek, mk, vk = pair.exp[k], pair.model[k], pair.valid[k]
         s = frame_scores(ek, mk, x, y, vk, contour_m=contour_m, level_step_m=level_step_m)
@@ -257,8 +275,8 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         at_edge = {side: "x_max" in deposit_edges(h, vk, contour_m=contour_m)
                    for side, h in (("experiment", ek), ("model", mk))}
         for side, v in at_edge.items():
-            if v and first_at_edge[side] is None:
-                first_at_edge[side] = float(t)
+            if v:
+                at_edge_k[side].append(k)
         times.append({"time_s": float(t), "model_time_s": float(pair.model_time_s[k]), **s,
                       "front_at_edge": at_edge})
 
@@ -441,10 +459,11 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         notes.append(f"the experiment lacks pixels on the model's front's path: the model's front_stop_s without them, "
                      f"as compared, is {like['front_stop_s']:.4g} s on its own clock ({common['front_stop_s']:.4g} s "
                      "with them)")
-    for side, t0 in first_at_edge.items():
-        if t0 is not None:
-            notes.append(f"the {side}'s front within the compared region is at its downslope edge from t = {t0:g} s "
-                         "(experiment clock) on: those fronts are lower bounds (times[].front_at_edge)")
+    for side, ks in at_edge_k.items():
+        if ks:
+            notes.append(f"the {side}'s front within the compared region is at its downslope edge "
+                         f"{_frames_text(pair.time_s, ks)} (experiment clock): those fronts are lower bounds "
+                         "(times[].front_at_edge)")
 
     alignment = pair.alignment.to_dict()
     # frames are paired with the nearest model frame: say how far apart they may be

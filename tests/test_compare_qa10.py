@@ -317,3 +317,16 @@ def test_the_release_circle_is_drawn_where_the_aligned_model_was_released(tmp_pa
     r, (cx, cy) = drawn[0]
     assert r == pytest.approx(0.02, rel=1e-9)  # the cap's footprint radius
     assert (cx, cy) == (s["alignment"]["shift_x_m"], s["alignment"]["shift_y_m"])  # before: (0, 0)
+
+
+# --- F6: the frames whose front is at the edge, in words -------------------------------------------
+def test_the_note_names_the_frames_whose_front_is_at_the_edge():
+    """QA F6: a release frame flagged alone, then 27 frames that were not, then the field's end from
+    1.716 s: the note said "from t = -0.06 s on"."""
+    from compare.report import _frames_text
+
+    t = np.round(np.arange(10) * 0.1 - 0.06, 10)
+    assert _frames_text(t, [0]) == "at t = -0.06 s"
+    assert _frames_text(t, [0, 7, 8, 9]) == "at t = -0.06 s, from 0.64 s on"
+    assert _frames_text(t, [3, 4, 5, 6, 7, 8, 9]) == "from t = 0.24 s on"
+    assert _frames_text(t, [1, 2, 4]) == "at t = 0.04 to 0.14 s, 0.34 s"
