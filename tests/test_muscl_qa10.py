@@ -84,31 +84,38 @@ def test_rim_films_are_no_faster_than_first_order(preset, angle_deg, dx, before)
     assert np.array_equal(h, h[::-1]) and np.array_equal(hu, hu[::-1]) and np.array_equal(hv, -hv[::-1])
 
 
-@pytest.mark.parametrize("what, plane, dt_s", [
+CAP = {"shape": "cap", "preset": "small"}
+BOX = {"shape": "box", "length_m": 0.08, "width_m": 0.04, "thickness_m": 0.015}  # QA's boxfix.toml
+
+
+@pytest.mark.parametrize("what, plane, release, dx, dt_s", [
     # QA's o2fix.toml: stopped at t = 0.002 s ("wave speed 4.95 m/s ... needs dt <= 0.000606 s")
     ("small cap 23 deg, dx 3 mm, dt 1 ms",
-     {"angle_deg": 23.0, "x_min_m": -0.06, "x_max_m": 0.36, "y_min_m": -0.09, "y_max_m": 0.09}, 1e-3),
+     {"angle_deg": 23.0, "x_min_m": -0.06, "x_max_m": 0.36, "y_min_m": -0.09, "y_max_m": 0.09}, CAP, 3e-3, 1e-3),
     # QA's fixdt3.py: at 28 deg every fraction 0.3-0.9 of the accepted bound (3.52 ms) failed
     ("small cap 28 deg, dx 3 mm, 0.3 of the bound",
-     {"angle_deg": 28.0, "x_min_m": -0.06, "x_max_m": 1.2, "y_min_m": -0.09, "y_max_m": 0.09}, 1.0571e-3),
+     {"angle_deg": 28.0, "x_min_m": -0.06, "x_max_m": 1.2, "y_min_m": -0.09, "y_max_m": 0.09}, CAP, 3e-3, 1.0571e-3),
     # the paper's scene at 4 mm: stopped at t = 0.005 s (wave speed 6.17 m/s at the rim)
-    ("scenes/medium_cap_23deg.toml at dx 4 mm", None, 1e-3),
+    ("scenes/medium_cap_23deg.toml at dx 4 mm", None, None, 4e-3, 1e-3),
+    # QA's boxfix.toml with order 2: stopped at 6 ms (10.2 m/s) and, at 0.09 of the bound, 1.5 ms (53.6 m/s)
+    ("8 x 4 x 1.5 cm box 28 deg, dx 4 mm, dt 1.5 ms",
+     {"angle_deg": 28.0, "x_min_m": -0.12, "x_max_m": 0.6, "y_min_m": -0.06, "y_max_m": 0.06}, BOX, 4e-3, 1.5e-3),
+    ("8 x 4 x 1.5 cm box 28 deg, dx 4 mm, dt 0.5 ms",
+     {"angle_deg": 28.0, "x_min_m": -0.12, "x_max_m": 0.6, "y_min_m": -0.06, "y_max_m": 0.06}, BOX, 4e-3, 5e-4),
 ])
-def test_fixed_steps_qa_listed_run_to_the_end(what, plane, dt_s):
+def test_fixed_steps_qa_listed_run_to_the_end(what, plane, release, dx, dt_s):
     num = {"scheme": "godunov", "order": 2, "dt_s": dt_s, "t_end_s": 0.3, "output_every_s": 0.05,
-           "stop_at_rest": False}
+           "stop_at_rest": False, "dx_m": dx}
     if plane is None:
         scene = load_scene(ROOT / "scenes" / "medium_cap_23deg.toml",
-                           [f"numerics.{k}={v if not isinstance(v, bool) else str(v).lower()}" for k, v in num.items()]
-                           + ["numerics.dx_m=4e-3"])
+                           [f"numerics.{k}={v if not isinstance(v, bool) else str(v).lower()}" for k, v in num.items()])
     else:
-        scene = scene_from_dict({"plane": plane, "release": {"shape": "cap", "preset": "small"},
-                                 "numerics": dict(num, dx_m=3e-3)})
+        scene = scene_from_dict({"plane": plane, "release": release, "numerics": num})
     w = FrameList(np.float64)
     out = simulate_godunov(scene, writer=w)  # raised SimulationBlowUp (CFL) within 2-7 steps
     assert out["t_s"] == pytest.approx(0.3)
     u = max(np.abs(np.array(w.u)).max(), np.abs(np.array(w.v)).max())
-    assert 0.3 < u < 0.7, (what, u)  # the flow's own speeds (first order: 0.37-0.48 m/s)
+    assert 0.3 < u < 0.75, (what, u)  # the flow's own speeds (caps: first order 0.37-0.48 m/s; box: 2 c0 = 0.72)
     assert np.all(out["h"] >= 0.0)
 
 
