@@ -253,7 +253,7 @@ def test_fixed_dt_cfl_and_dt_collapse_failures_name_the_cell(monkeypatch):
         simulate(scene_from_dict(SMALL_CAP))
 
 
-def test_simulate_names_the_filled_part_of_a_measured_release(tmp_path, capsys):
+def test_simulate_names_the_filled_part_of_a_measured_release(tmp_path, capsys, monkeypatch):
     # a release file with unmeasured (NaN) cells is filled (sim.scene); `moire simulate` says how
     # much on stderr, with the volume measured and with the fill
     from sim.scene import grid, initial_thickness
@@ -267,13 +267,14 @@ def test_simulate_names_the_filled_part_of_a_measured_release(tmp_path, capsys):
     f = tmp_path / "s.toml"
     f.write_text((SCENES / "medium_cap_23deg.toml").read_text())
     out = tmp_path / "o.h5"
+    monkeypatch.chdir(tmp_path)  # a release.path given by --set is relative to the working folder
     args = ["simulate", str(f), "--set", 'release.shape="file"', "--set", 'release.path="h0.npy"',
             "--set", "numerics.dx_m=0.006", "--set", "numerics.scheme=godunov", "--set", "numerics.t_end_s=0.05",
             "-o", str(out)]
     assert main(args) == 0
     err = capsys.readouterr().err
     (note,) = [ln for ln in err.splitlines() if "unmeasured (NaN), filled" in ln]
-    assert note.startswith("moire simulate: note: release file h0.npy:")
+    assert note.startswith(f"moire simulate: note: release file {tmp_path / 'h0.npy'}:")
     measured = float(note.split("volume ")[1].split(" m^3")[0])
     assert measured == pytest.approx(float(np.nansum(h)) * 0.006 ** 2, rel=1e-3)
 
