@@ -981,6 +981,7 @@ def process(
     lost_frame = None  # the first frame whose lost samples joined first_outline
     mass0 = None  # (samples above the contour, largest thickness m) of the first frame
     origin_box = None  # (centroid, gate) when the origin is a box release's gate
+    dark_frames: list[int] = []  # frames with no fringes (lights off)
     plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
     plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
@@ -1051,6 +1052,12 @@ def process(
                 b, fold_ok, fold_est = fold(b, prior=fold_est, frame=frame)
             w = np.angle(b * np.conj(b_ref)).astype(np.float32)
             mod = np.abs(b) * inv_amp_ref
+            # a frame with no fringes (lights or projector off, a shutter frame): all of it differs from
+            # the reference's intensity, and its centroid was taken as the first mass's (QA qa10 F14:
+            # origin at the image centre, 46 mm off); it is no evidence of mass, nor a baseline
+            frame_dark = bool(np.median(mod[~dark] if not dark.all() else mod) < DARK_REFERENCE_FRACTION)
+            if frame_dark:
+                dark_frames.append(i)
             lit = (mod >= options.min_modulation) & ~dark
             lit_unfolded = lit  # (before the folded-harmonic mask: for the sign of a mass, below)
             if fold is not None:
@@ -1154,6 +1161,8 @@ def process(
             hc = calibration.thickness(uq, carrier)
             ratio = mean / np.maximum(mean_ref, 1e-12)
             outline_c = np.where(q, hc >= options.contour_m, (np.abs(ratio - 1.0) > options.outline_change) & ~dark)
+            if frame_dark:
+                outline_c = np.zeros_like(outline_c)
             if not q.all():
                 # where the fringes stretch to near zero frequency (a steep lee side) they leak into
                 # the mean intensity: holes in the outline there, not holes in the mass
@@ -1243,7 +1252,7 @@ def process(
                     if newly.any():
                         first_h = np.where(newly, h, first_h)
                         first_valid = first_valid | newly
-            if watch is not None and (release is None or i < release):
+            if watch is not None and (release is None or i < release) and not frame_dark:
                 watch.add(q, mod, hc)  # an earlier frame for the next ones' lost samples
             # the lost regions that the outline does not cover (grains of the plane's colour, no
             # shadow) stand for the mass in the origin's footprint; where it covers them it decides
@@ -1395,6 +1404,11 @@ def process(
             notes.append(f"{100 * dark_fraction:.0f} % of the field shows (almost) no fringes in the reference (under "
                          f"{DARK_REFERENCE_FRACTION:g} of the lit field's fringe amplitude: a dark surround, the "
                          "plane's edge, a wall): not measured; --roi leaves it out")
+        if dark_frames:
+            shown = ", ".join(str(k) for k in dark_frames[:8]) + (", ..." if len(dark_frames) > 8 else "")
+            notes.append(f"{len(dark_frames)} frame(s) show no fringes (under {DARK_REFERENCE_FRACTION:g} of the "
+                         f"reference's fringe amplitude: lights or projector off, a shutter frame, a stray image): "
+                         f"{shown}; not measured, and no evidence of mass for the release or the origin")
         if origin_box is not None and options.origin_px is None:
             (cx_, cy_), (gx_, gy_) = origin_box
             d_m = float(np.hypot(gx_ - cx_, gy_ - cy_)) * options.pixel_size_m

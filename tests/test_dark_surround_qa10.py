@@ -6,7 +6,7 @@ in the reference), so its noise was trusted as thickness (QA: -1.17..+0.98 mm in
 the origin was put in it and t = 0 came a frame early; with 5 % of the light the plate's sign
 check refused the movie for a "mass of frame 0 thinner than the plane". Samples whose reference
 shows under 0.1 of the lit field's fringe amplitude, over regions two periods across, are now
-neither measured nor outlined, with a note.
+neither measured nor outlined, with a note. And a dark frame (F14) is no evidence of mass.
 """
 
 from __future__ import annotations
@@ -63,3 +63,25 @@ def test_a_dark_surround_is_not_measured_and_does_not_move_the_origin(level):
     lit = slice(DARK_ROWS + 12, N - DARK_ROWS - 12)
     assert valid[:, lit].mean() > 0.95
     assert any("no fringes in the reference" in n for n in rep["notes"]), rep["notes"]
+
+
+def test_a_dark_first_frame_is_no_mass_for_the_origin():
+    # QA qa10 F14: a black first frame (lights or projector not yet on; sensor noise, mean 3 codes)
+    # differs from the reference everywhere: its whole field was the first mass's outline and the
+    # origin came out at the image centre (127.5, 127.5), 46 mm off, with no note
+    g = synth.FringeGeometry()
+    cam = synth.CameraModel()
+    rng = np.random.default_rng(12)
+    ref = synth.render(None, g, cam, shape=(N, N), seed=4).image
+    black = np.clip(np.rint(3.0 + 1.5 * rng.standard_normal((N, N))), 0, 255).astype(np.uint8)
+    frames = [black] + [f.image for f in synth.render_movie(mound_movie(), g, cam, seed=4)]
+    cal = PlateCalibration(phase_per_m=g.phase_per_m, phase_per_m_std=0.0, curvature_per_m=0.0, plates=(),
+                           carrier=detect_carrier(ref))
+    res = process(frames, ref, cal, ProcessOptions(pixel_size_m=g.pixel_size_m, fps=10.0), progress=False)
+    rep = res.report
+    print(f"dark first frame: release {rep['release_frame']}, origin {rep['origin_px']}")
+    assert rep["release_frame"] == 3  # the mound appears in the third frame after the dark one
+    assert np.hypot(rep["origin_px"][0] - 70.0, rep["origin_px"][1] - 128.0) < 1.5
+    assert not res.movie.fields["valid"][0].any()
+    assert any(n.startswith("1 frame(s) show no fringes") and "a stray image): 0;" in n for n in rep["notes"]), \
+        rep["notes"]
