@@ -982,6 +982,8 @@ def process(
     mass0 = None  # (samples above the contour, largest thickness m) of the first frame
     origin_box = None  # (centroid, gate) when the origin is a box release's gate
     dark_frames: list[int] = []  # frames with no fringes (lights off)
+    hidden = None  # (frame, fraction): the release's change lay where that frame, before it, measured nothing
+    valid_prev = valid_before = None  # the previous frame's valid; valid in every frame before that
     plane_levels: dict[int, float] = {}  # frame -> the bare plane's median thickness, where off 0
     plane_seen = set()  # frames whose bare plane could be read
     release = options.release_frame
@@ -1243,6 +1245,13 @@ def process(
                     release = i
                     if not measured:
                         release_lost = i
+                    elif valid_before is not None:
+                        # QA (qa10 F13): at 5 px the fresh mound was masked whole in its first frame (the
+                        # harmonic correction cannot resolve it, which the lost test leaves aside) and
+                        # t = 0 came a frame late, silently
+                        n_hid = int(np.count_nonzero(changed & ~valid_prev & valid_before))
+                        if n_hid >= 0.5 * int(np.count_nonzero(changed)):
+                            hidden = (i - 1, n_hid / max(int(np.count_nonzero(changed)), 1))
                 if release is None or (release_lost is not None and measured_at is None):
                     # each pixel's baseline is its first trusted value: a resting mass untrusted in
                     # the first frame (QA: at 4-5 px, the whole cap while the harmonic estimate
@@ -1254,6 +1263,10 @@ def process(
                         first_valid = first_valid | newly
             if watch is not None and (release is None or i < release) and not frame_dark:
                 watch.add(q, mod, hc)  # an earlier frame for the next ones' lost samples
+            if release is None and not frame_dark:
+                valid_before = None if valid_prev is None else (
+                    valid_prev.copy() if valid_before is None else valid_before & valid_prev)
+                valid_prev = valid
             # the lost regions that the outline does not cover (grains of the plane's colour, no
             # shadow) stand for the mass in the origin's footprint; where it covers them it decides
             lost_alone = None if origin is not None or lost is None else _lost_alone(lost, lost_core, outline)
@@ -1404,6 +1417,12 @@ def process(
             notes.append(f"{100 * dark_fraction:.0f} % of the field shows (almost) no fringes in the reference (under "
                          f"{DARK_REFERENCE_FRACTION:g} of the lit field's fringe amplitude: a dark surround, the "
                          "plane's edge, a wall): not measured; --roi leaves it out")
+        if hidden is not None and options.release_frame is None:
+            k, frac = hidden
+            notes.append(f"t = 0 is frame {k + 1}, but {100 * frac:.0f} % of the change it measures lay in samples that "
+                         f"frame {k} did not measure while the frames before it measured the bare plane there (masked "
+                         "as unresolved harmonics, defects, or too steep): the release may be frame "
+                         f"{k}; --release-frame states it")
         if dark_frames:
             shown = ", ".join(str(k) for k in dark_frames[:8]) + (", ..." if len(dark_frames) > 8 else "")
             notes.append(f"{len(dark_frames)} frame(s) show no fringes (under {DARK_REFERENCE_FRACTION:g} of the "

@@ -156,3 +156,28 @@ def test_a_box_release_has_its_origin_at_the_gate(downslope, gate_x):
     print(f"box, downslope {downslope}: origin ({ox:.2f}, {oy:.2f}) for ({gate_x}, 128)")
     assert abs(ox - gate_x) < 1.5 and abs(oy - 128.0) < 1.5  # was (47-50, 128): the centroid
     assert any(n.startswith("the first mass's footprint is a rectangle (a box release)") for n in res.report["notes"])
+
+
+def test_a_release_frame_whose_mass_was_masked_is_noted():
+    # QA qa10 F13: at 5 px the harmonic correction could not resolve the fresh mound in its first
+    # frame and masked it whole (a mask the newly-untrusted test leaves aside, as it does the defect
+    # mask: a settling estimate or a glint is no mass); t = 0 came a frame late, silently. Here the
+    # defect mask hides the mound in frame 2: t = 0 is frame 3, and the note names frame 2
+    hs = mound_movie(4e-3)
+    hide = np.zeros((N, N), bool)
+    hide[128 - 50:128 + 50, 70 - 50:70 + 50] = True
+    calls = []
+
+    def defects(frame):
+        calls.append(1)
+        return hide if len(calls) == 3 else None
+
+    res = measure(hs, 0.7, 1.0, defects=defects)
+    rep = res.report
+    assert np.isnan(res.movie.thickness[2][hs[2] > 0]).all()
+    assert rep["release_frame"] == 3
+    notes = [n for n in rep["notes"] if n.startswith("t = 0 is frame 3, but")]
+    assert len(notes) == 1 and "the release may be frame 2" in notes[0], rep["notes"]
+    # unmasked: t = 0 is frame 2, with no such note
+    plain = measure(hs, 0.7, 1.0).report
+    assert plain["release_frame"] == 2 and not any(n.startswith("t = 0 is frame") for n in plain["notes"])
