@@ -479,8 +479,16 @@ def _cell_pass1(Pc, FX, GS, GN, W, m, lam, dt, gsin, s0, coulomb, ft1, fd21, ft3
         uc = Pc[_QX, c]
         vc = Pc[_QY, c]
         W[_WH, q] = hc - lam * (FX[0, c] - FX[0, q]) - lam * (GN[0, q] - GS[0, q])
-        W[_WX, q] = uc - lam * (FX[1, c] - FX[1, q]) - lam * (GN[2, q] - GS[2, q]) + dt * gsin * hc
-        W[_WY, q] = vc - lam * (FX[2, c] - FX[2, q]) - lam * (GN[1, q] - GS[1, q])
+        # a cell dry at the start takes momentum only through faces that bring it mass: a face to a
+        # neighbour that stays carries its pressure (k h^2 / 4) but no mass, and that impulse on a
+        # film brought in through another face gave it metres per second (QA: 4.65 m/s in 66 um)
+        wet0 = hc > H_DRY
+        e, w_, n, s = (wet0 | (FX[0, c] != 0.0)), (wet0 | (FX[0, q] != 0.0)), (wet0 | (GN[0, q] != 0.0)), \
+            (wet0 | (GS[0, q] != 0.0))
+        W[_WX, q] = uc - lam * ((FX[1, c] if e else 0.0) - (FX[1, q] if w_ else 0.0)) \
+            - lam * ((GN[2, q] if n else 0.0) - (GS[2, q] if s else 0.0)) + dt * gsin * hc
+        W[_WY, q] = vc - lam * ((FX[2, c] if e else 0.0) - (FX[2, q] if w_ else 0.0)) \
+            - lam * ((GN[1, q] if n else 0.0) - (GS[1, q] if s else 0.0))
         # the paper's Froude number |u| / sqrt(g h), from the start of the step, kept as the pair
         # (|u|, sqrt(g h)) so that no division is needed to pick the branch
         u0 = Pc[_U, c]
@@ -1068,6 +1076,11 @@ def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     fx0 = np.where(Sx[:, :-1] & Sx[:, 1:], 0.0, fx0)
     gy0 = np.where(Sy[:-1] & Sy[1:], 0.0, gy0)
     hnew = h - lam * np.diff(fx0, axis=1) - lam * np.diff(gy0, axis=0)
+    # a cell dry at the start takes momentum only through faces that bring it mass (_cell_pass1)
+    fx1, fx2 = np.where(fx0 != 0.0, fx1, 0.0), np.where(fx0 != 0.0, fx2, 0.0)
+    gy1, gy2 = np.where(gy0 != 0.0, gy1, 0.0), np.where(gy0 != 0.0, gy2, 0.0)
+    qx = np.where(wet, qx, hu - lam * np.diff(fx1, axis=1) - lam * np.diff(gy2, axis=0) + dt * gsin * h)
+    qy = np.where(wet, qy, hv - lam * np.diff(fx2, axis=1) - lam * np.diff(gy1, axis=0))
     r = 1.0 / np.where(wet, h, 1.0)
     mn, md = _mu_np(h, np.where(wet, hu * r, 0.0), np.where(wet, hv * r, 0.0), hu, hv, k, fp)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
