@@ -67,7 +67,7 @@ from moire.calibrate import PlateCalibration, SignPendingCalibration
 from moire.fringe import Carrier, Demodulator, default_radius_fraction, detect_carrier, local_frequency
 from moire.geometry import mass_phase_sign, side_name
 from moire.harmonics import FoldBound, FoldCorrector, fold_note
-from moire.movie import InputError, MovieWriter, ThicknessMovie
+from moire.movie import InputError, MovieWriter, ThicknessMovie, deposit_figures
 from moire.phase import TemporalReport, quality_mask, seam_mask, unwrap_first, unwrap_spatial, unwrap_temporal
 
 __all__ = ["ProcessOptions", "ProcessResult", "process", "DOWNSLOPE_CHOICES"]
@@ -1477,9 +1477,15 @@ def process(
             "notes": notes,
             "fps": fps,
         }
+        # the deposit figures of the last frame (the thickness movie's root attributes, as a
+        # simulation's; an experiment has no time to rest of its own: NaN)
+        figures = {} if last_written is None else deposit_figures(
+            _orient(last_written[2], options.downslope), x, y, contour_m=options.contour_m)
+        report["deposit"] = figures
         writer.set_attrs(release_frame=int(release), origin_px=[float(origin[0]), float(origin[1])],
                          temporal_fallback_frames=fallbacks, kept_fraction=report["kept_fraction"],
-                         pre_release_frames_spilled=dropped, notes="; ".join(notes), downslope=options.downslope)
+                         pre_release_frames_spilled=dropped, notes="; ".join(notes), downslope=options.downslope,
+                         **figures)
         if sink is not None:
             return ProcessResult(movie=None, path=None, report=report)
         if output is None:

@@ -37,3 +37,23 @@ def test_image_frames_without_a_frame_rate_are_refused_before_any_work(lab, tmp_
     rc, _, err = _batch([tmp_path / "root", "--serial", "-o", out], capsys)
     assert rc == 2 and "no frame rate" in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_an_experiment_file_carries_its_last_frames_deposit_figures(scene, tmp_path):  # noqa: F811
+    """README: both producers' files carry the deposit figures as root attributes; a moire process
+    file had none (QA qa10_moire, small item)."""
+    import h5py
+    import numpy as np
+    import pytest
+
+    from moire.movie import deposit_figures, read_movie
+
+    d, _, _ = scene
+    out = tmp_path / "exp.h5"
+    assert main(_args(d, out)) == 0
+    m = read_movie(out)
+    ref = deposit_figures(m.thickness[-1], m.x, m.y)
+    with h5py.File(out) as f:
+        for key in ("deposit_length_m", "deposit_width_m", "runout_m", "max_thickness_m", "volume_m3"):
+            assert f.attrs[key] == pytest.approx(ref[key], rel=1e-9), key
+        assert 0.03 < f.attrs["deposit_length_m"] < 0.15 and np.isnan(f.attrs["time_to_rest_s"])
