@@ -151,8 +151,10 @@ def choose_scheme(scene: Scene) -> tuple[str, str]:
             raise InputError("numerics.scheme = 'lagrange' needs a release to mesh")
         what = _finite_volume_option(scene.numerics)
         if what:
+            key = what.split(" = ")[0]
             raise InputError(f"{what} is a finite-volume option, which the Lagrangian scheme would ignore: use "
-                             "numerics.scheme = 'godunov' (or lagrange_dt_s for a fixed element step)")
+                             f"numerics.scheme = 'godunov', or drop it (--set {key}=none; lagrange_dt_s for a "
+                             "fixed element step)")
         if _lagrange_available():
             # what the element scheme refuses, refused now (before any output), not at its start
             from sim.lagrange import check_lagrange_scene, initial_time_step

@@ -654,8 +654,20 @@ def apply_overrides(table: Mapping[str, Any], overrides: Mapping[str, Any], wher
         node = out.setdefault(section, {})
         if not isinstance(node, dict):
             raise InputError(f"{where}: key {key!r}: {section!r} is a value in the scene, not a section")
-        node[name] = value
+        if _unsets(section, name, value):
+            node.pop(name, None)  # back to "not given" (a file's fixed dt_s, for the adaptive step)
+        else:
+            node[name] = value
     return out
+
+
+def _unsets(section: str, name: str, value: Any) -> bool:
+    """True for ``none`` given to a key whose default is "not given" (None: numerics.dt_s,
+    lagrange_dt_s, release.frame, ...); TOML has no null, so a file's value is unset this way."""
+    cls = _SECTIONS.get(section)
+    if not (isinstance(value, str) and value.strip().lower() == "none") or cls is None:
+        return False
+    return any(f.name == name and f.default is None for f in fields(cls))
 
 
 def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
@@ -676,7 +688,7 @@ def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
     if not p.is_file():
         raise InputError(f"no such scene file: {p}")
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")  # a BOM (Windows editors) is no TOML error
         d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{p}: not a valid TOML file: {str(exc).splitlines()[0]}") from None
@@ -708,6 +720,8 @@ def check_overrides_reach(scene: Scene, overrides: Mapping[str, Any], where: str
     resolved = json.loads(json.dumps(json_ready(scene.to_dict())))
     for key, value in overrides.items():
         section, _, name = key.partition(".")
+        if _unsets(section, name, value):
+            value = None  # unset: the key's default, "not given"
         node = resolved.get(section)
         if not isinstance(node, Mapping) or name not in node:
             hint = (f" (release.shape = {scene.release.shape!r} does not use it)" if section == "release"

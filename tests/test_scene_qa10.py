@@ -65,3 +65,18 @@ def test_a_release_path_given_by_set_is_relative_to_the_working_folder(tmp_path,
     s = load_scene(Path("..") / "a" / "scene.toml", ["release.path=h0.npy"])
     assert initial_thickness(s).max() == pytest.approx(1e-3)
     assert Path(s.release.path).is_absolute() and Path(s.base_dir).is_absolute()
+
+
+def test_none_unsets_a_key_whose_default_is_not_given_and_a_bom_is_read(tmp_path, capsys):
+    """QA round 4 (qa10_sim, also noticed): a scene file's fixed dt_s could not be removed with --set
+    (TOML has no null: 'must be a number'), so the scene could not run the element scheme; a scene
+    file saved with a UTF-8 BOM was refused as invalid TOML at line 1."""
+    f = tmp_path / "s.toml"
+    f.write_bytes("\ufeff[numerics]\ndt_s = 1e-3\nscheme = \"godunov\"\n".encode("utf-8"))
+    assert load_scene(f).numerics.dt_s == 1e-3
+    s = load_scene(f, ["numerics.dt_s=none", "numerics.scheme=lagrange"])
+    assert s.numerics.dt_s is None and s.numerics.scheme == "lagrange"
+    # a key whose default is a value keeps "none" as a value: release.shape = none is no release
+    assert load_scene(f, ["release.shape=none"]).release.shape == "none"
+    assert main(["simulate", str(f), "--set", "numerics.scheme=lagrange", "-o", str(tmp_path / "o.h5")]) == 2
+    assert "--set numerics.dt_s=none" in capsys.readouterr().err
