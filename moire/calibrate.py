@@ -300,33 +300,35 @@ def _refuse_a_second_plate(plate_img: np.ndarray, ref_img: np.ndarray, trusted: 
     a 5 mm and a 14 mm plate as bright as the plane: the 5 mm one taken for 14, thicknesses x2.8).
     """
     least = 0.5 * plate.sum()
+    refusal = InputError("the plate image shows two plates (or a plate and something else of plate size): give "
+                         "--plate-roi for the one --plate-thickness-mm means")
     by_brightness, _ = _changed_regions(plate_img, ref_img, trusted, carrier)
+    rim_and_shadow = ndimage.binary_dilation(plate, iterations=int(np.ceil(4 * carrier.period_px)))
+    for _ in _other_plate_cores(by_brightness, rim_and_shadow, least, carrier.period_px, trusted):
+        raise refusal
     # the phase smoothed over half a period (its noise down), off zero by more than the tolerance: a
     # plate whose step is near whole cycles (-0.7 rad) still shows whole
     s = max(1.0, carrier.period_px / 2)
     smooth = np.angle(ndimage.gaussian_filter(np.cos(wrapped), s) + 1j * ndimage.gaussian_filter(np.sin(wrapped), s))
     by_phase, _ = ndimage.label(trusted & (np.abs(smooth) > tolerance_rad))
-    for labels in (by_brightness, by_phase):
-        # the plate's own region: its rim and shadow (brightness), its rim around the core (phase)
-        near = ndimage.binary_dilation(plate, iterations=int(np.ceil((4 if labels is by_brightness else 2.5)
-                                                                     * carrier.period_px)))
-        sizes = np.bincount(labels.ravel())
-        sizes[0] = 0
-        touching = set(np.unique(labels[plate]).tolist()) if labels is by_phase else set(np.unique(labels[near]).tolist())
-        for lab in np.flatnonzero(sizes >= least):
-            if int(lab) in touching:
-                continue
-            core = _core_of(labels == lab, carrier.period_px, trusted)
-            if core.sum() < least:
-                continue
-            if labels is by_phase:
-                z = np.exp(1j * wrapped[core])
-                if np.abs(np.angle(z * np.conj(z.mean()))).mean() > tolerance_rad:
-                    continue  # not of one phase: a plane's defect, not a plate
-            raise InputError("the plate image shows two plates (or a plate and something else of plate size): give "
-                             "--plate-roi for the one --plate-thickness-mm means")
+    for core in _other_plate_cores(by_phase, plate, least, carrier.period_px, trusted):
+        z = np.exp(1j * wrapped[core])
+        if np.abs(np.angle(z * np.conj(z.mean()))).mean() <= tolerance_rad:  # of one phase: not a defect
+            raise refusal
 
 
+def _other_plate_cores(labels: np.ndarray, own: np.ndarray, least: float, period_px: float,
+                       trusted: np.ndarray):
+    """Cores (:func:`_core_of`) of the labelled regions of at least ``least`` pixels, and cores as
+    large, that do not touch ``own`` (the plate's region)."""
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    touching = set(np.unique(labels[own]).tolist())
+    for lab in np.flatnonzero(sizes >= least):
+        if int(lab) not in touching:
+            core = _core_of(labels == lab, period_px, trusted)
+            if core.sum() >= least:
+                yield core
 
 
 #: Plate steps first considered for the whole number of cycles: up to this many cycles (a shadow up to
