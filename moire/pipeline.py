@@ -919,9 +919,12 @@ def process(
     # -1.2..+1.0 mm, the origin put in it): an absolute floor against the lit field's fringes, over
     # regions two fringe periods across or more (the FFT's joint between a bright and a dim border
     # dips a single column to 0.07 of the lit amplitude: measured, it keeps its phase)
+    sy, sx = demod.step
+    step_px = float(np.sqrt(sy * sx))
+    margin = max(1, int(np.ceil(carrier.period_px / step_px)))  # a fringe period, in samples
     dark = amp_ref < DARK_REFERENCE_FRACTION * np.percentile(amp_ref, 90)
     if dark.any():
-        side = 2 * max(1, int(np.ceil(carrier.period_px / float(np.sqrt(demod.step[0] * demod.step[1]))))) + 1
+        side = 2 * margin + 1
         dark = ndimage.binary_opening(dark, structure=np.ones((side, side), dtype=bool))
     # grid harmonics that the sampling folds onto the carrier (e.g. at 4 px): estimated per frame, removed
     fold = FoldCorrector.for_demodulator(demod, b_ref, min_modulation=options.min_modulation)
@@ -932,16 +935,12 @@ def process(
     # the calibration's phase is normalised to the carrier's frequency (crossed axes: the grid drifts)
     freq_norm = None
     if getattr(calibration, "frequency_normalised", False):
-        sy_, sx_ = demod.step
         cy, cx = demod.centre_bin
-        f_loc = local_frequency(b_ref, carrier, step=(sy_, sx_), demodulation=(cy / ref.shape[0], cx / ref.shape[1]))
+        f_loc = local_frequency(b_ref, carrier, step=(sy, sx), demodulation=(cy / ref.shape[0], cx / ref.shape[1]))
         freq_norm = (carrier.frequency / np.clip(f_loc, 0.5 * carrier.frequency, 2.0 * carrier.frequency)).astype(
             np.float32)
-    sy, sx = demod.step
-    step_px = float(np.sqrt(sy * sx))
     rad_per_sample = 2 * np.pi * carrier.frequency * step_px
     joint = _on_the_joint(b_ref)
-    margin = max(1, int(np.ceil(carrier.period_px / step_px)))
     # lateral correction of a geometric calibration works on the camera's pixel grid
     to_plane = getattr(calibration, "to_plane", None) if int(options.decimate) == 1 else None
     # a geometric calibration learns the projector's side from the first frame with mass, unless given
@@ -970,10 +969,8 @@ def process(
     # bare plane newly untrusted against the earlier frames: a fresh mass all NaN, without outline
     watch = None
     if options.release_frame is None or options.origin_px is None:
-        sy_w, sx_w = demod.step
-        watch = _PlaneWatch(max(1, int(np.ceil(carrier.period_px / float(np.sqrt(sy_w * sx_w))))),
-                            options.min_modulation, options.contour_m,
-                            int(np.ceil(max(options.release_min_px, carrier.period_px ** 2) / (sy_w * sx_w))))
+        watch = _PlaneWatch(margin, options.min_modulation, options.contour_m,
+                            int(np.ceil(max(options.release_min_px, carrier.period_px ** 2) / (sy * sx))))
     release_lost = None  # the release frame, when only lost samples made it one
     measured_at = None  # then: the first frame with a measured change
     first_lost = None  # the part of first_outline that is lost samples only
