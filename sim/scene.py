@@ -14,7 +14,6 @@ centre of a cap's footprint, or the downslope edge (the gate) of a box.
 from __future__ import annotations
 
 import difflib
-import json
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -717,7 +716,7 @@ def check_overrides_reach(scene: Scene, overrides: Mapping[str, Any], where: str
     """
     from moire.movie import json_ready
 
-    resolved = json.loads(json.dumps(json_ready(scene.to_dict())))
+    resolved = json_ready(scene.to_dict())  # JSON values: lists for tuples, None for NaN
     for key, value in overrides.items():
         section, _, name = key.partition(".")
         if _unsets(section, name, value):
@@ -728,7 +727,7 @@ def check_overrides_reach(scene: Scene, overrides: Mapping[str, Any], where: str
                     else _suggest(key, [f"{section}.{k}" for k in node] if isinstance(node, Mapping) else []))
             raise InputError(f"{where}: {key} = {value!r} does not reach the scene{hint}")
         got = node[name]
-        want = json.loads(json.dumps(json_ready(value)))
+        want = json_ready(value)
         same_number = (isinstance(got, (int, float)) and isinstance(want, (int, float)) and not isinstance(got, bool)
                        and not isinstance(want, bool) and float(got) == float(want))
         if got != want and not same_number:
