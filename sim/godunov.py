@@ -31,11 +31,19 @@ mass between motionless cells, and a deposit held by friction would keep
 spreading (DESIGN.md, "Known traps"). The momentum flux (the pressure) through
 such faces stays.
 
-Open boundaries let mass out, never in: the ghost beyond an open edge is the edge cell
-itself (zero gradient: outflow leaves with the cell's own flux), except that a normal
+Open boundaries are a window onto a longer plane; they let mass out, never in. The ghost
+beyond an open edge has the edge cell's velocity and its thickness extrapolated linearly
+from the cell inside it, ``h_g = min(h_e, max(0, 2 h_e - h_i))``, momentum scaled alike:
+where the thickness falls towards the edge (a front, the tail of a deposit) the ghost is
+thinner, so that the pressure drives mass out as the thinner flow beyond the edge would; it
+is never thicker than the edge cell, so that no pressure pushes mass in. A plain copy of the
+edge cell (zero gradient) has no such pressure: a deposit arriving slowly stopped at the
+edge cell and the face between it and its copy, both at rest, carried no mass, so the edge
+held the deposit back like a wall (QA: a plane cut 6.6 cm short of the runout let 0.23 % of
+the 5.4 % beyond the cut out; the edge cell ended 3.3 mm thick instead of 1.9). A normal
 velocity pointing into the domain is mirrored, so that the face carries no mass and acts as
-a wall for flow away from it. A plain copy supplies ``h u`` through the face: a box release
-touching the upslope edge gained 3.5 times its volume.
+a wall for flow away from it (a plain copy supplies ``h u`` through the face: a box release
+touching the upslope edge gained 3.5 times its volume).
 
 Positivity: with the Davis bounds each HLL fan has a non-negative intermediate
 depth, so under ``dt (s_x + s_y) / dx <= 1/2`` the update keeps ``h >= 0``;
@@ -114,12 +122,41 @@ STATUS_OK, STATUS_NONFINITE, STATUS_NEGATIVE = 0, 1, 2
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _nb(i, n, periodic):
-    """Neighbour index: wrap when periodic, else the cell itself (transmissive ghost)."""
+    """Neighbour index: wrap when periodic, else the cell itself (an open edge's ghost is made from
+    it: :func:`_neighbour`, :func:`_ghost_column`)."""
     if i < 0:
         return n - 1 if periodic else 0
     if i >= n:
         return 0 if periodic else n - 1
     return i
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _ghost_h(he, hi):
+    """Thickness of the ghost beyond an open edge (module doc): the edge cell's ``he``
+    extrapolated linearly from its inner neighbour's ``hi``, within [0, he]."""
+    return max(0.0, min(he, 2.0 * he - hi))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _ghost_ratio(he, hi):
+    """``h_g / h_e`` of that ghost, 0 when it is dry: its momentum is the edge cell's times this
+    (the edge cell's velocity)."""
+    hg = _ghost_h(he, hi)
+    return hg / he if hg > H_DRY else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _neighbour(h, hu, hv, j, i, dj, di, ny, nx, px, py):
+    """State (h, q_x, q_y) beside cell (j, i) in the direction (dj, di): the neighbouring cell,
+    the wrapped one (periodic), or the ghost beyond an open edge (module doc)."""
+    jn, i_n = j + dj, i + di
+    jj, ii = _nb(jn, ny, py), _nb(i_n, nx, px)
+    if jj == jn and ii == i_n or (px and di != 0) or (py and dj != 0):
+        return h[jj, ii], hu[jj, ii], hv[jj, ii]
+    he, hi = h[j, i], h[_nb(j - dj, ny, py), _nb(i - di, nx, px)]
+    g = _ghost_ratio(he, hi)
+    return _ghost_h(he, hi), hu[j, i] * g, hv[j, i] * g
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -238,16 +275,19 @@ def max_speed(h, hu, hv, j0, j1, i0, i1, alpha, k):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin):
-    """Momentum (q_x*, q_y*) after fluxes and gravity, before friction (mass fluxes not needed)."""
-    jn = _nb(j - 1, ny, py)
-    js = _nb(j + 1, ny, py)
-    iw = _nb(i - 1, nx, px)
-    ie = _nb(i + 1, nx, px)
+    """Momentum (q_x*, q_y*) after fluxes and gravity, before friction (mass fluxes not needed).
+
+    Called for cells at rest, whose ghosts (open edges) are at rest too: no outflow mirror needed.
+    """
     hc, uc, vc = h[j, i], hu[j, i], hv[j, i]
-    _, fw1, fw2 = _hll(h[j, iw], hu[j, iw], hv[j, iw], hc, uc, vc, alpha, k, True)
-    _, fe1, fe2 = _hll(hc, uc, vc, h[j, ie], hu[j, ie], hv[j, ie], alpha, k, True)
-    _, gs1, gs2 = _hll(h[jn, i], hv[jn, i], hu[jn, i], hc, vc, uc, alpha, k, True)
-    _, gn1, gn2 = _hll(hc, vc, uc, h[js, i], hv[js, i], hu[js, i], alpha, k, True)
+    hw, uw, vw = _neighbour(h, hu, hv, j, i, 0, -1, ny, nx, px, py)
+    he, ue, ve = _neighbour(h, hu, hv, j, i, 0, 1, ny, nx, px, py)
+    hn, un, vn = _neighbour(h, hu, hv, j, i, -1, 0, ny, nx, px, py)
+    hs, us, vs = _neighbour(h, hu, hv, j, i, 1, 0, ny, nx, px, py)
+    _, fw1, fw2 = _hll(hw, uw, vw, hc, uc, vc, alpha, k, True)
+    _, fe1, fe2 = _hll(hc, uc, vc, he, ue, ve, alpha, k, True)
+    _, gs1, gs2 = _hll(hn, vn, un, hc, vc, uc, alpha, k, True)
+    _, gn1, gn2 = _hll(hc, vc, uc, hs, vs, us, alpha, k, True)
     lam = dt / dx
     qx = uc - lam * (fe1 - fw1) - lam * (gn2 - gs2) + dt * gsin * hc
     qy = vc - lam * (fe2 - fw2) - lam * (gn1 - gs1)
@@ -371,6 +411,37 @@ def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gco
             P[_ST, q] = 1.0 if qx * qx + qy * qy <= lim * lim else 0.0
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _ghost_column(P, q, he, hi, a2, k):
+    """Column q of a row buffer, which holds an open edge's cell (of thickness he; its inner
+    neighbour has hi), made the ghost beyond that edge (module doc; its stay flag is the cell's)."""
+    hg = _ghost_h(he, hi)
+    g = _ghost_ratio(he, hi)
+    a = P[_QX, q] * g
+    b = P[_QY, q] * g
+    wet = hg > H_DRY
+    r = 1.0 / (hg if wet else 1.0)
+    u = a * r if wet else 0.0
+    v = b * r if wet else 0.0
+    P[_H, q] = hg
+    P[_QX, q] = a
+    P[_QY, q] = b
+    P[_U, q] = u
+    P[_V, q] = v
+    P[_CX, q] = math.sqrt(a2 * u * u + k * hg)
+    P[_CY, q] = math.sqrt(a2 * v * v + k * hg)
+    P[_CK, q] = math.sqrt(k * hg)
+
+
+@njit(cache=True, error_model="numpy")
+def _ghost_row(P, h, je, ji, i0, m, alpha, k):
+    """Columns 1..m of a row buffer that holds row je, an open edge, made the ghost row beyond
+    it (:func:`_ghost_column`; ji: the row inside)."""
+    a2 = alpha * alpha - alpha
+    for q in range(1, m + 1):
+        _ghost_column(P, q, h[je, i0 + q - 1], h[ji, i0 + q - 1], a2, k)
+
+
 # not inlined: it has three call sites, and inlining each copy (two vectorised loops) doubled
 # the compile time of the kernels (26 s -> 50 s, benchmarks/sim_speed.py); a call per row costs nothing measurable
 @njit(cache=True, error_model="numpy")
@@ -388,8 +459,10 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
     rest = _prim_one(h, hu, hv, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
     rest |= _prim_one(h, hu, hv, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
     if not px and i0 == 0:
+        _ghost_column(P, 0, h[j, 0], h[j, min(1, nx - 1)], a2, k)
         _outflow(P, _QX, _U, -1.0, 0, 1)
     if not px and i0 + m == nx:
+        _ghost_column(P, m + 1, h[j, nx - 1], h[j, max(nx - 2, 0)], a2, k)
         _outflow(P, _QX, _U, 1.0, m + 1, m + 2)
     hr, ur, vr, cr = _row(h, j, i0, m), _row(hu, j, i0, m), _row(hv, j, i0, m), _row(ck, j, i0, m)
     if a2 == 0.0:
@@ -716,6 +789,7 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
         _prim_row(h, hu, hv, ck, _nb(ja - 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp,
                   Ps)
         if not py and ja == 0:
+            _ghost_row(Ps, h, 0, min(1, ny - 1), i0, m, alpha, k)
             _outflow(Ps, _QY, _V, -1.0, 1, m + 1)
         _prim_row(h, hu, hv, ck, ja, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, Pc)
         _yfluxes(Ps, Pc, m, alpha, k, GS, cfy)
@@ -725,6 +799,7 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
             _prim_row(h, hu, hv, ck, _nb(j + 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos,
                       fp, Ps)
             if not py and j + 1 == ny:
+                _ghost_row(Ps, h, ny - 1, max(ny - 2, 0), i0, m, alpha, k)
                 _outflow(Ps, _QY, _V, 1.0, 1, m + 1)
             _xfluxes(Pc, m, alpha, k, FX, cfx)
             _yfluxes(Pc, Ps, m, alpha, k, GN, cfy)
@@ -995,6 +1070,28 @@ def _ghost(a, axis, periodic, normal=False):
     return np.concatenate([lo, a, hi], axis=axis)
 
 
+def _ghost_state(h, hu, hv, axis, periodic):
+    """(h, hu, hv) with a ghost layer on both sides of ``axis`` (:func:`_ghost`): wrapped, or the
+    ghosts beyond open edges (module doc: thickness extrapolated within [0, h_e], the edge
+    cell's velocity, an inward normal momentum mirrored)."""
+    H = _ghost(h, axis, periodic)
+    Qx = _ghost(hu, axis, periodic, normal=axis == 1)
+    Qy = _ghost(hv, axis, periodic, normal=axis == 0)
+    if periodic:
+        return H, Qx, Qy
+    n = h.shape[axis]
+    for g, e, i in ((0, 0, min(1, n - 1)), (n + 1, n - 1, max(n - 2, 0))):
+        he, hi = np.take(h, e, axis=axis), np.take(h, i, axis=axis)
+        hg = np.maximum(0.0, np.minimum(he, 2.0 * he - hi))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(hg > H_DRY, hg / he, 0.0)  # _ghost_ratio
+        index = (slice(None), g) if axis == 1 else (g, slice(None))
+        H[index] = hg
+        Qx[index] *= r
+        Qy[index] *= r
+    return H, Qx, Qy
+
+
 def _hll_np(hL, qnL, qtL, hR, qnR, qtR, alpha, k):
     """HLL fluxes (mass, normal, tangential momentum) of :func:`_hll_v` on arrays of faces."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -1058,8 +1155,8 @@ def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
     lam = dt / dx
     px, py = periodic
-    Hx, Ux, Vx = _ghost(h, 1, px), _ghost(hu, 1, px, normal=True), _ghost(hv, 1, px)
-    Hy, Uy, Vy = _ghost(h, 0, py), _ghost(hu, 0, py), _ghost(hv, 0, py, normal=True)
+    Hx, Ux, Vx = _ghost_state(h, hu, hv, 1, px)
+    Hy, Uy, Vy = _ghost_state(h, hu, hv, 0, py)
     fx0, fx1, fx2 = _hll_np(Hx[:, :-1], Ux[:, :-1], Vx[:, :-1], Hx[:, 1:], Ux[:, 1:], Vx[:, 1:], alpha, k)
     gy0, gy1, gy2 = _hll_np(Hy[:-1], Vy[:-1], Uy[:-1], Hy[1:], Vy[1:], Uy[1:], alpha, k)
     qx = hu - lam * np.diff(fx1, axis=1) - lam * np.diff(gy2, axis=0) + dt * gsin * h

@@ -15,9 +15,11 @@ paper; the pressure ``K g cos(theta) h^2 / 2`` counted once, in the flux). One s
    keeps each face value of ``h`` between the cell's neighbours, hence ``h >= 0`` at faces.
    Slopes are zero along an axis where the cell or a neighbour on that axis is thinner than
    the thin-film threshold (``H_THIN``, 1 um; ``H_THIN_ALPHA`` when alpha > 1), so that the
-   scheme is first order at wet/dry fronts and in films, and at open boundaries (the ghost
-   is the edge cell itself: a zero difference, with an inward normal momentum mirrored, so
-   that mass leaves but never enters: ``sim.godunov``); and in cells held at rest (below).
+   scheme is first order at wet/dry fronts and in films, and at open boundaries (an edge
+   cell's slope across its edge is zero; the face beyond it sees the edge cell's face state
+   as first order's ghost does, thinned by first order's ratio ``h_g / h_e`` at the edge
+   velocity, with an inward normal momentum mirrored, so that a deposit drains out as on a
+   longer plane and mass never enters: ``sim.godunov``); and in cells held at rest (below).
 2. **Hancock predictor.** The face values of each cell advance half a step with the
    physical fluxes of its own face values and half the sources (gravity ``g sin(theta) h``,
    friction with the stop-but-never-reverse rule, regime from the start of the step):
@@ -115,7 +117,7 @@ from numba import njit, prange
 
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
 from sim.godunov import (ADV_CFL, ADV_DONE, ADV_DT_COLLAPSE, ADV_NEGATIVE, ADV_NONFINITE, ADV_REST, H_DRY,
-                         H_THIN, H_THIN_ALPHA, NEG_TOL, _hll, _nb, _row, copy_box, max_speed, static_pass,
+                         H_THIN, H_THIN_ALPHA, NEG_TOL, _ghost_ratio, _hll, _nb, _row, copy_box, max_speed, static_pass,
                          threads_for)
 
 __all__ = ["LIMITER_THETA", "MINMOD", "MC", "advance", "step"]
@@ -308,12 +310,13 @@ def _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
+def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
     """HLL fluxes between predicted face values: x-faces of rows j0..j1-1, y-face rows j0..j1.
 
     ``FX[:, j - j0, q]`` is the face west of column i0 + q (q = 0..m); ``GY[:, r, q]`` the face
     between rows j0 + r - 1 and j0 + r; cell (j, i) of P is ``P[:, j - oj, i - oi]``. No mass
-    through a face whose two cells stay (or are dry).
+    through a face whose two cells stay (or are dry). Beyond an open edge the ghost is the
+    edge cell's face state times :func:`_ghost_ratio` of the start-of-step thickness ``h``.
     """
     ny, nx = stay.shape
     m = i1 - i0
@@ -327,15 +330,15 @@ def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
             a = jl - oj
             b = jr - oj
             c = i - oi
-            qnl = P[_YP + 2, a, c]
-            qnr = P[_YM + 2, b, c]
-            if not py and j == 0:
-                qnl = -abs(qnl)  # open edge: outflow only (sim.godunov module doc)
+            hl, qnl, qtl = P[_YP, a, c], P[_YP + 2, a, c], P[_YP + 1, a, c]
+            hr, qnr, qtr = P[_YM, b, c], P[_YM + 2, b, c], P[_YM + 1, b, c]
+            if not py and j == 0:  # open edge: the ghost, outflow only (sim.godunov module doc)
+                g = _ghost_ratio(h[0, i], h[min(1, ny - 1), i])
+                hl, qnl, qtl = hl * g, -abs(qnl) * g, qtl * g
             if not py and j == ny:
-                qnr = abs(qnr)
-            f0, f1, f2 = _hll(P[_YP, a, c], qnl, P[_YP + 1, a, c],
-                              P[_YM, b, c], qnr, P[_YM + 1, b, c], alpha, k,
-                              stay[jl, i] == 1 and stay[jr, i] == 1)
+                g = _ghost_ratio(h[ny - 1, i], h[max(ny - 2, 0), i])
+                hr, qnr, qtr = hr * g, abs(qnr) * g, qtr * g
+            f0, f1, f2 = _hll(hl, qnl, qtl, hr, qnr, qtr, alpha, k, stay[jl, i] == 1 and stay[jr, i] == 1)
             GY[0, r, q] = f0
             GY[1, r, q] = f1
             GY[2, r, q] = f2
@@ -346,15 +349,15 @@ def _fluxes(stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
                 a = j - oj
                 b = il - oi
                 c = ir - oi
-                qnl = P[_XP + 1, a, b]
-                qnr = P[_XM + 1, a, c]
+                hl, qnl, qtl = P[_XP, a, b], P[_XP + 1, a, b], P[_XP + 2, a, b]
+                hr, qnr, qtr = P[_XM, a, c], P[_XM + 1, a, c], P[_XM + 2, a, c]
                 if not px and i0 + q == 0:
-                    qnl = -abs(qnl)
+                    g = _ghost_ratio(h[j, 0], h[j, min(1, nx - 1)])
+                    hl, qnl, qtl = hl * g, -abs(qnl) * g, qtl * g
                 if not px and i0 + q == nx:
-                    qnr = abs(qnr)
-                f0, f1, f2 = _hll(P[_XP, a, b], qnl, P[_XP + 2, a, b],
-                                  P[_XM, a, c], qnr, P[_XM + 2, a, c], alpha, k,
-                                  stay[j, il] == 1 and stay[j, ir] == 1)
+                    g = _ghost_ratio(h[j, nx - 1], h[j, max(nx - 2, 0)])
+                    hr, qnr, qtr = hr * g, abs(qnr) * g, qtr * g
+                f0, f1, f2 = _hll(hl, qnl, qtl, hr, qnr, qtr, alpha, k, stay[j, il] == 1 and stay[j, ir] == 1)
                 FX[0, r, q] = f0
                 FX[1, r, q] = f1
                 FX[2, r, q] = f2
@@ -494,7 +497,7 @@ def _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py,
     while True:
         _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin,
                  th)
-        _fluxes(stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
+        _fluxes(h, stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
         _correct(h, hu, hv, stay, P, ja, ia, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, px, py, dt, dx, gsin, gcos,
                  fp, hthin)
         for r in range(j1 - j0):

@@ -455,11 +455,11 @@ def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray) -> list[str]:
     -------
     list of str
         One line each: the open edges the final deposit (:func:`moire.movie.deposit_region`)
-        reaches -- its length, width and runout are then bounds, and a deposit arriving slowly
-        is held back there (the edge's ghost cell copies the edge cell, so no thickness gradient
-        drives mass out of a cell at rest: the edge acts as a wall for it); not for a layer
-        scene, whose deposit is the layer up to every edge -- and the share of the volume that
-        left the domain (above OUTFLOW_NOTE_SHARE).
+        reaches -- its length, width and runout are then bounds, and a front that reaches the
+        edge only as it stops is held back there (the ghost, sim.godunov's module doc, is never
+        thicker than the edge cell, so nothing beyond the edge pulls the front on); not for a
+        layer scene, whose deposit is the layer up to every edge -- and the share of the volume
+        that left the domain (above OUTFLOW_NOTE_SHARE).
     """
     from moire.movie import deposit_region
 
@@ -475,8 +475,8 @@ def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray) -> list[str]:
         edges = [name for kind, name, cells in sides if kind == "open" and cells.any()]
     if edges:
         notes.append(f"the final deposit reaches the domain's open edge {' and '.join(edges)}: its length, width "
-                     f"and runout are bounds, and an open edge holds a slowly arriving deposit back like a wall "
-                     f"(no thickness gradient drives mass out of an edge cell at rest): extend the plane")
+                     f"and runout are bounds (and a front that reaches an open edge only as it stops is held "
+                     f"back there): extend the plane")
     v0, v1 = float(np.sum(h0)), float(np.sum(h))
     if v0 > 0 and (v0 - v1) > OUTFLOW_NOTE_SHARE * v0:
         notes.append(f"{100 * (v0 - v1) / v0:.3g} % of the released volume left the domain through its open edges "

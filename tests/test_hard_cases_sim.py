@@ -127,8 +127,9 @@ def test_thin_film_on_a_steep_plane_slides_within_the_friction_bounds():
 def test_thick_steep_cap_runs_at_large_froude_number_within_its_bounds():
     th = math.radians(28.0)
     dx, T, H = 5e-3, 0.5, 0.05
-    # long enough that nothing leaves the domain by T (the bound below stays under x_max)
-    d = {"plane": {"angle_deg": 28.0, "x_min_m": -0.1, "x_max_m": 1.2, "y_min_m": -0.2, "y_max_m": 0.2},
+    # long enough that nothing leaves the domain by T (the bound below stays under x_max) and wide
+    # enough (the spreading film reaches y = +-0.2 m by T, and an open edge lets it out)
+    d = {"plane": {"angle_deg": 28.0, "x_min_m": -0.1, "x_max_m": 1.2, "y_min_m": -0.25, "y_max_m": 0.25},
          "release": {"shape": "cap", "preset": None, "height_m": H, "sphere_radius_m": 0.06},
          "numerics": {"scheme": "godunov", "dx_m": dx, "t_end_s": T, "output_every_s": 0.1,
                       "stop_at_rest": False}}
