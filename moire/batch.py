@@ -41,12 +41,11 @@ import platform
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from moire.movie import InputError
+from moire.movie import InputError, read_toml
 from moire.sweep import (
     FIGURE_KEYS,
     _jsonable,
@@ -151,11 +150,7 @@ def _num_text(v: Any) -> str:
 
 
 def _read_options(path: Path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not a valid TOML file: {str(exc).splitlines()[0]}") from None
+    data, _ = read_toml(path)
     for key, value in data.items():
         if key not in OPTION_KEYS:
             raise InputError(f"{path}: unknown key {key!r}{_suggest(key, OPTION_KEYS)}")

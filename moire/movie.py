@@ -35,6 +35,7 @@ import math
 import os
 import queue
 import threading
+import tomllib
 import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -46,6 +47,7 @@ import numpy as np
 
 __all__ = [
     "InputError",
+    "read_toml",
     "ThicknessMovie",
     "MovieWriter",
     "FIELD_SPECS",
@@ -81,6 +83,31 @@ class InputError(ValueError):
     impossible parameters. Lives here because this module is the one piece all
     packages may import.
     """
+
+
+def read_toml(path: str | os.PathLike) -> tuple[dict, str]:
+    """Parse a TOML file (a scene, a sweep, batch options).
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    (dict, str)
+        The parsed table and the file's text (a UTF-8 byte-order mark, which Windows editors
+        write, removed).
+
+    Raises
+    ------
+    InputError
+        Not valid TOML or not UTF-8 text, with the parser's first line.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+        return tomllib.loads(text), text
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a valid TOML file: {str(exc).splitlines()[0]}") from None
 
 
 #: No granular layer in a laboratory is thicker than this (m): the friction law's L is 0.65 mm,

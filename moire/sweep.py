@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-from moire.movie import InputError
+from moire.movie import InputError, read_toml
 
 __all__ = [
     "Case",
@@ -296,11 +296,7 @@ def load_sweep(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Sweep:
     p = Path(path)
     if not p.is_file():
         raise InputError(f"no such sweep file: {p}")
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"sweep file {p.name} is not valid TOML: {exc}") from None
+    data, _ = read_toml(p)
     extra = {}
     for text in overrides:
         if "=" not in text:
@@ -335,11 +331,7 @@ def sweep_from_dict(data: Mapping, base_dir: str | os.PathLike = ".", name: str 
         base_path = (base_dir / base).resolve()
         if not base_path.is_file():
             raise InputError(f"sweep {where}: base scene not found: {base_path}")
-        try:
-            with open(base_path, "rb") as fh:
-                base_table = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"base scene {base_path.name} is not valid TOML: {exc}") from None
+        base_table, _ = read_toml(base_path)
         scene_dir = base_path.parent
     elif isinstance(base, Mapping):
         base_table, scene_dir = copy.deepcopy(dict(base)), base_dir

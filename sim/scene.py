@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from moire.movie import MAX_THICKNESS_M, InputError, thickness_limit_m
+from moire.movie import MAX_THICKNESS_M, InputError, read_toml, thickness_limit_m
 from sim.friction import FRICTION_KINDS, G, Material, h_stop
 
 __all__ = [
@@ -686,11 +686,7 @@ def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
     p = Path(path)
     if not p.is_file():
         raise InputError(f"no such scene file: {p}")
-    try:
-        text = p.read_text(encoding="utf-8-sig")  # a BOM (Windows editors) is no TOML error
-        d = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: not a valid TOML file: {str(exc).splitlines()[0]}") from None
+    d, text = read_toml(p)
     if not text.strip():
         # every key has a default, but an empty file is a mistake more often than a choice
         raise InputError(f"scene file {p} is empty: give at least one section (a comment line alone runs the defaults)")

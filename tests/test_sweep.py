@@ -86,6 +86,19 @@ def test_unquoted_dotted_keys_mean_the_same(tmp_path):
     assert [c.resolved["plane"] for c in bare.cases] == [c.resolved["plane"] for c in quoted.cases]
 
 
+def test_sweep_and_base_scene_saved_with_a_byte_order_mark_read_as_without(tmp_path):
+    """Windows editors write a UTF-8 BOM; the scene loader read it, the sweep loader refused it."""
+    plain = sw.load_sweep(write_sweep(tmp_path / "a", VARY_2x2))
+    path = write_sweep(tmp_path / "b", VARY_2x2)
+    for f in (path, path.parent / "base.toml"):
+        f.write_bytes(b"\xef\xbb\xbf" + f.read_bytes())
+    bom = sw.load_sweep(path)
+    def scenes(sweep):  # the folders differ, nothing else
+        return [{k: v for k, v in c.resolved.items() if k != "base_dir"} for c in sweep.cases]
+
+    assert len(bom.cases) == 4 and scenes(bom) == scenes(plain)
+
+
 def test_explicit_cases_crossed_with_vary_and_set(tmp_path):
     body = """
 [set]
