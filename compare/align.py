@@ -308,8 +308,10 @@ def check_kind(kind: object, expected: str, what: str) -> None:
         How the message names the movie.
     """
     if kind != expected:
-        article = "an" if expected[:1] in "aeiou" else "a"
-        raise InputError(f"{what} is a {kind!r} movie, not {article} {expected}")
+        def an(word):
+            return "an" if str(word)[:1].lower() in "aeiou" else "a"
+
+        raise InputError(f"{what} is {an(kind)} {kind!r} movie, not {an(expected)} {expected}")
 
 
 def check_angles(exp_angle_deg: object, model_angle_deg: object, where: str = "") -> None:

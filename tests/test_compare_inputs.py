@@ -21,7 +21,7 @@ def make(kind, angle=23.0):
 
 
 @pytest.mark.parametrize("kinds, reason", [
-    (("experiment", "experiment"), "exp_b.h5 is a 'experiment' movie, not a simulation"),
+    (("experiment", "experiment"), "exp_b.h5 is an 'experiment' movie, not a simulation"),
     (("simulation", "experiment"), "exp_a.h5 is a 'simulation' movie, not an experiment"),
     (("simulation", "simulation"), "exp_a.h5 is a 'simulation' movie, not an experiment"),
 ])
