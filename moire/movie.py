@@ -699,12 +699,35 @@ def _to_si(d: Any, name: str, path: str | os.PathLike) -> float:
     has none: the contract's units); InputError for units this reader does not know."""
     table, what, known = _DATASET_UNITS[name]
     u = _decode_attr(d.attrs.get("units")) if "units" in d.attrs else None
+    packed = _packing_factor(d, name, path)
     if u is None:
-        return 1.0
+        return packed
     key = u.strip().lower() if isinstance(u, str) else None
     if key not in table:
         raise InputError(f"{name} has units {u!r}, not a {what} unit this reader converts ({known}): {path}")
-    return table[key]
+    return table[key] * packed
+
+
+def _packing_factor(d: Any, name: str, path: str | os.PathLike) -> float:
+    """The CF ``scale_factor`` of dataset ``name`` (1 when it has none): a thickness stored packed as
+    integers (xarray's ``encoding={"dtype": "int16", "scale_factor": ...}``) is ``stored * scale_factor``,
+    its ``_FillValue`` compared before unpacking (QA qa11 F5: 1e-5 m steps read as 2210 m, refused as
+    "in mm?"). InputError for a nonzero ``add_offset``, or packing of a dataset other than the thickness
+    and the coordinates."""
+    keys = [k for k in ("scale_factor", "add_offset") if k in d.attrs]
+    if not keys:
+        return 1.0
+    try:
+        scale = float(_decode_attr(d.attrs["scale_factor"])) if "scale_factor" in d.attrs else 1.0
+        offset = float(_decode_attr(d.attrs["add_offset"])) if "add_offset" in d.attrs else 0.0
+    except (TypeError, ValueError):
+        raise InputError(f"{name} is packed (CF {' and '.join(keys)}) with values that are not one number "
+                         f"each: {path}") from None
+    if name not in ("thickness", "time", "x", "y") or offset != 0.0 or not (math.isfinite(scale) and scale != 0.0):
+        raise InputError(f"{name} is packed (CF scale_factor {scale:g}, add_offset {offset:g}): this reader unpacks "
+                         f"only a thickness or coordinate with a finite nonzero scale_factor and add_offset 0; "
+                         f"store it unpacked (float32, m): {path}")
+    return scale
 
 
 def _fill_values(d: h5py.Dataset) -> list[float]:
@@ -748,10 +771,15 @@ def _complete(value: Any, path: str | os.PathLike) -> bool:
 
 
 def _decode_attr(value: Any) -> Any:
-    if isinstance(value, bytes):
-        value = value.decode()
+    """An HDF5 attribute as a Python value: bytes decoded, NumPy scalars and 1-element arrays as their
+    value (netCDF tools, h5netcdf under xarray among them, store a number as a 1-element array:
+    ``angle_deg = array([23.])`` was refused as missing, QA qa11 F5)."""
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(()).item()
     if isinstance(value, np.generic):
         value = value.item()
+    if isinstance(value, bytes):
+        value = value.decode()
     return value
 
 

@@ -1,0 +1,78 @@
+"""compare and the movie reader (QA qa11): movies written by xarray (F5), ...
+
+The movies are analytic, written here with their ground truth (an elliptical mound of known
+thickness), not by the project's own writer where the finding is about other tools' files.
+"""
+
+import numpy as np
+import pytest
+
+from compare.report import _rest_time
+from moire.movie import InputError, iter_frames, read_movie
+
+
+def grid(x0, x1, dx):
+    return x0 + (np.arange(int(round((x1 - x0) / dx))) + 0.5) * dx
+
+
+def mound(x, y, t, sx=0.0, sy=0.0):
+    """An elliptical mound h = H (1 - q)^1.5 growing from 4 x 4 cm to 8 x 5 cm by 1 s (m)."""
+    s = min(t, 1.0)
+    a, b = 0.02 + 0.02 * s, 0.02 + 0.005 * s
+    X, Y = np.meshgrid(x - sx - 0.02 * s, y - sy)
+    q = (X / a) ** 2 + (Y / b) ** 2
+    return 8e-3 * 4e-4 / (a * b) * np.clip(1 - q, 0, None) ** 1.5
+
+
+# --- F5: a movie written by xarray (h5netcdf) -----------------------------------------------------
+XS, YS = grid(-0.05, 0.09, 2e-3), grid(-0.04, 0.04, 2e-3)
+TS = np.round(np.arange(0, 6) * 0.2, 10)
+
+
+def xarray_movie(path, encoding=None, **attrs):
+    xr = pytest.importorskip("xarray")
+    h = np.stack([mound(XS, YS, t) for t in TS]).astype(np.float32)
+    xr.Dataset({"thickness": (("time", "y", "x"), h, {"units": "m", "long_name": "thickness"})},
+               coords={"time": ("time", TS, {"units": "s", "long_name": "time since release"}),
+                       "x": ("x", XS, {"units": "m", "long_name": "x"}), "y": ("y", YS, {"units": "m", "long_name": "y"})},
+               attrs={"kind": "simulation", "angle_deg": 23.0, "software_version": "xarray", "parameters": "{}",
+                      **attrs}).to_netcdf(path, engine="h5netcdf", encoding=encoding)
+    return h
+
+
+def test_a_movie_written_by_xarray_is_read_with_its_numeric_attributes(tmp_path):
+    import h5py
+
+    p = tmp_path / "xr.h5"
+    h = xarray_movie(p, time_to_rest_s=1.0, complete=np.uint8(1))
+    with h5py.File(p, "r") as f:  # what h5netcdf stores: 1-element arrays
+        assert np.asarray(f.attrs["angle_deg"]).shape == (1,)
+        assert np.asarray(f.attrs["complete"]).shape == (1,)
+    m = read_movie(p)
+    assert m.angle_deg == 23.0
+    assert m.attrs["time_to_rest_s"] == 1.0 and _rest_time(m) == 1.0
+    np.testing.assert_array_equal(m.thickness, h)
+    np.testing.assert_array_equal(m.time, TS)
+    # a file that says it is incomplete in that form is refused as such, not as "not 1 or 0"
+    q = tmp_path / "xr_incomplete.h5"
+    xarray_movie(q, complete=np.uint8(0), error="stopped at 0.6 s")
+    with pytest.raises(InputError, match="incomplete .stopped at 0.6 s"):
+        read_movie(q)
+    assert read_movie(q, allow_incomplete=True).angle_deg == 23.0
+
+
+def test_a_cf_packed_thickness_is_unpacked_and_an_offset_is_refused_by_name(tmp_path):
+    p = tmp_path / "packed.h5"
+    h = xarray_movie(p, encoding={"thickness": {"dtype": "int16", "scale_factor": 1e-5, "add_offset": 0.0,
+                                                "_FillValue": -32768}})
+    m = read_movie(p)
+    # stored in steps of 0.01 mm: read back within half a step (it read 8.0e+02 m, refused as "in mm?")
+    assert float(np.nanmax(h)) == pytest.approx(8e-3, rel=0.01)
+    assert np.max(np.abs(m.thickness - h)) <= 0.5e-5 * (1 + 1e-3)
+    t, h0 = next(iter_frames(p))
+    assert np.max(np.abs(h0 - h[0])) <= 0.5e-5 * (1 + 1e-3)
+    q = tmp_path / "offset.h5"
+    xarray_movie(q, encoding={"thickness": {"dtype": "int16", "scale_factor": 1e-5, "add_offset": 1e-3,
+                                            "_FillValue": -32768}})
+    with pytest.raises(InputError, match="thickness is packed .CF scale_factor 1e-05, add_offset 0.001"):
+        read_movie(q)
