@@ -78,11 +78,11 @@ t1 = time.perf_counter()
 gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True))
 t2 = time.perf_counter()
 gd.max_speed(h, hu, hv, 0, n, 0, n, 1.0, 9.0)
-gd.static_pass(h, hu, hv, np.ones((n, n), np.uint8), 0, n, 0, n, True, True, 1e-4, 1e-3, 1.0, 9.0, 3.8, 9.0, fp)
+gd.static_pass(h, hu, hv, np.ones((n, n), np.uint8), 0, n, 0, n, True, True, 1e-4, 1e-3, 1.0, 9.0, 3.8, 9.0, fp, 0.0)
 gd.copy_box(h, hu, hv, h.copy(), hu.copy(), hv.copy(), 0, n, 0, n)
 box = np.array([0, n, 0, n], dtype=np.int64)
 gd.advance(h, hu, hv, h.copy(), hu.copy(), hv.copy(), np.ones((n, n), np.uint8), np.zeros((n, 5)), box,
-           0.0, 1e-3, 0.0, 0.45, 1.0, 1e-3, 1.0, 9.0, 3.8, 9.0, fp, True, True, True, 3, 1e-7)
+           0.0, 1e-3, 0.0, 0.45, 1.0, 1e-3, 1.0, 9.0, 3.8, 9.0, fp, True, True, True, 3, 1e-7, 0.0)
 t3 = time.perf_counter()
 gd.step_numba(h, hu, hv, 1e-4, 1e-3, math.radians(25), 1.0, 1.0, fp, (True, True))
 t4 = time.perf_counter()
@@ -139,7 +139,7 @@ def numba_repeat(n, steps):
         t0 = time.perf_counter()
         c0 = time.process_time()
         out = gd.advance(h, hu, hv, ck, hu, hv, stay, info, box, 0.0, steps * dt * (1 - 1e-9), dt, 0.45, 1.0,
-                         DX, 1.0, k, gs, k, fp, True, True, False, 3, 1e-9)
+                         DX, 1.0, k, gs, k, fp, True, True, False, 3, 1e-9, 0.0)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if out[1] != gd.ADV_DONE or out[3] != steps:
             raise RuntimeError(f"the {n}^2 layer did not run {steps} steps: {out}")

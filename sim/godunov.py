@@ -33,7 +33,10 @@ such faces stays.
 
 Open boundaries are a window onto a longer plane; they let mass out, never in. The ghost
 beyond an open edge has the edge cell's velocity and its thickness extrapolated linearly
-from the cell inside it, ``h_g = min(h_e, max(0, 2 h_e - h_i))``, momentum scaled alike:
+from the cell inside it, ``h_g = min(h_e, max(h_layer, 2 h_e - h_i))``, momentum scaled alike
+(``h_layer``, the kernels' ``hg_min``: the static layer of the scene, which the plane beyond
+the edge holds too, 0 if none; without it a layer next to a cap spreading towards a lateral
+edge drained out sideways below h_stop, QA qa11 F1):
 where the thickness falls towards the edge (a front, the tail of a deposit) the ghost is
 thinner, so that the pressure drives mass out as the thinner flow beyond the edge would; it
 is never thicker than the edge cell, so that no pressure pushes mass in. A plain copy of the
@@ -132,22 +135,23 @@ def _nb(i, n, periodic):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _ghost_h(he, hi):
+def _ghost_h(he, hi, hg_min):
     """Thickness of the ghost beyond an open edge (module doc): the edge cell's ``he``
-    extrapolated linearly from its inner neighbour's ``hi``, within [0, he]."""
-    return max(0.0, min(he, 2.0 * he - hi))
+    extrapolated linearly from its inner neighbour's ``hi``, within [hg_min, he] (``hg_min``:
+    the layer the plane beyond holds, 0 if none; he itself where he < hg_min)."""
+    return min(he, max(hg_min, max(0.0, 2.0 * he - hi)))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _ghost_ratio(he, hi):
+def _ghost_ratio(he, hi, hg_min):
     """``h_g / h_e`` of that ghost, 0 when it is dry: its momentum is the edge cell's times this
     (the edge cell's velocity)."""
-    hg = _ghost_h(he, hi)
+    hg = _ghost_h(he, hi, hg_min)
     return hg / he if hg > H_DRY else 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _neighbour(h, hu, hv, j, i, dj, di, ny, nx, px, py):
+def _neighbour(h, hu, hv, j, i, dj, di, ny, nx, px, py, hg_min):
     """State (h, q_x, q_y) beside cell (j, i) in the direction (dj, di): the neighbouring cell,
     the wrapped one (periodic), or the ghost beyond an open edge (module doc)."""
     jn, i_n = j + dj, i + di
@@ -155,8 +159,8 @@ def _neighbour(h, hu, hv, j, i, dj, di, ny, nx, px, py):
     if jj == jn and ii == i_n or (px and di != 0) or (py and dj != 0):
         return h[jj, ii], hu[jj, ii], hv[jj, ii]
     he, hi = h[j, i], h[_nb(j - dj, ny, py), _nb(i - di, nx, px)]
-    g = _ghost_ratio(he, hi)
-    return _ghost_h(he, hi), hu[j, i] * g, hv[j, i] * g
+    g = _ghost_ratio(he, hi, hg_min)
+    return _ghost_h(he, hi, hg_min), hu[j, i] * g, hv[j, i] * g
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -274,16 +278,16 @@ def max_speed(h, hu, hv, j0, j1, i0, i1, alpha, k):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin):
+def _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin, hg_min):
     """Momentum (q_x*, q_y*) after fluxes and gravity, before friction (mass fluxes not needed).
 
     Called for cells at rest, whose ghosts (open edges) are at rest too: no outflow mirror needed.
     """
     hc, uc, vc = h[j, i], hu[j, i], hv[j, i]
-    hw, uw, vw = _neighbour(h, hu, hv, j, i, 0, -1, ny, nx, px, py)
-    he, ue, ve = _neighbour(h, hu, hv, j, i, 0, 1, ny, nx, px, py)
-    hn, un, vn = _neighbour(h, hu, hv, j, i, -1, 0, ny, nx, px, py)
-    hs, us, vs = _neighbour(h, hu, hv, j, i, 1, 0, ny, nx, px, py)
+    hw, uw, vw = _neighbour(h, hu, hv, j, i, 0, -1, ny, nx, px, py, hg_min)
+    he, ue, ve = _neighbour(h, hu, hv, j, i, 0, 1, ny, nx, px, py, hg_min)
+    hn, un, vn = _neighbour(h, hu, hv, j, i, -1, 0, ny, nx, px, py, hg_min)
+    hs, us, vs = _neighbour(h, hu, hv, j, i, 1, 0, ny, nx, px, py, hg_min)
     _, fw1, fw2 = _hll(hw, uw, vw, hc, uc, vc, alpha, k, True)
     _, fe1, fe2 = _hll(hc, uc, vc, he, ue, ve, alpha, k, True)
     _, gs1, gs2 = _hll(hn, vn, un, hc, vc, uc, alpha, k, True)
@@ -295,7 +299,7 @@ def _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp):
+def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, hg_min):
     """Mark the cells that count as motionless for the faces during this step.
 
     ``stay[j, i] = 1`` for dry cells and for cells at rest at the start of the
@@ -325,7 +329,7 @@ def static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin,
             for i in range(ia, ib):
                 hc = h[j, i]
                 if hc > H_DRY and hu[j, i] == 0.0 and hv[j, i] == 0.0:
-                    qx, qy = _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin)
+                    qx, qy = _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin, hg_min)
                     lim = dt * mu_start_nb(hc, fp) * gcos * hc
                     stay[j, i] = 1 if qx * qx + qy * qy <= lim * lim else 0
 
@@ -395,7 +399,7 @@ def _prim_one(h, hu, hv, ck, j, i, a2, k, P, q):
 
 
 @njit(cache=True, error_model="numpy")
-def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P):
+def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P, hg_min):
     """Stay flags of the wet cells at rest of row j (columns i0-1 .. i0+m) into P[_ST].
 
     The static rule of :func:`static_pass` (eq. 3.7, the same arithmetic): a cell at rest
@@ -406,17 +410,17 @@ def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gco
         i = _nb(i0 - 1 + q, nx, px)
         hc = h[j, i]
         if hc > H_DRY and hu[j, i] == 0.0 and hv[j, i] == 0.0:
-            qx, qy = _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin)
+            qx, qy = _provisional(h, hu, hv, j, i, ny, nx, px, py, dt, dx, alpha, k, gsin, hg_min)
             lim = dt * mu_start_nb(hc, fp) * gcos * hc
             P[_ST, q] = 1.0 if qx * qx + qy * qy <= lim * lim else 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _ghost_column(P, q, he, hi, a2, k):
+def _ghost_column(P, q, he, hi, a2, k, hg_min):
     """Column q of a row buffer, which holds an open edge's cell (of thickness he; its inner
     neighbour has hi), made the ghost beyond that edge (module doc; its stay flag is the cell's)."""
-    hg = _ghost_h(he, hi)
-    g = _ghost_ratio(he, hi)
+    hg = _ghost_h(he, hi, hg_min)
+    g = _ghost_ratio(he, hi, hg_min)
     a = P[_QX, q] * g
     b = P[_QY, q] * g
     wet = hg > H_DRY
@@ -434,18 +438,18 @@ def _ghost_column(P, q, he, hi, a2, k):
 
 
 @njit(cache=True, error_model="numpy")
-def _ghost_row(P, h, je, ji, i0, m, alpha, k):
+def _ghost_row(P, h, je, ji, i0, m, alpha, k, hg_min):
     """Columns 1..m of a row buffer that holds row je, an open edge, made the ghost row beyond
     it (:func:`_ghost_column`; ji: the row inside)."""
     a2 = alpha * alpha - alpha
     for q in range(1, m + 1):
-        _ghost_column(P, q, h[je, i0 + q - 1], h[ji, i0 + q - 1], a2, k)
+        _ghost_column(P, q, h[je, i0 + q - 1], h[ji, i0 + q - 1], a2, k, hg_min)
 
 
 # not inlined: it has three call sites, and inlining each copy (two vectorised loops) doubled
 # the compile time of the kernels (26 s -> 50 s, benchmarks/sim_speed.py); a call per row costs nothing measurable
 @njit(cache=True, error_model="numpy")
-def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P):
+def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P, hg_min):
     """Primitive values of row j, columns i0-1 .. i0+m (ghosts mapped), into P[:, 0:m+2].
 
     u = q / h (0 in dry cells), c = sqrt((alpha^2 - alpha) u^2 + K g cos h): computed once
@@ -459,10 +463,10 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
     rest = _prim_one(h, hu, hv, ck, j, _nb(i0 - 1, nx, px), a2, k, P, 0)
     rest |= _prim_one(h, hu, hv, ck, j, _nb(i0 + m, nx, px), a2, k, P, m + 1)
     if not px and i0 == 0:
-        _ghost_column(P, 0, h[j, 0], h[j, min(1, nx - 1)], a2, k)
+        _ghost_column(P, 0, h[j, 0], h[j, min(1, nx - 1)], a2, k, hg_min)
         _outflow(P, _QX, _U, -1.0, 0, 1)
     if not px and i0 + m == nx:
-        _ghost_column(P, m + 1, h[j, nx - 1], h[j, max(nx - 2, 0)], a2, k)
+        _ghost_column(P, m + 1, h[j, nx - 1], h[j, max(nx - 2, 0)], a2, k, hg_min)
         _outflow(P, _QX, _U, 1.0, m + 1, m + 2)
     hr, ur, vr, cr = _row(h, j, i0, m), _row(hu, j, i0, m), _row(hv, j, i0, m), _row(ck, j, i0, m)
     if a2 == 0.0:
@@ -503,7 +507,7 @@ def _prim_row(h, hu, hv, ck, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, g
             P[_CK, q + 1] = cr[q]
             rest |= 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
     if rest != 0:
-        _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P)
+        _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, P, hg_min)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -720,7 +724,7 @@ def _deferred(j, ja, jb):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp,
-           row_info):
+           row_info, hg_min):
     """One first-order step on the box, from (h, hu, hv) into (hn, hun, hvn): the static rule
     (what :func:`static_pass` decides) and the update, in one parallel region.
 
@@ -787,19 +791,19 @@ def update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, px, py, dt, dx, alpha, k
         bits = np.empty(1, dtype=np.int64)
         fbits = bits.view(np.float64)
         _prim_row(h, hu, hv, ck, _nb(ja - 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp,
-                  Ps)
+                  Ps, hg_min)
         if not py and ja == 0:
-            _ghost_row(Ps, h, 0, min(1, ny - 1), i0, m, alpha, k)
+            _ghost_row(Ps, h, 0, min(1, ny - 1), i0, m, alpha, k, hg_min)
             _outflow(Ps, _QY, _V, -1.0, 1, m + 1)
-        _prim_row(h, hu, hv, ck, ja, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, Pc)
+        _prim_row(h, hu, hv, ck, ja, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, Pc, hg_min)
         _yfluxes(Ps, Pc, m, alpha, k, GS, cfy)
         for j in range(ja, jb):
             # row j+1 (row jb: the next block's first row, or the box's south ghost), read
             # before row j is written
             _prim_row(h, hu, hv, ck, _nb(j + 1, ny, py), i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gcos,
-                      fp, Ps)
+                      fp, Ps, hg_min)
             if not py and j + 1 == ny:
-                _ghost_row(Ps, h, ny - 1, max(ny - 2, 0), i0, m, alpha, k)
+                _ghost_row(Ps, h, ny - 1, max(ny - 2, 0), i0, m, alpha, k, hg_min)
                 _outflow(Ps, _QY, _V, 1.0, 1, m + 1)
             _xfluxes(Pc, m, alpha, k, FX, cfx)
             _yfluxes(Pc, Ps, m, alpha, k, GN, cfy)
@@ -875,7 +879,7 @@ ADV_DONE, ADV_REST, ADV_NONFINITE, ADV_NEGATIVE, ADV_CFL, ADV_DT_COLLAPSE = 0, 1
 
 @njit(cache=True)
 def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k,
-            gsin, gcos, fp, px, py, active, margin, dt_min):
+            gsin, gcos, fp, px, py, active, margin, dt_min, hg_min):
     """Step from t to t_stop (or rest, or failure) inside Numba, updating (h, hu, hv) in place.
 
     Each step: :func:`update` (the static rule and the update) on the active box, in place in
@@ -895,6 +899,9 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
         (j0, j1, i0, i1), updated in place.
     smax : float
         Largest s_x + s_y (m/s) of the current state over the box.
+    hg_min : float
+        The thinnest an open edge's ghost may be (m): the layer the plane beyond the edges
+        holds, 0 if none (module doc; :func:`update`, :func:`static_pass` take it too).
 
     The caller picks the thread count (``numba.set_num_threads``) per call from the box size:
     a jitted ``set_num_threads`` would keep this function out of Numba's cache.
@@ -936,7 +943,7 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
         cells = (j1 - j0) * (i1 - i0)
         ri = info[: j1 - j0]
         # in place (update's deferred rows make that safe): no copy of the box back per step
-        update(h, hu, hv, h, hu, hv, hb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri)
+        update(h, hu, hv, h, hu, hv, hb, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, ri, hg_min)
         n_steps += 1
         cu += cells
         smx = 0.0
@@ -995,7 +1002,7 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
 
 
 def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), box=None,
-               stay=None):
+               stay=None, ghost_min_m=0.0):
     """One step of the Numba scheme on whole arrays (convenience for tests), new arrays returned.
 
     Parameters
@@ -1016,6 +1023,9 @@ def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
         Active box (default: everything).
     stay : uint8 ndarray [ny, nx], optional
         Receives the stay flags of the step (:func:`static_pass`) if given.
+    ghost_min_m : float
+        The thinnest an open edge's ghost may be (m): the layer the plane beyond the edges
+        holds (module doc; 0: none).
 
     Returns
     -------
@@ -1024,7 +1034,8 @@ def step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     ny, nx = h.shape
     j0, j1, i0, i1 = box if box is not None else (0, ny, 0, nx)
     with threads_for((j1 - j0) * (i1 - i0)):
-        return _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, (j0, j1, i0, i1), stay)
+        return _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, (j0, j1, i0, i1), stay,
+                           ghost_min_m)
 
 
 @contextlib.contextmanager
@@ -1041,19 +1052,19 @@ def threads_for(cells):
         numba.set_num_threads(threads)
 
 
-def _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, box, stay):
+def _step_numba(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic, box, stay, hg_min):
     ny, nx = h.shape
     j0, j1, i0, i1 = box
     k = K * G * math.cos(theta_rad)
     gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
     if stay is not None:  # the caller's copy of the flags (update decides them itself)
         static_pass(h, hu, hv, stay, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k, gsin, gcos,
-                    fp)
+                    fp, hg_min)
     hn, hun, hvn = h.copy(), hu.copy(), hv.copy()
     info = np.zeros((max(j1 - j0, 1), 5))
     ck = np.sqrt(k * h)
     update(h, hu, hv, hn, hun, hvn, ck, j0, j1, i0, i1, periodic[0], periodic[1], dt, dx, alpha, k,
-           gsin, gcos, fp, info)
+           gsin, gcos, fp, info, hg_min)
     return hn, hun, hvn, info
 
 
@@ -1070,7 +1081,7 @@ def _ghost(a, axis, periodic, normal=False):
     return np.concatenate([lo, a, hi], axis=axis)
 
 
-def _ghost_state(h, hu, hv, axis, periodic):
+def _ghost_state(h, hu, hv, axis, periodic, hg_min):
     """(h, hu, hv) with a ghost layer on both sides of ``axis`` (:func:`_ghost`): wrapped, or the
     ghosts beyond open edges (module doc: thickness extrapolated within [0, h_e], the edge
     cell's velocity, an inward normal momentum mirrored)."""
@@ -1082,7 +1093,7 @@ def _ghost_state(h, hu, hv, axis, periodic):
     n = h.shape[axis]
     for g, e, i in ((0, 0, min(1, n - 1)), (n + 1, n - 1, max(n - 2, 0))):
         he, hi = np.take(h, e, axis=axis), np.take(h, i, axis=axis)
-        hg = np.maximum(0.0, np.minimum(he, 2.0 * he - hi))
+        hg = np.minimum(he, np.maximum(hg_min, np.maximum(0.0, 2.0 * he - hi)))  # _ghost_h
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.where(hg > H_DRY, hg / he, 0.0)  # _ghost_ratio
         index = (slice(None), g) if axis == 1 else (g, slice(None))
@@ -1145,7 +1156,7 @@ def _mu_np(h, u, v, hu, hv, k, fp):
     return mn, d
 
 
-def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False)):
+def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), ghost_min_m=0.0):
     """The scheme of :func:`update` written with whole-array NumPy operations.
 
     Same arguments and arithmetic as :func:`step_numba` on the whole grid (each face's
@@ -1155,8 +1166,8 @@ def step_numpy(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, Fals
     gsin, gcos = G * math.sin(theta_rad), G * math.cos(theta_rad)
     lam = dt / dx
     px, py = periodic
-    Hx, Ux, Vx = _ghost_state(h, hu, hv, 1, px)
-    Hy, Uy, Vy = _ghost_state(h, hu, hv, 0, py)
+    Hx, Ux, Vx = _ghost_state(h, hu, hv, 1, px, ghost_min_m)
+    Hy, Uy, Vy = _ghost_state(h, hu, hv, 0, py, ghost_min_m)
     fx0, fx1, fx2 = _hll_np(Hx[:, :-1], Ux[:, :-1], Vx[:, :-1], Hx[:, 1:], Ux[:, 1:], Vx[:, 1:], alpha, k)
     gy0, gy1, gy2 = _hll_np(Hy[:-1], Vy[:-1], Uy[:-1], Hy[1:], Vy[1:], Uy[1:], alpha, k)
     qx = hu - lam * np.diff(fx1, axis=1) - lam * np.diff(gy2, axis=0) + dt * gsin * h

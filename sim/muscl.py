@@ -310,7 +310,7 @@ def _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
+def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k, hg_min):
     """HLL fluxes between predicted face values: x-faces of rows j0..j1-1, y-face rows j0..j1.
 
     ``FX[:, j - j0, q]`` is the face west of column i0 + q (q = 0..m); ``GY[:, r, q]`` the face
@@ -333,10 +333,10 @@ def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
             hl, qnl, qtl = P[_YP, a, c], P[_YP + 2, a, c], P[_YP + 1, a, c]
             hr, qnr, qtr = P[_YM, b, c], P[_YM + 2, b, c], P[_YM + 1, b, c]
             if not py and j == 0:  # open edge: the ghost, outflow only (sim.godunov module doc)
-                g = _ghost_ratio(h[0, i], h[min(1, ny - 1), i])
+                g = _ghost_ratio(h[0, i], h[min(1, ny - 1), i], hg_min)
                 hl, qnl, qtl = hl * g, -abs(qnl) * g, qtl * g
             if not py and j == ny:
-                g = _ghost_ratio(h[ny - 1, i], h[max(ny - 2, 0), i])
+                g = _ghost_ratio(h[ny - 1, i], h[max(ny - 2, 0), i], hg_min)
                 hr, qnr, qtr = hr * g, abs(qnr) * g, qtr * g
             f0, f1, f2 = _hll(hl, qnl, qtl, hr, qnr, qtr, alpha, k, stay[jl, i] == 1 and stay[jr, i] == 1)
             GY[0, r, q] = f0
@@ -352,10 +352,10 @@ def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k):
                 hl, qnl, qtl = P[_XP, a, b], P[_XP + 1, a, b], P[_XP + 2, a, b]
                 hr, qnr, qtr = P[_XM, a, c], P[_XM + 1, a, c], P[_XM + 2, a, c]
                 if not px and i0 + q == 0:
-                    g = _ghost_ratio(h[j, 0], h[j, min(1, nx - 1)])
+                    g = _ghost_ratio(h[j, 0], h[j, min(1, nx - 1)], hg_min)
                     hl, qnl, qtl = hl * g, -abs(qnl) * g, qtl * g
                 if not px and i0 + q == nx:
-                    g = _ghost_ratio(h[j, nx - 1], h[j, max(nx - 2, 0)])
+                    g = _ghost_ratio(h[j, nx - 1], h[j, max(nx - 2, 0)], hg_min)
                     hr, qnr, qtr = hr * g, abs(qnr) * g, qtr * g
                 f0, f1, f2 = _hll(hl, qnl, qtl, hr, qnr, qtr, alpha, k, stay[j, il] == 1 and stay[j, ir] == 1)
                 FX[0, r, q] = f0
@@ -466,7 +466,7 @@ def _correct(h, hu, hv, stay, P, oj, oi, FX, GY, hn, hun, hvn, info, j0, j1, i0,
 
 @njit(cache=True, error_model="numpy")
 def _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py, dt, dx, alpha, k,
-          gsin, gcos, fp, th):
+          gsin, gcos, fp, th, hg_min):
     """One MUSCL-Hancock step on the box into (hn, hun, hvn); ``stay`` from static_pass.
 
     Returns (status: 0 ok, 1 non-finite, 2 negative; bad row; bad column; cells redone at
@@ -497,7 +497,7 @@ def _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py,
     while True:
         _predict(h, hu, hv, U, V, stay, fo, P, ja, jb, ia, ib, px, py, dt, dx, alpha, k, gsin, gcos, fp, hthin,
                  th)
-        _fluxes(h, stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k)
+        _fluxes(h, stay, P, ja, ia, FX, GY, j0, j1, i0, i1, px, py, alpha, k, hg_min)
         _correct(h, hu, hv, stay, P, ja, ia, FX, GY, hn, hun, hvn, info, j0, j1, i0, i1, px, py, dt, dx, gsin, gcos,
                  fp, hthin)
         for r in range(j1 - j0):
@@ -560,7 +560,7 @@ def _cfl_step(smax, gsin, cfl, dx, dt_max):
 
 @njit(cache=True)
 def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k, gsin, gcos,
-             fp, px, py, active, margin, dt_min, th):
+             fp, px, py, active, margin, dt_min, hg_min, th):
     """:func:`advance` with the limiter parameter ``th``."""
     ny, nx = h.shape
     fo = np.zeros((ny, nx), dtype=np.uint8)
@@ -583,9 +583,9 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
                 return t, ADV_DT_COLLAPSE, smax, n_steps, cu, -1, -1, dt
         if dt > t_stop - t:
             dt = t_stop - t
-        static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp)
+        static_pass(h, hu, hv, stay, j0, j1, i0, i1, px, py, dt, dx, alpha, k, gsin, gcos, fp, hg_min)
         code, bj, bi, _ = _step(h, hu, hv, stay, hn, hun, hvn, U, V, fo, info, j0, j1, i0, i1, px, py,
-                                dt, dx, alpha, k, gsin, gcos, fp, th)
+                                dt, dx, alpha, k, gsin, gcos, fp, th, hg_min)
         n_steps += 1
         cu += (j1 - j0) * (i1 - i0)
         if code != 0:
@@ -619,7 +619,7 @@ def _advance(h, hu, hv, hn, hun, hvn, stay, box, t, t_stop, dt_fixed, cfl, smax,
 
 
 def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k, gsin,
-            gcos, fp, px, py, active, margin, dt_min):
+            gcos, fp, px, py, active, margin, dt_min, hg_min):
     """Second-order steps from t to t_stop (or rest, or failure), (h, hu, hv) updated in place.
 
     The arguments and the returned tuple are those of :func:`sim.godunov.advance`;
@@ -633,10 +633,11 @@ def advance(h, hu, hv, hb, hub, hvb, stay, info, box, t, t_stop, dt_fixed, cfl, 
         As :func:`sim.godunov.advance` (codes ``sim.godunov.ADV_*``).
     """
     return _advance(h, hu, hv, hb, hub, hvb, stay, box, t, t_stop, dt_fixed, cfl, smax, dx, alpha, k, gsin,
-                    gcos, fp, px, py, active, margin, dt_min, LIMITER_THETA)
+                    gcos, fp, px, py, active, margin, dt_min, hg_min, LIMITER_THETA)
 
 
-def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), limiter=LIMITER_THETA):
+def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), limiter=LIMITER_THETA,
+         ghost_min_m=0.0):
     """One second-order step on whole arrays (tests and checks); new arrays returned.
 
     Parameters
@@ -655,6 +656,8 @@ def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), li
         Periodic along x, along y.
     limiter : float
         Generalised-minmod parameter (``MINMOD`` = 1 or ``MC`` = 2).
+    ghost_min_m : float
+        The thinnest an open edge's ghost may be (m; :func:`sim.godunov.advance`'s ``hg_min``).
 
     Returns
     -------
@@ -672,9 +675,9 @@ def step(h, hu, hv, dt, dx, theta_rad, alpha, K, fp, periodic=(False, False), li
     stay = np.ones((ny, nx), dtype=np.uint8)
     hn, hun, hvn = h.copy(), hu.copy(), hv.copy()
     with threads_for(ny * nx):
-        static_pass(h, hu, hv, stay, 0, ny, 0, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp)
+        static_pass(h, hu, hv, stay, 0, ny, 0, nx, px, py, dt, dx, alpha, k, gsin, gcos, fp, ghost_min_m)
         code, _, _, nfo = _step(h, hu, hv, stay, hn, hun, hvn, np.empty((ny, nx)), np.empty((ny, nx)),
                                 np.zeros((ny, nx), np.uint8), np.zeros((ny, _NI)),
                                 0, ny, 0, nx,
-                                px, py, dt, dx, alpha, k, gsin, gcos, fp, float(limiter))
+                                px, py, dt, dx, alpha, k, gsin, gcos, fp, float(limiter), ghost_min_m)
     return hn, hun, hvn, code, nfo

@@ -369,6 +369,8 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
         stepper = muscl.advance
     else:
         stepper = gd.advance
+    # the layer that the plane beyond the open edges holds too: the thinnest their ghosts may be
+    ghost_min = layer_thickness(scene)
     wall0 = _time.perf_counter()
     at_rest = box is None
     eps_t = 1e-12 * max(t_end, 1.0)
@@ -380,7 +382,7 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
             numba.set_num_threads(nthreads if cells >= gd.PARALLEL_MIN_CELLS else 1)
             t, code, smax, steps, cu, bj, bi, dt = stepper(
                 h, hu, hv, hb, hub, hvb, stay, info, boxa, t, t_out, dt_fixed, num.cfl, smax, dx, alpha, k,
-                gsin, gcos, fp, px, py, active, ACTIVE_MARGIN, DT_MIN_S)
+                gsin, gcos, fp, px, py, active, ACTIVE_MARGIN, DT_MIN_S, ghost_min)
             n_steps += steps
             cell_updates += cu
             if code in (gd.ADV_CFL, gd.ADV_DT_COLLAPSE):
@@ -442,7 +444,7 @@ def simulate_godunov(scene: Scene, writer=None, progress=None, h0: np.ndarray | 
 OUTFLOW_NOTE_SHARE = 1e-6
 
 
-def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray) -> list[str]:
+def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray, scheme: str = "godunov") -> list[str]:
     """Notes on a run's open edges: the final deposit touching one, volume that left through them.
 
     Parameters
@@ -450,16 +452,22 @@ def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray) -> list[str]:
     scene : Scene
     h0, h : ndarray [ny, nx]
         Initial and final thickness, m.
+    scheme : {"godunov", "lagrange"}
+        The scheme that ran: the element scheme has no edges (its domain is the output window
+        only, and mass beyond it is kept).
 
     Returns
     -------
     list of str
         One line each: the open edges the final deposit (:func:`moire.movie.deposit_region`)
-        reaches -- its length, width and runout are then bounds, and a front that reaches the
-        edge only as it stops is held back there (the ghost, sim.godunov's module doc, is never
-        thicker than the edge cell, so nothing beyond the edge pulls the front on); not for a
-        layer scene, whose deposit is the layer up to every edge -- and the share of the volume
-        that left the domain (above OUTFLOW_NOTE_SHARE).
+        reaches -- its length, width and runout are then bounds; with the finite-volume scheme
+        a front that reaches an open edge as it stops may also be held back there (the ghost,
+        sim.godunov's module doc, continues the edge's thickness but nothing beyond the edge
+        pulls the front on: at first order, within about 5 cm of the runout, anything from none to
+        nearly all of what should leave left, and the maximum thickness and the time to rest
+        are then off too); not for a layer scene, whose deposit is the layer up to every edge --
+        and the share of the volume that left the domain or the window (above
+        OUTFLOW_NOTE_SHARE).
     """
     from moire.movie import deposit_region
 
@@ -473,14 +481,20 @@ def boundary_notes(scene: Scene, h0: np.ndarray, h: np.ndarray) -> list[str]:
                  (num.boundary_y, f"y = {p.y_min_m:g} m", region[0, :]),
                  (num.boundary_y, f"y = {p.y_max_m:g} m", region[-1, :]))
         edges = [name for kind, name, cells in sides if kind == "open" and cells.any()]
-    if edges:
+    window = scheme == "lagrange"
+    if edges and window:
+        notes.append(f"the final deposit reaches the output window's edge {' and '.join(edges)}: its length, width "
+                     f"and runout are bounds: extend the plane")
+    elif edges:
         notes.append(f"the final deposit reaches the domain's open edge {' and '.join(edges)}: its length, width "
-                     f"and runout are bounds (and a front that reaches an open edge only as it stops is held "
-                     f"back there): extend the plane")
+                     f"and runout are bounds, and a front that reaches an open edge as it stops may be held back "
+                     f"there, thicker and slower to rest: extend the plane")
     v0, v1 = float(np.sum(h0)), float(np.sum(h))
     if v0 > 0 and (v0 - v1) > OUTFLOW_NOTE_SHARE * v0:
-        notes.append(f"{100 * (v0 - v1) / v0:.3g} % of the released volume left the domain through its open edges "
-                     f"(the figures are of what stayed)")
+        where = ("lies outside the output window at the end (the element scheme keeps it; the figures are of the "
+                 "window)" if window else
+                 "left the domain through its open edges (the figures are of what stayed)")
+        notes.append(f"{100 * (v0 - v1) / v0:.3g} % of the released volume {where}")
     return notes
 
 
@@ -529,7 +543,7 @@ class _Counting:
 def _run_scheme(scene: Scene, scheme: str, reason: str, writer, progress) -> SimulationResult:
     """Run ``scene`` with the named scheme (no choice, no fallback), with its :func:`boundary_notes`."""
     res = _run_scheme_alone(scene, scheme, reason, writer, progress)
-    res.notes = boundary_notes(scene, initial_thickness(scene), res.final_h)
+    res.notes = boundary_notes(scene, initial_thickness(scene), res.final_h, res.scheme)
     if res.movie is not None:
         res.movie.attrs["notes"] = "; ".join(res.notes)
     return res

@@ -15,8 +15,7 @@ SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
 def test_a_plane_too_short_for_the_deposit_is_noted(tmp_path, capsys):
     """The paper's medium cap on a plane cut at x = 0.30 m (its deposit runs out to 0.37 m): the
-    run's figures are bounds and the edge holds the deposit back (3.5 mm there for 1.9 mm on the
-    full plane), which the JSON alone did not say (QA: exit 0, no note)."""
+    run's figures are bounds, which the JSON alone did not say (QA: exit 0, no note)."""
     over = ["numerics.dx_m=3e-3", "numerics.scheme=godunov", "numerics.t_end_s=6"]
     out = tmp_path / "cut.h5"
     assert main(["simulate", str(SCENES / "medium_cap_23deg.toml"), "-o", str(out), "--set", "plane.x_max_m=0.3",
@@ -52,3 +51,20 @@ def test_volume_through_an_open_edge_is_noted_with_its_share():
     d["numerics"]["boundary_x"] = "periodic"
     per = simulate(scene_from_dict(d))
     assert per.notes == [] and np.isclose(per.final_h.sum(), h0.sum(), rtol=1e-12)
+
+
+def test_the_element_scheme_is_told_apart_its_window_has_no_edges():
+    """The element scheme keeps the mass beyond its output window (QA qa11 sim F3): its notes say the
+    deposit reaches the window's edge and how much lies outside it, not that an edge held anything."""
+    scene = load_scene(SCENES / "medium_cap_23deg.toml", ["numerics.dx_m=3e-3", "numerics.scheme=lagrange",
+                                                          "plane.x_max_m=0.3"])
+    res = simulate(scene)
+    assert res.scheme == "lagrange"
+    h0 = initial_thickness(scene)
+    share = 1 - res.final_h.sum() / h0.sum()
+    assert share > 0.03
+    assert any("output window's edge x = 0.3 m" in n for n in res.notes), res.notes
+    assert any(f"{100 * share:.3g} % of the released volume lies outside the output window" in n for n in res.notes)
+    assert not any("held back" in n or "left the domain" in n for n in res.notes)
+    fv = boundary_notes(scene, h0, res.final_h, "godunov")
+    assert any("held back" in n for n in fv) and any("left the domain" in n for n in fv)

@@ -83,17 +83,17 @@ def test_in_place_step_by_blocks_matches_numpy_version(shape, per, box):
         out = [a.copy() for a in (h, hu, hv)]
         info = np.zeros((j1 - j0, 5))
         gd.update(h, hu, hv, *out, np.sqrt(k * h), j0, j1, i0, i1, per[0], per[1], dt, dx, 1.0, k,
-                  G * math.sin(th), G * math.cos(th), fp, info)
+                  G * math.sin(th), G * math.cos(th), fp, info, 0.0)
         ip = [a.copy() for a in (h, hu, hv)]
         info2 = np.zeros((j1 - j0, 5))
         gd.update(*ip, *ip, np.sqrt(k * h), j0, j1, i0, i1, per[0], per[1], dt, dx, 1.0, k,
-                  G * math.sin(th), G * math.cos(th), fp, info2)
+                  G * math.sin(th), G * math.cos(th), fp, info2, 0.0)
         for a, b in zip(out, ip):
             assert np.array_equal(a, b), seed
         assert np.array_equal(info, info2)
         stay = np.zeros(shape, dtype=np.uint8)
         gd.static_pass(h, hu, hv, stay, 0, shape[0], 0, shape[1], per[0], per[1], dt, dx, 1.0, k,
-                       G * math.sin(th), G * math.cos(th), fp)
+                       G * math.sin(th), G * math.cos(th), fp, 0.0)
         sides |= set(stay[(h > gd.H_DRY) & (hu == 0.0) & (hv == 0.0)].tolist())
         ref = gd.step_numpy(h, hu, hv, dt, dx, th, 1.0, 1.0, fp, per)
         for a, r in zip(out, ref):

@@ -53,7 +53,7 @@ def rim_steps(preset, angle_deg, dx, order, n_steps=150, cfl=0.45):
     for _ in range(n_steps):
         dt = muscl._cfl_step(smax, gsin, cfl, dx, 1.0) if order == 2 else cfl * dx / smax
         t, code, smax, steps, _, _, _, dt = adv(h, hu, hv, hb, hub, hvb, stay, info, box, t, t + dt, 0.0, cfl, smax,
-                                                dx, 1.0, gcos, gsin, gcos, fp, False, False, True, 3, 1e-7)
+                                                dx, 1.0, gcos, gsin, gcos, fp, False, False, True, 3, 1e-7, 0.0)
         assert code == gd.ADV_DONE and steps == 1
         wet = h > 0.0
         s = np.where(wet, h, 1.0)

@@ -85,3 +85,34 @@ def test_a_ramp_at_rest_that_friction_holds_stays_bit_for_bit_up_to_its_open_edg
     out = simulate(scene)
     assert np.array_equal(out.final_h, h0)
     assert not out.final_u.any() and not out.final_v.any()
+
+
+@pytest.mark.parametrize("order, edge_tol", [(1, 0.1e-3), (2, 0.25e-3)])
+def test_a_static_layer_does_not_drain_out_of_an_open_edge_below_itself(order, edge_tol):
+    """The plane beyond an open edge holds the scene's layer too: the ghost is never thinner
+    (QA qa11 F1). The small cap on the h_stop layer, its plane cut at y = +-4.5 cm (the cap's rim at
+    +-3.3 cm): with a ghost extrapolated below the layer, the layer beside the spreading cap drained
+    out sideways, the window lost 14 % of its volume (second order; first order left the edge
+    2.41 mm thick for 2.65), and the edge rows stopped at 0.8-1.8 mm, far below h_stop (2.71 mm)."""
+    def run(half_width):
+        return simulate(scene_from_dict({
+            "plane": {"angle_deg": 23.0, "x_min_m": -0.06, "x_max_m": 0.6, "y_min_m": -half_width,
+                      "y_max_m": half_width},
+            "release": {"shape": "cap", "preset": "small"}, "layer": {"thickness": "hstop"},
+            "numerics": {"scheme": "godunov", "order": order, "dx_m": DX, "t_end_s": 3.0, "output_every_s": 3.0,
+                         "stop_at_rest": False}}))
+
+    wide, cut = run(0.15), run(0.045)
+    _, left, dh, dist = _window(wide, cut)
+    ny = cut.final_h.shape[0]
+    iy = int(np.argmin(np.abs(wide.y - cut.y[0])))
+    inside = wide.final_h[iy:iy + ny]
+    layer = wide.final_h[0, 0]
+    assert layer == pytest.approx(2.71e-3, abs=1e-5)
+    # the window keeps its volume within 5 % (no floor: -14 %; first order +1.1 %, second order -4.8 %)
+    assert abs(cut.final_h.sum() / inside.sum() - 1.0) <= 0.05
+    # the edge rows stay near the layer the wide plane has there (no floor: 0.24 mm below it in
+    # first order, 1.9 mm in second order; with it 0.04 and 0.18 mm)
+    for row in (0, -1):
+        assert cut.final_h[row].min() >= inside[row].min() - edge_tol
+    assert dh.max() <= 0.8e-3
