@@ -100,6 +100,14 @@ class Alignment:
         return {k: float(v) for k, v in asdict(self).items()}
 
 
+#: Largest bound of the rotation search, degrees (``AlignOptions.max_rotation_deg``): a camera is
+#: rotated by a few degrees; beyond this the search may settle on another elongation of the deposit.
+MAX_ROTATION_DEG = 45.0
+
+#: A rotation within this fraction of the search bound is noted as at the bound.
+_AT_ROTATION_BOUND = 0.005
+
+
 @dataclass(frozen=True)
 class AlignOptions:
     """Options of :func:`align_movies`.
@@ -115,7 +123,9 @@ class AlignOptions:
     rotation : bool
         Also search a small rotation about the release point.
     max_rotation_deg : float
-        Bound of the rotation search, degrees.
+        Bound of the rotation search, degrees (default 3; at most :data:`MAX_ROTATION_DEG`). A
+        rotation found at the bound (within half a percent of it) is noted (``offset_note``): the
+        true one may lie beyond it.
     upsample : int
         Sub-pixel upsampling factor of the cross-correlation (1/upsample cell).
     window_margin_m : float
@@ -203,7 +213,8 @@ class AlignedPair:
         determine the translation either); and when the experiment's last frames hold no trusted
         pixel (its deposit is then its last frame that does).
     offset_note : str or None
-        When the time offset found lies at the bound of the range searched.
+        When the time offset (or, with ``rotation``, the rotation) found lies at the bound of the range
+        searched.
     model_own : FrameSeq (nt_m, ny_m, nx_m) or None
         Every model frame on the model's own grid, unresampled (m, NaN where unknown).
     x_model, y_model : ndarray or None
@@ -1137,6 +1148,9 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
     search = opt.time_offset_search_s
     if search is not None and not 0.0 <= search < math.inf:
         raise InputError(f"the time offset search must be finite and >= 0 s, got {search}")
+    if opt.rotation and not 0.0 < opt.max_rotation_deg <= MAX_ROTATION_DEG:
+        raise InputError(f"the rotation search bound must be > 0 and at most {MAX_ROTATION_DEG:g} deg, "
+                         f"got {opt.max_rotation_deg}")
     exp, model = ascending(exp), ascending(model)
     check_compatible(exp, model)
     if search is not None:
@@ -1315,6 +1329,14 @@ def align_movies(exp: ThicknessMovie, model: ThicknessMovie, options: AlignOptio
             # qa10 F12: -0.35 s searched within 0.3 s gave -0.300 s and a 2 mm shift, no note)
             offset_note = (f"the time offset found, {offset:+.4g} s, is at the bound of the range searched "
                            f"(+-{search:g} s): the best offset may lie beyond it (widen --time-offset-search-s)")
+    if opt.rotation and opt.align_on != "none" and abs(rot) >= (1.0 - _AT_ROTATION_BOUND) * math.radians(
+            opt.max_rotation_deg):
+        # the best rotation at the end of the range searched: the camera's may lie beyond it (QA qa11
+        # F4: 6 and 10 deg both gave 3.000 deg, deposit Jaccard 0.933 / 0.852, silently)
+        rotation_note = (f"the rotation found, {math.degrees(rot):+.4g} deg, is at the bound of the range searched "
+                         f"(+-{opt.max_rotation_deg:g} deg): the camera's rotation may lie beyond it "
+                         f"(widen --max-rotation-deg)")
+        offset_note = rotation_note if offset_note is None else f"{offset_note}; {rotation_note}"
     if deposit_note is not None:
         align_note = deposit_note if align_note is None else f"{align_note}; {deposit_note}"
     exp_dep = exp_f[last_e]

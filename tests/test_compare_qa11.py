@@ -76,3 +76,61 @@ def test_a_cf_packed_thickness_is_unpacked_and_an_offset_is_refused_by_name(tmp_
                                             "_FillValue": -32768}})
     with pytest.raises(InputError, match="thickness is packed .CF scale_factor 1e-05, add_offset 0.001"):
         read_movie(q)
+
+
+# --- F4: the rotation search's bound --------------------------------------------------------------
+def long_mound(x, y, t, sx=0.0, sy=0.0, rot_deg=0.0):
+    """An elongated mound (10 x 5 cm by 1 s, at rest after) released at (sx, sy), rotated by rot_deg
+    about it (m)."""
+    s = min(t, 1.0)
+    a, b = 0.02 + 0.03 * s, 0.02 + 0.005 * s
+    X, Y = np.meshgrid(x - sx, y - sy)
+    c, si = np.cos(np.radians(rot_deg)), np.sin(np.radians(rot_deg))
+    Xr, Yr = c * X + si * Y, -si * X + c * Y
+    q = ((Xr - 0.03 * s) / a) ** 2 + (Yr / b) ** 2
+    return 8e-3 * 4e-4 / (a * b) * np.clip(1 - q, 0, None) ** 1.5
+
+
+def rotated_pair(rot_deg):
+    from moire.movie import ThicknessMovie
+
+    t = np.round(np.arange(0, 8) * 0.2, 10)
+    xm, ym = grid(-0.04, 0.12, 2e-3), grid(-0.05, 0.05, 2e-3)
+    xe, ye = grid(-0.035, 0.115, 1.5e-3), grid(-0.045, 0.045, 1.5e-3)
+    model = ThicknessMovie(np.stack([long_mound(xm, ym, s) for s in t]).astype(np.float32), t, xm, ym,
+                           "simulation", 23.0, attrs={"time_to_rest_s": 1.0})
+    exp = ThicknessMovie(np.stack([long_mound(xe, ye, s, 1e-3, 1e-3, rot_deg) for s in t]).astype(np.float32),
+                         t, xe, ye, "experiment", 23.0)
+    return exp, model
+
+
+def test_a_rotation_at_the_bound_of_the_search_is_noted_and_the_bound_can_be_widened():
+    from compare.report import compare_movies
+
+    exp, model = rotated_pair(6.0)
+    s = compare_movies(exp, model, rotation=True)
+    # the search's default bound, +-3 deg: the rotation found is the bound, and a note says so
+    assert np.degrees(s["alignment"]["rotation_rad"]) == pytest.approx(3.0, abs=0.02)
+    assert s["contours"][0]["jaccard"] < 0.95
+    assert any("rotation found, +3 deg, is at the bound of the range searched (+-3 deg)" in n for n in s["notes"])
+    # widened, the camera's 6 deg is found, the deposit overlaps, no note
+    s = compare_movies(exp, model, rotation=True, max_rotation_deg=8.0)
+    assert np.degrees(s["alignment"]["rotation_rad"]) == pytest.approx(6.0, abs=0.1)
+    assert s["contours"][0]["jaccard"] > 0.99
+    assert s["deposit"]["relative_error"]["deposit_width_m"] == pytest.approx(0.0, abs=1e-9)
+    assert not any("rotation found" in n for n in s["notes"])
+    # a rotation inside the bound: no note
+    s = compare_movies(*rotated_pair(2.0), rotation=True)
+    assert np.degrees(s["alignment"]["rotation_rad"]) == pytest.approx(2.0, abs=0.1)
+    assert not any("rotation found" in n for n in s["notes"])
+    with pytest.raises(InputError, match="rotation search bound must be > 0 and at most 45 deg"):
+        compare_movies(exp, model, rotation=True, max_rotation_deg=0.0)
+
+
+def test_the_compare_help_gives_the_rotation_bound(capsys):
+    from moire.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["compare", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--max-rotation-deg D" in out and "(default 3, at most 45)" in out
