@@ -374,14 +374,9 @@ def _hll_v(hL, qnL, qtL, unL, utL, cL, sL, hR, qnR, qtR, unR, utR, cR, sR, alpha
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _prim_one(h, hu, hv, ck, j, i, a2, k, P, q):
-    """Primitive values of cell (j, i) into column q of P (ghost cells; see _prim_row).
-
-    Returns 1 if the cell is wet and at rest (its stay flag is then the static rule's).
-    """
-    hc = h[j, i]
-    a = hu[j, i]
-    b = hv[j, i]
+def _put(P, q, hc, a, b, c, a2, k):
+    """Column q of a row buffer from the state (h, q_x, q_y) = (hc, a, b) and c = sqrt(k h):
+    the primitives and wave speeds the faces use (see _prim_row). Returns whether it is wet."""
     wet = hc > H_DRY
     r = 1.0 / (hc if wet else 1.0)
     u = a * r if wet else 0.0
@@ -393,8 +388,20 @@ def _prim_one(h, hu, hv, ck, j, i, a2, k, P, q):
     P[_V, q] = v
     P[_CX, q] = math.sqrt(a2 * u * u + k * hc)
     P[_CY, q] = math.sqrt(a2 * v * v + k * hc)
+    P[_CK, q] = c
+    return wet
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _prim_one(h, hu, hv, ck, j, i, a2, k, P, q):
+    """Primitive values of cell (j, i) into column q of P (ghost cells; see _prim_row).
+
+    Returns 1 if the cell is wet and at rest (its stay flag is then the static rule's).
+    """
+    a = hu[j, i]
+    b = hv[j, i]
+    wet = _put(P, q, h[j, i], a, b, ck[j, i], a2, k)
     P[_ST, q] = 0.0 if wet else 1.0
-    P[_CK, q] = ck[j, i]
     return 1 if (wet & (a == 0.0) & (b == 0.0)) else 0
 
 
@@ -421,20 +428,7 @@ def _ghost_column(P, q, he, hi, a2, k, hg_min):
     neighbour has hi), made the ghost beyond that edge (module doc; its stay flag is the cell's)."""
     hg = _ghost_h(he, hi, hg_min)
     g = _ghost_ratio(he, hi, hg_min)
-    a = P[_QX, q] * g
-    b = P[_QY, q] * g
-    wet = hg > H_DRY
-    r = 1.0 / (hg if wet else 1.0)
-    u = a * r if wet else 0.0
-    v = b * r if wet else 0.0
-    P[_H, q] = hg
-    P[_QX, q] = a
-    P[_QY, q] = b
-    P[_U, q] = u
-    P[_V, q] = v
-    P[_CX, q] = math.sqrt(a2 * u * u + k * hg)
-    P[_CY, q] = math.sqrt(a2 * v * v + k * hg)
-    P[_CK, q] = math.sqrt(k * hg)
+    _put(P, q, hg, P[_QX, q] * g, P[_QY, q] * g, math.sqrt(k * hg), a2, k)
 
 
 @njit(cache=True, error_model="numpy")
