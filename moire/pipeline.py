@@ -509,7 +509,7 @@ def _touches_unmeasured_border(mass: np.ndarray, valid: np.ndarray, band_px: int
 
 
 def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, options: ProcessOptions, *,
-                   border_band_px: int = 0) -> list[str]:
+                   border_band_px: int = 0, near_defects: np.ndarray | None = None) -> list[str]:
     """Notes on the last frame's mass: much of it unmeasured, or reaching the image border.
 
     Both make the deposit figures (from the measured thickness) describe part of the mass only; QA
@@ -517,7 +517,10 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, option
     the field measured 27 % short. Only the outline's regions that hold measured mass count (a
     timestamp box in a corner is no mass at the border). The mass also reaches the border where it
     borders on untrusted samples connected to the border within ``border_band_px`` of it (px; 0:
-    the outline alone decides).
+    the outline alone decides). ``near_defects`` (output grid): samples within the quality mask's
+    margin of pixels the defect detector masked; the note gives their share of the mass and names
+    --no-defects (QA qa11 F1, F7: a grain texture and clipped crests taken for specks and glints
+    blanked whole deposits while the note blamed steep flanks).
     """
     notes = []
     outline = _mass_outline(outline, h, valid, options.contour_m)
@@ -534,6 +537,12 @@ def _deposit_notes(valid: np.ndarray, outline: np.ndarray, h: np.ndarray, option
         notes.append(f"{100 * lost:.0f} % of the last frame's mass outline is not measured ({why}): the deposit "
                      "figures cover the measured part; the 'outline' field shows the whole mass (steep flanks: "
                      f"--max-frequency-shift above {options.max_frequency_shift:g} trusts them, with larger errors)")
+        by_defects = 0.0 if near_defects is None else float((outline & ~valid & near_defects).sum()) / n
+        if by_defects > 0.5 * UNMEASURED_OUTLINE_NOTE:
+            notes.append(f"{100 * by_defects:.0f} % of the last frame's mass outline lies within a fringe period of "
+                         "pixels masked as saturated or as specks (glints, dead or hot pixels, dust; moire.defects): "
+                         "if the grains are textured or brighter than the plane, --no-defects measures them (where the "
+                         "crests clip over half a period or more, less exposure is the cure)")
     if at_border:
         notes.append("the mass reaches the image border in the last frame: it may go on beyond the field of view "
                      "(its length, width and runout are then lower bounds)")
@@ -990,6 +999,7 @@ def process(
     x = y = None
     n_written = 0
     last_written = None  # (valid, outline) of the last frame written, for the notes
+    last_badc = None  # the last frame's defect samples (coarse grid), for the notes
     kept_num = kept_den = 0
     fps = options.fps or getattr(frames, "fps", None)
     cal_dict = calibration.to_dict() if hasattr(calibration, "to_dict") else {}
@@ -1062,6 +1072,7 @@ def process(
             if fold is not None:
                 lit = lit & fold_ok
             badc = None
+            last_badc = None  # (the last frame's: for the deposit notes)
             if defects is not None:
                 bad = defects(frame)
                 if bad is not None and np.any(bad):
@@ -1070,6 +1081,7 @@ def process(
                     badc = cv2.resize(bad.astype(np.float32), demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
                     lit = lit & ~badc
                     lit_unfolded = lit_unfolded & ~badc
+                    last_badc = badc
             if i == 0:
                 # its history is the reference (phase 0); with no bare plane in view a layer covers the
                 # field: from 1.88 rad it was all NaN, beyond pi negative (QA qa10 F5)
@@ -1459,8 +1471,19 @@ def process(
         while pending:
             emit(*_unspill(pending.popleft()))
         # the FFT's border band: the seam's margin and the quality mask's erosion, about 2 periods deep
+        near_defects = None
+        if last_badc is not None and last_written is not None:
+            import cv2
+
+            # the quality mask's margin around the defect samples (a diamond of `margin` samples)
+            grown = cv2.dilate(np.ascontiguousarray(last_badc).view(np.uint8),
+                               cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)), iterations=margin)
+            near_defects = resample.nearest(grown).astype(bool)
+            if to_plane is not None:
+                near_defects = None  # (the geometric correction moves samples: not mapped, no note)
         notes += _deposit_notes(*last_written, options, border_band_px=int(np.ceil(
-            3 * carrier.period_px / int(options.decimate)))) if last_written is not None else []
+            3 * carrier.period_px / int(options.decimate))), near_defects=near_defects) \
+            if last_written is not None else []
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,

@@ -1,0 +1,186 @@
+"""QA round 5 (qa11_moire) on the measurement side: textured and bright grains taken for specks and
+glints (F1, F7), NaN pixels of float frames (F2), frames missing from a numbered folder (F6), a
+--bit-depth below the frames' codes (F3).
+
+The frames come from a small renderer of this file (not moire.synth): a grid of vertical lines of
+period P px projected at tan(a) = 0.7 from the vertical, so that a point at height h shows the line
+that would hit the plane h tan(a) / pixel upstream (phase shift linear in h, 0.55 rad/mm at 10 px
+and 0.8 mm pixels); grains' albedo texture is Gaussian noise filtered over 0.7 px.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from moire.calibrate import PlateCalibration
+from moire.defects import DefectDetector, DefectParams
+from moire.fringe import detect_carrier
+from moire.pipeline import ProcessOptions, process
+
+N = 128
+P = 10.0
+PIX = 0.8e-3
+TAN = 0.7
+K = 2 * math.pi * TAN / (P * PIX)  # rad of phase per m of thickness
+
+
+def mound(k, cx=40.0, cy=64.0, h0=5e-3, r0=20.0):
+    """Frame k's thickness (m): nothing in frames 0-1, then a (1 - r^2)^2 mound spreading downslope."""
+    if k < 2:
+        return np.zeros((N, N))
+    s = k - 2
+    rx, ry = r0 + 3.0 * s, r0 + 1.5 * s
+    yy, xx = np.mgrid[0:N, 0:N].astype(float)
+    r2 = ((xx - cx - 3.0 * s) / rx) ** 2 + ((yy - cy) / ry) ** 2
+    return h0 * r0 * r0 / (rx * ry) * np.clip(1 - r2, 0, None) ** 2
+
+
+def render(h, *, texture=0.0, albedo=1.0, noise=0.01, peak=0.85, seed=0, full=255):
+    """Code values of the grid on a surface of thickness h (m): lit between 0.2 and 1 of ``peak`` of
+    the full scale on the plane, grains' mean albedo ``albedo`` with a pixel texture of relative
+    spread ``texture`` where h > 20 um, Gaussian noise of ``noise`` of the full scale."""
+    rng = np.random.default_rng(seed)
+    o = (np.arange(3) + 0.5) / 3 - 0.5  # 3 x 3 supersampling
+    xs = (np.arange(N)[:, None] + o[None, :]).ravel()
+    hs = ndimage.zoom(h, 3, order=1, mode="nearest")[:, :]
+    u = xs[None, :] - hs * TAN / PIX
+    grid = 0.2 + 0.8 * 0.5 * (1 + np.cos(2 * np.pi * u / P))
+    img = grid.reshape(N, 3, N, 3).mean(axis=(1, 3))
+    tex = ndimage.gaussian_filter(rng.standard_normal((N, N)), 0.7)
+    a = albedo * (1 + texture * tex / tex.std())
+    img = img * np.where(h > 2e-5, a, 1.0)
+    sig = img * peak * full + rng.normal(0, noise * full, (N, N))
+    return np.clip(np.rint(sig), 0, full)
+
+
+def measure(frames, ref, *, defects=True, fps=10.0):
+    """moire.pipeline.process with the renderer's exact calibration and the CLI's default defect detector."""
+    carrier = detect_carrier(ref)
+    det = DefectDetector.from_reference(ref, 255.0, carrier.period_px, DefectParams(margin_periods=0.0)) \
+        if defects else None
+    # the sign of the phase a mass gives: measured on a flat shift of the grid (no mass needed)
+    cal = PlateCalibration(phase_per_m=K * _phase_sign(ref, carrier), phase_per_m_std=0.0, curvature_per_m=0.0,
+                           plates=(), carrier=carrier)
+    return process(frames, ref, cal, ProcessOptions(pixel_size_m=PIX, fps=fps), carrier=carrier, progress=False,
+                   defects=det)
+
+
+def _phase_sign(ref, carrier):
+    from moire.fringe import analytic_signal
+
+    shifted = render(np.full((N, N), 1e-3), noise=0.0)  # 1 mm everywhere, uniform grains
+    a, b = analytic_signal(shifted, carrier), analytic_signal(render(np.zeros((N, N)), noise=0.0), carrier)
+    return float(np.sign(np.median(np.angle(a * np.conj(b)))))
+
+
+def last_frame_figures(res, truth):
+    h = res.movie.thickness[-1].astype(float)
+    mass = truth > 5e-4
+    trusted = float(np.isfinite(h[mass]).mean())
+    vol = float(np.nansum(h)) / float(truth.sum())  # measured / true volume
+    return trusted, vol
+
+
+# --- F1: textured grains, a noisy sensor --------------------------------------------------------
+def test_textured_grains_are_not_specks_and_the_deposit_is_measured():
+    # grains' albedo spread 15 % per pixel: the ring test flagged a dozen texture pixels on the mass,
+    # each masked with a fringe period around it, and the mass was NaN (QA: volume -82 %)
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    frames = [render(h, texture=0.15, albedo=0.8, seed=10 + k) for k, h in enumerate(hs)]
+    det = DefectDetector.from_reference(ref, 255.0, P, DefectParams(margin_periods=0.0))
+    flagged = [int(det(f)[hs[k] > 5e-4].sum()) for k, f in enumerate(frames)]
+    res = measure(frames, ref)
+    trusted, vol = last_frame_figures(res, hs[-1])
+    print("texture 15 %: flagged mass pixels per frame", flagged, f"last frame: mass trusted {trusted:.3f}, "
+          f"volume ratio {vol:.3f}")
+    assert sum(flagged[2:]) == 0  # was 3-5 per frame
+    assert trusted > 0.97  # was 0.12 (QA: 0.00-0.21)
+    assert vol == pytest.approx(1.0, abs=0.05)  # was 0.10 (QA: 0.18)
+    assert "--no-defects" not in "; ".join(res.report["notes"])
+
+
+def test_hot_and_dead_pixels_are_still_found():
+    h = mound(4)
+    ref = render(mound(0), seed=1)
+    det = DefectDetector.from_reference(ref, 255.0, P, DefectParams(margin_periods=0.0))
+    row, cols = 64, np.arange(40, 60)
+    for texture in (0.0, 0.15):
+        img = render(h, texture=texture, albedo=0.8, seed=3)
+        assert not det(img).any()
+        # on the mound: a hot pixel on a dark line, a dead one on a bright line
+        dark = int(cols[np.argmin(img[row + 4, cols])])
+        bright = int(cols[np.argmax(img[row, cols])])
+        img[row + 4, dark] = 255.0
+        img[row, bright] = 0.0
+        m = det(img)
+        assert m[row + 4, dark]
+        # on uniform grains the dead pixel is found too; on grains of 15 % texture it stands out
+        # from its ring by about 5 texture spreads and is kept: its phase error (about 0.03 rad
+        # at 10 px) is that of the texture itself
+        assert m[row, bright] == (texture == 0.0)
+        assert m.sum() == 1 + (texture == 0.0)
+
+
+def test_a_noisy_sensor_is_not_specks():
+    # noise 4.5 % of full scale (11.5 codes of 255): 2-4 % of every frame was masked as specks (QA: 18-23 %)
+    ref = render(mound(0), noise=0.045, seed=1)
+    det = DefectDetector.from_reference(ref, 255.0, P, DefectParams(margin_periods=1.0))
+    masked = [float(det(render(mound(k), noise=0.045, seed=20 + k)).mean()) for k in range(3, 5)]
+    print("noise 4.5 %: masked fraction", masked)
+    assert max(masked) == 0.0
+
+
+# --- F7: grains brighter than the plane, crests clipped on the mass ------------------------------
+@pytest.mark.parametrize("albedo", [1.15, 1.25])
+def test_grains_brighter_than_the_plane_keep_their_clipped_crests(albedo):
+    # the plane's crests at 0.88 of the full scale (224 of 255); grains 15-25 % brighter clip thin
+    # stripes of their crests: taken for glints outside the reference's crest zone (QA: -99 %)
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], peak=0.88, seed=1)
+    frames = [render(h, texture=0.05, albedo=albedo, peak=0.88, seed=10 + k) for k, h in enumerate(hs)]
+    clipped = float((frames[-1][hs[-1] > 5e-4] >= 254).mean())
+    res = measure(frames, ref)
+    trusted, vol = last_frame_figures(res, hs[-1])
+    print(f"albedo {albedo}: {100 * clipped:.1f} % of the mass clipped; mass trusted {trusted:.3f}, volume ratio "
+          f"{vol:.3f}")
+    assert clipped > 0.05
+    assert trusted > 0.97  # was 0.0
+    assert vol == pytest.approx(1.0, abs=0.05)  # was 0.01
+
+
+def test_small_and_wide_glints_are_still_found_off_the_crests():
+    ref = render(mound(0), peak=0.6, seed=1)  # crests near 150 of 255: nothing clips
+    img = render(mound(0), peak=0.6, seed=2)
+    det = DefectDetector.from_reference(ref, 255.0, P)  # with the margin of a fringe period
+    assert not det(img).any()
+    yy, xx = np.mgrid[0:N, 0:N]
+    spots = [(30, 30, 1.0), (30, 90, 2.0), (90, 30, 3.2), (90, 90, 5.0)]  # 3, 5, 7 and 11 px across
+    for r, c, rad in spots:
+        img[(yy - r) ** 2 + (xx - c) ** 2 <= rad ** 2] = 255.0
+    m = det(img)
+    for r, c, rad in spots:
+        disc = (yy - r) ** 2 + (xx - c) ** 2 <= (rad + P - 1) ** 2
+        assert m[disc].all(), (r, c, rad)
+    far = np.ones((N, N), bool)
+    for r, c, rad in spots:
+        far &= (yy - r) ** 2 + (xx - c) ** 2 > (rad + P + 2) ** 2
+    assert not m[far].any()
+
+
+def test_a_mass_lost_to_the_defect_mask_is_noted_with_no_defects():
+    # a mass so bright that its crests clip over more than half a period: masked, rightly (the
+    # module's rule); the note now says how much of it the defect mask took and names --no-defects
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], peak=0.88, seed=1)
+    frames = [render(h, texture=0.05, albedo=1.9, peak=0.88, seed=10 + k) for k, h in enumerate(hs)]
+    res = measure(frames, ref)
+    notes = "; ".join(res.report["notes"])
+    trusted, _ = last_frame_figures(res, hs[-1])
+    print(f"albedo 1.9: mass trusted {trusted:.3f}; notes: {notes}")
+    assert trusted < 0.5
+    assert "--no-defects" in notes and "masked as saturated or as specks" in notes
