@@ -202,7 +202,7 @@ def _run_process(args: argparse.Namespace) -> int:
     import numpy as np
 
     from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
-    from moire.frames import open_frames, read_image, reference_from_frames, stray_note
+    from moire.frames import fill_unmeasured, open_frames, read_image, reference_from_frames, stray_note
     from moire.fringe import carrier_power_fraction, detect_carrier
     from moire.pipeline import process
 
@@ -224,6 +224,9 @@ def _run_process(args: argparse.Namespace) -> int:
     if tuple(ref.shape) != shape:
         raise InputError(f"frames are {shape[1]}x{shape[0]} px but the reference is {ref.shape[1]}x{ref.shape[0]} px")
     ref = crop(ref)
+    # NaN pixels (a corrected float image's dead pixels) filled for the carrier, the plates and the
+    # defect detector; process() gets them as they are and masks them (QA qa11 F2)
+    ref_given, ref = ref, fill_unmeasured(ref)[0]
     carrier = setup.carrier
     if carrier is not None:
         if carrier_power_fraction(ref, carrier) < STATED_CARRIER_MIN_POWER:
@@ -244,7 +247,7 @@ def _run_process(args: argparse.Namespace) -> int:
             img = read_image(path, like=source)
             if tuple(img.shape) != shape:
                 raise InputError(f"plate image {path} is {img.shape[1]}x{img.shape[0]} px, frames are {shape[1]}x{shape[0]} px")
-            plates.append((crop(img), t_mm * 1e-3))
+            plates.append((fill_unmeasured(crop(img))[0], t_mm * 1e-3))
         cycles = setup.plate_cycles
         rel = [None if r is None else (r[0] - x0, r[1] - y0, r[2] - x0, r[3] - y0) for r in setup.plate_rois]
         try:
@@ -300,7 +303,7 @@ def _run_process(args: argparse.Namespace) -> int:
     if stray:
         input_notes.append(stray)
     frames = (crop(f) for f in source)
-    res = process(frames, ref, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
+    res = process(frames, ref_given, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
                   n_frames=source.n_frames, defects=defects, input_notes=input_notes,
                   parameters={"sources": [str(s) for s in args.frames], "roi_px": list(args.roi) if args.roi else None,
                               "excluded_from_frames": [str(p) for p in source.excluded]})

@@ -363,8 +363,13 @@ def defect_mask(frame: np.ndarray, full_scale: float, period_px: float | None = 
         True where the phase must not be trusted; the pipeline sets
         ``valid = 0`` there.
     """
-    f = np.asarray(frame)
-    m = np.zeros(f.shape, dtype=bool)
+    from moire.frames import fill_unmeasured
+
+    # holes with no value (NaN: dead pixels of a corrected float image) are defects, isolated
+    # ones filled from their neighbours (moire.frames.fill_unmeasured); the rest is judged with
+    # them filled (a NaN would spread through the filters)
+    f, unmeasured, _ = fill_unmeasured(frame)
+    m = np.zeros(f.shape, dtype=bool) if unmeasured is None else unmeasured.copy()
     if params.saturation_level is not None:
         width = params.min_glint_periods * float(period_px) if period_px is not None else None
         sat = saturated_pixels(f, full_scale, params.saturation_level, width)

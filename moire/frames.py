@@ -60,6 +60,7 @@ __all__ = [
     "open_frames",
     "read_image",
     "numeric_sort",
+    "fill_unmeasured",
     "parse_frame_range",
     "reference_from_frames",
     "stray_note",
@@ -300,6 +301,80 @@ def read_image(path: str | os.PathLike, like: "FrameSource | None" = None) -> np
         _, own = _depth_of(np.dtype(raw.dtype), raw, None)
         g = g * np.float32(like.full_scale / own)
     return g
+
+
+def fill_unmeasured(image: np.ndarray, window_px: int = 9) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Pixels that hold no measurement (NaN or infinite) filled, and the holes to mask.
+
+    Float frames out of a flat-field or dark-frame correction mark dead pixels NaN; one NaN spreads
+    over the whole frame in a Fourier transform (QA qa11 F2: every frame holding one was NaN, a
+    reference holding one had "no fringes"). An isolated NaN pixel (no other among its 8
+    neighbours) takes the mean of the pair of opposite neighbours that differ least, of the four
+    pairs (axes and diagonals): the pair closest to the fringe line through it, so the fill misses
+    the grid by at most about ``(1 - cos(2 pi / period))`` of the fringe amplitude (0.19 at 10 px),
+    and the band-pass turns that into a phase error below 0.01 rad - less than masking it would cost
+    (the quality mask's margin: about two fringe periods around it, so that a sensor with 0.1 % dead
+    pixels would lose every frame). Larger holes are filled with the mean of the finite pixels
+    around them, only to keep the transform finite, and returned as unmeasured: the pipeline masks
+    them as it masks dead pixels.
+
+    Parameters
+    ----------
+    image : ndarray [y, x]
+        Code values.
+    window_px : int
+        Side of the window whose finite pixels fill a hole (doubled until every hole is filled;
+        an image with no finite pixel is filled with 0).
+
+    Returns
+    -------
+    filled : ndarray of float32 [y, x]
+        ``image`` itself (as float32) when every pixel is finite.
+    holes : ndarray of bool [y, x] or None
+        The NaN pixels that are not isolated (unmeasured); None when there are none.
+    n_isolated : int
+        Isolated NaN pixels filled from their neighbours.
+    """
+    import cv2
+
+    a = np.asarray(image, dtype=np.float32)
+    if np.isfinite(a.sum(dtype=np.float64)):
+        return a, None, 0
+    bad = ~np.isfinite(a)
+    if not bad.any():  # (the sum overflowed)
+        return a, None, 0
+    nb = cv2.filter2D(bad.view(np.uint8), -1, np.ones((3, 3), np.float32), borderType=cv2.BORDER_CONSTANT)
+    lone = bad & (nb == 1)
+    out = np.where(bad, np.float32(0.0), a).astype(np.float32)
+    if lone.any():
+        pad = np.pad(np.where(bad, np.float32(np.nan), a), 1, mode="reflect")
+        ys, xs = np.nonzero(lone)
+        best = np.full(ys.size, np.inf, np.float32)
+        val = np.zeros(ys.size, np.float32)
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            p, q = pad[ys + 1 + dy, xs + 1 + dx], pad[ys + 1 - dy, xs + 1 - dx]
+            d = np.abs(p - q)
+            take = d < best  # (False for NaN: a border pixel's reflected hole)
+            best[take], val[take] = d[take], 0.5 * (p[take] + q[take])
+        out[ys, xs] = val
+    holes = bad & ~lone
+    if not holes.any():
+        return out, None, int(lone.sum())
+    good = (~holes).astype(np.float32)
+    vals = np.where(holes, np.float32(0.0), out).astype(np.float32)
+    todo = holes.copy()
+    w = max(3, int(window_px) | 1)
+    while todo.any() and good.any():
+        num = cv2.blur(vals, (w, w), borderType=cv2.BORDER_REFLECT)
+        den = cv2.blur(good, (w, w), borderType=cv2.BORDER_REFLECT)
+        ok = todo & (den > 1e-6)
+        out[ok] = num[ok] / den[ok]
+        todo &= ~ok
+        if w > 2 * max(a.shape):
+            break
+        w = 2 * w + 1
+    out[todo] = 0.0
+    return out, holes, int(lone.sum())
 
 
 def _bits_text(dtype: np.dtype) -> str:

@@ -905,6 +905,11 @@ def process(
     ref = np.asarray(reference, dtype=np.float32)
     if ref.ndim != 2:
         raise InputError(f"reference must be a 2-D grayscale image, got shape {ref.shape}")
+    from moire.frames import fill_unmeasured
+
+    # NaN pixels (dead pixels of a flat-field-corrected float image) spread over the whole transform
+    # (QA qa11 F2): isolated ones are filled from their neighbours, patches masked in every frame
+    ref, ref_unmeasured, ref_filled = fill_unmeasured(ref)
     carrier = carrier or detect_carrier(ref)
     radius_fraction = options.radius_fraction or default_radius_fraction(carrier)
     dec = int(options.decimate)
@@ -1000,6 +1005,8 @@ def process(
     n_written = 0
     last_written = None  # (valid, outline) of the last frame written, for the notes
     last_badc = None  # the last frame's defect samples (coarse grid), for the notes
+    unmeasured_frames: list[tuple[int, int]] = []  # (frame, NaN pixels in holes) of frames holding such
+    filled_frames: list[tuple[int, int]] = []  # (frame, isolated NaN pixels filled from their neighbours)
     kept_num = kept_den = 0
     fps = options.fps or getattr(frames, "fps", None)
     cal_dict = calibration.to_dict() if hasattr(calibration, "to_dict") else {}
@@ -1045,16 +1052,17 @@ def process(
     try:
         i = -1
         def decode(frame):
+            frame, unmeasured, n_filled = fill_unmeasured(frame)
             spec = demod.spectrum(frame)
             # from_spectrum crops a copy: spec stays intact for the zero order
-            return frame, demod.from_spectrum(spec), _lowpass(spec, demod, lp_plan)
+            return frame, demod.from_spectrum(spec), _lowpass(spec, demod, lp_plan), (unmeasured, n_filled)
 
         source = frames
         if options.prefetch > 0 and not isinstance(frames, (list, tuple, np.ndarray)):
             # reading and decoding (a video, image files) in a thread of its own, ahead of the
             # transform's: decoding a 2048^2 PNG costs about two transforms, and both release the GIL
             source = _prefetched(frames, options.prefetch)
-        for i, (frame, b, mean) in enumerate(_prefetched(source, options.prefetch, decode)):
+        for i, (frame, b, mean, (unmeasured, n_filled)) in enumerate(_prefetched(source, options.prefetch, decode)):
             if i == 1 and fps is None:
                 raise InputError("no frame rate: give --fps (the source has none)")
             if fold is not None:
@@ -1073,15 +1081,26 @@ def process(
                 lit = lit & fold_ok
             badc = None
             last_badc = None  # (the last frame's: for the deposit notes)
-            if defects is not None:
-                bad = defects(frame)
-                if bad is not None and np.any(bad):
+            bad = bad_defects = None if defects is None else defects(frame)
+            if n_filled:
+                filled_frames.append((i, n_filled))
+            if unmeasured is not None or ref_unmeasured is not None:
+                nan_px = int(np.count_nonzero(unmeasured)) if unmeasured is not None else 0
+                if nan_px:
+                    unmeasured_frames.append((i, nan_px))
+                for extra in (unmeasured, ref_unmeasured):
+                    if extra is not None:
+                        bad = extra if bad is None else (np.asarray(bad, dtype=bool) | extra)
+            if bad is not None:
+                if np.any(bad):
                     import cv2
 
                     badc = cv2.resize(bad.astype(np.float32), demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
                     lit = lit & ~badc
                     lit_unfolded = lit_unfolded & ~badc
-                    last_badc = badc
+                    last_badc = badc if bad is bad_defects else None if bad_defects is None or not np.any(
+                        bad_defects) else cv2.resize(np.asarray(bad_defects, dtype=np.float32),
+                                                     demod.coarse_shape[::-1], interpolation=cv2.INTER_AREA) > 0
             if i == 0:
                 # its history is the reference (phase 0); with no bare plane in view a layer covers the
                 # field: from 1.88 rad it was all NaN, beyond pi negative (QA qa10 F5)
@@ -1432,6 +1451,21 @@ def process(
                          f"frame {k} did not measure while the frames before it measured the bare plane there (masked "
                          "as unresolved harmonics, defects, or too steep): the release may be frame "
                          f"{k}; --release-frame states it")
+        def where_(ref_n, per_frame):
+            ks = [k for k, _ in per_frame]
+            shown = ", ".join(str(k) for k in ks[:8]) + (", ..." if len(ks) > 8 else "")
+            parts = ([f"the reference ({ref_n} px)"] if ref_n else []) + (
+                [f"{len(ks)} frame(s) ({shown}; up to {max(n for _, n in per_frame)} px)"] if ks else [])
+            return " and ".join(parts)
+
+        if ref_filled or filled_frames:
+            notes.append(f"isolated pixels with no value (NaN or infinite: dead pixels of a corrected float image) "
+                         f"in {where_(ref_filled, filled_frames)} were filled from their neighbours along the "
+                         "fringes (a phase error under 0.01 rad) and measured")
+        if unmeasured_frames or ref_unmeasured is not None:
+            n_ref = 0 if ref_unmeasured is None else int(np.count_nonzero(ref_unmeasured))
+            notes.append(f"patches of pixels with no value (NaN or infinite) in {where_(n_ref, unmeasured_frames)}: "
+                         "not measured, with one to two fringe periods around them")
         if dark_frames:
             shown = ", ".join(str(k) for k in dark_frames[:8]) + (", ..." if len(dark_frames) > 8 else "")
             notes.append(f"{len(dark_frames)} frame(s) show no fringes (under {DARK_REFERENCE_FRACTION:g} of the "

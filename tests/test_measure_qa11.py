@@ -59,11 +59,14 @@ def render(h, *, texture=0.0, albedo=1.0, noise=0.01, peak=0.85, seed=0, full=25
 
 def measure(frames, ref, *, defects=True, fps=10.0):
     """moire.pipeline.process with the renderer's exact calibration and the CLI's default defect detector."""
-    carrier = detect_carrier(ref)
-    det = DefectDetector.from_reference(ref, 255.0, carrier.period_px, DefectParams(margin_periods=0.0)) \
+    # (as moire process does: a reference's NaN pixels filled for the carrier and the detector)
+    seen = np.where(np.isfinite(ref), ref, np.nanmean(ref))
+    carrier = detect_carrier(seen)
+    full = 255.0 if np.nanmax(ref) > 2 else 1.0
+    det = DefectDetector.from_reference(seen, full, carrier.period_px, DefectParams(margin_periods=0.0)) \
         if defects else None
     # the sign of the phase a mass gives: measured on a flat shift of the grid (no mass needed)
-    cal = PlateCalibration(phase_per_m=K * _phase_sign(ref, carrier), phase_per_m_std=0.0, curvature_per_m=0.0,
+    cal = PlateCalibration(phase_per_m=K * _phase_sign(seen, carrier), phase_per_m_std=0.0, curvature_per_m=0.0,
                            plates=(), carrier=carrier)
     return process(frames, ref, cal, ProcessOptions(pixel_size_m=PIX, fps=fps), carrier=carrier, progress=False,
                    defects=det)
@@ -184,3 +187,38 @@ def test_a_mass_lost_to_the_defect_mask_is_noted_with_no_defects():
     print(f"albedo 1.9: mass trusted {trusted:.3f}; notes: {notes}")
     assert trusted < 0.5
     assert "--no-defects" in notes and "masked as saturated or as specks" in notes
+
+
+# --- F2: NaN pixels of float frames --------------------------------------------------------------
+def test_nan_pixels_of_float_frames_are_filled_or_masked_not_poison():
+    # a flat-field-corrected float stack marks dead pixels NaN: each frame holding one was NaN
+    # throughout (the transform spreads it), a reference holding one had "no fringes"
+    hs = [mound(k) for k in range(5)]
+    ref = (render(hs[0], seed=1) / 255).astype(np.float32)
+    frames = [(render(h, seed=10 + k) / 255).astype(np.float32) for k, h in enumerate(hs)]
+    clean = measure([f.copy() for f in frames], ref.copy(), defects=False)
+    dead = [(20, 100), (110, 15), (64, 52)]  # (row, column); the last one under the mound
+    for f in frames:
+        for r, c in dead:
+            f[r, c] = np.nan
+    frames[3][100:106, 100:106] = np.nan  # a patch in one frame
+    ref[15, 110] = np.nan
+    res = measure(frames, ref)
+    v = res.movie.fields["valid"].astype(bool)
+    trusted = v.reshape(len(frames), -1).mean(axis=1)
+    trusted_clean = clean.movie.fields["valid"].reshape(len(frames), -1).mean(axis=1)
+    mass_trusted, vol = last_frame_figures(res, hs[-1])
+    h, h_clean = res.movie.thickness, clean.movie.thickness
+    both = v & np.isfinite(h_clean)
+    diff = float(np.abs(h[both] - h_clean[both]).max())
+    notes = "; ".join(res.report["notes"])
+    print("trusted per frame", np.round(trusted, 3), "without the NaN", np.round(trusted_clean, 3),
+          f"largest change of a trusted sample {diff * 1e3:.4f} mm; mass {mass_trusted:.3f}, volume ratio {vol:.3f}")
+    # isolated dead pixels are filled from their neighbours along the fringes and measured (the
+    # thickness near them moves by under 0.02 mm); the patch is masked in its frame alone
+    assert np.all(trusted[[0, 1, 2, 4]] >= trusted_clean[[0, 1, 2, 4]] - 0.002)  # was 0.0 in every frame
+    assert trusted[3] >= trusted_clean[3] - 0.1 and not v[3, 100:106, 100:106].any()
+    assert diff < 2e-5
+    assert mass_trusted > 0.97 and vol == pytest.approx(1.0, abs=0.03)
+    assert "isolated pixels with no value" in notes and "the reference (1 px) and 5 frame(s) (0, 1, 2, 3, 4; up to 3 px)" in notes
+    assert "patches of pixels with no value (NaN or infinite) in 1 frame(s) (3; up to 36 px)" in notes
