@@ -42,6 +42,7 @@ __all__ = [
     "deposit_edges",
     "truncated_figures",
     "EDGE_FIGURES",
+    "MOVING_FIGURES",
 ]
 
 #: Figures that a deposit reaching an edge of the region it is measured in may truncate, by
@@ -54,6 +55,16 @@ EDGE_FIGURES = {
     "y_max": {"deposit_width_m": "lower", "volume_m3": "lower"},
     "peak": {"max_thickness_m": "lower"},
 }
+
+#: Figures of a movie whose flow is still moving in its last frame (its front advanced more than the
+#: tolerance over its last frames and the file does not say it is at rest then; :func:`front_stop`'s
+#: bound): that frame is no deposit. A mass flowing downslope goes on lengthening (its front ahead of
+#: its rear), spreading across and thinning, so its runout, length and width then are lower bounds of
+#: its deposit's and its maximum thickness an upper bound (QA qa11 F2: a camera stopped at 0.8 s, the
+#: front 3 mm a frame, scored a perfect model's runout +3.0 %, length +2.0 %, h max -3.4 %). The
+#: volume is conserved, and the rear, which stops first, is taken as measured.
+MOVING_FIGURES = {"front_stop_s": "lower", "runout_m": "lower", "deposit_length_m": "lower",
+                  "deposit_width_m": "lower", "max_thickness_m": "upper"}
 
 #: Spacing of contour levels, m (the paper's figures: every 0.5 mm).
 DEFAULT_LEVEL_STEP_M = 0.5e-3

@@ -38,6 +38,7 @@ from moire.movie import DEFAULT_CONTOUR_M, InputError, ThicknessMovie, deposit_f
 from compare.align import AlignedPair, AlignOptions, align_movies, check_kind
 from compare.metrics import (
     DEFAULT_LEVEL_STEP_M,
+    MOVING_FIGURES,
     _deposit_region,
     centreline_profile,
     contour_levels,
@@ -221,6 +222,20 @@ def _frames_text(times_s: np.ndarray, ks: list[int]) -> str:
     return "at t = " + ", ".join(parts)
 
 
+def _add_moving(bounds: dict) -> None:
+    """Add to a side's ``bounds`` the figures a flow still moving in its last frame has not reached
+    (:data:`compare.metrics.MOVING_FIGURES`), the edges' own kept where both flag a figure."""
+    for k, b in MOVING_FIGURES.items():
+        bounds.setdefault(k, b)
+
+
+#: The figures of :data:`compare.metrics.MOVING_FIGURES` in words, for the note.
+_MOVING_WORDS = (" and its last frame, at another time than the other movie's, is no deposit: its "
+                 + ", ".join(k for k, b in MOVING_FIGURES.items() if b == "lower" and k != "front_stop_s")
+                 + " are lower bounds and its " + ", ".join(k for k, b in MOVING_FIGURES.items() if b == "upper")
+                 + " an upper bound")
+
+
 def _edge_note(side: str, edges: list[str], fig: dict, bounds: dict, region: str = "the compared region") -> str:
     where = ", ".join(_EDGE_WORDS[e] for e in edges)
     at = f", front at x = {fig['runout_m']:.4g} m" if "x_max" in edges and fig.get("runout_m") is not None else ""
@@ -372,11 +387,33 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     dep["model"] = own
     if differs:
         dep["model_in_field"] = in_field
+    # A side still moving in its last frame has no deposit there. When the other side's last frame is
+    # at the same time (after the offset) the two last frames are the same moment of the flow and are
+    # compared as such (the front's arrest alone a bound); at different times its runout, length,
+    # width and maximum are bounds of its deposit's (compare.metrics.MOVING_FIGURES), and the deposits'
+    # contours and centre line compare two moments, not two deposits (QA qa11 F2: a camera stopped at
+    # 0.8 s scored a perfect model at rest from 1 s runout +3.0 %, length +2.0 %, h max -3.4 %,
+    # deposit Jaccard 0.966)
+    off = pair.alignment.time_offset_s
+    t_last = (float(pair.exp_time_all_s[-1]) if pair.exp_time_all_s is not None and pair.exp_time_all_s.size
+              else float(pair.time_s[-1]),
+              float(pair.model_time_all_s[-1]) + off if pair.model_time_all_s is not None
+              and pair.model_time_all_s.size else float(pair.model_time_s[-1]) + off)
+    steps = [float(np.median(np.diff(t))) for t in (pair.exp_time_all_s, pair.model_time_all_s)
+             if t is not None and t.size > 1]
+    apart = abs(t_last[0] - t_last[1]) > 0.5 * max(steps, default=0.0) + 1e-9
+
+    def add_moving(b: dict) -> None:
+        if apart:
+            _add_moving(b)
+        else:
+            b["front_stop_s"] = "lower"
+
     bounds = {side: truncated_figures(e) for side, e in edges.items()}
     edge_bounds = {side: dict(b) for side, b in bounds.items()}  # for the edge notes
     for side in bounds:
         if side in moving:
-            bounds[side]["front_stop_s"] = "lower"
+            add_moving(bounds[side])
     # like for like: an experiment cut by an edge is compared with the model cut by the same region
     use_like = not (edges["experiment"] and differs)
     if use_like and _same_figures(static(like), static(common), cell):
@@ -398,8 +435,7 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         other, other_bounds = in_field, truncated_figures(edges_in_field)
     other_moving = moving.get("model_in_field" if other is in_field else "like")
     if other_moving is not None:
-        other_bounds["front_stop_s"] = "lower"
-    off = pair.alignment.time_offset_s
+        add_moving(other_bounds)
     other = {k: (v + off if k in _TIME_FIGURES and isinstance(v, float) else v) for k, v in other.items()}
     rel = relative_errors(dep["experiment"], other)
     # positions and extents also as differences (model - experiment, m): the rear lies within a few
@@ -420,10 +456,19 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         edges["model_in_field"] = edges_in_field
         bounds["model_in_field"] = truncated_figures(edges_in_field)
         if "model_in_field" in moving:
-            bounds["model_in_field"]["front_stop_s"] = "lower"
+            add_moving(bounds["model_in_field"])
     dep["edges"] = edges
     dep["bounds"] = bounds
     notes = []
+    unsettled = [side for side, mv in (("experiment", moving.get("experiment")),
+                                       ("model", moving.get("model") or other_moving)) if mv is not None]
+    if unsettled and apart:
+        for c in contours:
+            c.update(jaccard=float("nan"), mean_distance_m=float("nan"), hausdorff_m=float("nan"))
+        prof = {k: float("nan") for k in prof}
+        notes.append(f"the deposits' contours and centre line are not scored (null): the {' and the '.join(unsettled)}"
+                     f"'s last frame is no deposit and the two last frames are at different times (t = {t_last[0]:g} "
+                     f"and {t_last[1]:g} s, experiment clock); times[] scores the matched frames")
     if edges["experiment"]:
         notes.append(_edge_note("experiment", edges["experiment"], dep["experiment"], edge_bounds["experiment"]))
     if edges["model"]:
@@ -434,7 +479,8 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         if mv is not None:
             notes.append(f"{what} was still moving over its last frames ({mv[0] * 1e3:.3g} mm from t = {mv[1]:g} to "
                          f"{mv[2]:g} s, its own clock): it had not come to rest, so its front_stop_s is a lower bound "
-                         f"(>= {mv[2]:g} s), not scored (relative_error null; deposit.bounds)")
+                         f"(>= {mv[2]:g} s){_MOVING_WORDS if apart else ''}, not scored (relative_error null; "
+                         "deposit.bounds)")
     if outside:
         notes.append(f"the model's mass extends beyond the compared region (its front at x = {own['runout_m']:.4g} m, "
                      f"{in_field['runout_m']:.4g} m within it): deposit.model holds its figures on its whole grid, "
@@ -686,8 +732,9 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
     parts.append(_table(["figure", "experiment", "model"] + (["model within the compared region"] if in_field else [])
                         + ["relative error", "difference (model - exp.)"], rows))
     if bounds.get("experiment") or bounds.get("model"):
-        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there (front_stop_s: or "
-                     "the front was still moving over the movie's last frames), so the figure is a "
+        parts.append("<p>&ge; / &le;: the deposit reaches the edge of the compared region there (or the "
+                     "front was still moving over the movie's last frames: its last frame is no deposit), so the "
+                     "figure is a "
                      "lower / upper bound and its relative error is not given.</p>")
     p = scores["profile"]
     parts.append(f"<p>Centre line y = 0: RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from compare.metrics import deposit_edges, front_stop_time
+from compare.metrics import MOVING_FIGURES, deposit_edges, front_stop_time
 from compare.report import compare_movies
 from moire.movie import ThicknessMovie
 
@@ -134,7 +134,9 @@ def test_an_experiment_cut_short_while_flowing_has_no_arrest_to_score():
     s = compare_movies(movie(mounds(XE, YE, te, 1.0), te, XE, YE, "experiment"),
                        movie(mounds(XM, YM, tm, 1.0), tm, XM, YM, "simulation", time_to_rest_s=1.0))
     d = s["deposit"]
-    assert d["experiment"]["front_stop_s"] == 0.6 and d["bounds"]["experiment"] == {"front_stop_s": "lower"}
+    # its last frame, 1.4 s before the model's, is no deposit: its runout, length, width, maximum are bounds
+    # too (QA qa11 F2)
+    assert d["experiment"]["front_stop_s"] == 0.6 and d["bounds"]["experiment"] == MOVING_FIGURES
     assert d["relative_error"]["front_stop_s"] is None
     assert d["model"]["front_stop_s"] == pytest.approx(arrival(1.0, 1.5e-3), abs=cell_time(1.0, 1.5e-3))
     assert d["bounds"]["model"] == {}
@@ -151,7 +153,7 @@ def test_a_model_output_stopping_while_flowing_has_no_arrest_unless_it_says_it_i
     tm = np.round(np.arange(7) * 0.1, 10)
     s = compare_movies(exp, movie(mounds(XM, YM, tm, 1.0), tm, XM, YM, "simulation", time_to_rest_s=float("nan")))
     d = s["deposit"]
-    assert d["model"]["front_stop_s"] == 0.6 and d["bounds"]["model"] == {"front_stop_s": "lower"}
+    assert d["model"]["front_stop_s"] == 0.6 and d["bounds"]["model"] == MOVING_FIGURES  # QA qa11 F2
     assert d["relative_error"]["front_stop_s"] is None
     assert d["experiment"]["front_stop_s"] == pytest.approx(arrival(1.0, 1e-3), abs=cell_time(1.0, 1e-3))
     assert any(n.startswith("the model's front was still moving") and "(>= 0.6 s)" in n for n in s["notes"])

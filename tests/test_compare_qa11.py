@@ -134,3 +134,84 @@ def test_the_compare_help_gives_the_rotation_bound(capsys):
         main(["compare", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "--max-rotation-deg D" in out and "(default 3, at most 45)" in out
+
+
+# --- F2: a movie that ends while its flow still moves ---------------------------------------------
+def mound_pair(t_exp, t_model, rest_model):
+    from moire.movie import ThicknessMovie
+
+    xm, ym = grid(-0.04, 0.12, 2e-3), grid(-0.05, 0.05, 2e-3)
+    xe, ye = grid(-0.035, 0.115, 1e-3), grid(-0.045, 0.045, 1e-3)
+    model = ThicknessMovie(np.stack([long_mound(xm, ym, s) for s in t_model]).astype(np.float32), t_model, xm, ym,
+                           "simulation", 23.0, attrs={"time_to_rest_s": rest_model})
+    exp = ThicknessMovie(np.stack([long_mound(xe, ye, s, 1e-3, -1e-3) for s in t_exp]).astype(np.float32),
+                         t_exp, xe, ye, "experiment", 23.0)
+    return exp, model
+
+
+MOVING = {"front_stop_s": "lower", "runout_m": "lower", "deposit_length_m": "lower", "deposit_width_m": "lower",
+          "max_thickness_m": "upper"}
+
+
+@pytest.mark.parametrize("short", ["experiment", "model"])
+def test_a_movie_ending_while_its_flow_moves_gives_bounds_not_deposit_errors(short):
+    from compare.report import compare_movies
+
+    long_t, short_t = np.round(np.arange(15) * 0.1, 10), np.round(np.arange(16) * 0.04, 10)  # to 1.4 s, to 0.6 s
+    if short == "experiment":  # the camera's buffer ends at 0.6 s; the model at rest from 1 s
+        exp, model = mound_pair(short_t, long_t, 1.0)
+    else:  # the model's t_end_s 0.6 s, not at rest (NaN); the camera to 1.4 s
+        exp, model = mound_pair(long_t, np.round(np.arange(7) * 0.1, 10), float("nan"))
+    s = compare_movies(exp, model)
+    dep = s["deposit"]
+    # a perfect model, found to the 1 mm of the shift
+    assert s["alignment"]["shift_x_m"] == pytest.approx(1e-3, abs=5e-5)
+    assert s["alignment"]["shift_y_m"] == pytest.approx(-1e-3, abs=5e-5)
+    # the short side's last frame is no deposit: the front is 2.6 cm short of its final 8 cm (it scored
+    # runout +38.5 % / -27.8 %, length +24.2 % / -19.5 %, h max -30.2 % / +42.6 %, deposit Jaccard 0.656)
+    side = "model" if short == "model" else "experiment"
+    other = "experiment" if short == "model" else "model"
+    def front(t, sx):  # the 0.5 mm outline's downslope end (m)
+        a, b = 0.02 + 0.03 * t, 0.02 + 0.005 * t
+        return sx + 0.03 * t + a * np.sqrt(1 - (0.5e-3 / (8e-3 * 4e-4 / (a * b))) ** (2 / 3))
+
+    assert dep[side]["runout_m"] == pytest.approx(front(0.6, 1e-3 if side == "experiment" else 0.0), abs=1.5e-3)
+    assert dep[other]["runout_m"] == pytest.approx(front(1.0, 1e-3 if other == "experiment" else 0.0), abs=1.5e-3)
+    assert dep["bounds"][side] == MOVING and dep["bounds"][other] == {}
+    for k in MOVING:
+        assert dep["relative_error"][k] is None, k
+    assert dep["relative_error"]["volume_m3"] == pytest.approx(0.0, abs=2e-3)  # conserved: still scored
+    assert s["deposit_difference_m"]["runout_m"] is None
+    assert all(c["jaccard"] is None and c["hausdorff_m"] is None for c in s["contours"])
+    assert s["profile"] == {"rmse_m": None, "max_error_m": None}
+    assert any(n.startswith(f"the {side}'s front was still moving") and "is no deposit: its "
+               "runout_m, deposit_length_m, deposit_width_m are lower bounds and its max_thickness_m an upper "
+               "bound" in n for n in s["notes"])
+    assert any(f"the {side}'s last frame is no deposit and the two last frames are at different times" in n
+               for n in s["notes"])
+    # the matched frames still say the model is perfect
+    last = [t for t in s["times"] if t["time_s"] == pytest.approx(0.6)][0]
+    assert last["jaccard"] > 0.98
+    assert last["front_x_m"]["model"] == pytest.approx(last["front_x_m"]["experiment"], abs=1e-3)
+
+
+def test_both_movies_ending_at_rest_or_at_the_same_time_score_their_last_frames():
+    from compare.report import compare_movies
+
+    s = compare_movies(*mound_pair(np.round(np.arange(36) * 0.04, 10), np.round(np.arange(15) * 0.1, 10), 1.0))
+    dep = s["deposit"]
+    assert dep["bounds"] == {"experiment": {}, "model": {}}
+    for k in ("runout_m", "deposit_length_m", "deposit_width_m"):
+        assert dep["relative_error"][k] == pytest.approx(0.0, abs=0.02), k
+    assert s["contours"][0]["jaccard"] > 0.95
+
+    # both movies end at 0.6 s, still moving: their last frames are the same moment, compared as such
+    # (the front's arrest alone a bound on both sides)
+    t = np.round(np.arange(7) * 0.1, 10)
+    s = compare_movies(*mound_pair(t, t, float("nan")))
+    dep = s["deposit"]
+    assert dep["bounds"] == {"experiment": {"front_stop_s": "lower"}, "model": {"front_stop_s": "lower"}}
+    for k in ("runout_m", "deposit_length_m", "deposit_width_m"):
+        assert dep["relative_error"][k] == pytest.approx(0.0, abs=0.02), k
+    assert s["contours"][0]["jaccard"] > 0.95
+    assert not any("no deposit" in n for n in s["notes"])
