@@ -202,7 +202,8 @@ def _run_process(args: argparse.Namespace) -> int:
     import numpy as np
 
     from moire.calibrate import AmbiguousPlateStep, calibrate_plate, pending_sign_calibration
-    from moire.frames import fill_unmeasured, open_frames, read_image, reference_from_frames, stray_note
+    from moire.frames import (fill_unmeasured, frame_numbering, open_frames, read_image, reference_from_frames,
+                              stray_note)
     from moire.fringe import carrier_power_fraction, detect_carrier
     from moire.pipeline import process
 
@@ -302,9 +303,13 @@ def _run_process(args: argparse.Namespace) -> int:
     stray = stray_note(source)
     if stray:
         input_notes.append(stray)
+    # a numbered folder with a frame missing is timed by its numbers (QA qa11 F6)
+    places, numbering = frame_numbering(source)
+    if numbering:
+        input_notes.append(numbering)
     frames = (crop(f) for f in source)
     res = process(frames, ref_given, calibration, options, output=out, carrier=carrier, progress=not args.quiet,
-                  n_frames=source.n_frames, defects=defects, input_notes=input_notes,
+                  n_frames=source.n_frames, defects=defects, input_notes=input_notes, frame_places=places,
                   parameters={"sources": [str(s) for s in args.frames], "roi_px": list(args.roi) if args.roi else None,
                               "excluded_from_frames": [str(p) for p in source.excluded]})
     rep = res.report

@@ -61,6 +61,7 @@ __all__ = [
     "read_image",
     "numeric_sort",
     "fill_unmeasured",
+    "frame_numbering",
     "parse_frame_range",
     "reference_from_frames",
     "stray_note",
@@ -297,6 +298,10 @@ def read_image(path: str | os.PathLike, like: "FrameSource | None" = None) -> np
     """
     raw = _read_raw(os.fspath(path))
     g = to_gray(raw)
+    if like is not None and getattr(like, "depth_stated", False) and np.dtype(raw.dtype) == like.dtype and \
+            raw.size and int(raw.max()) > like.full_scale:
+        raise InputError(_above_stated(int(like.bit_depth), os.path.basename(os.fspath(path)), int(raw.max()),
+                                       raw.dtype))
     if like is not None and np.dtype(raw.dtype) != like.dtype:
         _, own = _depth_of(np.dtype(raw.dtype), raw, None)
         g = g * np.float32(like.full_scale / own)
@@ -383,12 +388,24 @@ def _bits_text(dtype: np.dtype) -> str:
     return f"{8 * np.dtype(dtype).itemsize}-bit {kind}"
 
 
+def _above_stated(bit_depth: int, what: str, top: int, dtype: np.dtype) -> str:
+    """The refusal of a stated bit depth that an image's codes exceed."""
+    fits = next((b for b in (8, 10, 12, 14, 16) if top <= 2**b - 1), None)
+    fix = f"give --bit-depth {fits} or leave it out" if fits else "leave --bit-depth out"
+    return (f"--bit-depth {bit_depth}: {what} holds codes up to {top}, above {2**bit_depth - 1} "
+            f"({_bits_text(dtype)} samples); {fix}")
+
+
 def _depth_of(dtype: np.dtype, first: np.ndarray | None, bit_depth: int | None) -> tuple[int | None, float]:
     """Bits per sample and full-scale code of a source (see the module docstring)."""
     if bit_depth is not None:
         if bit_depth not in (8, 10, 12, 14, 16):
             raise InputError(f"bit depth must be 8, 10, 12, 14 or 16, got {bit_depth}")
-        return bit_depth, float(2**bit_depth - 1)
+        top = 2**bit_depth - 1
+        if first is not None and first.size and np.issubdtype(dtype, np.integer) and int(first.max()) > top:
+            # QA qa11 F3: every pixel above the stated full scale was 'saturated', the movie NaN, exit 0
+            raise InputError(_above_stated(bit_depth, "the first frame", int(first.max()), dtype))
+        return bit_depth, float(top)
     if dtype == np.uint8 or dtype == np.int8:
         return 8, 255.0
     if dtype == np.uint16 or dtype == np.int16:
@@ -472,6 +489,9 @@ class FrameSource:
         self.bit_depth, self.full_scale = _depth_of(self.dtype, first, bit_depth)
         # 12 bits guessed from the first frame (module doc): a later code above 4095 disproves it
         self.depth_guessed = bit_depth is None and self.bit_depth == 12 and self.dtype.itemsize == 2
+        # a stated depth below the container's: a later code above its full scale disproves it
+        self.depth_stated = bit_depth is not None and np.issubdtype(self.dtype, np.integer) and \
+            2**bit_depth - 1 < np.iinfo(self.dtype).max
         g = to_gray(first)
         self.shape: tuple[int, int] = (int(g.shape[0]), int(g.shape[1]))
         if kind == "images":
@@ -531,6 +551,8 @@ class FrameSource:
                 f"frame {where} holds codes up to {int(raw.max())}, above 4095: the frames were taken as 12-bit "
                 f"data from the first frame (no code above 4095); give --bit-depth 16"
             )
+        if self.depth_stated and raw.size and int(raw.max()) > self.full_scale:
+            raise InputError(_above_stated(int(self.bit_depth), f"frame {where}", int(raw.max()), raw.dtype))
         g = to_gray(raw, channel_order)
         if g.shape != self.shape:
             raise InputError(
@@ -808,6 +830,61 @@ def stray_note(source: FrameSource, limit: int = 3) -> str | None:
                 "a frame where its name sorts; move it out of the frames folder if it is not one")
     return (f"{shown}{more} do not follow the numbered names of the other frames ({pattern}) and were read as "
             "frames where their names sort; move them out of the frames folder if they are not frames")
+
+
+def frame_numbering(source: FrameSource) -> tuple[list[float] | None, str | None]:
+    """Each frame's place in the recording, in frame intervals, from the numbers in its file's name.
+
+    A folder of numbered images whose numbering skips (a dropped frame: ``img_6.png`` then
+    ``img_8.png``) was timed as if contiguous, every later frame a frame interval early (QA qa11
+    F6). The number is the digit run that varies along the files (one pattern, one folder, one
+    page each); the numbering's step is its most common difference (1, or 2 for every other
+    frame saved). The places are ``(number - first number) / step``: where every difference is
+    the step they are the frames' indices and nothing is returned, else the gaps show.
+
+    Parameters
+    ----------
+    source : FrameSource
+
+    Returns
+    -------
+    places : list of float or None
+        Per frame; None when the frames are contiguous or their numbers do not tell (a video, a
+        stack, files of several folders or patterns, more than one varying number).
+    note : str or None
+        What the numbering shows: gaps (the times then follow the numbers), or a constant step
+        above 1 (the times then take ``--fps`` as the rate of the files given).
+    """
+    items = getattr(source, "_items", ())
+    if source.kind != "images" or len(items) < 3 or source.strays or any(it.page != 0 for it in items):
+        return None, None
+    files = [it.path for it in items]
+    if len({os.path.dirname(os.path.abspath(f)) for f in files}) != 1 or len(set(files)) != len(files):
+        return None, None
+    runs = [_DIGITS.findall(os.path.basename(f)) for f in files]
+    if len({len(r) for r in runs}) != 1 or not runs[0]:
+        return None, None
+    varying = [k for k in range(len(runs[0])) if len({int(r[k]) for r in runs}) > 1]
+    if len(varying) != 1:
+        return None, None
+    nums = np.array([int(r[varying[0]]) for r in runs], dtype=np.int64)
+    d = np.diff(nums)
+    if np.any(d <= 0):
+        return None, None
+    vals, counts = np.unique(d, return_counts=True)
+    step = int(vals[np.argmax(counts)])  # (np.unique sorts: a tie takes the smaller step)
+    if np.all(d == step):
+        if step == 1:
+            return None, None
+        return None, (f"the frames' file numbers step by {step} ({nums[0]}, {nums[1]}, ... {nums[-1]}): the times "
+                      f"take --fps as the rate of the files given; if it is the camera's rate (one file every {step} "
+                      f"frames), divide it by {step}")
+    gaps = [(int(nums[k]), int(nums[k + 1])) for k in np.nonzero(d != step)[0]]
+    missing = int(round(float(np.sum(d[d != step] - step)) / step))
+    shown = ", ".join(f"{a} to {b}" for a, b in gaps[:3]) + (", ..." if len(gaps) > 3 else "")
+    return [float(v) for v in (nums - nums[0]) / step], (
+        f"the frames' file numbers jump ({shown}; {len(gaps)} gap(s), about {missing} frame(s) missing"
+        f"{f' at a step of {step}' if step != 1 else ''}): the times follow the numbers, not the files' order")
 
 
 def open_frames(sources: Sequence[str | os.PathLike] | str | os.PathLike, *, bit_depth: int | None = None,

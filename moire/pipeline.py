@@ -57,7 +57,7 @@ import tempfile
 from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import numba
 import numpy as np
@@ -862,6 +862,7 @@ def process(
     parameters: dict | None = None,
     writer: Any = None,
     input_notes: Iterable[str] = (),
+    frame_places: Sequence[float] | None = None,
 ) -> ProcessResult:
     """Turn camera frames into a thickness movie.
 
@@ -894,6 +895,11 @@ def process(
     input_notes : iterable of str
         Notes on how the input was read (e.g. reference images left out of the
         frames' folder), put first among the report's and the file's notes.
+    frame_places : sequence of float, optional
+        Each frame's place in the recording in frame intervals
+        (:func:`moire.frames.frame_numbering`: a numbered folder with a frame
+        missing); times are ``(place - place at release) / fps``. None: the
+        frames' indices.
 
     Returns
     -------
@@ -1035,6 +1041,8 @@ def process(
         last_written = (valid, outline, h)
         if fps is None:
             t = 0.0
+        elif frame_places is not None and i < len(frame_places):
+            t = (frame_places[i] - frame_places[release or 0]) / fps
         else:
             t = (i - (release or 0)) / fps
         if to_plane is not None and options.store_mantissa_bits is not None and options.store_mantissa_bits < 23:

@@ -222,3 +222,57 @@ def test_nan_pixels_of_float_frames_are_filled_or_masked_not_poison():
     assert mass_trusted > 0.97 and vol == pytest.approx(1.0, abs=0.03)
     assert "isolated pixels with no value" in notes and "the reference (1 px) and 5 frame(s) (0, 1, 2, 3, 4; up to 3 px)" in notes
     assert "patches of pixels with no value (NaN or infinite) in 1 frame(s) (3; up to 36 px)" in notes
+
+
+# --- F6, F3: the frames' folder ------------------------------------------------------------------
+def _write_movie(d, numbers, dtype=np.uint8, scale=1.0):
+    import cv2
+
+    d.mkdir()
+    for k in numbers:
+        cv2.imwrite(str(d / f"img_{k}.png"), (render(mound(k), seed=10 + k) * scale).astype(dtype))
+    return d
+
+
+def _argv(tmp_path, frames, out, ref_scale=1.0, dtype=np.uint8, extra=()):
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "ref.png"), (render(mound(0), seed=1) * ref_scale).astype(dtype))
+    return ["process", "--quiet", str(frames), "--reference", str(tmp_path / "ref.png"), "--geometry-mm", "800,120",
+            "--pixel-size-mm", "0.8", "-o", str(out), *extra]
+
+
+@pytest.mark.parametrize("numbers,fps,times", [
+    # img_4 dropped: img_5 and img_6 were timed 0.1 s early
+    ((0, 1, 2, 3, 5, 6), 10.0, [-0.2, -0.1, 0.0, 0.1, 0.3, 0.4]),
+    # every other frame saved at a constant step: timed as the files given, with a note
+    ((0, 2, 4, 6, 8), 10.0, [-0.1, 0.0, 0.1, 0.2, 0.3]),
+])
+def test_a_numbered_folder_is_timed_by_its_numbers(tmp_path, numbers, fps, times):
+    from moire.cli import main
+    from moire.movie import read_movie
+
+    # (mound(k) releases at k = 2: with numbers 0, 2, 4 ... the release is the file img_2, index 1)
+    frames = _write_movie(tmp_path / "frames", numbers)
+    out = tmp_path / "out.h5"
+    assert main(_argv(tmp_path, frames, out, extra=["--fps", str(fps)])) == 0
+    m = read_movie(out)
+    notes = m.attrs["notes"]
+    print(numbers, "times", m.time, "notes:", notes)
+    assert m.time == pytest.approx(times, abs=1e-9)
+    if numbers[4] - numbers[3] != numbers[1] - numbers[0]:
+        assert "file numbers jump (3 to 5; 1 gap(s), about 1 frame(s) missing)" in notes
+    else:
+        assert "file numbers step by 2 (0, 2, ... 8)" in notes
+
+
+@pytest.mark.parametrize("bits", [8, 12])
+def test_a_bit_depth_below_the_frames_codes_is_refused(tmp_path, bad_input, bits):
+    # 16-bit frames with codes up to about 57000 and --bit-depth 8 (or 12): every pixel was taken
+    # for saturated, 0.0 % trusted, exit 0 with notes blaming the border band and steep flanks
+    frames = _write_movie(tmp_path / "frames", range(4), dtype=np.uint16, scale=257.0)
+    out = tmp_path / "out.h5"
+    err = bad_input(_argv(tmp_path, frames, out, ref_scale=257.0, dtype=np.uint16,
+                          extra=["--fps", "10", "--bit-depth", str(bits)]), out)
+    print(err)
+    assert f"--bit-depth {bits}: the first frame holds codes up to" in err and "give --bit-depth 16" in err
