@@ -439,17 +439,17 @@ def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float
 
 
 def _deposit_region(h: np.ndarray, valid: np.ndarray, contour_m: float) -> np.ndarray | None:
-    """The deposit's main body for the edge tests: the largest 8-connected region of known cells
-    above ``contour_m`` (None when there is none). :func:`moire.movie.deposit_figures` also counts
-    the other regions holding 1 % of that area; here the largest alone, so that mass seen again past
-    an unmeasured band beyond the main body marks the edge (``deposit_edges``)."""
-    from scipy import ndimage
+    """The deposit for the edge tests, as :func:`moire.movie.deposit_figures` measures it
+    (:func:`moire.movie.deposit_region` of the known cells: its 8-connected regions above ``contour_m``
+    holding 1 % of that area, None when there is none), so that the extremes tested are those of the
+    figures. The largest region alone was taken before: an unmeasured band across the deposit made
+    the upslope part's end, next to the band with mass past it, the "front", and runout, length,
+    volume and front_stop_s lower bounds although the measured front beyond the band ended on bare
+    plane (QA qa11 F3). Mass seen again past a band that holds too little to count (a sliver of the
+    front) still marks the edge: the body's extreme then lies at the band, with mass past it."""
+    from moire.movie import deposit_region
 
-    above = valid & (np.where(valid, h, 0.0) > contour_m)
-    labels, n = ndimage.label(above, structure=np.ones((3, 3), dtype=bool))
-    if n == 0:
-        return None
-    return labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+    return deposit_region(np.where(valid, h, np.nan), contour_m)
 
 
 def _cutting_unknown(h: np.ndarray, known: np.ndarray, contour_m: float):

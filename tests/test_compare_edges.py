@@ -160,7 +160,12 @@ def test_unmeasured_pixels_at_the_front_cut_it_only_at_the_field_border_or_where
     onward = flank.copy()
     onward[:, (x > 0.2) & (x < 0.22)] = False  # a shadow inside the mass, the mass measured past it
     onward[:, (x >= 0.22) & (x <= 0.235)] = True
-    assert "x_max" in deposit_edges(np.where(onward, h, np.nan), onward, contour_m=CONTOUR)
+    # the mass past the shadow is part of the deposit measured: its front is the extreme, at the enclosed
+    # flank (QA qa11 F3: the largest region alone made the shadow the front's edge)
+    assert deposit_edges(np.where(onward, h, np.nan), onward, contour_m=CONTOUR) == []
+    sliver = flank.copy()
+    sliver[:, (x > 0.2) & (x < 0.233)] = False  # past it a sliver too small to count: the mass goes on
+    assert "x_max" in deposit_edges(np.where(sliver, h, np.nan), sliver, contour_m=CONTOUR)
     band = np.ones(h.shape, bool)
     band[:, x > 0.235] = False  # unmeasured up to the field's border: the field ends there
     assert deposit_edges(h, band, contour_m=CONTOUR) == ["x_max"]

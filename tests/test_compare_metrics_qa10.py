@@ -178,10 +178,10 @@ def test_a_flat_top_across_the_whole_field_is_not_a_cut_peak():
     h = np.zeros((20, 50))
     h[:, 10:30] = 1e-3
     h[5:15, 19] = 2e-3  # a ridge whose every cell borders unknown ones: cut
-    h[:, 20] = np.nan
-    assert deposit_edges(h) == ["x_max", "y_min", "y_max", "peak"]
+    h[:, 20] = np.nan  # (inside the deposit, measured on both sides: no x_max edge, QA qa11 F3)
+    assert deposit_edges(h) == ["y_min", "y_max", "peak"]
     h[8, 12] = 2e-3  # the same maximum also reached inside
-    assert deposit_edges(h) == ["x_max", "y_min", "y_max"]
+    assert deposit_edges(h) == ["y_min", "y_max"]
 
 
 def flume(x, y, t, sx=0.0, scale=1.0):

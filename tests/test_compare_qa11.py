@@ -215,3 +215,47 @@ def test_both_movies_ending_at_rest_or_at_the_same_time_score_their_last_frames(
         assert dep["relative_error"][k] == pytest.approx(0.0, abs=0.02), k
     assert s["contours"][0]["jaccard"] > 0.95
     assert not any("no deposit" in n for n in s["notes"])
+
+
+# --- F3: an unmeasured band across the deposit ----------------------------------------------------
+def banded_pair(x0, x1):
+    """The mound pair at rest from 1 s, the experiment unmeasured (valid 0, NaN) over x0 < x < x1 (m)
+    across the whole field, in every frame (a beam across the camera's view)."""
+    exp, model = mound_pair(np.round(np.arange(36) * 0.04, 10), np.round(np.arange(15) * 0.1, 10), 1.0)
+    band = (exp.x > x0) & (exp.x < x1)
+    valid = np.ones(exp.thickness.shape, np.uint8)
+    valid[:, :, band] = 0
+    h = np.where(valid == 1, exp.thickness, np.nan).astype(np.float32)
+    from moire.movie import ThicknessMovie
+
+    return ThicknessMovie(h, exp.time, exp.x, exp.y, "experiment", 23.0, fields={"valid": valid}), model
+
+
+def test_a_band_across_the_deposit_does_not_cut_the_front_measured_beyond_it():
+    from compare.report import compare_movies
+
+    s = compare_movies(*banded_pair(0.045, 0.055))
+    dep = s["deposit"]
+    # the deposit runs from -0.02 to 0.072 m, its peak at 0.03: the band cuts it in two, its front beyond is
+    # measured, on bare plane
+    assert dep["experiment"]["runout_m"] == pytest.approx(0.072, abs=1.5e-3)
+    assert dep["edges"]["experiment"] == [] and dep["bounds"]["experiment"] == {}  # was ['x_max'], 4 bounds
+    for k in ("runout_m", "deposit_length_m", "deposit_width_m", "volume_m3"):
+        assert dep["relative_error"][k] == pytest.approx(0.0, abs=0.01), k
+    assert dep["relative_error"]["front_stop_s"] is not None
+    # fronts at the edge only while the front is under the band (0.045-0.055 m: 0.48 to 0.68 s)
+    at_edge = [t["time_s"] for t in s["times"] if t["front_at_edge"]["experiment"]]
+    assert at_edge == pytest.approx(np.round(np.arange(12, 18) * 0.04, 10))  # was every frame from 0.48 s on
+    assert not any("reaches the edge" in n for n in s["notes"])
+
+
+def test_a_sliver_of_the_front_past_a_band_still_marks_the_edge():
+    from compare.report import compare_movies
+
+    s = compare_movies(*banded_pair(0.066, 0.0695))
+    dep = s["deposit"]
+    # what lies past the band holds under 1 % of the deposit: not measured as part of it, so the body's
+    # front at the band, with mass past it, is a lower bound
+    assert dep["experiment"]["runout_m"] == pytest.approx(0.066, abs=1.5e-3)
+    assert "x_max" in dep["edges"]["experiment"]
+    assert dep["bounds"]["experiment"]["runout_m"] == "lower" and dep["relative_error"]["runout_m"] is None
