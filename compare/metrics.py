@@ -497,7 +497,9 @@ def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
     reaches the downslope edge (``x_max``) when one of its cells in its furthest
     downslope column has its downslope neighbour off the grid or unknown (it may
     go on there), and likewise ``x_min``, ``y_min``, ``y_max``; ``peak`` when every
-    cell reaching its maximum (ties within a relative 1e-6) has an off-grid or unknown neighbour. A hole inside the
+    cell reaching its maximum (ties within a relative 1e-6) has a neighbour off the grid, or unknown and
+    reaching the grid's border or in an enclosed hole of more than :data:`MIN_REGION_CELLS` cells (a
+    speck or a dead pixel beside the summit hides no thicker cell). A hole inside the
     deposit, away from its extremes, is no edge. Unknown cells next to an
     extreme count only where they belong to unknown cells reaching the grid's
     border (the field ends there), or where the first known cell beyond them,
@@ -525,8 +527,6 @@ def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
     region = _deposit_region(h, known, contour_m)
     if region is None:
         return []
-    # known padded with False: off the grid is unknown
-    kp = np.pad(known, 1, constant_values=False)
     cut = _cutting_unknown(h, known, contour_m)
     rows = np.flatnonzero(region.any(axis=1))
     cols = np.flatnonzero(region.any(axis=0))
@@ -544,9 +544,23 @@ def deposit_edges(h: np.ndarray, valid: np.ndarray | None = None, *,
     # (QA qa10 F11: np.argmax took the first of the tied cells, on row 0, and h max went unscored)
     hr = np.where(region, h, -np.inf)
     top = hr >= hr.max() - _PEAK_RTOL * abs(hr.max())
+    # unknown cells that may hide a thicker one: off the grid, reaching its border, or an enclosed hole
+    # larger than a 3 x 3 patch (a glare on the summit); a speck or a dead pixel enclosed by measured
+    # mass hides no more than its neighbours show (QA qa11 F6: one untrusted pixel beside the thickest
+    # made h max a lower bound, unscored, the note "reaches the edge of the compared region")
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(~known, structure=np.ones((3, 3), dtype=bool))
+    size = np.bincount(labels.ravel())
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    hiding = np.zeros(size.size, dtype=bool)
+    hiding[border] = True
+    hiding[size > MIN_REGION_CELLS] = True
+    hiding[0] = False  # label 0: the known cells
+    hp = np.pad(hiding[labels], 1, constant_values=True)
     inner = np.ones_like(known)
     for a, b in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        inner &= kp[1 + a: 1 + a + h.shape[0], 1 + b: 1 + b + h.shape[1]]
+        inner &= ~hp[1 + a: 1 + a + h.shape[0], 1 + b: 1 + b + h.shape[1]]
     if not (top & inner).any():
         out.append("peak")
     return out

@@ -259,3 +259,37 @@ def test_a_sliver_of_the_front_past_a_band_still_marks_the_edge():
     assert dep["experiment"]["runout_m"] == pytest.approx(0.066, abs=1.5e-3)
     assert "x_max" in dep["edges"]["experiment"]
     assert dep["bounds"]["experiment"]["runout_m"] == "lower" and dep["relative_error"]["runout_m"] is None
+
+
+# --- F6: a speck beside the thickest pixel ---------------------------------------------------------
+def specked_pair(cells):
+    """The mound pair at rest from 1 s, the experiment's pixels ``cells`` ((drow, dcol) from its last
+    frame's thickest pixel) unmeasured in every frame."""
+    from moire.movie import ThicknessMovie
+
+    exp, model = mound_pair(np.round(np.arange(36) * 0.04, 10), np.round(np.arange(15) * 0.1, 10), 1.0)
+    j, i = np.unravel_index(np.argmax(exp.thickness[-1]), exp.thickness.shape[1:])
+    valid = np.ones(exp.thickness.shape, np.uint8)
+    for a, b in cells:
+        valid[:, j + a, i + b] = 0
+    h = np.where(valid == 1, exp.thickness, np.nan).astype(np.float32)
+    return ThicknessMovie(h, exp.time, exp.x, exp.y, "experiment", 23.0, fields={"valid": valid}), model
+
+
+def test_a_speck_beside_the_thickest_pixel_does_not_cut_the_maximum():
+    from compare.report import compare_movies
+
+    ring = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]
+    for cells in ([(0, 1)], ring):  # one dead pixel beside it; the 8 round it
+        s = compare_movies(*specked_pair(cells))
+        dep = s["deposit"]
+        assert dep["edges"]["experiment"] == [] and dep["bounds"]["experiment"] == {}  # was ['peak'], h max lower
+        # the thickest pixel is measured: 2.56 mm of the analytic summit, the model's within 0.5 %
+        assert dep["experiment"]["max_thickness_m"] == pytest.approx(8e-3 * 4e-4 / (0.05 * 0.025), rel=0.01)
+        assert dep["relative_error"]["max_thickness_m"] == pytest.approx(0.0, abs=0.005)
+        assert not any("thickest cell" in n for n in s["notes"])
+    # a glare of 5 x 5 pixels beside the summit may hide a thicker cell: the maximum stays a lower bound
+    glare = [(a, b) for a in range(-2, 3) for b in range(1, 6)]
+    dep = compare_movies(*specked_pair(glare))["deposit"]
+    assert "peak" in dep["edges"]["experiment"] and dep["bounds"]["experiment"]["max_thickness_m"] == "lower"
+    assert dep["relative_error"]["max_thickness_m"] is None
