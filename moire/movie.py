@@ -884,6 +884,8 @@ def read_movie(
         except (OSError, KeyError, TypeError, ValueError) as exc:
             raise InputError(f"corrupt thickness movie: {path} ({exc})") from exc
     for k, v in (("time", time), ("x", x), ("y", y)):
+        if v.ndim != 1:  # 2-D (meshgrid) coordinates gave a traceback below (QA qa11 F8)
+            raise InputError(f"{k} must be a 1-D coordinate dataset, got shape {tuple(v.shape)}: {path}")
         if scale[k] != 1.0:
             v *= scale[k]
     if scale["thickness"] != 1.0:

@@ -293,3 +293,21 @@ def test_a_speck_beside_the_thickest_pixel_does_not_cut_the_maximum():
     dep = compare_movies(*specked_pair(glare))["deposit"]
     assert "peak" in dep["edges"]["experiment"] and dep["bounds"]["experiment"]["max_thickness_m"] == "lower"
     assert dep["relative_error"]["max_thickness_m"] is None
+
+
+# --- F8: 2-D coordinate datasets -------------------------------------------------------------------
+def test_meshgrid_coordinates_are_refused_in_one_line(tmp_path):
+    import h5py
+
+    h = np.stack([mound(XS, YS, t) for t in TS]).astype(np.float32)
+    X, Y = np.meshgrid(XS, YS)
+    for name, (x, y, t) in {"x": (X, YS, TS), "y": (XS, Y, TS), "time": (XS, YS, TS[:, None])}.items():
+        p = tmp_path / f"{name}2d.h5"
+        with h5py.File(p, "w") as f:
+            f.attrs.update(kind="experiment", angle_deg=23.0, software_version="other", parameters="{}")
+            for k, v in (("thickness", h), ("time", t), ("x", x), ("y", y)):
+                f.create_dataset(k, data=v).attrs["units"] = "s" if k == "time" else "m"
+        # was a TypeError traceback from the thickness check (exit 1)
+        with pytest.raises(InputError, match=f"^{name} must be a 1-D coordinate dataset, got shape "
+                                             f"\\({', '.join(map(str, np.shape({'x': x, 'y': y, 'time': t}[name])))}\\)"):
+            read_movie(p)
