@@ -8,8 +8,9 @@ Per frame (:func:`process`):
    ``rfft2``); the band-passed +1 order is cropped around the carrier and
    inverse-transformed on a coarse grid (:class:`moire.fringe.Demodulator`);
    the zero order, cropped the same way, gives the local mean intensity;
-2. wrapped phase shift ``angle(A conj(A_ref))`` and modulation ratio
-   ``|A| / |A_ref|``;
+2. wrapped phase shift ``angle(A conj(A_ref))`` and the fringes' visibility
+   against the reference's, ``(|A| / mean) / (|A_ref| / mean_ref)`` (the
+   light taken as at least 0.1 of the reference's);
 3. temporal unwrapping from the previous frame (the reference is the frame
    before the first: phase 0), with spatial fallback where the step is too
    large, reported per frame (:func:`moire.phase.unwrap_temporal`); a first
@@ -96,7 +97,10 @@ class ProcessOptions:
     decimate : int
         Output grid: every ``decimate``-th pixel (1: the camera's grid).
     min_modulation : float
-        ``|A| / |A_ref|`` below this: not measured (shadow, unusable).
+        Visibility ratio ``(|A| / mean) / (|A_ref| / mean_ref)`` below this:
+        not measured (shadow, steep flank, unusable). A visibility, not
+        ``|A| / |A_ref|``: a frame exposed at a third of the reference's, or
+        dark grains, keep their fringes' visibility (QA qa11 F11).
     max_frequency_shift : float
         Largest trusted local fringe-frequency shift, fraction of the carrier's.
     release_threshold_m, release_min_px : float, int
@@ -934,6 +938,7 @@ def process(
     if not np.median(amp_ref) > 0:
         raise InputError("no fringes found in the reference image")
     inv_amp_ref = (1.0 / np.maximum(amp_ref, 1e-12)).astype(np.float32)
+    inv_mean_ref = (1.0 / np.maximum(mean_ref, 1e-12 + 1e-6 * float(np.max(np.abs(mean_ref))))).astype(np.float32)
     # where the reference itself shows (almost) no fringes - a dark surround beyond the plane, in the
     # frames alike - the relative modulation test passes noise (QA qa10 F8: a black band trusted at
     # -1.2..+1.0 mm, the origin put in it): an absolute floor against the lit field's fringes, over
@@ -1083,7 +1088,14 @@ def process(
             frame_dark = bool(np.median(mod[~dark] if not dark.all() else mod) < DARK_REFERENCE_FRACTION)
             if frame_dark:
                 dark_frames.append(i)
-            lit = (mod >= options.min_modulation) & ~dark
+            # the fringes' visibility against the reference's (|A| over the local mean light, QA qa11
+            # F11): a frame exposed at a third of the reference's, or grains darker than half the
+            # plane, kept the phase whole but |A| / |A_ref| failed its 0.5 everywhere (0 % trusted,
+            # volume -99 %); a shadow or a steep flank loses visibility, not just light. Under a tenth
+            # of the reference's light (the dark-frame bound) the light is taken as that tenth
+            light = mean * inv_mean_ref
+            vis = (mod / np.maximum(light, np.float32(DARK_REFERENCE_FRACTION))).astype(np.float32)
+            lit = (vis >= options.min_modulation) & ~dark
             lit_unfolded = lit  # (before the folded-harmonic mask: for the sign of a mass, below)
             if fold is not None:
                 lit = lit & fold_ok
@@ -1144,7 +1156,7 @@ def process(
                     tqdm.write(f"moire: frame {i}: temporal unwrapping fell back to spatial ({rep.reason}; "
                                f"region {entry.get('region_px')})", file=sys.stderr)
             prev_u, prev_w = u, w
-            q = quality_mask(mod, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
+            q = quality_mask(vis, np.where(ok, u, np.nan), carrier_rad_per_sample=rad_per_sample,
                              min_modulation=options.min_modulation, max_frequency_shift=options.max_frequency_shift,
                              margin=margin) & ok
             # the FFT joins opposite borders: a mass near one of them spoils both (about a period deep)
@@ -1298,7 +1310,7 @@ def process(
                         first_h = np.where(newly, h, first_h)
                         first_valid = first_valid | newly
             if watch is not None and (release is None or i < release) and not frame_dark:
-                watch.add(q, mod, hc)  # an earlier frame for the next ones' lost samples
+                watch.add(q, vis, hc)  # an earlier frame for the next ones' lost samples
             if release is None and not frame_dark:
                 valid_before = None if valid_prev is None else (
                     valid_prev.copy() if valid_before is None else valid_before & valid_prev)

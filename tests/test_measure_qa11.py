@@ -276,3 +276,56 @@ def test_a_bit_depth_below_the_frames_codes_is_refused(tmp_path, bad_input, bits
                           extra=["--fps", "10", "--bit-depth", str(bits)]), out)
     print(err)
     assert f"--bit-depth {bits}: the first frame holds codes up to" in err and "give --bit-depth 16" in err
+
+
+# --- F11: the modulation test is a visibility ----------------------------------------------------
+@pytest.mark.parametrize("exposure,albedo", [(0.3, 0.8), (0.45, 0.8), (1.0, 0.4)])
+def test_dim_frames_and_dark_grains_are_measured(exposure, albedo):
+    # |A| / |A_ref| >= 0.5 failed everywhere on frames exposed at under half the reference's exposure
+    # (0.0 % trusted) and on grains darker than half the plane (mass NaN, volume -99 %), while the
+    # fringes' visibility, |A| against the local mean light, is the reference's
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    frames = [render(h, albedo=albedo, texture=0.05, peak=0.85 * exposure, seed=10 + k) for k, h in enumerate(hs)]
+    res = measure(frames, ref)
+    v = res.movie.fields["valid"].astype(bool)
+    trusted, vol = last_frame_figures(res, hs[-1])
+    print(f"exposure {exposure}, grains {albedo}: trusted {v.mean():.3f}, mass {trusted:.3f}, volume ratio {vol:.3f}, "
+          f"release {res.report['release_frame']}")
+    assert v[:2].mean() > 0.97  # the bare plane (was 0.0 at 0.3 and 0.45)
+    # (was 0.0 and 0.0; the sharp albedo step 1 -> 0.4 at the mass's edge leaks into the band:
+    # +9.5 % here on this small steep mound, -0.25 % on QA's larger one)
+    assert trusted > 0.97 and vol == pytest.approx(1.0, abs=0.05 if albedo > 0.5 else 0.12)
+    assert res.report["release_frame"] == 2
+
+
+@pytest.mark.parametrize("exposure", [0.15, 0.3])
+def test_a_dim_first_frame_is_the_bare_plane(exposure):
+    # QA F10: a first frame at 0.15-0.45 of the exposure (lamps warming up) was untrusted and all
+    # 'outline', taken for a box release filling the field: origin at the far edge, t = 0 late
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    frames = [render(h, albedo=0.8, texture=0.05, peak=0.85 * (exposure if k == 0 else 1.0), seed=10 + k)
+              for k, h in enumerate(hs)]
+    res = measure(frames, ref)
+    ox, oy = res.report["origin_px"]
+    print(f"first frame at {exposure}: release {res.report['release_frame']}, origin ({ox:.1f}, {oy:.1f})")
+    assert res.report["release_frame"] == 2
+    assert abs(ox - 40.0) < 1.5 and abs(oy - 64.0) < 1.5
+    assert "box release" not in "; ".join(res.report["notes"])
+
+
+def test_shadows_and_black_frames_stay_unmeasured():
+    # what the modulation test is for: no fringes (a black frame, a shadow with ambient light only)
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    frames = [render(h, seed=10 + k) for k, h in enumerate(hs)]
+    frames[3] = np.clip(np.rint(np.random.default_rng(3).normal(3.0, 2.5, (N, N))), 0, 255)  # lights off
+    shade = frames[4].copy()
+    shade[90:120, 70:110] = np.clip(np.rint(15 + np.random.default_rng(4).normal(0, 2.5, (30, 40))), 0, 255)
+    frames[4] = shade  # a patch lit by ambient light only (6 % of the lit level), no fringes
+    res = measure(frames, ref)
+    v = res.movie.fields["valid"].astype(bool)
+    print("trusted per frame", v.reshape(5, -1).mean(axis=1), "in the shade", v[4, 95:115, 75:105].mean())
+    assert not v[3].any() and not v[4, 92:118, 72:108].any()
+    assert "1 frame(s) show no fringes" in "; ".join(res.report["notes"])
