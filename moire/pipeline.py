@@ -1016,6 +1016,7 @@ def process(
     n_written = 0
     last_written = None  # (valid, outline) of the last frame written, for the notes
     last_badc = None  # the last frame's defect samples (coarse grid), for the notes
+    last_lit = None  # (index, (valid, outline, h)) of the last frame written that shows fringes
     unmeasured_frames: list[tuple[int, int]] = []  # (frame, NaN pixels in holes) of frames holding such
     filled_frames: list[tuple[int, int]] = []  # (frame, isolated NaN pixels filled from their neighbours)
     kept_num = kept_den = 0
@@ -1042,8 +1043,10 @@ def process(
             writer = MovieWriter(output, x, y, background=options.background_write, **kw)
 
     def emit(i, h, valid, outline):
-        nonlocal n_written, last_written
+        nonlocal n_written, last_written, last_lit
         last_written = (valid, outline, h)
+        if i not in dark_frames:
+            last_lit = (i, (valid, outline, h))
         if fps is None:
             t = 0.0
         elif frame_places is not None and i < len(frame_places):
@@ -1535,9 +1538,17 @@ def process(
             near_defects = resample.nearest(grown).astype(bool)
             if to_plane is not None:
                 near_defects = None  # (the geometric correction moves samples: not mapped, no note)
-        notes += _deposit_notes(*last_written, options, border_band_px=int(np.ceil(
+        # the deposit is the last frame with fringes: lights or projector switched off before the
+        # camera stopped gave NaN figures and a volume of 0 (QA qa11 F8)
+        deposit = last_written
+        if last_lit is not None and last_lit[0] != i:
+            deposit = last_lit[1]
+            near_defects = None  # (the defect samples are the last frame's)
+            notes.append(f"the deposit figures (the file's attributes) are those of frame {last_lit[0]}, the last "
+                         f"that shows fringes (frames {last_lit[0] + 1}-{i} show none)")
+        notes += _deposit_notes(*deposit, options, border_band_px=int(np.ceil(
             3 * carrier.period_px / int(options.decimate))), near_defects=near_defects) \
-            if last_written is not None else []
+            if deposit is not None else []
         report = {
             "carrier": carrier.to_dict(),
             "n_frames_read": i + 1,
@@ -1553,8 +1564,8 @@ def process(
         }
         # the deposit figures of the last frame (the thickness movie's root attributes, as a
         # simulation's; an experiment has no time to rest of its own: NaN)
-        figures = {} if last_written is None else deposit_figures(
-            _orient(last_written[2], options.downslope), x, y, contour_m=options.contour_m)
+        figures = {} if deposit is None else deposit_figures(
+            _orient(deposit[2], options.downslope), x, y, contour_m=options.contour_m)
         report["deposit"] = figures
         writer.set_attrs(release_frame=int(release), origin_px=[float(origin[0]), float(origin[1])],
                          temporal_fallback_frames=fallbacks, kept_fraction=report["kept_fraction"],

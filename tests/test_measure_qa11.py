@@ -329,3 +329,20 @@ def test_shadows_and_black_frames_stay_unmeasured():
     print("trusted per frame", v.reshape(5, -1).mean(axis=1), "in the shade", v[4, 95:115, 75:105].mean())
     assert not v[3].any() and not v[4, 92:118, 72:108].any()
     assert "1 frame(s) show no fringes" in "; ".join(res.report["notes"])
+
+
+def test_lights_off_at_the_end_leave_the_deposit_figures_of_the_last_lit_frame():
+    # QA F8: two black frames at the end made the file's deposit figures NaN and its volume 0.0
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    rng = np.random.default_rng(8)
+    frames = [render(h, seed=10 + k) for k, h in enumerate(hs)]
+    frames += [np.clip(np.rint(rng.normal(3.0, 2.5, (N, N))), 0, 255) for _ in range(2)]
+    res = measure(frames, ref)
+    dep = res.report["deposit"]
+    true_volume = float(hs[-1].sum()) * PIX * PIX
+    notes = "; ".join(res.report["notes"])
+    print("deposit", {k: round(v, 6) for k, v in dep.items() if isinstance(v, float)}, "true volume", true_volume)
+    assert dep["volume_m3"] == pytest.approx(true_volume, rel=0.05)  # was 0.0
+    assert math.isfinite(dep["deposit_length_m"]) and math.isfinite(dep["max_thickness_m"])  # were NaN
+    assert "are those of frame 4, the last that shows fringes (frames 5-6 show none)" in notes
