@@ -320,8 +320,11 @@ def deposit_comparison(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y:
 
 def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.ndarray,
                  valid: np.ndarray | None = None, *, contour_m: float = DEFAULT_CONTOUR_M,
-                 level_step_m: float = DEFAULT_LEVEL_STEP_M) -> dict:
+                 level_step_m: float = DEFAULT_LEVEL_STEP_M, profile_y_m: float = 0.0) -> dict:
     """Scores of one matched frame (an entry of the contract's ``times``, without time_s).
+
+    The profile is read along y = ``profile_y_m`` (m; the release axis: the model's y = 0 moved by the
+    alignment's translation).
 
     Returns
     -------
@@ -334,7 +337,7 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
     hm = _masked(h_model, valid)
     fe = deposit_figures(he, x, y, contour_m=contour_m)
     fm = deposit_figures(hm, x, y, contour_m=contour_m)
-    prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
+    prof = profile_errors(centreline_profile(he, y, profile_y_m), centreline_profile(hm, y, profile_y_m), contour_m)
     return {
         "jaccard": outline_jaccard(he, hm, contour_m),
         "profile_rmse_m": prof["rmse_m"],

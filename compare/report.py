@@ -6,7 +6,7 @@
      "deposit": {"experiment": {...}, "model": {...}, "relative_error": {...}},
      "deposit_difference_m": {...},  # positions and extents, model - experiment (m)
      "contours": [{"level_m", "jaccard", "mean_distance_m", "hausdorff_m"}, ...],  # deposit
-     "profile": {"rmse_m", "max_error_m"},                           # y = 0, deposit
+     "profile": {"rmse_m", "max_error_m"},                           # release axis, deposit
      "times": [{"time_s", "jaccard", "profile_rmse_m", "front_x_m": {...}, ...}, ...]}
 
 Values that cannot be computed (an empty region, a missing line) are ``None``
@@ -280,12 +280,17 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     he = np.where(pair.deposit_valid, pair.exp_deposit, np.nan)
     hm = np.where(pair.deposit_valid, pair.model_deposit, np.nan)
     contours = level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m), contour_m=contour_m)
-    prof = profile_errors(centreline_profile(he, y), centreline_profile(hm, y), contour_m)
+    # the centre line is the flow's axis, the model's y = 0, moved by the translation onto the
+    # experiment: its y = 0 only when its origin is the release point (QA qa11 F7: an experiment whose
+    # origin lay 30 mm off the release had its profile read 30 mm off the flow's axis, RMSE 0.390 mm for
+    # 0.473 on it; with an image-corner origin on bare plane, null)
+    axis = float(pair.alignment.shift_y_m)
+    prof = profile_errors(centreline_profile(he, y, axis), centreline_profile(hm, y, axis), contour_m)
     times = []
     at_edge_k = {"experiment": [], "model": []}
     for k, t in enumerate(pair.time_s):
         ek, mk, vk = pair.exp[k], pair.model[k], pair.valid[k]
-        s = frame_scores(ek, mk, x, y, vk, contour_m=contour_m, level_step_m=level_step_m)
+        s = frame_scores(ek, mk, x, y, vk, contour_m=contour_m, level_step_m=level_step_m, profile_y_m=axis)
         # a front at the edge of the compared region is where the region ends, not where the mass does
         at_edge = {side: "x_max" in deposit_edges(h, vk, contour_m=contour_m)
                    for side, h in (("experiment", ek), ("model", mk))}
@@ -460,6 +465,9 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
     dep["edges"] = edges
     dep["bounds"] = bounds
     notes = []
+    if not min(y[0], y[-1]) <= axis <= max(y[0], y[-1]):
+        notes.append(f"the release axis (the model's y = 0, at y = {axis:.4g} m in the experiment's coordinates) lies "
+                     "outside the experiment's field: no centre-line profile (null)")
     unsettled = [side for side, mv in (("experiment", moving.get("experiment")),
                                        ("model", moving.get("model") or other_moving)) if mv is not None]
     if unsettled and apart:
@@ -626,7 +634,7 @@ def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: Thickn
 
     out = []
     idx = _snapshot_indices(pair.time_s.size)
-    prof = lambda h: centreline_profile(h, pair.y)  # noqa: E731
+    prof = lambda h: centreline_profile(h, pair.y, pair.alignment.shift_y_m)  # noqa: E731  (the release axis)
     fig = F.figure_time_evolution([float(pair.time_s[i]) for i in idx], [pair.exp[i] for i in idx],
                                   [pair.model[i] for i in idx], pair.x, pair.y,
                                   step_m=level_step_m, release_radius_m=_release_radius(model.parameters),
@@ -636,7 +644,8 @@ def _figures(pair: AlignedPair, scores: dict, exp: ThicknessMovie, model: Thickn
                                   release_centre_m=(pair.alignment.shift_x_m, pair.alignment.shift_y_m))
     out.append(("time_evolution", "Time evolution: experiment contours (top), model contours (middle, "
                 "titled with the model's own time), "
-                "thickness along y = 0 (bottom; solid experiment, dotted model), contours every "
+                "thickness along the release axis, the model's y = 0 (bottom; solid experiment, dotted model), "
+                "contours every "
                 f"{level_step_m * 1e3:g} mm (paper fig. 5 layout).", F.save_figure(fig, folder, "time_evolution")))
     # figures show the whole model; only the scores leave out what the experiment did not see
     he, hm = pair.exp_deposit, pair.model_deposit
@@ -737,7 +746,8 @@ def _html(scores: dict, figs, exp_path: str, model_path: str, exp: ThicknessMovi
                      "figure is a "
                      "lower / upper bound and its relative error is not given.</p>")
     p = scores["profile"]
-    parts.append(f"<p>Centre line y = 0: RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "
+    parts.append(f"<p>Centre line (the release axis, the model's y = 0: y = {_fmt(a['shift_y_m'], 1e3, 'mm', 3)} in "
+                 f"the experiment's coordinates): RMSE {_fmt(p['rmse_m'], 1e3, 'mm')}, largest error "
                  f"{_fmt(p['max_error_m'], 1e3, 'mm')}.</p>")
     parts.append("<h3>Contours of the deposit</h3>")
     parts.append(_table(["level", "Jaccard", "mean distance", "Hausdorff"],

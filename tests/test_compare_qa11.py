@@ -311,3 +311,29 @@ def test_meshgrid_coordinates_are_refused_in_one_line(tmp_path):
         with pytest.raises(InputError, match=f"^{name} must be a 1-D coordinate dataset, got shape "
                                              f"\\({', '.join(map(str, np.shape({'x': x, 'y': y, 'time': t}[name])))}\\)"):
             read_movie(p)
+
+
+# --- F7: the centre line is the release axis --------------------------------------------------------
+def test_the_profile_is_read_along_the_release_axis_when_the_experiments_origin_is_off_it():
+    from compare.report import compare_movies
+    from moire.movie import ThicknessMovie
+
+    t = np.round(np.arange(15) * 0.1, 10)
+    sx, sy = 0.02, -0.0155  # the release in the experiment's coordinates (another tool's origin)
+    xm, ym = grid(-0.04, 0.12, 1e-3), grid(-0.0505, 0.0505, 1e-3)  # moved, on the experiment's cells
+    xe, ye = grid(-0.02, 0.13, 1e-3), grid(-0.06, 0.03, 1e-3)
+    model = ThicknessMovie(np.stack([1.1 * long_mound(xm, ym, s) for s in t]).astype(np.float32), t, xm, ym,
+                           "simulation", 23.0, attrs={"time_to_rest_s": 1.0})  # 10 % thicker everywhere
+    exp = ThicknessMovie(np.stack([long_mound(xe, ye, s, sx, sy) for s in t]).astype(np.float32), t, xe, ye,
+                         "experiment", 23.0)
+    s = compare_movies(exp, model)
+    assert s["alignment"]["shift_x_m"] == pytest.approx(sx, abs=1e-4)
+    assert s["alignment"]["shift_y_m"] == pytest.approx(sy, abs=1e-4)
+    # along the axis the error is a tenth of the experiment's thickness there
+    h_axis = long_mound(xe, np.array([sy]), 1.0, sx, sy)[0]
+    span = np.flatnonzero(h_axis > 0.5e-3)
+    d = 0.1 * h_axis[span[0]: span[-1] + 1]
+    assert s["profile"]["rmse_m"] == pytest.approx(np.sqrt(np.mean(d ** 2)), rel=0.01)  # was 15.5 mm off it
+    assert s["profile"]["max_error_m"] == pytest.approx(d.max(), rel=0.01)
+    last = s["times"][-1]
+    assert last["profile_rmse_m"] == pytest.approx(np.sqrt(np.mean(d ** 2)), rel=0.01)
