@@ -997,6 +997,7 @@ def process(
         watch = _PlaneWatch(margin, options.min_modulation, options.contour_m,
                             int(np.ceil(max(options.release_min_px, carrier.period_px ** 2) / (sy * sx))))
     release_lost = None  # the release frame, when only lost samples made it one
+    release_change = None  # the measured change that marked the release (output grid)
     measured_at = None  # then: the first frame with a measured change
     first_lost = None  # the part of first_outline that is lost samples only
     origin_lost = None  # (frame lost, frame with relief, fraction of the origin's footprint lost samples only)
@@ -1263,7 +1264,14 @@ def process(
             if watch is not None and (release is None or origin is None):
                 excused = None if fold is None else ~fold_ok
                 if badc is not None:
-                    excused = badc if excused is None else excused | badc
+                    # with the quality mask's margin around them: a speck's margin is no lost bare
+                    # plane (QA qa11 F5: one speck's 512 px became a thin flow's origin, 18 mm off)
+                    import cv2
+
+                    near = cv2.dilate(np.ascontiguousarray(badc).view(np.uint8),
+                                      cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)),
+                                      iterations=margin + 1).view(bool)
+                    excused = near if excused is None else excused | near
                 found = watch.lost(q, None if excused is None else np.ascontiguousarray(excused, dtype=bool))
                 if found is not None:
                     lost, lost_core = (resample.nearest(a.view(np.uint8)).astype(bool) for a in found)
@@ -1294,6 +1302,8 @@ def process(
                 elif measured or lost is not None:
                     # or the bare plane newly lost (_PlaneWatch: a region a fringe period across or more)
                     release = i
+                    if measured:
+                        release_change = changed.copy()
                     if not measured:
                         release_lost = i
                     elif valid_before is not None:
@@ -1519,6 +1529,18 @@ def process(
                          "period); --origin-px states it")
         if origin is None and first_outline is not None:
             origin = _footprint_centre(first_outline, resample)  # no frame showed relief: the outline alone
+        if origin is None and release_change is not None and options.release_frame is None:
+            # a thin flow, under the contour in every frame, whose release the lowered threshold found:
+            # the change that marked it is the first mass (QA qa11 F5: the image centre, or a speck)
+            lab, n_lab = ndimage.label(release_change, structure=np.ones((3, 3), dtype=bool))
+            if n_lab:
+                big = np.bincount(lab.ravel())[1:]
+                region = lab == (1 + int(np.argmax(big)))
+                origin = _footprint_centre(region, resample)
+                notes.append(f"no mass above the {options.contour_m * 1e3:g} mm contour: the origin is the centre of "
+                             f"the change that marked the release (frame {release}, above "
+                             f"{options.release_threshold_m * 1e3:g} mm over {int(region.sum())} px); --origin-px "
+                             "states it")
         if origin is None:
             origin = ((demod.shape[1] - 1) / 2.0, (demod.shape[0] - 1) / 2.0)
             notes.append(f"no mass detected (nothing above the {options.contour_m * 1e3:g} mm contour): origin at "

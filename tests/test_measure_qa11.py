@@ -346,3 +346,27 @@ def test_lights_off_at_the_end_leave_the_deposit_figures_of_the_last_lit_frame()
     assert dep["volume_m3"] == pytest.approx(true_volume, rel=0.05)  # was 0.0
     assert math.isfinite(dep["deposit_length_m"]) and math.isfinite(dep["max_thickness_m"])  # were NaN
     assert "are those of frame 4, the last that shows fringes (frames 5-6 show none)" in notes
+
+
+# --- F5: a thin flow's origin --------------------------------------------------------------------
+def test_a_thin_flow_takes_its_origin_from_the_change_that_marked_the_release():
+    # a 0.3 mm mound, under the 0.5 mm contour in every frame, released at frame 2 at (40, 64), with
+    # --release-threshold-mm 0.1 and a hot pixel on it in frame 5: the release was right, the origin
+    # the image centre (or, on QA's movie, the centre of the speck's mask: 18 mm off)
+    hs = [mound(k, h0=0.3e-3, r0=24.0) for k in range(7)]
+    ref = render(hs[0], seed=1)
+    frames = [render(h, texture=0.05, seed=10 + k) for k, h in enumerate(hs)]
+    cols = np.arange(45, 60)
+    frames[5][60, int(cols[np.argmin(frames[5][60, cols])])] = 255.0
+    carrier = detect_carrier(ref)
+    det = DefectDetector.from_reference(ref, 255.0, carrier.period_px, DefectParams(margin_periods=0.0))
+    cal = PlateCalibration(phase_per_m=K * _phase_sign(ref, carrier), phase_per_m_std=0.0, curvature_per_m=0.0,
+                           plates=(), carrier=carrier)
+    res = process(frames, ref, cal, ProcessOptions(pixel_size_m=PIX, fps=10.0, release_threshold_m=1e-4),
+                  carrier=carrier, progress=False, defects=det)
+    ox, oy = res.report["origin_px"]
+    notes = "; ".join(res.report["notes"])
+    print(f"release {res.report['release_frame']}, origin ({ox:.1f}, {oy:.1f}); notes: {notes}")
+    assert res.report["release_frame"] == 2
+    assert math.hypot(ox - 40.0, oy - 64.0) < 2.5  # was (63.5, 63.5)
+    assert "the origin is the centre of the change that marked the release (frame 2, above 0.1 mm" in notes
