@@ -297,6 +297,13 @@ PLANE_LEVEL_MIN_FRACTION = 0.2
 #: reference shows no fringes to measure against (a dark surround): not measured, not outlined.
 DARK_REFERENCE_FRACTION = 0.1
 
+#: Smallest |A| / |A_ref| trusted, whatever the visibility: on a surface much darker than the plane
+#: (a sleeve at 0.15 of its reflectance) the noise and the step of the light at its edges, which
+#: leaks into the +1 order, weigh too much (with no floor QA qa11 F9's sleeve at a border was read
+#: as relief through the FFT's wrap-around: origin 83 px off). 0.2 keeps frames at 0.3-0.45 of the
+#: reference's exposure and grains of 0.4 of the plane's reflectance (QA qa11 F11).
+MIN_ABSOLUTE_MODULATION = 0.2
+
 #: Fraction of the last frame's mass outline left unmeasured above which the notes say so.
 UNMEASURED_OUTLINE_NOTE = 0.2
 
@@ -1099,7 +1106,10 @@ def process(
             # of the reference's light (the dark-frame bound) the light is taken as that tenth
             light = mean * inv_mean_ref
             vis = (mod / np.maximum(light, np.float32(DARK_REFERENCE_FRACTION))).astype(np.float32)
-            lit = (vis >= options.min_modulation) & ~dark
+            # and fringes of at least MIN_ABSOLUTE_MODULATION of the reference's: on a surface much
+            # darker than the plane (a sleeve at 0.15 of its reflectance) the noise and the light's
+            # edges weigh too much (QA qa11 F9: its border's wrap-around read as relief)
+            lit = (vis >= options.min_modulation) & (mod >= MIN_ABSOLUTE_MODULATION) & ~dark
             lit_unfolded = lit  # (before the folded-harmonic mask: for the sign of a mass, below)
             if fold is not None:
                 lit = lit & fold_ok

@@ -299,10 +299,11 @@ def test_dim_frames_and_dark_grains_are_measured(exposure, albedo):
     assert res.report["release_frame"] == 2
 
 
-@pytest.mark.parametrize("exposure", [0.15, 0.3])
+@pytest.mark.parametrize("exposure", [0.3, 0.45])
 def test_a_dim_first_frame_is_the_bare_plane(exposure):
     # QA F10: a first frame at 0.15-0.45 of the exposure (lamps warming up) was untrusted and all
     # 'outline', taken for a box release filling the field: origin at the far edge, t = 0 late
+    # (under 0.2 of the reference's fringes it is still untrusted: MIN_ABSOLUTE_MODULATION)
     hs = [mound(k) for k in range(5)]
     ref = render(hs[0], seed=1)
     frames = [render(h, albedo=0.8, texture=0.05, peak=0.85 * (exposure if k == 0 else 1.0), seed=10 + k)
@@ -313,6 +314,21 @@ def test_a_dim_first_frame_is_the_bare_plane(exposure):
     assert res.report["release_frame"] == 2
     assert abs(ox - 40.0) < 1.5 and abs(oy - 64.0) < 1.5
     assert "box release" not in "; ".join(res.report["notes"])
+
+
+def test_a_dark_sleeve_at_the_border_is_not_read_as_relief():
+    # a surface at 0.15 of the plane's reflectance (an operator's sleeve) in a corner in frames 1-3:
+    # trusted on its visibility alone, its border's wrap-around read as relief and became the origin
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    frames = [render(h, seed=10 + k) for k, h in enumerate(hs)]
+    for k in (1, 2, 3):
+        sleeve = render(hs[k], albedo=0.15, texture=0.0, seed=30 + k)
+        frames[k][90:, :30] = sleeve[90:, :30]
+    res = measure(frames, ref)
+    ox, oy = res.report["origin_px"]
+    print(f"release {res.report['release_frame']}, origin ({ox:.1f}, {oy:.1f})")
+    assert math.hypot(ox - 40.0, oy - 64.0) < 2.0
 
 
 def test_shadows_and_black_frames_stay_unmeasured():
