@@ -39,6 +39,7 @@ __all__ = [
     "frame_scores",
     "front_stop",
     "front_stop_time",
+    "subcell_front",
     "deposit_edges",
     "truncated_figures",
     "EDGE_FIGURES",
@@ -348,6 +349,37 @@ def frame_scores(h_exp: np.ndarray, h_model: np.ndarray, x: np.ndarray, y: np.nd
         "width_m": {"experiment": fe["deposit_width_m"], "model": fm["deposit_width_m"]},
         "contours": level_scores(he, hm, x, y, contour_levels(he, hm, level_step_m), contour_m=contour_m),
     }
+
+
+def subcell_front(h: np.ndarray, x: np.ndarray, y: np.ndarray, contour_m: float = DEFAULT_CONTOUR_M) -> float:
+    """The deposit's front to a fraction of a cell, m: where the outline (h = ``contour_m``) crosses each
+    row downslope of the deposit's cells (:func:`moire.movie.deposit_region`), interpolated linearly
+    between the last cell above it and the known cell after it, the furthest of those; a cell whose
+    downslope neighbour is unknown or off the grid counts with its outer edge (the runout's rule).
+
+    The runout (:func:`moire.movie.deposit_figures`) is a cell edge: it steps by whole cells, so the
+    time a front comes within a cell of its last position depended on where the cells fall (QA qa11
+    F1: a perfect model's front_stop_s -5.3 % to +2.8 % with the camera's sub-pixel position).
+    ``x`` increasing; NaN when there is no deposit.
+    """
+    from moire.movie import deposit_region
+
+    h = np.asarray(h, dtype=np.float64)
+    region = deposit_region(h, contour_m)
+    if region is None:
+        return float("nan")
+    x = np.asarray(x, dtype=np.float64)
+    dx = float(x[1] - x[0]) if x.size > 1 else (abs(float(y[1] - y[0])) if np.size(y) > 1 else 0.0)
+    known = np.isfinite(h)
+    # cells of the deposit whose downslope neighbour is not: where its outline crosses the row
+    end = region & ~np.pad(region[:, 1:], ((0, 0), (0, 1)), constant_values=False)
+    nxt = np.pad(h[:, 1:], ((0, 0), (0, 1)), constant_values=np.nan)
+    bare = end & np.pad(known[:, 1:], ((0, 0), (0, 1)), constant_values=False) & (np.nan_to_num(nxt) <= contour_m)
+    xc = np.broadcast_to(x[None, :], h.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(bare, (h - contour_m) / (h - nxt), 0.5)
+    pos = np.where(end, xc + np.clip(frac, 0.0, 1.0) * dx, -np.inf)
+    return float(pos.max())
 
 
 #: Relative slack of :func:`front_stop_time`'s tolerance (round-off of grid coordinates).

@@ -49,6 +49,7 @@ from compare.metrics import (
     relative_errors,
     level_scores,
     profile_errors,
+    subcell_front,
     truncated_figures,
 )
 
@@ -180,12 +181,12 @@ def _like_mass(h: np.ndarray, valid: np.ndarray, own_valid: np.ndarray, field: t
 
 
 def _fronts(frames, x: np.ndarray, y: np.ndarray, contour_m: float, field=None) -> np.ndarray:
-    """Front (runout, m) of every frame of a movie."""
+    """Front of every frame of a movie, to a fraction of a cell (:func:`compare.metrics.subcell_front`), m."""
     out = []
     for h in frames:
         if field is not None:
             h = h[field]
-        out.append(deposit_figures(h, x, y, contour_m=contour_m)["runout_m"])
+        out.append(subcell_front(h, x, y, contour_m))
     return np.array(out, dtype=np.float64)
 
 
@@ -376,8 +377,8 @@ def compare_aligned(pair: AlignedPair, *, contour_m: float = DEFAULT_CONTOUR_M,
         # model's unmasked at 0.991 s, +10.1 %)
         fl, ff = [], []
         for h in _without_unmeasured(pair):
-            fl.append(deposit_figures(h, x_full, y_full, contour_m=contour_m)["runout_m"])
-            ff.append(deposit_figures(h[pair.field], x, y, contour_m=contour_m)["runout_m"])
+            fl.append(subcell_front(h, x_full, y_full, contour_m))
+            ff.append(subcell_front(h[pair.field], x, y, contour_m))
         like["front_stop_s"] = stop("like", pair.model_time_all_s, np.array(fl, dtype=np.float64), cell,
                                     time_to_rest_s[1])
         in_field["front_stop_s"] = stop("model_in_field", pair.model_time_all_s, np.array(ff, dtype=np.float64),

@@ -337,3 +337,47 @@ def test_the_profile_is_read_along_the_release_axis_when_the_experiments_origin_
     assert s["profile"]["max_error_m"] == pytest.approx(d.max(), rel=0.01)
     last = s["times"][-1]
     assert last["profile_rmse_m"] == pytest.approx(np.sqrt(np.mean(d ** 2)), rel=0.01)
+
+
+# --- F1: the front's arrest does not depend on where the camera's pixels fall ---------------------
+def easing_mound(x, y, t, sx=0.0):
+    """:func:`long_mound` whose growth eases out to rest at 1 s (s = 1 - (1 - t)^2): a front that
+    decelerates smoothly, as the paper's do."""
+    s = 1.0 - (1.0 - min(max(t, 0.0), 1.0)) ** 2
+    return long_mound(x, y, s, sx)
+
+
+def easing_front(t):
+    """The 0.5 mm outline's downslope end of :func:`easing_mound` (m)."""
+    s = 1.0 - (1.0 - np.clip(t, 0.0, 1.0)) ** 2
+    a, b = 0.02 + 0.03 * s, 0.02 + 0.005 * s
+    return 0.03 * s + a * np.sqrt(1 - (0.5e-3 / (8e-3 * 4e-4 / (a * b))) ** (2 / 3))
+
+
+def test_the_fronts_arrest_of_a_perfect_model_does_not_depend_on_the_cameras_sub_pixel_position():
+    from compare.report import compare_movies
+    from moire.movie import ThicknessMovie
+
+    tm, te = np.round(np.arange(15) * 0.1, 10), np.round(np.arange(36) * 0.04, 10)  # scene default; 25 fps
+    xm, ym = grid(-0.039, 0.12, 1.5e-3), grid(-0.0495, 0.0495, 1.5e-3)
+    model = ThicknessMovie(np.stack([easing_mound(xm, ym, s) for s in tm]).astype(np.float32), tm, xm, ym,
+                           "simulation", 23.0, attrs={"time_to_rest_s": 1.0})
+    xe, ye = grid(-0.035, 0.115, 1e-3), grid(-0.045, 0.045, 1e-3)
+    # truth: the continuous front comes within one camera pixel (1 mm) of its last position at 0.857 s
+    tt = np.linspace(0.0, 1.0, 100001)
+    truth = tt[np.flatnonzero(easing_front(1.0) - easing_front(tt) > 1e-3)[-1] + 1]
+    assert truth == pytest.approx(0.857, abs=1e-3)
+    stops, errors = [], []
+    for sx in (0.0, 0.25e-3, 0.5e-3, 0.75e-3):  # the same flow, a quarter pixel further each time
+        exp = ThicknessMovie(np.stack([easing_mound(xe, ye, s, sx) for s in te]).astype(np.float32), te, xe, ye,
+                             "experiment", 23.0)
+        s = compare_movies(exp, model)
+        assert s["alignment"]["shift_x_m"] == pytest.approx(sx, abs=1e-4)
+        stops.append(s["deposit"]["experiment"]["front_stop_s"])
+        errors.append(s["deposit"]["relative_error"]["front_stop_s"])
+    # the experiment's arrest within 1 % of the truth at every shift, within 0.2 % of each other, and the
+    # perfect model's error the same at every shift within 0.2 % (-1.8 %: its 0.1 s frames, through which
+    # front_stop's approach at the larger of two mean speeds places a decelerating front's arrest early)
+    assert np.max(np.abs(np.array(stops) / truth - 1)) < 0.01
+    assert np.ptp(stops) < 0.002 * truth
+    assert np.ptp(errors) < 0.002 and np.max(np.abs(errors)) < 0.025
