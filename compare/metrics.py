@@ -17,6 +17,8 @@ left out of every score. Lengths in m.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -382,6 +384,10 @@ def subcell_front(h: np.ndarray, x: np.ndarray, y: np.ndarray, contour_m: float 
     return float(pos.max())
 
 
+#: A front whose mean speed over an interval is under (1 - this) times that over the interval before is
+#: slowing down (:func:`front_stop`).
+_SLOWING = 0.1
+
 #: Relative slack of :func:`front_stop_time`'s tolerance (round-off of grid coordinates).
 _TOLERANCE_SLACK = 1e-6
 
@@ -458,6 +464,16 @@ def front_stop(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float, *,
     if k >= 1:
         speed = max(speed, (dist[k - 1] - dist[k]) / (t[k] - t[k - 1]))
     stop = float(t[k] + (dist[k] - tolerance_m) / speed)
+    # That is the earliest crossing of a front that does not speed up, and the right one for a front that
+    # comes at a steady speed and stops between two frames. A front already slowing down over the two
+    # intervals before (by more than a tenth: the paper's fronts decelerate smoothly) keeps slowing: the
+    # monotone cubic (PCHIP) through every frame's distance follows that, and crosses later (QA qa11 F1:
+    # an easing front from frames every 0.1 s came 2.1 % early; 0.17 % with the cubic)
+    if k >= 2:
+        v1 = (dist[k - 1] - dist[k]) / (t[k] - t[k - 1])
+        v2 = (dist[k - 2] - dist[k - 1]) / (t[k - 1] - t[k - 2])
+        if 0.0 < v1 < (1.0 - _SLOWING) * v2:
+            stop = max(stop, _smooth_crossing(t, dist, k, tolerance_m))
     # a front moving on at `speed` is within the tolerance of its last position for tolerance/speed
     # before the last frame, and the crossing puts it there: frames that do not outlast that (with a
     # factor 2 for fronts stepping by whole cells) cannot tell an arrest from motion (QA qa10 F8: a
@@ -465,6 +481,21 @@ def front_stop(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float, *,
     if not at_rest and (k + 2 == t.size or t[-1] - stop < 2.0 * tolerance_m / speed):
         return float(t[-1]), "lower"
     return stop, None
+
+
+def _smooth_crossing(t: np.ndarray, dist: np.ndarray, k: int, tolerance_m: float) -> float:
+    """Where the monotone cubic interpolant (PCHIP) of ``dist`` (m) over the frame times ``t`` (s) falls to
+    ``tolerance_m`` between frames k and k + 1 (s); -inf where it cannot be taken (times not strictly
+    increasing)."""
+    from scipy.interpolate import PchipInterpolator
+    from scipy.optimize import brentq
+
+    if t.size < 3 or not np.all(np.diff(t) > 0):
+        return -math.inf
+    p = PchipInterpolator(t, dist)
+    if float(p(t[k + 1])) >= tolerance_m:  # within the tolerance's round-off slack only at the frame
+        return float(t[k + 1])
+    return float(brentq(lambda s: float(p(s)) - tolerance_m, float(t[k]), float(t[k + 1]), xtol=1e-9))
 
 
 def front_stop_time(times_s: np.ndarray, front_m: np.ndarray, tolerance_m: float, *,

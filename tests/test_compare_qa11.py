@@ -375,9 +375,20 @@ def test_the_fronts_arrest_of_a_perfect_model_does_not_depend_on_the_cameras_sub
         assert s["alignment"]["shift_x_m"] == pytest.approx(sx, abs=1e-4)
         stops.append(s["deposit"]["experiment"]["front_stop_s"])
         errors.append(s["deposit"]["relative_error"]["front_stop_s"])
-    # the experiment's arrest within 1 % of the truth at every shift, within 0.2 % of each other, and the
-    # perfect model's error the same at every shift within 0.2 % (-1.8 %: its 0.1 s frames, through which
-    # front_stop's approach at the larger of two mean speeds places a decelerating front's arrest early)
-    assert np.max(np.abs(np.array(stops) / truth - 1)) < 0.01
-    assert np.ptp(stops) < 0.002 * truth
-    assert np.ptp(errors) < 0.002 and np.max(np.abs(errors)) < 0.025
+    # the experiment's arrest within 0.2 % of the truth at every shift (it was 0.880 / 0.840 s), and the
+    # perfect model's error the same at every shift, within 0.5 % (it was -5.3 % / +1.2 %; -1.8 % with the
+    # sub-cell front alone: the model's 0.1 s frames, through which the approach at the larger of two mean
+    # speeds placed the decelerating front's arrest early)
+    assert np.max(np.abs(np.array(stops) / truth - 1)) < 0.002
+    assert np.ptp(errors) < 0.002 and np.max(np.abs(errors)) < 0.005
+
+
+def test_a_decelerating_fronts_arrest_does_not_depend_on_the_frame_interval():
+    from compare.metrics import front_stop_time
+
+    tt = np.linspace(0.0, 1.0, 100001)
+    for tol in (1e-3, 1.5e-3):
+        truth = tt[np.flatnonzero(easing_front(1.0) - easing_front(tt) > tol)[-1] + 1]
+        for dt in (0.02, 0.04, 0.1):  # the max-speed rule alone: -0.2, -0.3, -2.1 % (1 mm)
+            t = np.round(np.arange(0, int(round(1.6 / dt)) + 1) * dt, 10)
+            assert front_stop_time(t, easing_front(t), tol) == pytest.approx(truth, rel=0.002), (tol, dt)
