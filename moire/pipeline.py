@@ -304,6 +304,11 @@ DARK_REFERENCE_FRACTION = 0.1
 #: reference's exposure and grains of 0.4 of the plane's reflectance (QA qa11 F11).
 MIN_ABSOLUTE_MODULATION = 0.2
 
+#: Largest |log| of the ratio between the light's change (frame over reference) at opposite borders
+#: with which the border bands stay trusted: QA qa11 F4's drift read +0.26 mm at a ratio of 1.17
+#: (log 0.16) and +3 % of volume at 1.06; 0.03 leaves them out from about 0.05 mm.
+JOINT_LIGHT_JUMP = 0.03
+
 #: Fraction of the last frame's mass outline left unmeasured above which the notes say so.
 UNMEASURED_OUTLINE_NOTE = 0.2
 
@@ -973,6 +978,12 @@ def process(
             np.float32)
     rad_per_sample = 2 * np.pi * carrier.frequency * step_px
     joint = _on_the_joint(b_ref)
+    # the bands a fringe period deep along the left and right (x) and top and bottom (y) borders
+    light_band_x = np.zeros(demod.coarse_shape, dtype=bool)
+    light_band_x[:, :margin] = light_band_x[:, -margin:] = True
+    light_band_y = np.zeros(demod.coarse_shape, dtype=bool)
+    light_band_y[:margin] = light_band_y[-margin:] = True
+    joint_light_frames: set[int] = set()  # frames whose border bands were left out for it
     # lateral correction of a geometric calibration works on the camera's pixel grid
     to_plane = getattr(calibration, "to_plane", None) if int(options.decimate) == 1 else None
     # a geometric calibration learns the projector's side from the first frame with mass, unless given
@@ -1219,6 +1230,26 @@ def process(
                         "(walls too steep to unwrap: a box release's; a longer fringe period or a smaller projection "
                         "angle measures them)")
                 check_sign = False
+            # the FFT joins opposite borders: where the light's ratio to the reference's differs between
+            # them (a lamp warming on one side, daylight), the joint's step differs from the reference's
+            # and its leakage into the +1 order is not cancelled (QA qa11 F4: 20 % more light across the
+            # field by the last frame read up to +0.26 mm along the border, trusted, volume +10 %); after
+            # the sign and orientation checks, which the bare plane there helps
+            for ax, band in ((1, light_band_x), (0, light_band_y)) if not frame_dark else ():
+                # (measured a period in from the border: the joint's own leakage, which a layer's
+                # uniform shift changes, stays out of it)
+                # over the bare plane only (trusted, under 0.3 rad): a mass near a border changes the
+                # light there without any lamp
+                m2 = 2 * margin
+                plane = q & (np.abs(u) < np.float32(0.3))
+                sl = [(np.s_[:, margin:m2], np.s_[:, -m2:-margin]), (np.s_[margin:m2], np.s_[-m2:-margin])][1 - ax]
+                lo_, hi_ = (light[k][plane[k]] for k in sl)
+                if min(lo_.size, hi_.size) < 0.25 * light[sl[0]].size:
+                    continue
+                jump = abs(float(np.log(max(float(np.median(lo_)), 1e-6) / max(float(np.median(hi_)), 1e-6))))
+                if jump > JOINT_LIGHT_JUMP:
+                    q &= ~band
+                    joint_light_frames.add(i)
             uq = np.where(q, u, np.float32(0.0)).astype(np.float32, copy=False)
             if freq_norm is not None:
                 uq = uq * freq_norm
@@ -1509,6 +1540,13 @@ def process(
             n_ref = 0 if ref_unmeasured is None else int(np.count_nonzero(ref_unmeasured))
             notes.append(f"patches of pixels with no value (NaN or infinite) in {where_(n_ref, unmeasured_frames)}: "
                          "not measured, with one to two fringe periods around them")
+        if joint_light_frames:
+            ks = sorted(joint_light_frames)
+            shown = ", ".join(str(k) for k in ks[:8]) + (", ..." if len(ks) > 8 else "")
+            notes.append(f"in {len(ks)} frame(s) ({shown}) the light changed from the reference's differently at "
+                         f"opposite image borders (by more than {100 * JOINT_LIGHT_JUMP:.0f} %: a lamp warming on one "
+                         "side, daylight): the band a fringe period deep along those borders, which the FFT joins, "
+                         "is not measured there")
         if dark_frames:
             shown = ", ".join(str(k) for k in dark_frames[:8]) + (", ..." if len(dark_frames) > 8 else "")
             notes.append(f"{len(dark_frames)} frame(s) show no fringes (under {DARK_REFERENCE_FRACTION:g} of the "

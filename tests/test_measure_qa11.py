@@ -386,3 +386,31 @@ def test_a_thin_flow_takes_its_origin_from_the_change_that_marked_the_release():
     assert res.report["release_frame"] == 2
     assert math.hypot(ox - 40.0, oy - 64.0) < 2.5  # was (63.5, 63.5)
     assert "the origin is the centre of the change that marked the release (frame 2, above 0.1 mm" in notes
+
+
+# --- F4: light drifting across the field ---------------------------------------------------------
+def test_light_drifting_across_the_field_leaves_the_border_bands_out():
+    # the light of frame k is the reference's times a gradient growing to 25 % across the field (a
+    # lamp warming on one side): the FFT's joint between opposite borders no longer cancels against
+    # the reference's, and the band a period deep along the border read relief, trusted
+    hs = [mound(k) for k in range(5)]
+    ref = render(hs[0], seed=1)
+    yy, xx = np.mgrid[0:N, 0:N].astype(float)
+    s = ((xx - N / 2) * math.cos(math.radians(30)) + (yy - N / 2) * math.sin(math.radians(30))) / N
+    frames = []
+    for k, h in enumerate(hs):
+        gain = np.exp(math.log(1 + 0.25 * k / 4) * s)
+        frames.append(np.clip(np.rint(render(h, seed=10 + k, noise=0.0) * gain
+                                      + np.random.default_rng(k).normal(0, 2.55, (N, N))), 0, 255))
+    res = measure(frames, ref)
+    h = res.movie.thickness[-1].astype(float)
+    band = np.zeros((N, N), bool)
+    band[:8], band[-8:], band[:, :8], band[:, -8:] = True, True, True, True
+    err = np.abs(h[band & np.isfinite(h)]) if np.isfinite(h[band]).any() else np.zeros(1)
+    _, vol = last_frame_figures(res, hs[-1])
+    notes = "; ".join(res.report["notes"])
+    print(f"border band: trusted {np.isfinite(h[band]).mean():.3f}, max |h| {err.max() * 1e3:.3f} mm; volume ratio "
+          f"{vol:.3f}")
+    assert err.max() < 0.05e-3  # was 0.10 mm, trusted (QA: 0.26 mm, volume +10 %)
+    assert vol == pytest.approx(1.0, abs=0.03)  # (1.009 before as well on this small movie)
+    assert "differently at opposite image borders" in notes
