@@ -304,6 +304,10 @@ DARK_REFERENCE_FRACTION = 0.1
 #: reference's exposure and grains of 0.4 of the plane's reflectance (QA qa11 F11).
 MIN_ABSOLUTE_MODULATION = 0.2
 
+#: A first frame reading below -PIT_NOTE_M over release_min_px samples or more is noted as relief of
+#: the reference (0.2 mm: 10x the noise floor of a trusted sample at 0.55 rad/mm).
+PIT_NOTE_M = 0.2e-3
+
 #: Largest |log| of the ratio between the light's change (frame over reference) at opposite borders
 #: with which the border bands stay trusted: QA qa11 F4's drift read +0.26 mm at a ratio of 1.17
 #: (log 0.16) and +3 % of volume at 1.06; 0.03 leaves them out from about 0.05 mm.
@@ -1016,6 +1020,7 @@ def process(
                             int(np.ceil(max(options.release_min_px, carrier.period_px ** 2) / (sy * sx))))
     release_lost = None  # the release frame, when only lost samples made it one
     release_change = None  # the measured change that marked the release (output grid)
+    first_pit = None  # (samples, deepest m, x px, y px) of the first frame's reading below -PIT_NOTE_M
     measured_at = None  # then: the first frame with a measured change
     first_lost = None  # the part of first_outline that is lost samples only
     origin_lost = None  # (frame lost, frame with relief, fraction of the origin's footprint lost samples only)
@@ -1228,7 +1233,9 @@ def process(
                         "wrong sign (if --projector-side or --plate-cycles was given, the projector shines from the "
                         "other side or the cycles are wrong), or the mass's edges step by more than half a fringe "
                         "(walls too steep to unwrap: a box release's; a longer fringe period or a smaller projection "
-                        "angle measures them)")
+                        "angle measures them)" + (", or the reference holds relief the movie lacks (grains left on "
+                                                   "the plane when it was taken: a pile there reads as a pit in "
+                                                   "every frame); --reference-frame 0 avoids it" if i == 0 else ""))
                 check_sign = False
             # the FFT joins opposite borders: where the light's ratio to the reference's differs between
             # them (a lamp warming on one side, daylight), the joint's step differs from the reference's
@@ -1301,6 +1308,13 @@ def process(
                 # the first frame's measured mass (a recording that starts after the release, below)
                 m0 = valid & (np.where(valid, h, np.float32(0.0)) > options.contour_m)
                 mass0 = (int(np.count_nonzero(m0)), float(h[m0].max()) if m0.any() else 0.0)
+                # a pit in the first frame: relief of the reference (grains left on the plane), which
+                # every frame reads as a hole (QA qa11 F13: -0.73 mm, trusted, no note)
+                pit = valid & (np.where(valid, h, np.float32(0.0)) < -PIT_NOTE_M)
+                if int(np.count_nonzero(pit)) >= options.release_min_px:
+                    rr, cc = np.nonzero(pit)
+                    first_pit = (int(np.count_nonzero(pit)), float(h[pit].min()),
+                                 float(resample.cols[cc].mean()), float(resample.rows[rr].mean()))
             lost = None  # bare plane newly untrusted (output grid): a fresh mass with no measurement
             if watch is not None and (release is None or origin is None):
                 excused = None if fold is None else ~fold_ok
@@ -1540,6 +1554,12 @@ def process(
             n_ref = 0 if ref_unmeasured is None else int(np.count_nonzero(ref_unmeasured))
             notes.append(f"patches of pixels with no value (NaN or infinite) in {where_(n_ref, unmeasured_frames)}: "
                          "not measured, with one to two fringe periods around them")
+        if first_pit is not None:
+            n_pit, deep, px_, py_ = first_pit
+            notes.append(f"the first frame reads below the plane, down to {deep * 1e3:.2f} mm over {n_pit} px around "
+                         f"image pixel ({px_:.0f}, {py_:.0f}): the reference likely holds relief the movie lacks "
+                         "(grains left on the plane when it was taken), read as a pit in every frame; take the "
+                         "reference again, or --reference-frame 0")
         if joint_light_frames:
             ks = sorted(joint_light_frames)
             shown = ", ".join(str(k) for k in ks[:8]) + (", ..." if len(ks) > 8 else "")

@@ -414,3 +414,17 @@ def test_light_drifting_across_the_field_leaves_the_border_bands_out():
     assert err.max() < 0.05e-3  # was 0.10 mm, trusted (QA: 0.26 mm, volume +10 %)
     assert vol == pytest.approx(1.0, abs=0.03)  # (1.009 before as well on this small movie)
     assert "differently at opposite image borders" in notes
+
+
+# --- F13: grains left on the plane in the reference ----------------------------------------------
+def test_a_pile_in_the_reference_is_noted_as_a_pit():
+    # a 0.8 mm pile in the reference, gone from the movie: a trusted -0.73 mm pit in every frame and no
+    # note (QA); at 1.5-2 mm the plate's sign check refused the movie blaming the plate
+    yy, xx = np.mgrid[0:N, 0:N].astype(float)
+    pile = 0.8e-3 * np.clip(1 - ((xx - 100) ** 2 + (yy - 30) ** 2) / 15.0 ** 2, 0, None) ** 2
+    hs = [mound(k) for k in range(5)]
+    res = measure([render(h, seed=10 + k) for k, h in enumerate(hs)], render(pile, seed=1))
+    notes = "; ".join(res.report["notes"])
+    print(notes)
+    assert float(np.nanmin(res.movie.thickness[0])) < -0.4e-3  # the pit is read (the reference's relief)
+    assert "the first frame reads below the plane, down to -0." in notes and "image pixel (100, 30)" in notes
