@@ -684,7 +684,9 @@ def _open(path: str | os.PathLike) -> h5py.File:
 _LENGTH_UNITS = {"m": 1.0, "meter": 1.0, "metre": 1.0, "meters": 1.0, "metres": 1.0,
                  "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "\u00b5m": 1e-6, "\u03bcm": 1e-6, "micron": 1e-6,
                  "microns": 1e-6, "micrometer": 1e-6, "micrometre": 1e-6, "micrometers": 1e-6,
-                 "micrometres": 1e-6}
+                 "micrometres": 1e-6, "centimeter": 1e-2, "centimetre": 1e-2, "centimeters": 1e-2,
+                 "centimetres": 1e-2, "millimeter": 1e-3, "millimetre": 1e-3, "millimeters": 1e-3,
+                 "millimetres": 1e-3}  # spelled out (UDUNITS' names; QA qa11: "millimetre" was refused)
 _TIME_UNITS = {"s": 1.0, "sec": 1.0, "second": 1.0, "seconds": 1.0, "ms": 1e-3, "millisecond": 1e-3,
                "milliseconds": 1e-3}
 _VELOCITY_UNITS = {"m/s": 1.0, "m s-1": 1.0, "m.s-1": 1.0, "cm/s": 1e-2, "mm/s": 1e-3}

@@ -392,3 +392,18 @@ def test_a_decelerating_fronts_arrest_does_not_depend_on_the_frame_interval():
         for dt in (0.02, 0.04, 0.1):  # the max-speed rule alone: -0.2, -0.3, -2.1 % (1 mm)
             t = np.round(np.arange(0, int(round(1.6 / dt)) + 1) * dt, 10)
             assert front_stop_time(t, easing_front(t), tol) == pytest.approx(truth, rel=0.002), (tol, dt)
+
+
+def test_spelled_out_length_units_are_read(tmp_path):
+    """QA qa11 (noticed): "mm" and "micrometre" were read, "millimetre" and "centimetre" refused."""
+    xr = pytest.importorskip("xarray")
+    h = np.stack([mound(XS, YS, t) for t in TS])
+    for unit, k in (("millimetre", 1e3), ("millimeters", 1e3), ("centimetre", 1e2)):
+        p = tmp_path / f"{unit}.h5"
+        xr.Dataset({"thickness": (("time", "y", "x"), (h * k).astype(np.float32), {"units": unit})},
+                   coords={"time": ("time", TS, {"units": "s"}), "x": ("x", XS * k, {"units": unit}),
+                           "y": ("y", YS * k, {"units": unit})},
+                   attrs={"kind": "experiment", "angle_deg": 23.0, "parameters": "{}"}).to_netcdf(p, engine="h5netcdf")
+        m = read_movie(p)
+        np.testing.assert_allclose(m.thickness, h, rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(m.x, XS, rtol=1e-12)
