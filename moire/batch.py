@@ -305,6 +305,7 @@ def run_experiment(task: Mapping) -> dict:
             lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
             last = lines[-1] if lines else f"exit status {proc.returncode}"
             row["error"] = last.removeprefix("moire: error: ").strip()
+            row["bad_input"] = proc.returncode == 2  # moire process's status for bad input
         else:
             row.update(_movie_summary(Path(task["movie"])))
             row["status"] = "ok"
@@ -317,16 +318,23 @@ def run_experiment(task: Mapping) -> dict:
 
 
 def _movie_summary(path: Path) -> dict:
-    """Frames written and the deposit figures of the last frame of a measured movie."""
+    """Frames written and the deposit figures of a measured movie: its root attributes, which
+    ``moire process`` takes from the last frame that shows fringes (lights switched off before
+    the camera stopped left a dark last frame: QA qa11 F8); the last frame's own for a file
+    without them."""
     import numpy as np
 
     from moire.movie import deposit_figures, movie_info, read_movie
 
     info = movie_info(path)
     n = int(info["shape"][0])
-    last = read_movie(path, frames=[n - 1])
-    h = np.where(last.valid[0], last.thickness[0], np.nan)
-    fig = deposit_figures(h, last.x, last.y)
+    keys = [k for k in FIGURE_KEYS if k != "time_to_rest_s"]
+    if all(isinstance(info.get(k), (int, float)) for k in keys):
+        fig = {k: float(info[k]) for k in keys}
+    else:
+        last = read_movie(path, frames=[n - 1])
+        h = np.where(last.valid[0], last.thickness[0], np.nan)
+        fig = deposit_figures(h, last.x, last.y)
     return {"n_frames": n, "figures": {k: fig.get(k, float("nan")) for k in FIGURE_KEYS},
             "angle_deg": float(info.get("angle_deg", float("nan")))}
 

@@ -453,7 +453,8 @@ def _run_on_engine(args: argparse.Namespace, command: str, noun: str, tasks, run
     """Run ``run(engine)`` (sweep or batch) on the engine the arguments ask for; JSON summary, exit code.
 
     Every task was checked before this is called; a failed task is a row of results.csv with
-    its error, and the command exits 1 naming the first one.
+    its error, and the command exits naming the first one: 2 when every failure was bad input
+    (a corrupt frame, a corrupt experiment movie), as the single command would, else 1.
     """
     from pathlib import Path
 
@@ -471,7 +472,7 @@ def _run_on_engine(args: argparse.Namespace, command: str, noun: str, tasks, run
     if failed:
         print(f"moire: error: {len(failed)} of {len(rows)} {noun}(s) failed, first {failed[0]['name']}: "
               f"{failed[0].get('error')} (see {summary['results_csv']})", file=sys.stderr)
-        return EXIT_INTERNAL
+        return EXIT_BAD_INPUT if all(r.get("bad_input") for r in failed) else EXIT_INTERNAL
     return EXIT_OK
 
 

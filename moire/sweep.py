@@ -569,6 +569,7 @@ def run_case(task: Mapping) -> dict:
         row["status"] = "ok"
     except Exception as exc:  # recorded in the row; the other cases go on
         row["error"] = _one_line(exc)
+        row["bad_input"] = isinstance(exc, InputError)
     finally:
         if previous_threads is not None:
             import numba

@@ -64,7 +64,10 @@ def test_batch_on_a_cluster_measures_each_folder_like_moire_process(lab, schedul
     root, truth = lab
     out = tmp_path / "out"
     rc, summary, err = _batch([root, "--scheduler", scheduler, "-o", out], capsys)
-    assert rc == 1  # run_c fails; the others finish
+    # run_c fails (bad input, as `moire process` alone exits 2 on it); the others finish; the batch
+    # exits 2 as well (QA qa11 F12: 1, the internal-error status, which a retrying script cannot tell
+    # from a crash)
+    assert rc == 2
     assert summary["experiments"] == 3 and summary["ok"] == 2 and summary["failed"] == 1
     rows = {r["name"]: r for r in read_results(out / "results.csv")}
     assert set(rows) == {"run_a", "run-b", "run_c"}  # names made filesystem-safe
@@ -90,7 +93,7 @@ def test_batch_on_a_cluster_measures_each_folder_like_moire_process(lab, schedul
     # rerun: the finished folders are skipped, the failing one is tried again
     stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")}
     rc, summary, err = _batch([root, "--scheduler", scheduler, "-o", out], capsys)
-    assert rc == 1 and summary["cached"] == 2 and summary["failed"] == 1
+    assert rc == 2 and summary["cached"] == 2 and summary["failed"] == 1
     assert stamps == {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")}
 
 
@@ -178,3 +181,26 @@ def test_bad_option_values_exit_2_before_any_runs(line, reason, lab, tmp_path, c
     rc, _, err = _batch([tmp_path / "root", "--serial", "-o", out], capsys)
     assert rc == 2 and reason in err and err.count("\n") == 1, err
     assert "experiment.toml" in err and not out.exists()
+
+
+def test_the_results_row_takes_the_files_deposit_figures_not_a_dark_last_frame(tmp_path):
+    """moire process takes the deposit figures from the last frame that shows fringes (lights off
+    before the camera stopped); the batch's row read the last frame itself: volume 0, L and W NaN
+    (QA qa11 F8)."""
+    from moire.movie import MovieWriter, deposit_figures
+
+    x = np.arange(60) * 1e-3
+    y = (np.arange(40) - 20) * 1e-3
+    X, Y = np.meshgrid(x, y)
+    h = np.clip(3e-3 * (1 - ((X - 0.03) / 0.02) ** 2 - (Y / 0.012) ** 2), 0, None)
+    fig = deposit_figures(h, x, y)
+    path = tmp_path / "m.h5"
+    w = MovieWriter(path, x, y, kind="experiment", angle_deg=23.0, fields=("valid",))
+    w.append(0.0, h, valid=np.ones(h.shape, np.uint8))
+    w.append(0.1, np.full(h.shape, np.nan), valid=np.zeros(h.shape, np.uint8))  # the lights went off
+    w.set_attrs(**fig)
+    w.close()
+    row = batch._movie_summary(path)
+    assert row["n_frames"] == 2
+    assert row["figures"]["volume_m3"] == pytest.approx(fig["volume_m3"], rel=1e-12) and fig["volume_m3"] > 0
+    assert row["figures"]["deposit_length_m"] == pytest.approx(fig["deposit_length_m"])
