@@ -150,7 +150,9 @@ def _ghost_ratio(he, hi, hg_min):
     return hg / he if hg > H_DRY else 0.0
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+# _neighbour and _ghost_column are not inlined: inlined at their six call sites they doubled the
+# compile time of update (16 s -> 34 s); they run for resting cells and edge columns only
+@njit(cache=True, error_model="numpy")
 def _neighbour(h, hu, hv, j, i, dj, di, ny, nx, px, py, hg_min):
     """State (h, q_x, q_y) beside cell (j, i) in the direction (dj, di): the neighbouring cell,
     the wrapped one (periodic), or the ghost beyond an open edge (module doc)."""
@@ -422,7 +424,7 @@ def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gco
             P[_ST, q] = 1.0 if qx * qx + qy * qy <= lim * lim else 0.0
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _ghost_column(P, q, he, hi, a2, k, hg_min):
     """Column q of a row buffer, which holds an open edge's cell (of thickness he; its inner
     neighbour has hi), made the ghost beyond that edge (module doc; its stay flag is the cell's)."""
