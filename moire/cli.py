@@ -371,8 +371,9 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rotation", action="store_true",
                    help="also fit a small rotation about the release point, within +-D degrees "
                         "(--max-rotation-deg; one found at that bound is noted)")
-    p.add_argument("--max-rotation-deg", type=float, default=3.0, metavar="D",
-                   help="bound of the --rotation search, degrees (default 3, at most 45)")
+    p.add_argument("--max-rotation-deg", type=float, default=None, metavar="D",
+                   help="bound of the --rotation search, degrees (default 3, at most 45); "
+                        "giving it implies --rotation")
     p.add_argument("--align-on", choices=("release", "deposit", "none"), default="release",
                    help="frame the spatial alignment is measured on (default: the release)")
     p.add_argument("--time-offset-search-s", type=float, default=None, metavar="S",
@@ -387,8 +388,11 @@ def _run_compare(args: argparse.Namespace) -> int:
 
     from compare.report import summary, write_report
 
-    scores = write_report(args.experiment, args.model, args.output, rotation=args.rotation,
-                          max_rotation_deg=args.max_rotation_deg, align_on=args.align_on,
+    # a bound for the rotation search asks for the search (it was ignored without --rotation)
+    rotation = args.rotation or args.max_rotation_deg is not None
+    bound = 3.0 if args.max_rotation_deg is None else args.max_rotation_deg
+    scores = write_report(args.experiment, args.model, args.output, rotation=rotation,
+                          max_rotation_deg=bound, align_on=args.align_on,
                           time_offset_search_s=args.time_offset_search_s, grid=args.grid)
     print(f"report: {Path(args.output) / 'index.html'}", file=sys.stderr)
     _print_json(dict(summary(scores), report=str(Path(args.output) / "index.html")))

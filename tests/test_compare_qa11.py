@@ -127,6 +127,22 @@ def test_a_rotation_at_the_bound_of_the_search_is_noted_and_the_bound_can_be_wid
         compare_movies(exp, model, rotation=True, max_rotation_deg=0.0)
 
 
+def test_a_rotation_bound_alone_asks_for_the_rotation_search(tmp_path, capsys):
+    """`--max-rotation-deg D` without `--rotation` was silently ignored: no rotation fitted."""
+    import json
+
+    from moire.cli import main
+
+    exp, model = rotated_pair(6.0)
+    exp.save(tmp_path / "exp.h5")
+    model.save(tmp_path / "model.h5")
+    assert main(["compare", str(tmp_path / "exp.h5"), str(tmp_path / "model.h5"), "-o", str(tmp_path / "rep"),
+                 "--max-rotation-deg", "8"]) == 0
+    capsys.readouterr()
+    s = json.loads((tmp_path / "rep" / "scores.json").read_text())
+    assert np.degrees(s["alignment"]["rotation_rad"]) == pytest.approx(6.0, abs=0.1)
+
+
 def test_the_compare_help_gives_the_rotation_bound(capsys):
     from moire.cli import main
 
