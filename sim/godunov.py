@@ -135,19 +135,14 @@ def _nb(i, n, periodic):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _ghost_h(he, hi, hg_min):
-    """Thickness of the ghost beyond an open edge (module doc): the edge cell's ``he``
+def _ghost_cell(he, hi, hg_min):
+    """The ghost beyond an open edge (module doc) as ``(h_g, g)``: the edge cell's ``he``
     extrapolated linearly from its inner neighbour's ``hi``, within [hg_min, he] (``hg_min``:
-    the layer the plane beyond holds, 0 if none; he itself where he < hg_min)."""
-    return min(he, max(hg_min, max(0.0, 2.0 * he - hi)))
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _ghost_ratio(he, hi, hg_min):
-    """``h_g / h_e`` of that ghost, 0 when it is dry: its momentum is the edge cell's times this
-    (the edge cell's velocity)."""
-    hg = _ghost_h(he, hi, hg_min)
-    return hg / he if hg > H_DRY else 0.0
+    the layer the plane beyond holds, 0 if none; he itself where he < hg_min), and
+    ``g = h_g / h_e`` (0 when the ghost is dry), which scales the edge cell's momentum to the
+    ghost's (the edge cell's velocity)."""
+    hg = min(he, max(hg_min, max(0.0, 2.0 * he - hi)))
+    return hg, (hg / he if hg > H_DRY else 0.0)
 
 
 # _neighbour and _ghost_column are not inlined: inlined at their six call sites they doubled the
@@ -161,8 +156,8 @@ def _neighbour(h, hu, hv, j, i, dj, di, ny, nx, px, py, hg_min):
     if jj == jn and ii == i_n or (px and di != 0) or (py and dj != 0):
         return h[jj, ii], hu[jj, ii], hv[jj, ii]
     he, hi = h[j, i], h[_nb(j - dj, ny, py), _nb(i - di, nx, px)]
-    g = _ghost_ratio(he, hi, hg_min)
-    return _ghost_h(he, hi, hg_min), hu[j, i] * g, hv[j, i] * g
+    hg, g = _ghost_cell(he, hi, hg_min)
+    return hg, hu[j, i] * g, hv[j, i] * g
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -428,8 +423,7 @@ def _static_row(h, hu, hv, j, i0, m, ny, nx, px, py, dt, dx, alpha, k, gsin, gco
 def _ghost_column(P, q, he, hi, a2, k, hg_min):
     """Column q of a row buffer, which holds an open edge's cell (of thickness he; its inner
     neighbour has hi), made the ghost beyond that edge (module doc; its stay flag is the cell's)."""
-    hg = _ghost_h(he, hi, hg_min)
-    g = _ghost_ratio(he, hi, hg_min)
+    hg, g = _ghost_cell(he, hi, hg_min)
     _put(P, q, hg, P[_QX, q] * g, P[_QY, q] * g, math.sqrt(k * hg), a2, k)
 
 
@@ -1089,9 +1083,9 @@ def _ghost_state(h, hu, hv, axis, periodic, hg_min):
     n = h.shape[axis]
     for g, e, i in ((0, 0, min(1, n - 1)), (n + 1, n - 1, max(n - 2, 0))):
         he, hi = np.take(h, e, axis=axis), np.take(h, i, axis=axis)
-        hg = np.minimum(he, np.maximum(hg_min, np.maximum(0.0, 2.0 * he - hi)))  # _ghost_h
+        hg = np.minimum(he, np.maximum(hg_min, np.maximum(0.0, 2.0 * he - hi)))  # _ghost_cell's h_g
         with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(hg > H_DRY, hg / he, 0.0)  # _ghost_ratio
+            r = np.where(hg > H_DRY, hg / he, 0.0)  # _ghost_cell's g
         index = (slice(None), g) if axis == 1 else (g, slice(None))
         H[index] = hg
         Qx[index] *= r

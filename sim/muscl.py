@@ -117,8 +117,8 @@ from numba import njit, prange
 
 from sim.friction import G, mu_dynamic_nb, mu_start_nb
 from sim.godunov import (ADV_CFL, ADV_DONE, ADV_DT_COLLAPSE, ADV_NEGATIVE, ADV_NONFINITE, ADV_REST, H_DRY,
-                         H_THIN, H_THIN_ALPHA, NEG_TOL, _ghost_ratio, _hll, _nb, _row, copy_box, max_speed, static_pass,
-                         threads_for)
+                         H_THIN, H_THIN_ALPHA, NEG_TOL, _ghost_cell, _hll, _nb, _row, copy_box, max_speed,
+                         static_pass, threads_for)
 
 __all__ = ["LIMITER_THETA", "MINMOD", "MC", "advance", "step"]
 
@@ -316,7 +316,8 @@ def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k, hg_min
     ``FX[:, j - j0, q]`` is the face west of column i0 + q (q = 0..m); ``GY[:, r, q]`` the face
     between rows j0 + r - 1 and j0 + r; cell (j, i) of P is ``P[:, j - oj, i - oi]``. No mass
     through a face whose two cells stay (or are dry). Beyond an open edge the ghost is the
-    edge cell's face state times :func:`_ghost_ratio` of the start-of-step thickness ``h``.
+    edge cell's face state times ``g`` of :func:`sim.godunov._ghost_cell`, from the start-of-step
+    thickness ``h``.
     """
     ny, nx = stay.shape
     m = i1 - i0
@@ -333,10 +334,10 @@ def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k, hg_min
             hl, qnl, qtl = P[_YP, a, c], P[_YP + 2, a, c], P[_YP + 1, a, c]
             hr, qnr, qtr = P[_YM, b, c], P[_YM + 2, b, c], P[_YM + 1, b, c]
             if not py and j == 0:  # open edge: the ghost, outflow only (sim.godunov module doc)
-                g = _ghost_ratio(h[0, i], h[min(1, ny - 1), i], hg_min)
+                _, g = _ghost_cell(h[0, i], h[min(1, ny - 1), i], hg_min)
                 hl, qnl, qtl = hl * g, -abs(qnl) * g, qtl * g
             if not py and j == ny:
-                g = _ghost_ratio(h[ny - 1, i], h[max(ny - 2, 0), i], hg_min)
+                _, g = _ghost_cell(h[ny - 1, i], h[max(ny - 2, 0), i], hg_min)
                 hr, qnr, qtr = hr * g, abs(qnr) * g, qtr * g
             f0, f1, f2 = _hll(hl, qnl, qtl, hr, qnr, qtr, alpha, k, stay[jl, i] == 1 and stay[jr, i] == 1)
             GY[0, r, q] = f0
@@ -352,10 +353,10 @@ def _fluxes(h, stay, P, oj, oi, FX, GY, j0, j1, i0, i1, px, py, alpha, k, hg_min
                 hl, qnl, qtl = P[_XP, a, b], P[_XP + 1, a, b], P[_XP + 2, a, b]
                 hr, qnr, qtr = P[_XM, a, c], P[_XM + 1, a, c], P[_XM + 2, a, c]
                 if not px and i0 + q == 0:
-                    g = _ghost_ratio(h[j, 0], h[j, min(1, nx - 1)], hg_min)
+                    _, g = _ghost_cell(h[j, 0], h[j, min(1, nx - 1)], hg_min)
                     hl, qnl, qtl = hl * g, -abs(qnl) * g, qtl * g
                 if not px and i0 + q == nx:
-                    g = _ghost_ratio(h[j, nx - 1], h[j, max(nx - 2, 0)], hg_min)
+                    _, g = _ghost_cell(h[j, nx - 1], h[j, max(nx - 2, 0)], hg_min)
                     hr, qnr, qtr = hr * g, abs(qnr) * g, qtr * g
                 f0, f1, f2 = _hll(hl, qnl, qtl, hr, qnr, qtr, alpha, k, stay[j, il] == 1 and stay[j, ir] == 1)
                 FX[0, r, q] = f0
