@@ -48,6 +48,7 @@ from typing import Any, Mapping, Sequence
 from moire.movie import InputError, read_toml
 from moire.sweep import (
     FIGURE_KEYS,
+    _figures_from_attrs,
     _jsonable,
     _one_line,
     _safe,
@@ -328,9 +329,8 @@ def _movie_summary(path: Path) -> dict:
 
     info = movie_info(path)
     n = int(info["shape"][0])
-    keys = [k for k in FIGURE_KEYS if k != "time_to_rest_s"]
-    if all(isinstance(info.get(k), (int, float)) for k in keys):
-        fig = {k: float(info[k]) for k in keys}
+    if all(k in info for k in FIGURE_KEYS if k != "time_to_rest_s"):
+        fig = _figures_from_attrs(info)  # as moire sweep reads a simulation's
     else:
         last = read_movie(path, frames=[n - 1])
         h = np.where(last.valid[0], last.thickness[0], np.nan)
