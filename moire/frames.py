@@ -342,8 +342,11 @@ def fill_unmeasured(image: np.ndarray, window_px: int = 9) -> tuple[np.ndarray, 
     """
     import cv2
 
-    a = np.asarray(image, dtype=np.float32)
-    if np.isfinite(a.sum(dtype=np.float64)):
+    src = np.asarray(image)
+    a = src.astype(np.float32, copy=False)
+    # integer codes hold no NaN: no pass over the frame (this runs on every frame, and again in the
+    # defect detector)
+    if src.dtype.kind in "biu" or np.isfinite(a.sum(dtype=np.float64)):
         return a, None, 0
     bad = ~np.isfinite(a)
     if not bad.any():  # (the sum overflowed)
